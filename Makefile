@@ -1,0 +1,35 @@
+# pssfarm: two commands do all of the set-up on a fresh Debian 12 machine.
+#   make test   set up, then run the test suite
+#   make demo   set up, start a local farm, render scenes/door-gap through it (see README)
+# Everything lives in .venv at the repository root.
+
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PIP    := $(VENV)/bin/pip
+STAMP  := $(VENV)/.installed
+
+# Dr.Jit's LLVM back end needs LLVM >= 19 (see MITSUBA_NOTES): point it at Debian's libllvm19.
+export DRJIT_LIBLLVM_PATH ?= $(firstword $(wildcard /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 /usr/lib/*/libLLVM.so.19*))
+
+.PHONY: setup system-deps test test-slow bench clean
+
+setup: system-deps $(STAMP)
+
+system-deps:
+	@bash scripts/ensure-system-deps.sh
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q -e '.[test,bench]'
+	touch $(STAMP)
+
+test: setup
+	$(PY) -m pytest -q
+
+# Long statistical tests, kept out of `make test`.
+test-slow: setup
+	$(PY) -m pytest -q -m slow
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,1 @@
+"""pssfarm's HTTP API (FastAPI)."""

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Installs the system packages pssfarm needs when they are missing (Debian 12):
+#   libllvm19     Dr.Jit's LLVM back end (llvm_ad_rgb); Debian's default LLVM 14/15 aborts Dr.Jit 1.5
+#   redis-server  the queue, for `pssfarm up`, the demo and the tests
+# As root it installs them with apt-get; otherwise it stops with a line naming what to install.
+set -euo pipefail
+
+missing=()
+[ -e /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 ] || ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || missing+=(libllvm19)
+command -v redis-server >/dev/null 2>&1 || missing+=(redis-server)
+
+[ ${#missing[@]} -eq 0 ] && exit 0
+
+if [ "$(id -u)" -ne 0 ]; then
+    echo "pssfarm needs system packages: ${missing[*]}. Install them with: sudo apt-get install -y ${missing[*]}" >&2
+    exit 1
+fi
+echo "installing system packages: ${missing[*]}"
+export DEBIAN_FRONTEND=noninteractive
+apt-get update -qq
+apt-get install -y -qq "${missing[@]}" >/dev/null

@@ -1,0 +1,1 @@
+"""pssfarm's shared service layer: settings, job model, Redis queue, compositor, storage, CLI."""

@@ -1,0 +1,35 @@
+"""The ``pssfarm`` command line (typer).
+
+Each group of commands lives in its own module and registers itself here:
+``services.commands_render`` (local rendering) and ``services.commands_farm``
+(API, worker, compositor, the local stack). Heavy imports (Mitsuba) happen
+inside the commands, so ``pssfarm --help`` is instant and reads no configuration.
+"""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    name="pssfarm",
+    help="A render farm for Mitsuba 3 scenes with primary sample space path guiding.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _register() -> None:
+    from services import commands_render
+    commands_render.register(app)
+    try:
+        from services import commands_farm
+    except ImportError:  # the farm commands are optional until their module exists
+        return
+    commands_farm.register(app)
+
+
+_register()
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,69 @@
+"""Reading and writing frames: OpenEXR (the product) and a tonemapped PNG preview.
+
+A frame EXR holds the channels R, G, B (float32, or half when asked), ``variance``
+(the variance of each pixel's mean, from its own samples) and ``spp`` (samples
+that reached the pixel), plus pssfarm header attributes (job id, frame, spp,
+guiding settings as JSON, render time).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+from PIL import Image
+
+
+def write_exr(path: str | Path, rgb: np.ndarray, variance: np.ndarray, spp: np.ndarray,
+              attributes: dict | None = None, half: bool = False) -> None:
+    """Write a frame. ``rgb`` is (H, W, 3); ``variance`` and ``spp`` are (H, W)."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"rgb must be (height, width, 3), got {rgb.shape}")
+    dtype = np.float16 if half else np.float32
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for key, value in (attributes or {}).items():
+        # EXR attributes are typed; nested values travel as JSON strings.
+        header[key] = value if isinstance(value, (str, int, float)) else json.dumps(value, sort_keys=True)
+    channels = {
+        "R": np.ascontiguousarray(rgb[..., 0], dtype=dtype),
+        "G": np.ascontiguousarray(rgb[..., 1], dtype=dtype),
+        "B": np.ascontiguousarray(rgb[..., 2], dtype=dtype),
+        "variance": np.ascontiguousarray(variance, dtype=np.float32),
+        "spp": np.ascontiguousarray(spp, dtype=np.float32),
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.exr")
+    OpenEXR.File(header, channels).write(str(tmp))
+    tmp.replace(path)  # readers never see a half-written file
+
+
+def read_exr(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
+    """Channels by name (``R``, ``G``, ``B`` are also returned stacked as ``RGB``) and the header."""
+    with OpenEXR.File(str(path)) as exr:
+        channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
+        header = dict(exr.header())
+    if {"R", "G", "B"} <= channels.keys():
+        channels["RGB"] = np.stack([channels["R"], channels["G"], channels["B"]], axis=-1)
+    return channels, header
+
+
+def tonemap(rgb: np.ndarray, exposure: float | None = None) -> np.ndarray:
+    """Linear RGB to 8-bit sRGB. Without an exposure, the 99th luminance percentile maps to white."""
+    rgb = np.nan_to_num(np.asarray(rgb, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0).clip(0, None)
+    if exposure is None:
+        lum = rgb @ np.array([0.2126, 0.7152, 0.0722])
+        white = np.percentile(lum, 99) if lum.size else 1.0
+        exposure = 1.0 / white if white > 0 else 1.0
+    x = (rgb * exposure).clip(0, 1)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return (srgb * 255 + 0.5).astype(np.uint8)
+
+
+def write_preview_png(path: str | Path, rgb: np.ndarray, exposure: float | None = None) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(tonemap(rgb, exposure)).save(path)

@@ -1,0 +1,80 @@
+"""What to render: the per-frame render parameters shared by the CLI, the API and the workers.
+
+These are pydantic models so that the HTTP API validates exactly what the worker
+will run, and so that a spec travels through Redis as JSON unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class GuidingSpec(BaseModel):
+    """Primary sample space guiding knobs (Guo et al. 2018); defaults are the paper's."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = True
+    guided_bounces: int = Field(2, ge=1, le=4, description="n: bounces whose BSDF samples come from the tree")
+    dims_per_bounce: Literal[2, 3] = Field(2, description="m: 2 = BSDF direction sample, 3 adds the lobe choice")
+    guide_prob: float = Field(0.5, ge=0.0, lt=1.0, description="probability of drawing u from the tree (else uniform)")
+    collect_fraction: float = Field(0.125, gt=0.0, lt=1.0, description="share of the spp budget spent on collection")
+    collect_iterations: int | None = Field(
+        None, ge=1, le=16, description="collection iterations; default: 1, or 2 above 1024 spp (the paper)")
+    max_tree_depth: int = Field(20, ge=1, le=30)
+    split_threshold: int = Field(64, ge=2, description="records in a leaf before it splits")
+    region_size: int = Field(16, ge=4, le=256, description="guiding region (one tree) edge in pixels")
+    nee_first_bounce: bool = Field(True, description="false = the paper's protocol: no NEE at the first vertex")
+
+    @property
+    def dims(self) -> int:
+        return self.guided_bounces * self.dims_per_bounce
+
+
+class RenderSpec(BaseModel):
+    """How to render one frame of a scene."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    spp: int = Field(64, ge=1, le=1 << 20)
+    max_depth: int | None = Field(
+        None, ge=-1, le=1024, description="longest path (Mitsuba's max_depth, -1 = infinite); default: the scene's, else 8")
+    rr_depth: int = Field(5, ge=1, description="depth at which Russian roulette starts")
+    resolution: tuple[int, int] | None = Field(None, description="(width, height); default: the scene's film")
+    integrator: Literal["pss_guided", "path"] = "pss_guided"
+    tile_size: int = Field(64, ge=8, le=1024, description="queued tile edge in pixels")
+    guiding: GuidingSpec = Field(default_factory=GuidingSpec)
+
+    @model_validator(mode="after")
+    def _check(self) -> "RenderSpec":
+        if self.resolution is not None and (min(self.resolution) < 1 or max(self.resolution) > 16384):
+            raise ValueError(f"resolution {self.resolution} is out of range: use 1..16384 pixels per side")
+        return self
+
+    @property
+    def guided(self) -> bool:
+        """True when samples come from trees (pss_guided with guiding on)."""
+        return self.integrator == "pss_guided" and self.guiding.enabled
+
+
+@dataclass(frozen=True)
+class Tile:
+    """A rectangle of a frame, in pixels: the unit of work in the queue."""
+
+    index: int
+    x0: int
+    y0: int
+    width: int
+    height: int
+
+
+def split_tiles(width: int, height: int, tile_size: int) -> list[Tile]:
+    """Row-major tiles of ``tile_size`` pixels; the last row and column may be smaller."""
+    tiles = []
+    for y0 in range(0, height, tile_size):
+        for x0 in range(0, width, tile_size):
+            tiles.append(Tile(len(tiles), x0, y0, min(tile_size, width - x0), min(tile_size, height - y0)))
+    return tiles

@@ -1,0 +1,53 @@
+"""One typed settings object, read from the environment (``PSSFARM_*``).
+
+Nothing is read at import time: call :func:`get_settings` where a process starts
+(the CLI commands, the API factory) and pass the object down.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+Variant = Literal["llvm_ad_rgb", "cuda_ad_rgb", "scalar_rgb"]
+
+
+class Settings(BaseSettings):
+    """Every knob of a pssfarm process. Environment variable = ``PSSFARM_`` + field name."""
+
+    model_config = SettingsConfigDict(env_prefix="PSSFARM_", extra="ignore")
+
+    # Where the queue lives. Unset: `pssfarm up` starts an embedded redis-server.
+    redis_url: str | None = None
+    # The API binds to loopback unless told otherwise.
+    api_host: str = "127.0.0.1"
+    api_port: int = Field(8000, ge=1, le=65535)
+    # Bearer token for the API. Unset: `pssfarm up` generates one and prints it.
+    api_token: str | None = None
+    # Job outputs (EXR, previews, stats) and the scene blob store.
+    data_dir: Path = Path("data")
+    # Mitsuba variant the workers render with.
+    variant: Variant = "llvm_ad_rgb"
+    # Dr.Jit worker threads per worker process (0 = Dr.Jit's default: all cores).
+    worker_threads: int = Field(0, ge=0)
+    # A queued task whose worker sent no heartbeat for this long is handed to another worker.
+    task_idle_timeout_s: float = Field(60.0, gt=0)
+    # A tile that fails this many times fails its frame and job.
+    max_attempts: int = Field(3, ge=1)
+
+    @field_validator("redis_url")
+    @classmethod
+    def _redis_url_scheme(cls, value: str | None) -> str | None:
+        if value is not None and not value.startswith(("redis://", "rediss://", "unix://")):
+            raise ValueError(
+                f"PSSFARM_REDIS_URL={value!r} is not a Redis URL; use e.g. redis://127.0.0.1:6379/0"
+            )
+        return value
+
+
+def get_settings(**overrides) -> Settings:
+    """Read the settings from the environment now; keyword arguments win over it."""
+    return Settings(**overrides)

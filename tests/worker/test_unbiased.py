@@ -1,0 +1,49 @@
+"""The guided estimator is unbiased: its images agree with Mitsuba's native ``path`` in the mean.
+
+Both renders go through the same tile runner (same rays, box filter, independent
+seeds); only the estimator differs. Tolerance: every block-mean and the image
+mean must agree within Z_MAX standard errors, the standard errors coming from
+each pixel's own sample variance. With fixed seeds the outcome is
+deterministic; Z_MAX = 4.5 leaves a false-alarm chance below 1e-4 for the ~100
+z-scores of this file, while a missing 1/q weight shows up as |z| > 20.
+"""
+
+import numpy as np
+import pytest
+
+from services.render_spec import GuidingSpec, RenderSpec
+from tests.worker.render_helpers import SCENES, SHARED_SCENES, block_z_scores, render_frame
+
+Z_MAX = 4.5
+
+OWN_SCENES = [
+    pytest.param(SCENES / "door-gap" / "scene.xml", (64, 36), {"frame": "6"}, id="door-gap"),
+    pytest.param(SCENES / "direct" / "scene.xml", (48, 48), {}, id="direct"),
+    pytest.param(SHARED_SCENES / "mitsuba-cbox" / "scene.xml", (48, 48), {}, id="mitsuba-cbox"),
+]
+
+
+def _native(scene, res, params, spp):
+    spec = RenderSpec(spp=spp, resolution=res, integrator="path", tile_size=32)
+    return render_frame(scene, spec, params, seed_key=("native", 1))
+
+
+@pytest.mark.parametrize("scene, res, params", OWN_SCENES)
+@pytest.mark.parametrize("guiding", [
+    pytest.param(GuidingSpec(), id="guided"),
+    pytest.param(GuidingSpec(enabled=False), id="unguided"),
+    pytest.param(GuidingSpec(nee_first_bounce=False, dims_per_bounce=3, collect_iterations=2), id="guided-m3-nonee1"),
+])
+def test_agrees_with_native_path(scene, res, params, guiding):
+    if not scene.exists():
+        pytest.skip(f"{scene} is absent (../shared/scenes is not beside the repository)")
+    spp = 512
+    native_rgb, native_var, _ = _native(scene, res, params, spp)
+    spec = RenderSpec(spp=spp, resolution=res, tile_size=32, guiding=guiding)
+    rgb, var, results = render_frame(scene, spec, params, seed_key=("ours", 2))
+    assert np.isfinite(rgb).all()
+    z = block_z_scores(rgb, var, native_rgb, native_var, block=16)
+    assert np.abs(z).max() < Z_MAX, f"block z-scores {np.round(z, 2)}"
+    if guiding.enabled:
+        # The trees really did something: some region left the uniform density.
+        assert any(reg["tree"]["leaves"] > 1 for res in results for reg in res.regions)

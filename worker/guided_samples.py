@@ -1,0 +1,29 @@
+"""Drawing the guided primary samples for a wavefront: the tree mixed with uniform.
+
+For each sample, with probability ``a`` (the guide probability) the D guided
+numbers come from its region's tree, otherwise they stay uniform. The density of
+the resulting vector is ``q(u) = (1 - a) + a * p_tree(u)``, evaluated for EVERY
+sample at the vector it ended with (whichever way it was drawn); the integrator
+weights the path by ``1 / q(u)``. See ``worker/integrators/pss_guided.py``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def draw_guided(forest, tree_ids: np.ndarray, dims: int, guide_prob: float,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(u, w)``: u (N, dims) float32 in [0, 1), w = 1/q(u) (N,) float32."""
+    n = len(tree_ids)
+    u = rng.random((n, dims), dtype=np.float32)   # float32 draws lie in [0, 1) strictly
+    from_tree = rng.random(n) < guide_prob
+    p_tree = np.empty(n, dtype=np.float64)
+    if from_tree.any():
+        # sample() returns the tree density of what it drew: pdf() would give the same bits.
+        u[from_tree], p_tree[from_tree] = forest.sample(tree_ids[from_tree], u[from_tree])
+    uniform = ~from_tree
+    if uniform.any():
+        p_tree[uniform] = forest.pdf(tree_ids[uniform], u[uniform])
+    q = (1.0 - guide_prob) + guide_prob * p_tree
+    return u, (1.0 / q).astype(np.float32)

@@ -1,0 +1,234 @@
+r"""
+.. _integrator-pss_guided:
+
+Primary sample space guided path tracer (``pss_guided``)
+--------------------------------------------------------
+
+.. pluginparameters::
+
+ * - guided_bounces
+   - |int|
+   - n: the first n bounces take their BSDF samples from the precomputed guided array
+     (Default: 2)
+ * - dims_per_bounce
+   - |int|
+   - m: guided numbers per bounce. 2 = the BSDF direction sample (``sample2``); 3 also
+     guides the lobe choice (``sample1``), in the order (sample1, sample2.x, sample2.y)
+     (Default: 2)
+ * - nee_first_bounce
+   - |bool|
+   - Next-event estimation at the first vertex. The paper's experiments turn it off
+     to make the effect of guiding visible (Default: true)
+ * - max_depth
+   - |int|
+   - Longest path, as in Mitsuba's ``path``; -1 = infinite (Default: 8)
+ * - rr_depth
+   - |int|
+   - Depth at which Russian roulette starts (Default: 5)
+
+A unidirectional path tracer with BSDF sampling, next-event estimation (NEE)
+combined by multiple importance sampling (power heuristic), and Russian
+roulette: the same estimator, sample for sample, as Mitsuba's native ``path``
+integrator (``src/integrators/path.cpp``), written with Dr.Jit symbolic loops so
+it compiles into one kernel. It does *not* handle participating media or
+polarisation, and it does not hide emitters.
+
+**The one extra input: guided primary samples.** ``sample_guided()`` takes
+``guided_u``, a list of ``n*m`` Float arrays (one value per lane), and ``guided_w``.
+At bounce ``k < n`` the BSDF sample numbers come from ``guided_u[k*m : (k+1)*m]``
+instead of the sampler; every other dimension (pixel position, emitter samples,
+Russian roulette, bounces ``>= n``) stays with the sampler, so paths longer than
+``n`` bounces continue with uniform numbers and the estimator stays unbiased.
+The guided numbers are drawn *outside* the kernel, from a k-d tree per guiding
+region mixed with uniform (``worker.guiding``); only the numbers change.
+
+**The weight.** Let ``u`` in [0,1)^D (D = n*m) be the guided vector and ``a`` the
+guide probability. One-sample mixture: with probability ``a`` the vector comes
+from the tree (density ``p_tree``), otherwise it is uniform (density 1). Its
+density, for the WHOLE vector, is
+
+    q(u) = (1 - a) + a * p_tree(u)
+
+(a product of per-bounce mixtures would be a different, wrong density: the
+choice is made once per vector). The path's other dimensions are uniform and
+independent of ``u``, so the joint density of all primary samples is ``q(u)``
+times 1, and the estimator of the pixel integral
+
+    I = \int f(u, v) du dv    is    F = f(u, v) / q(u),   (u, v) ~ q x uniform,
+
+whose expectation is exactly ``I`` wherever ``q > 0`` (q >= 1 - a > 0 everywhere).
+Terms of ``f`` that do not depend on ``u`` (emission seen by the camera and NEE
+at the first vertex, both computed before the first guided number is used) are
+left unweighted: ``E[g / q(u)] = g`` for such a term too, but the weight only
+adds variance there. So the throughput is multiplied by ``guided_w = 1 / q(u)``
+right after the first BSDF sample, and ``1 / q <= 1 / (1 - a)`` bounds every
+weight.
+
+**What goes back to the tree.** ``record`` is the luminance of the part of the
+estimate that depends on the guided dimensions (everything after the first BSDF
+sample), *including* the ``1/q`` weight: the sum of such records over a tree node
+estimates N times the integral of the contribution over the node, which is the
+target density the next iteration should sample. Recording the unweighted
+contribution instead would compound the previous tree into the next.
+
+**Zero-radiance statistics** (the paper's Table 1): per lane, ``zero_path`` is
+true when the camera path gathered no emission through BSDF sampling (its own
+"full path" brought back nothing), ``nee_count`` counts emitter samples taken and
+``nee_zero`` those that contributed nothing (occluded, or facing away).
+
+With ``guided_u=None`` (``sample()``, what ``mi.render`` calls) every number comes
+from the sampler and the weight is 1: the plain, unguided path tracer.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+LUMINANCE = (0.2126, 0.7152, 0.0722)
+
+
+def mis_weight(pdf_a, pdf_b):
+    """Power heuristic (beta = 2), as in Mitsuba; 0 when both densities are 0 or inf."""
+    a2 = dr.square(pdf_a)
+    w = a2 / (a2 + dr.square(pdf_b))
+    return dr.detach(dr.select(dr.isfinite(w), w, 0))
+
+
+def luminance(value: mi.Spectrum) -> mi.Float:
+    return LUMINANCE[0] * value[0] + LUMINANCE[1] * value[1] + LUMINANCE[2] * value[2]
+
+
+class PSSGuidedIntegrator(mi.SamplingIntegrator):
+    def __init__(self, props: mi.Properties):
+        super().__init__(props)
+        self.max_depth = props.get("max_depth", 8)
+        self.rr_depth = props.get("rr_depth", 5)
+        self.guided_bounces = props.get("guided_bounces", 2)
+        self.dims_per_bounce = props.get("dims_per_bounce", 2)
+        self.nee_first_bounce = props.get("nee_first_bounce", True)
+        if self.max_depth < 0 and self.max_depth != -1:
+            raise ValueError("max_depth must be -1 (infinite) or >= 0")
+        if self.dims_per_bounce not in (2, 3):
+            raise ValueError(f"dims_per_bounce must be 2 or 3, got {self.dims_per_bounce}")
+        if self.guided_bounces < 1:
+            raise ValueError(f"guided_bounces must be >= 1, got {self.guided_bounces}")
+
+    @property
+    def guided_dims(self) -> int:
+        return self.guided_bounces * self.dims_per_bounce
+
+    # mi.render() and the unguided tile renders come through here.
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        result = self.sample_guided(scene, sampler, ray, None, None, active)
+        return result["L"], result["valid"], []
+
+    def _guided_numbers(self, guided_u, depth, sampler, active):
+        """(sample1, sample2) for this bounce: from guided_u below n bounces, else the sampler."""
+        sample1 = sampler.next_1d(active)
+        sample2 = sampler.next_2d(active)
+        if guided_u is None:
+            return sample1, sample2
+        m = self.dims_per_bounce
+        for k in range(self.guided_bounces):
+            at_k = depth == k
+            dims = guided_u[k * m:(k + 1) * m]
+            if m == 3:
+                sample1 = dr.select(at_k, dims[0], sample1)
+                dims = dims[1:]
+            sample2 = dr.select(at_k, mi.Point2f(dims[0], dims[1]), sample2)
+        return sample1, sample2
+
+    @dr.syntax
+    def sample_guided(self, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
+                      guided_u: list | None, guided_w: mi.Float | None, active=True) -> dict:
+        """Trace one path per lane; see the module docstring for inputs and outputs."""
+        bsdf_ctx = mi.BSDFContext()
+        ray = mi.Ray3f(ray)
+        active = mi.Bool(active)
+        w = mi.Float(1.0) if guided_w is None else mi.Float(guided_w)
+        nee_first = self.nee_first_bounce
+
+        depth = mi.UInt32(0)                 # Depth of the current vertex
+        L = mi.Spectrum(0)                   # Radiance accumulator
+        L_fixed = mi.Spectrum(0)             # Part of L computed before any guided number is used
+        β = mi.Spectrum(1)                   # Path throughput weight
+        η = mi.Float(1)                      # Index of refraction
+        emission_found = mi.Bool(False)      # Did BSDF sampling ever hit emission?
+        nee_count = mi.UInt32(0)             # Emitter samples taken
+        nee_zero = mi.UInt32(0)              # ... that contributed nothing
+        valid = mi.Bool(False)               # Camera ray hit something
+        prev_si = dr.zeros(mi.SurfaceInteraction3f)
+        prev_bsdf_pdf = mi.Float(1.0)
+        prev_bsdf_delta = mi.Bool(True)
+        prev_nee = mi.Bool(False)            # NEE was taken at the previous vertex (for MIS)
+
+        while dr.hint(active, max_iterations=self.max_depth, label="pss_guided"):
+            si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(depth == 0))
+            valid |= (depth == 0) & si.is_valid()
+
+            # ---------------------- Direct emission ----------------------
+            # Weighted against NEE only where NEE could have found this emitter.
+            ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
+            em_pdf = scene.pdf_emitter_direction(prev_si, ds, ~prev_bsdf_delta & prev_nee)
+            mis = mis_weight(prev_bsdf_pdf, em_pdf)
+            Le = β * mis * ds.emitter.eval(si)
+            emission_found |= dr.any(Le != 0)
+
+            active_next = ((depth + 1 < self.max_depth) | (self.max_depth == -1)) & si.is_valid()
+            bsdf = si.bsdf(ray)
+
+            # ---------------------- Emitter sampling ----------------------
+            nee_here = mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+            if dr.hint(not nee_first, mode="scalar"):
+                nee_here &= depth > 0
+            active_em = active_next & nee_here
+            ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), True, active_em)
+            active_em &= ds.pdf != 0.0
+            wo = si.to_local(ds.d)
+            bsdf_value_em, bsdf_pdf_em = bsdf.eval_pdf(bsdf_ctx, si, wo, active_em)
+            mis_em = dr.select(ds.delta, 1, mis_weight(ds.pdf, bsdf_pdf_em))
+            Lr_dir = dr.select(active_em, β * mis_em * bsdf_value_em * em_weight, 0)
+            nee_count += dr.select(active_em, 1, 0)
+            nee_zero += dr.select(active_em & dr.all(Lr_dir == 0), 1, 0)
+
+            # Everything gathered at the first vertex is independent of the guided numbers.
+            L_fixed += dr.select(depth == 0, Le + Lr_dir, 0)
+            L += Le + Lr_dir
+
+            # ---------------------- BSDF sampling ----------------------
+            sample1, sample2 = self._guided_numbers(guided_u, depth, sampler, active_next)
+            bsdf_sample, bsdf_weight = bsdf.sample(bsdf_ctx, si, sample1, sample2, active_next)
+            ray = si.spawn_ray(si.to_world(bsdf_sample.wo))
+            η *= bsdf_sample.eta
+            β *= bsdf_weight
+            β *= dr.select(depth == 0, w, 1.0)   # 1/q(u): the whole guided vector's density
+
+            prev_si = si
+            prev_bsdf_pdf = bsdf_sample.pdf
+            prev_bsdf_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
+            prev_nee = nee_here
+
+            # ---------------------- Russian roulette ----------------------
+            β_max = dr.max(β)
+            active_next &= β_max != 0
+            rr_prob = dr.minimum(β_max * dr.square(η), 0.95)
+            rr_active = depth >= self.rr_depth
+            β[rr_active] *= dr.rcp(rr_prob)
+            rr_continue = sampler.next_1d() < rr_prob
+            active_next &= ~rr_active | rr_continue
+
+            depth[si.is_valid()] += 1
+            active = active_next
+
+        return {
+            "L": L,
+            "valid": valid,
+            "record": luminance(L - L_fixed),
+            "zero_path": ~emission_found,
+            "nee_count": nee_count,
+            "nee_zero": nee_zero,
+        }
+
+
+mi.register_integrator("pss_guided", lambda props: PSSGuidedIntegrator(props))

@@ -1,0 +1,39 @@
+"""What a rendered tile hands back: pixels, per-pixel sample counts and variances, and statistics.
+
+The same object travels from a worker to the compositor through Redis, so it can
+turn itself into bytes (an ``.npz`` archive plus JSON stats) and back, losslessly.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.render_spec import Tile
+
+
+@dataclass
+class TileResult:
+    tile: Tile
+    rgb: np.ndarray        # (height, width, 3) float32: pixel means of the final iteration
+    spp: np.ndarray        # (height, width) uint32: samples that went into each pixel
+    variance: np.ndarray   # (height, width) float32: variance of each pixel's mean (luminance)
+    regions: list[dict] = field(default_factory=list)  # one stats record per guiding region
+    timings: dict = field(default_factory=dict)        # seconds: compile, render, tree, total
+
+    def to_bytes(self) -> bytes:
+        buffer = io.BytesIO()
+        meta = {"tile": self.tile.__dict__, "regions": self.regions, "timings": self.timings}
+        np.savez(buffer, rgb=self.rgb, spp=self.spp, variance=self.variance,
+                 meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "TileResult":
+        with np.load(io.BytesIO(data)) as archive:
+            meta = json.loads(archive["meta"].tobytes().decode())
+            return cls(tile=Tile(**meta["tile"]), rgb=archive["rgb"], spp=archive["spp"],
+                       variance=archive["variance"], regions=meta["regions"], timings=meta["timings"])

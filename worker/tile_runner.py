@@ -1,0 +1,232 @@
+"""Rendering one queued tile: guided collect/render iterations over its guiding regions.
+
+A queued tile (e.g. 64x64 px) holds several guiding regions (16x16 px, the
+paper's tile), each with its own k-d tree in one ``KDForest``. For each
+iteration of the schedule (``worker.schedule``) the runner
+
+1. draws the guided numbers of every sample from its region's tree mixed with
+   uniform (``worker.guided_samples``), outside the kernel;
+2. traces all samples of the tile in one wavefront (``worker.wavefront``);
+3. feeds the records to the trees (collection iterations) or accumulates the
+   pixels (the final iteration only).
+
+Everything random is seeded from (job, frame, tile, iteration, pass), so the same
+tile gives the same bytes on any worker, in any order, after any retry.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+from services.render_spec import RenderSpec, Tile
+from worker.schedule import plan_iterations
+from worker.tile_result import TileResult
+
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+# Largest wavefront traced at once (samples); bigger tiles * spp go in passes.
+MAX_WAVEFRONT = 1 << 22
+
+
+class SceneError(ValueError):
+    """The scene cannot be loaded or rendered as asked; the message says why."""
+
+
+def derive_seed(*key) -> int:
+    """A 64-bit seed from any tuple of ints and strings, stable across processes and machines."""
+    digest = hashlib.blake2b(repr(tuple(key)).encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "little")
+
+
+def _scene_max_depth(scene) -> int | None:
+    """The max_depth of the scene's own integrator, if it states one."""
+    match = re.search(r"max_depth\s*=\s*(-?\d+)", repr(scene.integrator()))
+    return int(match.group(1)) if match else None
+
+
+class FrameRenderer:
+    """One loaded scene (with its parameters), ready to render tiles of one frame size.
+
+    Load once, then call :meth:`render_tile` for any tile: no kernel is compiled per tile.
+    """
+
+    def __init__(self, scene_path: str | Path, spec: RenderSpec, params: dict[str, str] | None = None,
+                 variant: str = "llvm_ad_rgb", threads: int = 0):
+        from worker.mitsuba_env import init_mitsuba
+        mi = init_mitsuba(variant, threads)
+        import drjit as dr
+        from worker.integrators import pss_guided  # noqa: F401 - registers the integrator
+
+        self.mi, self.dr = mi, dr
+        self.spec = spec
+        self.params = {k: str(v) for k, v in (params or {}).items()}
+        scene_path = Path(scene_path)
+        if not scene_path.is_file():
+            raise SceneError(f"scene file {scene_path} does not exist")
+        try:
+            self.scene = mi.load_file(str(scene_path), **self.params)
+        except Exception as exc:  # noqa: BLE001 - Mitsuba raises RuntimeError with the parser's text
+            raise SceneError(f"cannot load scene {scene_path.name}: {exc}") from exc
+        if not self.scene.sensors():
+            raise SceneError(f"scene {scene_path.name} has no sensor")
+        self.sensor = self.scene.sensors()[0]
+        film_w, film_h = (int(v) for v in self.sensor.film().crop_size())
+        if spec.resolution is None:
+            self.width, self.height = film_w, film_h
+        else:
+            self.width, self.height = spec.resolution
+            if abs(self.width / self.height - film_w / film_h) > 0.01 * film_w / film_h:
+                raise SceneError(
+                    f"resolution {self.width}x{self.height} does not keep the film's aspect ratio "
+                    f"{film_w}x{film_h}; choose e.g. {self.width}x{round(self.width * film_h / film_w)}")
+        self.max_depth = spec.max_depth if spec.max_depth is not None else (_scene_max_depth(self.scene) or 8)
+        guiding = spec.guiding
+        if spec.integrator == "path":
+            self.integrator = mi.load_dict({"type": "path", "max_depth": self.max_depth, "rr_depth": spec.rr_depth})
+        else:
+            self.integrator = mi.load_dict({
+                "type": "pss_guided", "max_depth": self.max_depth, "rr_depth": spec.rr_depth,
+                "guided_bounces": guiding.guided_bounces, "dims_per_bounce": guiding.dims_per_bounce,
+                "nee_first_bounce": guiding.nee_first_bounce})
+        self.sampler = mi.load_dict({"type": "independent"})
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+
+    # ------------------------------------------------------------------
+    def render_tile(self, tile: Tile, seed_key: tuple = ("local", 0)) -> TileResult:
+        from worker.wavefront import trace_wavefront
+
+        start = time.perf_counter()
+        spec, guiding = self.spec, self.spec.guiding
+        if tile.x0 < 0 or tile.y0 < 0 or tile.x0 + tile.width > self.width or tile.y0 + tile.height > self.height:
+            raise SceneError(f"tile {tile} lies outside the {self.width}x{self.height} frame")
+        guided = spec.guided
+        plan = plan_iterations(spec.spp, guiding if guided else None)
+
+        # Guiding regions: R x R pixel squares of the tile, row-major; one tree each.
+        R = guiding.region_size
+        regions_x, regions_y = math.ceil(tile.width / R), math.ceil(tile.height / R)
+        num_regions = regions_x * regions_y
+        pixels = tile.width * tile.height
+        pix_y, pix_x = np.divmod(np.arange(pixels), tile.width)
+        pixel_region = (pix_y // R) * regions_x + pix_x // R
+
+        forest = None
+        if guided:
+            from worker.guiding import KDForest
+            forest = KDForest(num_trees=num_regions, dims=guiding.dims, max_depth=guiding.max_tree_depth,
+                              split_threshold=guiding.split_threshold)
+
+        sums = np.zeros((pixels, 3))
+        sum_sq = np.zeros(pixels)
+        spp_final = 0
+        nonfinite = np.zeros(num_regions, dtype=np.int64)
+        iteration_stats = []
+        t_compile = t_render = t_tree = kernels = 0.0
+
+        for it_index, iteration in enumerate(plan):
+            counts = {k: np.zeros(num_regions, dtype=np.int64) for k in ("samples", "zero", "nee", "nee_zero")}
+            records = np.zeros(num_regions)
+            passes = max(1, math.ceil(pixels * iteration.spp / MAX_WAVEFRONT))
+            for pass_index in range(passes):
+                # Spread the iteration's spp over the passes as evenly as possible.
+                pass_spp = iteration.spp // passes + (1 if pass_index < iteration.spp % passes else 0)
+                if pass_spp == 0:
+                    continue
+                seed = derive_seed(*seed_key, tile.index, it_index, pass_index)
+                sample_pixel = np.repeat(np.arange(pixels), pass_spp)
+                tree_ids = pixel_region[sample_pixel]
+
+                u = w = None
+                if guided:
+                    t0 = time.perf_counter()
+                    from worker.guided_samples import draw_guided
+                    rng = np.random.Generator(np.random.PCG64(seed))
+                    u, w = draw_guided(forest, tree_ids, guiding.dims, guiding.guide_prob, rng)
+                    t_tree += time.perf_counter() - t0
+
+                out = trace_wavefront(self.scene, self.sensor, self.integrator, self.sampler,
+                                      (self.width, self.height), tile.x0, tile.y0, tile.width, tile.height,
+                                      pass_spp, seed & 0xFFFFFFFF, u, w)
+                t_compile += out.compile_s
+                t_render += out.kernel_s - out.compile_s
+                kernels += out.kernels_compiled
+
+                # NaN/Inf estimates are replaced by 0 and counted, never written or recorded.
+                bad = ~np.isfinite(out.rgb).all(axis=1) | ~np.isfinite(out.record)
+                if bad.any():
+                    out.rgb[bad] = 0.0
+                    out.record[bad] = 0.0
+                    nonfinite += np.bincount(tree_ids[bad], minlength=num_regions)
+
+                counts["samples"] += np.bincount(tree_ids, minlength=num_regions)
+                counts["zero"] += np.bincount(tree_ids, weights=out.zero_path, minlength=num_regions).astype(np.int64)
+                counts["nee"] += np.bincount(tree_ids, weights=out.nee_count, minlength=num_regions).astype(np.int64)
+                counts["nee_zero"] += np.bincount(tree_ids, weights=out.nee_zero, minlength=num_regions).astype(np.int64)
+
+                if iteration.collect:
+                    t0 = time.perf_counter()
+                    forest.collect(tree_ids, u, out.record)
+                    records += np.bincount(tree_ids, weights=out.record, minlength=num_regions)
+                    t_tree += time.perf_counter() - t0
+                if iteration.final:
+                    rgb = out.rgb.astype(np.float64)
+                    lum = rgb @ LUMINANCE
+                    for c in range(3):
+                        sums[:, c] += np.bincount(sample_pixel, weights=rgb[:, c], minlength=pixels)
+                    sum_sq += np.bincount(sample_pixel, weights=lum * lum, minlength=pixels)
+                    spp_final += pass_spp
+            if iteration.collect:
+                t0 = time.perf_counter()
+                forest.update()
+                t_tree += time.perf_counter() - t0
+            iteration_stats.append((iteration, counts, records))
+
+        # ----------------- Pixels -----------------
+        mean = sums / max(spp_final, 1)
+        mean_lum = mean @ LUMINANCE
+        if spp_final > 1:
+            variance = np.maximum(sum_sq - spp_final * mean_lum ** 2, 0.0) / (spp_final * (spp_final - 1))
+        else:
+            variance = np.zeros(pixels)  # one sample says nothing about its variance
+        h, w_ = tile.height, tile.width
+        rgb_img = mean.reshape(h, w_, 3).astype(np.float32)
+
+        # ----------------- Statistics per guiding region -----------------
+        native = spec.integrator == "path"
+        regions = []
+        for r in range(num_regions):
+            ry, rx = divmod(r, regions_x)
+            per_iteration = []
+            for iteration, counts, records in iteration_stats:
+                samples = int(counts["samples"][r])
+                nee, zero, nee_zero = int(counts["nee"][r]), int(counts["zero"][r]), int(counts["nee_zero"][r])
+                per_iteration.append({
+                    "spp": iteration.spp, "collect": iteration.collect, "final": iteration.final,
+                    "samples": samples,
+                    # The paper's statistic: full paths that bring back nothing plus occluded
+                    # NEE sub-paths, over all full paths and NEE sub-paths. None: not measured.
+                    "zero_radiance_ratio": None if native or samples == 0 else (zero + nee_zero) / (samples + nee),
+                    "zero_path_ratio": None if native or samples == 0 else zero / samples,
+                    "record_sum": float(records[r]),
+                })
+            region = {
+                "region": r,
+                "x0": tile.x0 + rx * R, "y0": tile.y0 + ry * R,
+                "width": min(R, tile.width - rx * R), "height": min(R, tile.height - ry * R),
+                "iterations": per_iteration,
+                "zero_radiance_ratio_per_iteration": [it["zero_radiance_ratio"] for it in per_iteration],
+                "nonfinite": int(nonfinite[r]),
+                "tree": forest.stats(r) if forest is not None else None,
+            }
+            regions.append(region)
+
+        timings = {"compile_s": t_compile, "render_s": t_render, "tree_s": t_tree,
+                   "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
+                   "samples": int(sum(it.spp for it in plan) * pixels)}
+        return TileResult(tile=tile, rgb=rgb_img, spp=np.full((h, w_), spp_final, dtype=np.uint32),
+                          variance=variance.reshape(h, w_).astype(np.float32), regions=regions, timings=timings)
