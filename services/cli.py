@@ -19,6 +19,11 @@ app = typer.Typer(
 )
 
 
+@app.callback()
+def main() -> None:
+    """A render farm for Mitsuba 3 scenes with primary sample space path guiding."""
+
+
 def _register() -> None:
     from services import commands_render
     commands_render.register(app)

@@ -46,7 +46,10 @@ def derive_seed(*key) -> int:
 def _scene_max_depth(scene) -> int | None:
     """The max_depth of the scene's own integrator, if it states one."""
     match = re.search(r"max_depth\s*=\s*(-?\d+)", repr(scene.integrator()))
-    return int(match.group(1)) if match else None
+    if not match:
+        return None
+    value = int(match.group(1))
+    return -1 if value >= 2 ** 31 else value  # Mitsuba prints "infinite" (-1) as an unsigned int
 
 
 class FrameRenderer:
@@ -125,6 +128,7 @@ class FrameRenderer:
         sum_sq = np.zeros(pixels)
         spp_final = 0
         nonfinite = np.zeros(num_regions, dtype=np.int64)
+        max_weight = np.zeros(num_regions)  # largest 1/q(u) drawn: bounded by 1 / (1 - guide_prob)
         iteration_stats = []
         t_compile = t_render = t_tree = kernels = 0.0
 
@@ -147,6 +151,7 @@ class FrameRenderer:
                     from worker.guided_samples import draw_guided
                     rng = np.random.Generator(np.random.PCG64(seed))
                     u, w = draw_guided(forest, tree_ids, guiding.dims, guiding.guide_prob, rng)
+                    np.maximum.at(max_weight, tree_ids, w)
                     t_tree += time.perf_counter() - t0
 
                 out = trace_wavefront(self.scene, self.sensor, self.integrator, self.sampler,
@@ -221,6 +226,7 @@ class FrameRenderer:
                 "iterations": per_iteration,
                 "zero_radiance_ratio_per_iteration": [it["zero_radiance_ratio"] for it in per_iteration],
                 "nonfinite": int(nonfinite[r]),
+                "max_guided_weight": float(max_weight[r]) if guided else None,
                 "tree": forest.stats(r) if forest is not None else None,
             }
             regions.append(region)

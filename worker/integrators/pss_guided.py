@@ -148,6 +148,8 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         active = mi.Bool(active)
         w = mi.Float(1.0) if guided_w is None else mi.Float(guided_w)
         nee_first = self.nee_first_bounce
+        # -1 (infinite) becomes the largest UInt32, as in Mitsuba's own integrators.
+        depth_limit = mi.UInt32(0xFFFFFFFF if self.max_depth == -1 else self.max_depth)
 
         depth = mi.UInt32(0)                 # Depth of the current vertex
         L = mi.Spectrum(0)                   # Radiance accumulator
@@ -175,7 +177,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             Le = β * mis * ds.emitter.eval(si)
             emission_found |= dr.any(Le != 0)
 
-            active_next = ((depth + 1 < self.max_depth) | (self.max_depth == -1)) & si.is_valid()
+            active_next = (depth + 1 < depth_limit) & si.is_valid()
             bsdf = si.bsdf(ray)
 
             # ---------------------- Emitter sampling ----------------------

@@ -1,0 +1,121 @@
+"""``pssfarm render``: render frames of a scene in this process, through the same tile runner as the farm.
+
+Tiles are rendered one after another and put together by the compositor's own
+``assemble_frame``, so a local frame is bit-identical to the farm's frame of the
+same job key. Output: ``frame_NNNN.exr`` (+ preview PNG and per-frame stats)
+and one ``stats.json`` for the whole run.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+
+def _parse_resolution(value: str | None) -> tuple[int, int] | None:
+    if value is None:
+        return None
+    try:
+        width, height = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"{value!r} is not WIDTHxHEIGHT, e.g. 320x180") from None
+    return width, height
+
+
+def _parse_params(values: list[str]) -> dict[str, str]:
+    params = {}
+    for item in values:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise typer.BadParameter(f"{item!r} is not KEY=VALUE (a scene <default>), e.g. --param frame=3")
+        params[key] = value
+    return params
+
+
+def render(
+    scene: Annotated[Path, typer.Argument(help="Mitsuba 3 scene XML")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="output folder")] = Path("out"),
+    spp: Annotated[int, typer.Option(help="samples per pixel (collection + rendering)")] = 64,
+    res: Annotated[Optional[str], typer.Option(help="WIDTHxHEIGHT, same aspect as the film; default: the film's")] = None,
+    frames: Annotated[Optional[str], typer.Option(help="frames, e.g. 1-24 or 1,3,5 (sets the scene's `frame`)")] = None,
+    integrator: Annotated[str, typer.Option(help="pss_guided or path (Mitsuba's native)")] = "pss_guided",
+    no_guiding: Annotated[bool, typer.Option("--no-guiding", help="pss_guided without trees")] = False,
+    max_depth: Annotated[Optional[int], typer.Option(help="longest path; default: the scene's")] = None,
+    tile_size: Annotated[int, typer.Option(help="queued tile edge, pixels")] = 64,
+    guide_prob: Annotated[float, typer.Option(help="probability of drawing from the tree")] = 0.5,
+    guided_bounces: Annotated[int, typer.Option(help="n: guided bounces")] = 2,
+    no_nee_first_bounce: Annotated[bool, typer.Option("--no-nee-first-bounce",
+                                                      help="the paper's protocol: no NEE at the first vertex")] = False,
+    param: Annotated[list[str], typer.Option("--param", "-p", help="scene <default> KEY=VALUE")] = [],  # noqa: B006
+    job: Annotated[str, typer.Option(help="job key the seeds derive from")] = "local",
+    half: Annotated[bool, typer.Option(help="write half-float RGB")] = False,
+    variant: Annotated[Optional[str], typer.Option(help="Mitsuba variant; default: $PSSFARM_VARIANT")] = None,
+) -> None:
+    """Render frames of SCENE locally and write frame_NNNN.exr and stats.json into --out."""
+    from pydantic import ValidationError
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from services.compositor import assemble_frame, summarize, write_frame
+    from services.jobs import parse_frames
+    from services.render_spec import GuidingSpec, RenderSpec, split_tiles
+    from services.settings import get_settings
+
+    if integrator not in ("pss_guided", "path"):
+        raise typer.BadParameter(f"--integrator {integrator!r}: use pss_guided or path")
+    if not scene.is_file():
+        raise typer.BadParameter(f"scene {scene} does not exist")
+    try:
+        frame_list = parse_frames(frames) if frames else [None]
+        spec = RenderSpec(
+            spp=spp, resolution=_parse_resolution(res), integrator=integrator, max_depth=max_depth,
+            tile_size=tile_size,
+            guiding=GuidingSpec(enabled=not no_guiding, guide_prob=guide_prob, guided_bounces=guided_bounces,
+                                nee_first_bounce=not no_nee_first_bounce))
+    except (ValidationError, ValueError) as exc:
+        raise typer.BadParameter(str(exc)) from None
+    params = _parse_params(param)
+    settings = get_settings()
+
+    from worker.mitsuba_env import VariantError
+    from worker.tile_runner import FrameRenderer, SceneError
+
+    run = {"scene": str(scene), "spec": spec.model_dump(mode="json"), "params": params, "frames": []}
+    started = time.perf_counter()
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()) as bar:
+        for frame in frame_list:
+            frame_params = dict(params) if frame is None else {**params, "frame": str(frame)}
+            try:
+                renderer = FrameRenderer(scene, spec, frame_params, variant=variant or settings.variant,
+                                         threads=settings.worker_threads)
+            except (SceneError, VariantError) as exc:
+                bar.stop()
+                typer.echo(f"error: {exc}", err=True)
+                raise typer.Exit(1) from None
+            tiles = split_tiles(renderer.width, renderer.height, spec.tile_size)
+            number = 0 if frame is None else frame
+            task = bar.add_task(f"frame {number:04d}", total=len(tiles))
+            t0 = time.perf_counter()
+            results = []
+            for tile in tiles:
+                results.append(renderer.render_tile(tile, (job, number)))
+                bar.advance(task)
+            rgb, spp_img, variance, rows = assemble_frame(renderer.width, renderer.height, results)
+            seconds = time.perf_counter() - t0
+            attributes = {"pssfarm_job": job, "pssfarm_frame": number, "pssfarm_spp": spec.spp,
+                          "pssfarm_integrator": spec.integrator, "pssfarm_render_time_s": seconds,
+                          "pssfarm_guiding": spec.guiding.model_dump(mode="json")}
+            paths = write_frame(out, number, rgb, spp_img, variance, rows, attributes, half=half)
+            run["frames"].append({"frame": number, "exr": paths.exr.name, "seconds": seconds,
+                                  "width": renderer.width, "height": renderer.height, **summarize(rows)})
+    run["seconds"] = time.perf_counter() - started
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "stats.json").write_text(json.dumps(run, indent=1))
+    typer.echo(f"wrote {len(frame_list)} frame(s) to {out} in {run['seconds']:.1f} s")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("render")(render)

@@ -1,0 +1,79 @@
+"""The tile runner: determinism, kernel reuse across tiles, the schedule, zero-radiance statistics."""
+
+import numpy as np
+import pytest
+
+from services.render_spec import GuidingSpec, RenderSpec, Tile, split_tiles
+from tests.worker.render_helpers import SCENES
+from worker.schedule import plan_iterations
+from worker.tile_runner import FrameRenderer, SceneError
+
+DOOR = SCENES / "door-gap" / "scene.xml"
+
+
+def test_schedule_follows_the_paper():
+    # 1/8 of the budget collects, in one iteration up to 1024 spp and two above.
+    plan = plan_iterations(512, GuidingSpec())
+    assert [(it.spp, it.collect, it.final) for it in plan] == [(64, True, False), (448, False, True)]
+    plan = plan_iterations(4096, GuidingSpec())
+    assert [(it.spp, it.collect) for it in plan] == [(256, True), (256, True), (3584, False)]
+    assert sum(it.spp for it in plan) == 4096
+    # Too small a budget to collect anything: everything renders, unguided.
+    assert [(it.spp, it.collect) for it in plan_iterations(4, GuidingSpec())] == [(4, False)]
+    assert [(it.spp, it.final) for it in plan_iterations(64, GuidingSpec(enabled=False))] == [(64, True)]
+
+
+def test_same_tile_gives_identical_bytes():
+    spec = RenderSpec(spp=32, resolution=(64, 36), tile_size=32)
+    tile = Tile(1, 32, 0, 32, 32)
+    a = FrameRenderer(DOOR, spec).render_tile(tile, ("job-a", 3))
+    b = FrameRenderer(DOOR, spec).render_tile(tile, ("job-a", 3))
+    assert a.rgb.tobytes() == b.rgb.tobytes()
+    assert a.variance.tobytes() == b.variance.tobytes()
+    assert a.spp.tobytes() == b.spp.tobytes()
+    assert a.regions == b.regions
+    # Another job key gives other samples.
+    c = FrameRenderer(DOOR, spec).render_tile(tile, ("job-b", 3))
+    assert a.rgb.tobytes() != c.rgb.tobytes()
+
+
+@pytest.mark.parametrize("integrator, enabled", [("pss_guided", True), ("pss_guided", False), ("path", False)])
+def test_kernels_do_not_grow_with_tiles(integrator, enabled):
+    # 16 px tiles at odd offsets, and ragged edge tiles: every one must reuse the kernels of the first.
+    spec = RenderSpec(spp=16, resolution=(96, 54), tile_size=16, integrator=integrator,
+                      guiding=GuidingSpec(enabled=enabled, collect_iterations=2, collect_fraction=0.25))
+    renderer = FrameRenderer(DOOR, spec)
+    tiles = split_tiles(renderer.width, renderer.height, spec.tile_size)
+    assert len(tiles) == 24
+    compiled = [renderer.render_tile(t, ("kernels", 0)).timings["kernels_compiled"] for t in tiles]
+    # (The collection and render iterations differ in spp, so spp is not baked in either.)
+    assert sum(compiled[1:]) == 0, f"kernels compiled per tile: {compiled}"
+    # Another seed key must not compile either.
+    again = renderer.render_tile(tiles[5], ("other", 1))
+    assert again.timings["kernels_compiled"] == 0
+
+
+def test_stats_per_region_and_iteration():
+    spec = RenderSpec(spp=64, resolution=(64, 36), tile_size=64,
+                      guiding=GuidingSpec(collect_iterations=2, collect_fraction=0.25))
+    result = FrameRenderer(DOOR, spec, {"frame": "6"}).render_tile(Tile(0, 0, 0, 64, 36), ("stats", 0))
+    assert len(result.regions) == 4 * 3  # 16 px regions over a 64x36 tile
+    for region in result.regions:
+        its = region["iterations"]
+        assert [it["spp"] for it in its] == [8, 8, 48]
+        assert [it["collect"] for it in its] == [True, True, False]
+        assert all(0.0 <= it["zero_radiance_ratio"] <= 1.0 for it in its)
+        assert region["tree"]["records_total"] == 16 * region["width"] * region["height"]
+    assert (result.spp == 48).all()
+    assert result.timings["samples"] == 64 * 64 * 36
+
+
+def test_bad_resolution_and_missing_scene_are_clear_errors(tmp_path):
+    with pytest.raises(SceneError, match="aspect ratio"):
+        FrameRenderer(DOOR, RenderSpec(resolution=(64, 64)))
+    with pytest.raises(SceneError, match="does not exist"):
+        FrameRenderer(tmp_path / "nope.xml", RenderSpec())
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<scene version='3.0.0'><shape type='no-such-plugin'/></scene>")
+    with pytest.raises(SceneError, match="cannot load scene broken.xml"):
+        FrameRenderer(broken, RenderSpec())

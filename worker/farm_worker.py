@@ -1,0 +1,273 @@
+"""The farm worker: takes tile tasks from the queue, renders them, publishes the results.
+
+One worker process renders one tile at a time with all its Dr.Jit threads::
+
+    loop:  task  = queue.next_task()        (a stale task taken over first, then the highest lane)
+           token = queue.claim(task)        (fencing token; skips tiles of ended jobs)
+           result = FrameRenderer(...).render_tile(tile, seed_key=(seed, frame))
+           queue.submit(task, token, result) (rejected if another worker took the tile over)
+
+A heartbeat thread renews the claim on the tile being rendered (Dr.Jit releases
+the GIL while it renders, so the thread runs) and publishes the worker's state
+for ``GET /workers``. Loaded scenes are kept per (scene, params, spec) in a
+small LRU cache: the tiles of one frame share one FrameRenderer.
+
+Stopping (SIGTERM or SIGINT): the worker takes no new tile and finishes the one
+it renders if that takes less than ``grace_s``; otherwise, or on a second
+signal, it hands the tile back to the queue (another worker takes it at once)
+and exits.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+import traceback
+import uuid
+from collections import OrderedDict
+
+import redis
+
+from services import keys
+from services.farm import Farm
+from services.jobs import JobRecord
+from services.queue import ClaimOutcome, HeartbeatOutcome, Task
+from worker.tile_result import TileResult
+
+log = logging.getLogger("pssfarm.worker")
+
+
+class PermanentTaskError(RuntimeError):
+    """A failure that retrying cannot fix (the scene does not load): it fails the job at once."""
+
+
+class FarmWorker:
+    """Parameters: ``threads`` Dr.Jit threads (0 = all cores); ``cache_size`` loaded scenes kept;
+    ``grace_s`` how long a stop request waits for the current tile before handing it back."""
+
+    def __init__(self, farm: Farm, name: str | None = None, threads: int = 0, cache_size: int = 4,
+                 grace_s: float = 30.0):
+        self.farm = farm
+        self.queue = farm.queue
+        self.name = name or f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:4]}"
+        self.threads = threads
+        self.cache_size = cache_size
+        self.grace_s = grace_s
+        self.stop = threading.Event()
+        self._beat_stop = threading.Event()
+        # Heartbeats come several times per idle timeout, and at least every 5 s for /workers.
+        self.heartbeat_s = min(farm.settings.task_idle_timeout_s / 4, 5.0)
+        self._renderers: OrderedDict[tuple, object] = OrderedDict()
+        self._records: OrderedDict[str, JobRecord] = OrderedDict()
+        self._lock = threading.Lock()
+        self._current: tuple[Task, str] | None = None  # (task, token) being rendered
+        self._current_since = 0.0
+        self._tiles_done = 0
+        self._started_at = time.time()
+        self._stop_signals = 0
+
+    # ---------------------------------------------------------------- run ---
+    def run(self) -> None:
+        from worker.mitsuba_env import init_mitsuba
+
+        settings = self.farm.settings
+        init_mitsuba(settings.variant, self.threads)  # fails here, with what to install, not mid-job
+        self.queue.ensure_groups()
+        beat = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
+        beat.start()
+        log.info("worker %s ready (%s, %s threads)", self.name, settings.variant, self.threads or "all")
+        try:
+            while not self.stop.is_set():
+                try:
+                    task = self.queue.next_task(self.name, block_ms=1000)
+                    if task is not None:
+                        self._work(task)
+                except redis.ConnectionError as exc:
+                    # Redis restarting: the tile (if any) goes stale and is taken over; try again shortly.
+                    log.warning("Redis unreachable (%s); retrying in 2 s", exc)
+                    self.stop.wait(2.0)
+        finally:
+            self._beat_stop.set()
+            beat.join(timeout=10)
+            try:
+                self.queue.forget_consumer(self.name)
+                self.farm.redis.delete(keys.worker(self.name))
+            except redis.RedisError:
+                pass  # best effort: the liveness key expires by itself
+            log.info("worker %s stopped after %d tiles", self.name, self._tiles_done)
+
+    def _work(self, task: Task) -> None:
+        from worker.tile_runner import SceneError
+
+        outcome, value = self.queue.claim(task, self.name)
+        if outcome != ClaimOutcome.ok:
+            log.info("job %s frame %d tile %d: %s (%s)", task.job_id, task.frame, task.tile.index,
+                     outcome.value, value)
+            return
+        token = value
+        with self._lock:
+            self._current, self._current_since = (task, token), time.time()
+        try:
+            started = time.perf_counter()
+            try:
+                result = self._render(task)
+            except (PermanentTaskError, SceneError) as exc:
+                log.error("job %s frame %d: %s", task.job_id, task.frame, exc)
+                self.queue.fail(task, token, self.name, str(exc), permanent=True)
+                return
+            except redis.RedisError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - a render failure is a failed attempt, with its text
+                log.exception("job %s frame %d tile %d failed", task.job_id, task.frame, task.tile.index)
+                outcome = self.queue.fail(task, token, self.name, _describe(exc))
+                log.info("tile %d: %s", task.tile.index, outcome.value)
+                return
+            seconds = float(result.timings.get("total_s", time.perf_counter() - started))
+            outcome = self.queue.submit(task, token, self.name, result.to_bytes(), seconds)
+            self._tiles_done += 1
+            log.info("job %s frame %d tile %d: %s in %.2f s%s", task.job_id, task.frame, task.tile.index,
+                     outcome.value, seconds, " (taken over)" if task.reclaimed else "")
+        finally:
+            with self._lock:
+                self._current = None
+
+    # ------------------------------------------------------------- render ---
+    def _record(self, job_id: str) -> JobRecord:
+        record = self._records.get(job_id)
+        if record is None:
+            record = self._records[job_id] = self.farm.jobs.record(job_id)
+            while len(self._records) > 64:
+                self._records.popitem(last=False)
+        return record
+
+    def _render(self, task: Task) -> TileResult:
+        record = self._record(task.job_id)
+        spec = record.frame_spec(task.frame)
+        params = record.frame_params(task.frame)
+        renderer = self._renderer(record, spec, params)
+        if (renderer.width, renderer.height) != (task.frame_width, task.frame_height):
+            raise PermanentTaskError(
+                f"the scene renders {renderer.width}x{renderer.height} pixels but the job was tiled for "
+                f"{task.frame_width}x{task.frame_height}; set spec.resolution explicitly")
+        return renderer.render_tile(task.tile, seed_key=(record.seed, task.frame))
+
+    def _renderer(self, record: JobRecord, spec, params: dict[str, str]):
+        """The FrameRenderer of (scene, params, spec), loaded once and kept in a small LRU cache."""
+        key = (record.scene.sha256, tuple(sorted(params.items())), spec.model_dump_json())
+        renderer = self._renderers.get(key)
+        if renderer is not None:
+            self._renderers.move_to_end(key)
+            return renderer
+        from worker.tile_runner import FrameRenderer
+
+        try:
+            path = self.farm.scenes.local_path(record.scene)
+            renderer = FrameRenderer(str(path), spec, params, variant=self.farm.settings.variant,
+                                     threads=self.threads)
+        except redis.RedisError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a scene that does not load fails its job, with the reason
+            raise PermanentTaskError(f"the scene {record.scene.name} does not load: {exc}") from exc
+        self._renderers[key] = renderer
+        while len(self._renderers) > self.cache_size:
+            self._renderers.popitem(last=False)
+        return renderer
+
+    # ---------------------------------------------------------- heartbeat ---
+    def _heartbeat_loop(self) -> None:
+        while True:
+            try:
+                with self._lock:
+                    current = self._current
+                if current is not None:
+                    task, token = current
+                    outcome = self.queue.heartbeat(task, token, self.name)
+                    if outcome == HeartbeatOutcome.lost:
+                        log.warning("tile %d of job %s was taken over by another worker; its result "
+                                    "will be rejected", task.tile.index, task.job_id)
+                self._publish("stopping" if self.stop.is_set() else ("rendering" if current else "idle"))
+            except redis.RedisError as exc:
+                log.warning("heartbeat failed: %s", exc)
+            if self._beat_stop.wait(self.heartbeat_s):
+                return
+
+    def _publish(self, status: str) -> None:
+        with self._lock:
+            current, since = self._current, self._current_since
+        state = {"name": self.name, "host": socket.gethostname(), "pid": os.getpid(), "status": status,
+                 "variant": self.farm.settings.variant, "threads": self.threads,
+                 "tiles_done": self._tiles_done, "started_at": self._started_at, "last_seen": time.time()}
+        if current is not None:
+            task, _ = current
+            state.update(job=task.job_id, frame=task.frame, tile=task.tile.index, tile_started_at=since)
+        ttl = max(int(self.heartbeat_s * 4), 5)
+        with self.farm.redis.pipeline(transaction=False) as pipe:
+            pipe.set(keys.worker(self.name), json.dumps(state), ex=ttl)
+            pipe.sadd(keys.WORKER_INDEX, self.name)
+            pipe.execute()
+
+    # --------------------------------------------------------------- stop ---
+    def request_stop(self) -> None:
+        """First call: finish the current tile (at most grace_s), then exit. Second call: hand back now."""
+        self._stop_signals += 1
+        self.stop.set()
+        with self._lock:
+            current = self._current
+        if current is None:
+            return
+        if self._stop_signals > 1:
+            self._hand_back_and_exit(current)
+            return
+        log.info("stopping: finishing tile %d (handing it back if it takes over %.0f s)",
+                 current[0].tile.index, self.grace_s)
+
+        def deadline():
+            time.sleep(self.grace_s)
+            with self._lock:
+                still = self._current
+            if still is current:
+                self._hand_back_and_exit(current)
+
+        threading.Thread(target=deadline, daemon=True).start()
+
+    def _hand_back_and_exit(self, current: tuple[Task, str]) -> None:
+        task, token = current
+        try:
+            handed = self.queue.hand_back(task, token, self.name)
+            log.info("handed tile %d of job %s back to the queue (%s)", task.tile.index, task.job_id,
+                     "requeued" if handed else "already finished")
+            self.farm.redis.delete(keys.worker(self.name))
+        finally:
+            # The render cannot be interrupted from Python; the process ends here.
+            os._exit(0)
+
+
+def handle_stop_signals(worker: FarmWorker) -> None:
+    """Route SIGTERM and SIGINT to ``worker.request_stop``, also while a tile renders.
+
+    Python runs signal handlers only between bytecodes of the main thread, which
+    sits in a long render call; so the signals are blocked in every thread (call
+    this before Dr.Jit starts its threads) and one thread waits for them instead.
+    """
+    wanted = {signal.SIGTERM, signal.SIGINT}
+    signal.pthread_sigmask(signal.SIG_BLOCK, wanted)
+
+    def wait_for_signals():
+        while True:
+            signum = signal.sigwait(wanted)
+            log.info("received %s", signal.Signals(signum).name)
+            worker.request_stop()
+
+    threading.Thread(target=wait_for_signals, name="signals", daemon=True).start()
+
+
+def _describe(exc: BaseException) -> str:
+    """An error's type and message, plus where it happened (the innermost frame), for the API."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    where = f" (at {os.path.basename(frames[-1].filename)}:{frames[-1].lineno})" if frames else ""
+    return f"{type(exc).__name__}: {exc}{where}"
