@@ -28,6 +28,9 @@ class GuidingSpec(BaseModel):
     split_threshold: int = Field(64, ge=2, description="records in a leaf before it splits")
     region_size: int = Field(16, ge=4, le=256, description="guiding region (one tree) edge in pixels")
     nee_first_bounce: bool = Field(True, description="false = the paper's protocol: no NEE at the first vertex")
+    combine: Literal["last", "all", "inverse_variance"] = Field(
+        "last", description="which iterations reach the image: the paper's last only, all samples, or "
+                            "inverse-variance weights (see worker/accumulate.py)")
 
     @property
     def dims(self) -> int:

@@ -25,10 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from services.render_spec import RenderSpec, Tile
+from worker.accumulate import PixelSums, combine
 from worker.schedule import plan_iterations
 from worker.tile_result import TileResult
 
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 # Largest wavefront traced at once (samples); bigger tiles * spp go in passes.
 MAX_WAVEFRONT = 1 << 22
 
@@ -124,9 +124,7 @@ class FrameRenderer:
             forest = KDForest(num_trees=num_regions, dims=guiding.dims, max_depth=guiding.max_tree_depth,
                               split_threshold=guiding.split_threshold)
 
-        sums = np.zeros((pixels, 3))
-        sum_sq = np.zeros(pixels)
-        spp_final = 0
+        pixel_sums = [PixelSums(pixels) for _ in plan]
         nonfinite = np.zeros(num_regions, dtype=np.int64)
         max_weight = np.zeros(num_regions)  # largest 1/q(u) drawn: bounded by 1 / (1 - guide_prob)
         iteration_stats = []
@@ -178,13 +176,8 @@ class FrameRenderer:
                     forest.collect(tree_ids, u, out.record)
                     records += np.bincount(tree_ids, weights=out.record, minlength=num_regions)
                     t_tree += time.perf_counter() - t0
-                if iteration.final:
-                    rgb = out.rgb.astype(np.float64)
-                    lum = rgb @ LUMINANCE
-                    for c in range(3):
-                        sums[:, c] += np.bincount(sample_pixel, weights=rgb[:, c], minlength=pixels)
-                    sum_sq += np.bincount(sample_pixel, weights=lum * lum, minlength=pixels)
-                    spp_final += pass_spp
+                if iteration.final or guiding.combine != "last":
+                    pixel_sums[it_index].add(sample_pixel, out.rgb, pass_spp)
             if iteration.collect:
                 t0 = time.perf_counter()
                 forest.update()
@@ -192,12 +185,8 @@ class FrameRenderer:
             iteration_stats.append((iteration, counts, records))
 
         # ----------------- Pixels -----------------
-        mean = sums / max(spp_final, 1)
-        mean_lum = mean @ LUMINANCE
-        if spp_final > 1:
-            variance = np.maximum(sum_sq - spp_final * mean_lum ** 2, 0.0) / (spp_final * (spp_final - 1))
-        else:
-            variance = np.zeros(pixels)  # one sample says nothing about its variance
+        mean, variance, spp_image = combine(pixel_sums, len(plan) - 1, guiding.combine if guided else "last",
+                                            pixel_region, num_regions)
         h, w_ = tile.height, tile.width
         rgb_img = mean.reshape(h, w_, 3).astype(np.float32)
 
@@ -234,5 +223,5 @@ class FrameRenderer:
         timings = {"compile_s": t_compile, "render_s": t_render, "tree_s": t_tree,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
                    "samples": int(sum(it.spp for it in plan) * pixels)}
-        return TileResult(tile=tile, rgb=rgb_img, spp=np.full((h, w_), spp_final, dtype=np.uint32),
+        return TileResult(tile=tile, rgb=rgb_img, spp=np.full((h, w_), spp_image, dtype=np.uint32),
                           variance=variance.reshape(h, w_).astype(np.float32), regions=regions, timings=timings)

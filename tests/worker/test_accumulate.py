@@ -1,0 +1,52 @@
+"""Pixel accumulation and the combination of iterations, on known numbers."""
+
+import numpy as np
+import pytest
+
+from worker.accumulate import LUMINANCE, PixelSums, combine
+
+
+def _sums(values_per_pixel):
+    """PixelSums of grey samples: values_per_pixel[p] lists pixel p's luminances."""
+    spp = len(values_per_pixel[0])
+    sums = PixelSums(len(values_per_pixel))
+    sample_pixel = np.repeat(np.arange(len(values_per_pixel)), spp)
+    rgb = np.repeat(np.concatenate(values_per_pixel)[:, None], 3, axis=1)
+    sums.add(sample_pixel, rgb, spp)
+    return sums
+
+
+def test_mean_and_variance_known_answer():
+    s = _sums([[1.0, 3.0], [2.0, 2.0]])
+    np.testing.assert_allclose(s.mean(), [[2, 2, 2], [2, 2, 2]])
+    # Per-sample variance of (1, 3) is 2 (unbiased); luminance of grey g is g * sum(LUMINANCE).
+    k = LUMINANCE.sum() ** 2
+    np.testing.assert_allclose(s.sample_variance(), [2.0 * k, 0.0])
+
+
+def test_combine_modes():
+    region = np.array([0, 0])
+    early = _sums([[0.0, 4.0, 0.0, 4.0], [1.0, 1.0, 1.0, 1.0]])   # mean 2 (noisy), mean 1
+    late = _sums([[2.0] * 12, [1.0] * 12])                         # mean 2 (exact), mean 1
+    mean, var, n = combine([early, late], 1, "last", region, 1)
+    np.testing.assert_allclose(mean[:, 0], [2.0, 1.0])
+    assert n == 12
+    mean, var, n = combine([early, late], 1, "all", region, 1)
+    assert n == 16
+    np.testing.assert_allclose(mean[:, 0], [(2 * 4 + 2 * 12) / 16, 1.0])
+    # Variance of the mean with weights 4/16 and 12/16: (1/4)^2 * s^2/4 for pixel 0.
+    s2 = early.sample_variance()[0]
+    assert var[0] == pytest.approx((4 / 16) ** 2 * s2 / 4)
+    # Inverse variance, per region: both pixels form region 0, whose mean per-sample variance
+    # is s2/2 early and 0 late; a zero variance falls back to sample-count weights.
+    mean, var, n = combine([early, late], 1, "inverse_variance", region, 1)
+    np.testing.assert_allclose(mean[:, 0], [(2 * 4 + 2 * 12) / 16, 1.0])
+    # Two regions: region 1 (pixel 1) has no variance in either iteration; region 0 has
+    # variance only early, so it falls back too. Make the late one noisy in region 0 instead.
+    late_noisy = _sums([[1.0, 3.0] * 6, [1.0] * 12])
+    mean, var, n = combine([early, late_noisy], 1, "inverse_variance", np.array([0, 1]), 2)
+    w_early, w_late = 4 / early.sample_variance()[0], 12 / late_noisy.sample_variance()[0]
+    expected = (w_early * 2 + w_late * 2) / (w_early + w_late)
+    assert mean[0, 0] == pytest.approx(expected)
+    with pytest.raises(ValueError, match="combine mode"):
+        combine([early, late], 1, "median", region, 1)
