@@ -46,8 +46,12 @@ def read_exr(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     with OpenEXR.File(str(path)) as exr:
         channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
         header = dict(exr.header())
+    # The OpenEXR 3 binding groups R, G, B into one "RGB" channel on reading; give both views.
     if {"R", "G", "B"} <= channels.keys():
         channels["RGB"] = np.stack([channels["R"], channels["G"], channels["B"]], axis=-1)
+    elif "RGB" in channels:
+        for index, name in enumerate("RGB"):
+            channels[name] = channels["RGB"][..., index]
     return channels, header
 
 

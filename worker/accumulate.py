@@ -30,13 +30,13 @@ class PixelSums:
         self.lum_sq = np.zeros(pixels)
         self.count = 0  # samples per pixel (every pixel gets the same number)
 
-    def add(self, sample_pixel: np.ndarray, rgb: np.ndarray, spp: int) -> None:
+    def add(self, rgb: np.ndarray, spp: int) -> None:
+        """Add ``spp`` samples per pixel; ``rgb`` (pixels * spp, 3) is ordered by pixel."""
         pixels = len(self.lum_sq)
-        rgb = rgb.astype(np.float64)
+        rgb = rgb.reshape(pixels, spp, 3).astype(np.float64)
         lum = rgb @ LUMINANCE
-        for c in range(3):
-            self.rgb[:, c] += np.bincount(sample_pixel, weights=rgb[:, c], minlength=pixels)
-        self.lum_sq += np.bincount(sample_pixel, weights=lum * lum, minlength=pixels)
+        self.rgb += rgb.sum(axis=1)
+        self.lum_sq += (lum * lum).sum(axis=1)
         self.count += spp
 
     def mean(self) -> np.ndarray:

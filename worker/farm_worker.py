@@ -36,7 +36,7 @@ import redis
 from services import keys
 from services.farm import Farm
 from services.jobs import JobRecord
-from services.queue import ClaimOutcome, HeartbeatOutcome, Task
+from services.queue import ClaimOutcome, HeartbeatOutcome, SubmitOutcome, Task
 from worker.tile_result import TileResult
 
 log = logging.getLogger("pssfarm.worker")
@@ -87,18 +87,24 @@ class FarmWorker:
                     task = self.queue.next_task(self.name, block_ms=1000)
                     if task is not None:
                         self._work(task)
-                except redis.ConnectionError as exc:
+                except (redis.ConnectionError, redis.TimeoutError) as exc:
                     # Redis restarting: the tile (if any) goes stale and is taken over; try again shortly.
                     log.warning("Redis unreachable (%s); retrying in 2 s", exc)
                     self.stop.wait(2.0)
+                except redis.ResponseError as exc:
+                    if "NOGROUP" not in str(exc):
+                        raise
+                    # The streams were deleted (Redis flushed or restarted without its data): recreate them.
+                    log.warning("task streams missing (%s); creating them again", exc)
+                    self.queue.ensure_groups()
         finally:
             self._beat_stop.set()
             beat.join(timeout=10)
             try:
                 self.queue.forget_consumer(self.name)
                 self.farm.redis.delete(keys.worker(self.name))
-            except redis.RedisError:
-                pass  # best effort: the liveness key expires by itself
+            except redis.RedisError as exc:  # the liveness key expires by itself anyway
+                log.warning("could not unregister from Redis: %s", exc)
             log.info("worker %s stopped after %d tiles", self.name, self._tiles_done)
 
     def _work(self, task: Task) -> None:
@@ -129,7 +135,8 @@ class FarmWorker:
                 return
             seconds = float(result.timings.get("total_s", time.perf_counter() - started))
             outcome = self.queue.submit(task, token, self.name, result.to_bytes(), seconds)
-            self._tiles_done += 1
+            if outcome == SubmitOutcome.accepted:
+                self._tiles_done += 1
             log.info("job %s frame %d tile %d: %s in %.2f s%s", task.job_id, task.frame, task.tile.index,
                      outcome.value, seconds, " (taken over)" if task.reclaimed else "")
         finally:
@@ -163,7 +170,7 @@ class FarmWorker:
         if renderer is not None:
             self._renderers.move_to_end(key)
             return renderer
-        from worker.tile_runner import FrameRenderer
+        from worker.tile_runner import FrameRenderer, SceneError
 
         try:
             path = self.farm.scenes.local_path(record.scene)
@@ -171,6 +178,8 @@ class FarmWorker:
                                      threads=self.threads)
         except redis.RedisError:
             raise
+        except SceneError:
+            raise  # the renderer's own message says what is wrong with the scene
         except Exception as exc:  # noqa: BLE001 - a scene that does not load fails its job, with the reason
             raise PermanentTaskError(f"the scene {record.scene.name} does not load: {exc}") from exc
         self._renderers[key] = renderer
@@ -223,7 +232,7 @@ class FarmWorker:
         if self._stop_signals > 1:
             self._hand_back_and_exit(current)
             return
-        log.info("stopping: finishing tile %d (handing it back if it takes over %.0f s)",
+        log.info("stopping: finishing tile %d (handing it back if it takes over %.1f s)",
                  current[0].tile.index, self.grace_s)
 
         def deadline():
@@ -251,19 +260,26 @@ def handle_stop_signals(worker: FarmWorker) -> None:
     """Route SIGTERM and SIGINT to ``worker.request_stop``, also while a tile renders.
 
     Python runs signal handlers only between bytecodes of the main thread, which
-    sits in a long render call; so the signals are blocked in every thread (call
-    this before Dr.Jit starts its threads) and one thread waits for them instead.
+    sits in a long render call. But its C-level handler writes each signal's
+    number to the "wakeup fd" at once, whichever thread the signal lands on; a
+    watcher thread reads them from there. (Call from the main thread.)
     """
     wanted = {signal.SIGTERM, signal.SIGINT}
-    signal.pthread_sigmask(signal.SIG_BLOCK, wanted)
+    reader, writer = socket.socketpair()
+    writer.setblocking(False)
+    signal.set_wakeup_fd(writer.fileno(), warn_on_full_buffer=False)
+    for signum in wanted:
+        signal.signal(signum, lambda *_: None)  # the watcher acts; the main thread just carries on
 
-    def wait_for_signals():
+    def watch():
         while True:
-            signum = signal.sigwait(wanted)
-            log.info("received %s", signal.Signals(signum).name)
-            worker.request_stop()
+            for signum in reader.recv(64):
+                if signum in wanted:
+                    log.info("received %s", signal.Signals(signum).name)
+                    worker.request_stop()
 
-    threading.Thread(target=wait_for_signals, name="signals", daemon=True).start()
+    threading.Thread(target=watch, name="signals", daemon=True).start()
+    worker._signal_sockets = (reader, writer)  # keep them open for the life of the process
 
 
 def _describe(exc: BaseException) -> str:

@@ -26,6 +26,7 @@ import numpy as np
 
 from services.render_spec import RenderSpec, Tile
 from worker.accumulate import PixelSums, combine
+from worker.guided_samples import draw_guided
 from worker.schedule import plan_iterations
 from worker.tile_result import TileResult
 
@@ -117,6 +118,7 @@ class FrameRenderer:
         pixels = tile.width * tile.height
         pix_y, pix_x = np.divmod(np.arange(pixels), tile.width)
         pixel_region = (pix_y // R) * regions_x + pix_x // R
+        region_pixels = np.bincount(pixel_region, minlength=regions_x * regions_y)
 
         forest = None
         if guided:
@@ -140,16 +142,16 @@ class FrameRenderer:
                 if pass_spp == 0:
                     continue
                 seed = derive_seed(*seed_key, tile.index, it_index, pass_index)
-                sample_pixel = np.repeat(np.arange(pixels), pass_spp)
-                tree_ids = pixel_region[sample_pixel]
+                # Samples are ordered by pixel: per-pixel sums are row sums of (pixels, spp) views,
+                # and per-region sums are bincounts over pixels (much cheaper than over samples).
+                tree_ids = np.repeat(pixel_region, pass_spp)
 
                 u = w = None
                 if guided:
                     t0 = time.perf_counter()
-                    from worker.guided_samples import draw_guided
                     rng = np.random.Generator(np.random.PCG64(seed))
                     u, w = draw_guided(forest, tree_ids, guiding.dims, guiding.guide_prob, rng)
-                    np.maximum.at(max_weight, tree_ids, w)
+                    np.maximum.at(max_weight, pixel_region, w.reshape(pixels, pass_spp).max(axis=1))
                     t_tree += time.perf_counter() - t0
 
                 out = trace_wavefront(self.scene, self.sensor, self.integrator, self.sampler,
@@ -160,24 +162,28 @@ class FrameRenderer:
                 kernels += out.kernels_compiled
 
                 # NaN/Inf estimates are replaced by 0 and counted, never written or recorded.
-                bad = ~np.isfinite(out.rgb).all(axis=1) | ~np.isfinite(out.record)
+                bad = ~(np.isfinite(out.rgb).all(axis=1) & np.isfinite(out.record))
                 if bad.any():
                     out.rgb[bad] = 0.0
                     out.record[bad] = 0.0
                     nonfinite += np.bincount(tree_ids[bad], minlength=num_regions)
 
-                counts["samples"] += np.bincount(tree_ids, minlength=num_regions)
-                counts["zero"] += np.bincount(tree_ids, weights=out.zero_path, minlength=num_regions).astype(np.int64)
-                counts["nee"] += np.bincount(tree_ids, weights=out.nee_count, minlength=num_regions).astype(np.int64)
-                counts["nee_zero"] += np.bincount(tree_ids, weights=out.nee_zero, minlength=num_regions).astype(np.int64)
+                def per_region(values):
+                    per_pixel = values.reshape(pixels, pass_spp).sum(axis=1, dtype=np.float64)
+                    return np.bincount(pixel_region, weights=per_pixel, minlength=num_regions)
+
+                counts["samples"] += pass_spp * region_pixels
+                counts["zero"] += per_region(out.zero_path).astype(np.int64)
+                counts["nee"] += per_region(out.nee_count).astype(np.int64)
+                counts["nee_zero"] += per_region(out.nee_zero).astype(np.int64)
 
                 if iteration.collect:
                     t0 = time.perf_counter()
                     forest.collect(tree_ids, u, out.record)
-                    records += np.bincount(tree_ids, weights=out.record, minlength=num_regions)
+                    records += per_region(out.record)
                     t_tree += time.perf_counter() - t0
                 if iteration.final or guiding.combine != "last":
-                    pixel_sums[it_index].add(sample_pixel, out.rgb, pass_spp)
+                    pixel_sums[it_index].add(out.rgb, pass_spp)
             if iteration.collect:
                 t0 = time.perf_counter()
                 forest.update()

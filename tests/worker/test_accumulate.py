@@ -10,9 +10,8 @@ def _sums(values_per_pixel):
     """PixelSums of grey samples: values_per_pixel[p] lists pixel p's luminances."""
     spp = len(values_per_pixel[0])
     sums = PixelSums(len(values_per_pixel))
-    sample_pixel = np.repeat(np.arange(len(values_per_pixel)), spp)
     rgb = np.repeat(np.concatenate(values_per_pixel)[:, None], 3, axis=1)
-    sums.add(sample_pixel, rgb, spp)
+    sums.add(rgb, spp)
     return sums
 
 

@@ -1,0 +1,31 @@
+# pssfarm: one image for the API, the compositor and the workers (docker-compose.yml runs them).
+# Debian bookworm + Python 3.11; Dr.Jit's LLVM back end needs LLVM 19 (bookworm's libllvm19).
+FROM python:3.11-slim-bookworm
+
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libllvm19 \
+    && rm -rf /var/lib/apt/lists/*
+
+ENV DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PSSFARM_DATA_DIR=/data \
+    NUMBA_CACHE_DIR=/home/pssfarm/.cache/numba
+
+WORKDIR /app
+# Dependencies first, so code changes do not reinstall Mitsuba.
+COPY pyproject.toml README.m[d] ./
+RUN mkdir -p api services worker && touch api/__init__.py services/__init__.py worker/__init__.py \
+    && pip install . && pip uninstall -y pssfarm
+COPY api ./api
+COPY services ./services
+COPY worker ./worker
+COPY scenes ./scenes
+RUN pip install --no-deps .
+
+RUN useradd --create-home --uid 1000 pssfarm && mkdir -p /data && chown pssfarm /data
+USER pssfarm
+VOLUME ["/data"]
+
+ENTRYPOINT ["pssfarm"]
+CMD ["worker"]

@@ -1,0 +1,49 @@
+"""Dependencies of the routes, as ``Annotated`` aliases (the FastAPI full-stack template's way)."""
+
+from __future__ import annotations
+
+import secrets
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from services.farm import Farm
+from services.jobs import JobNotFound, JobState
+from services.settings import Settings
+
+
+def get_farm(request: Request) -> Farm:
+    return request.app.state.farm
+
+
+def get_settings_dep(request: Request) -> Settings:
+    return request.app.state.farm.settings
+
+
+FarmDep = Annotated[Farm, Depends(get_farm)]
+SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
+
+_bearer = HTTPBearer(auto_error=False, description="the farm's API token (PSSFARM_API_TOKEN)")
+
+
+def require_token(settings: SettingsDep,
+                  credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> None:
+    """Every route but /healthz needs ``Authorization: Bearer <PSSFARM_API_TOKEN>``."""
+    expected = (settings.api_token or "").encode()
+    given = credentials.credentials.encode() if credentials is not None else b""
+    if not expected or not secrets.compare_digest(given, expected):
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED,
+                            "Missing or wrong bearer token: send the header 'Authorization: Bearer <token>' "
+                            "with the farm's PSSFARM_API_TOKEN",
+                            headers={"WWW-Authenticate": "Bearer"})
+
+
+def get_job(job_id: str, farm: FarmDep) -> JobState:
+    try:
+        return farm.jobs.get(job_id)
+    except JobNotFound:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "Job not found") from None
+
+
+JobDep = Annotated[JobState, Depends(get_job)]

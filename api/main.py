@@ -1,0 +1,43 @@
+"""The pssfarm HTTP API: ``create_app(settings)`` builds it; it only wires routers.
+
+Run it with ``pssfarm api`` (uvicorn). OpenAPI docs are at ``/docs``; every
+route but ``/healthz`` (and the docs themselves) needs the bearer token.
+"""
+
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from api.routes import health, jobs, metrics, workers
+from services.farm import Farm
+from services.settings import Settings, get_settings
+
+
+class MissingToken(RuntimeError):
+    pass
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+    if not settings.api_token:
+        raise MissingToken("PSSFARM_API_TOKEN is not set: the API refuses to run without a bearer token. "
+                           "Set it (e.g. PSSFARM_API_TOKEN=$(openssl rand -hex 24)) or use `pssfarm up`, "
+                           "which makes one")
+    farm = Farm.from_settings(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        farm.queue.ensure_groups()  # fails early, with Redis's error, when Redis is unreachable
+        yield
+        farm.close()
+
+    app = FastAPI(title="pssfarm", version="0.1.0", lifespan=lifespan,
+                  description="A render farm for Mitsuba 3 scenes with primary sample space path guiding.")
+    app.state.farm = farm
+    app.include_router(health.router)
+    app.include_router(jobs.router)
+    app.include_router(workers.router)
+    app.include_router(metrics.router)
+    return app

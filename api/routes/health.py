@@ -1,0 +1,20 @@
+"""``/healthz``: the one route without authentication, for load balancers and compose healthchecks."""
+
+from __future__ import annotations
+
+import redis
+from fastapi import APIRouter, HTTPException, status
+
+from api.deps import FarmDep
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz")
+def healthz(farm: FarmDep) -> dict:
+    """200 when the API can reach Redis, else 503."""
+    try:
+        farm.redis.ping()
+    except redis.RedisError as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"Redis unreachable: {exc}") from None
+    return {"status": "ok"}

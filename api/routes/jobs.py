@@ -1,0 +1,178 @@
+"""``/jobs``: submit, list, inspect, cancel, follow and download render jobs."""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Annotated, AsyncIterator
+
+import anyio
+from fastapi import APIRouter, Depends, File, Form, HTTPException, Query, UploadFile, status
+from fastapi.responses import FileResponse, StreamingResponse
+from pydantic import ValidationError
+
+from api.deps import FarmDep, JobDep, require_token
+from api.schemas import JobCreate, JobPublic
+from services.compositor import frame_paths
+from services.farm import Farm, job_dir
+from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
+from services.scene_store import MAX_UPLOAD_BYTES, SceneError, inspect_upload, scene_ref
+
+router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Depends(require_token)])
+
+#: A job may hold at most this many tiles (frames x tiles per frame) in the queue.
+MAX_TILES_PER_JOB = 200_000
+
+
+def _validation_message(exc: ValidationError) -> str:
+    """One line per problem: "spec.guiding.guide_prob: Input should be less than 1 (got 1.5)"."""
+    lines = []
+    for error in exc.errors():
+        where = ".".join(str(p) for p in ("spec", *error["loc"]))
+        got = f" (got {error['input']!r})" if "input" in error and not isinstance(error["input"], dict) else ""
+        lines.append(f"{where}: {error['msg']}{got}")
+    return "; ".join(lines)
+
+
+def _read_upload(scene: UploadFile) -> bytes:
+    data = scene.file.read(MAX_UPLOAD_BYTES + 1)
+    if len(data) > MAX_UPLOAD_BYTES:
+        raise HTTPException(413,
+                            f"the scene upload is larger than {MAX_UPLOAD_BYTES >> 20} MiB")
+    return data
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=JobPublic)
+def create_job(
+    farm: FarmDep,
+    scene: Annotated[UploadFile, File(description="the scene: a Mitsuba .xml, or a .zip of it with its files")],
+    spec: Annotated[str, Form(description="JSON: a JobCreate, e.g. {\"frames\": \"1-24\", \"spp\": 64}")] = "{}",
+) -> JobPublic:
+    """Store the scene, split every frame into tiles and queue one task per tile."""
+    try:
+        job_in = JobCreate.model_validate_json(spec)
+    except ValidationError as exc:
+        if any(e["type"] == "json_invalid" for e in exc.errors()):
+            raise HTTPException(422, f"spec is not valid JSON: {exc.errors()[0]['msg']}; send a JSON object "
+                                     "such as {\"frames\": \"1-2\", \"spp\": 16}") from None
+        raise HTTPException(422, _validation_message(exc)) from None
+
+    filename = scene.filename or "scene"
+    data = _read_upload(scene)
+    try:
+        info = inspect_upload(filename, data)
+    except SceneError as exc:
+        raise HTTPException(status.HTTP_400_BAD_REQUEST, str(exc)) from None
+
+    # The scene must declare every parameter the job sets (Mitsuba rejects unused ones).
+    asked = set(job_in.params) | {k for v in job_in.per_frame.values() for k in v}
+    unknown = sorted(asked - info.param_names)
+    if unknown:
+        declared = ", ".join(sorted(info.param_names)) or "none"
+        raise HTTPException(422, f"params {unknown} are not parameters of {info.entry} (it declares: {declared}); "
+                                 "add <default name=\"...\" value=\"...\"/> to the scene or remove them")
+
+    job_id = new_job_id()
+    record = JobRecord(
+        id=job_id, name=job_in.name, created_at=time.time(), frames=job_in.frames,
+        spec=job_in.render_spec(), sizes={}, params=job_in.params, per_frame=job_in.per_frame,
+        half=job_in.half, priority=job_in.priority, seed=job_in.seed or job_id,
+        scene=scene_ref(filename, data, info),
+    )
+    for frame in record.frames:
+        size = job_in.resolution or info.film_size(record.frame_params(frame))
+        if size is None:
+            raise HTTPException(422, f"the frame size cannot be read from {info.entry} (no <sensor> with a "
+                                     "<film>, or its size comes from elsewhere); set resolution, e.g. [320, 180]")
+        record.sizes[frame] = tuple(size)
+    tiles = record.tiles_total
+    if tiles > MAX_TILES_PER_JOB:
+        raise HTTPException(422, f"the job has {tiles} tiles; at most {MAX_TILES_PER_JOB} are allowed: "
+                                 "use a larger tile_size or split the frames into several jobs")
+
+    farm.scenes.put(record.scene, data)  # content-addressed: stored once, whatever becomes of the job
+    return JobPublic.from_state(farm.jobs.create(record, farm.queue))
+
+
+@router.get("", response_model=list[JobPublic])
+def list_jobs(farm: FarmDep, status_: Annotated[JobStatus | None, Query(alias="status")] = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[JobPublic]:
+    """The newest jobs first (their tile errors are left out: see GET /jobs/{id})."""
+    return [JobPublic.from_state(s) for s in farm.jobs.list(limit, status_)]
+
+
+@router.get("/{job_id}", response_model=JobPublic)
+def read_job(job: JobDep) -> JobPublic:
+    return JobPublic.from_state(job)
+
+
+@router.post("/{job_id}/cancel", response_model=JobPublic)
+def cancel_job(job: JobDep, farm: FarmDep) -> JobPublic:
+    """Stop a queued or running job: tiles not yet rendered are dropped; finished frames stay."""
+    try:
+        return JobPublic.from_state(farm.jobs.cancel(job.record.id))
+    except JobNotActive as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+
+
+def _frame_file(job, farm: Farm, frame: int, which: str):
+    progress = next((f for f in job.frames if f.frame == frame), None)
+    if progress is None:
+        frames = job.record.frames
+        raise HTTPException(404, f"job {job.record.id} has no frame {frame}; its frames are "
+                                 f"{frames[0]}..{frames[-1]} ({len(frames)} frames)")
+    path = getattr(frame_paths(job_dir(farm.settings.data_dir, job.record.id), frame), which)
+    if progress.status != FrameStatus.done or not path.exists():
+        raise HTTPException(404, f"frame {frame} is not rendered yet ({progress.status.value}, "
+                                 f"{progress.tiles_done}/{progress.tiles_total} tiles)")
+    return path
+
+
+@router.get("/{job_id}/frames/{frame}.exr", response_class=FileResponse,
+            responses={200: {"content": {"image/x-exr": {}}}})
+def frame_exr(job: JobDep, farm: FarmDep, frame: int):
+    """The frame as OpenEXR: R, G, B, variance and spp, with the job's settings in the header."""
+    path = _frame_file(job, farm, frame, "exr")
+    return FileResponse(path, media_type="image/x-exr", filename=path.name)
+
+
+@router.get("/{job_id}/frames/{frame}/preview.png", response_class=FileResponse,
+            responses={200: {"content": {"image/png": {}}}})
+def frame_preview(job: JobDep, farm: FarmDep, frame: int):
+    """A tonemapped 8-bit sRGB preview of the frame."""
+    return FileResponse(_frame_file(job, farm, frame, "preview"), media_type="image/png")
+
+
+@router.get("/{job_id}/frames/{frame}/stats")
+def frame_stats(job: JobDep, farm: FarmDep, frame: int) -> dict:
+    """The frame's statistics: one row per (tile, guiding region), plus a summary."""
+    return json.loads(_frame_file(job, farm, frame, "stats").read_text())
+
+
+@router.get("/{job_id}/events", response_class=StreamingResponse,
+            responses={200: {"content": {"text/event-stream": {}}}})
+def job_events(job: JobDep, farm: FarmDep) -> StreamingResponse:
+    """Server-sent events: a ``progress`` event whenever the job changes, then one ``end`` event."""
+    return StreamingResponse(_progress_events(farm, job.record.id), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+async def _progress_events(farm: Farm, job_id: str, poll_s: float = 0.5,
+                           keepalive_s: float = 15.0) -> AsyncIterator[str]:
+    # Async, so a follower holds a thread only while it reads Redis, not while it waits.
+    last, last_sent = None, time.monotonic()
+    while True:
+        state = await anyio.to_thread.run_sync(farm.jobs.get, job_id)
+        payload = {"id": job_id, "status": state.status.value, "tiles_done": state.tiles_done,
+                   "tiles_total": state.tiles_total, "frames_done": state.frames_done,
+                   "frames": {str(f.frame): f.status.value for f in state.frames}, "error": state.error}
+        if payload != last:
+            yield f"event: progress\ndata: {json.dumps(payload)}\n\n"
+            last, last_sent = payload, time.monotonic()
+        if not state.status.active:
+            yield f"event: end\ndata: {json.dumps(payload)}\n\n"
+            return
+        if time.monotonic() - last_sent > keepalive_s:
+            yield ": keep-alive\n\n"
+            last_sent = time.monotonic()
+        await anyio.sleep(poll_s)

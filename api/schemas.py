@@ -1,0 +1,148 @@
+"""What the HTTP API accepts and returns: one schema per purpose."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from services.jobs import FrameStatus, JobState, JobStatus, Priority, TileError, parse_frames
+from services.render_spec import RenderSpec
+
+ParamValue = str | int | float | bool
+
+
+def _stringify(values: dict[str, ParamValue]) -> dict[str, str]:
+    # Mitsuba's <default> values are strings; JSON numbers are accepted for convenience.
+    return {k: (str(v).lower() if isinstance(v, bool) else str(v)) for k, v in values.items()}
+
+
+class JobCreate(RenderSpec):
+    """The ``spec`` form field of ``POST /jobs`` (JSON): the RenderSpec fields plus what makes a job.
+
+    ``params`` are the scene's ``<default>`` values for every frame; ``per_frame``
+    overrides some of them for single frames (``{"3": {"light": "2.5"}}``). The
+    ``frame`` parameter is set from the frame number, when the scene declares it.
+    """
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"frames": "1-24", "spp": 64, "resolution": [320, 180], "tile_size": 64,
+         "guiding": {"enabled": True, "guided_bounces": 2}, "params": {"max_depth": "8"}}]})
+
+    frames: str | int | list[int] = Field("1", description='"1-24", "1-24:2", "1,3,5", 7 or [1, 2, 5]')
+    params: dict[str, ParamValue] = Field(default_factory=dict, description="scene <default> values")
+    per_frame: dict[int, dict[str, ParamValue]] = Field(default_factory=dict,
+                                                        description="per-frame overrides of params")
+    half: bool = Field(False, description="write R, G, B as half floats")
+    priority: Priority = Priority.normal
+    seed: str | None = Field(None, max_length=200,
+                             description="pixels are a function of (scene, spec, seed, frame); default: the job id")
+    name: str | None = Field(None, max_length=200)
+
+    @field_validator("frames", mode="after")
+    @classmethod
+    def _frames(cls, value) -> list[int]:
+        return parse_frames(value)
+
+    @field_validator("params", mode="after")
+    @classmethod
+    def _params(cls, value: dict[str, ParamValue]) -> dict[str, str]:
+        if "frame" in value:
+            raise ValueError("'frame' is set from the frame number of each frame; remove it from params "
+                             "(use per_frame for other per-frame values)")
+        return _stringify(value)
+
+    @field_validator("per_frame", mode="after")
+    @classmethod
+    def _per_frame(cls, value: dict[int, dict[str, ParamValue]]) -> dict[int, dict[str, str]]:
+        if any("frame" in v for v in value.values()):
+            raise ValueError("'frame' is set from the frame number; remove it from per_frame")
+        return {k: _stringify(v) for k, v in value.items()}
+
+    @model_validator(mode="after")
+    def _per_frame_in_frames(self) -> "JobCreate":
+        extra = sorted(set(self.per_frame) - set(self.frames))
+        if extra:
+            raise ValueError(f"per_frame has frames {extra} that are not among the job's frames")
+        return self
+
+    def render_spec(self) -> RenderSpec:
+        return RenderSpec(**self.model_dump(include=set(RenderSpec.model_fields)))
+
+
+class FramePublic(BaseModel):
+    frame: int
+    status: FrameStatus
+    width: int
+    height: int
+    tiles_done: int
+    tiles_total: int
+    # Relative URLs of the frame's files, once it is done.
+    exr: str | None = None
+    preview: str | None = None
+    stats: str | None = None
+
+
+class SceneInfoPublic(BaseModel):
+    sha256: str
+    name: str
+    entry: str
+
+
+class JobPublic(BaseModel):
+    id: str
+    name: str | None
+    status: JobStatus
+    error: str | None = Field(None, description="why the job failed")
+    created_at: float
+    started_at: float | None
+    finished_at: float | None
+    tiles_done: int
+    tiles_total: int
+    frames_done: int
+    progress: float = Field(description="tiles done / tiles total")
+    frames: list[FramePublic]
+    errors: list[TileError] = Field(default_factory=list, description="the newest failed tile attempts")
+    spec: RenderSpec
+    params: dict[str, str]
+    per_frame: dict[int, dict[str, str]]
+    half: bool
+    priority: Priority
+    seed: str
+    scene: SceneInfoPublic
+
+    @classmethod
+    def from_state(cls, state: JobState) -> "JobPublic":
+        record = state.record
+        frames = []
+        for f in state.frames:
+            width, height = record.sizes[f.frame]
+            urls = {}
+            if f.status == FrameStatus.done:
+                base = f"/jobs/{record.id}/frames/{f.frame}"
+                urls = {"exr": f"{base}.exr", "preview": f"{base}/preview.png", "stats": f"{base}/stats"}
+            frames.append(FramePublic(frame=f.frame, status=f.status, width=width, height=height,
+                                      tiles_done=f.tiles_done, tiles_total=f.tiles_total, **urls))
+        return cls(
+            id=record.id, name=record.name, status=state.status, error=state.error,
+            created_at=record.created_at, started_at=state.started_at, finished_at=state.finished_at,
+            tiles_done=state.tiles_done, tiles_total=state.tiles_total, frames_done=state.frames_done,
+            progress=state.tiles_done / state.tiles_total if state.tiles_total else 0.0,
+            frames=frames, errors=state.errors, spec=record.spec, params=record.params,
+            per_frame=record.per_frame, half=record.half, priority=record.priority, seed=record.seed,
+            scene=SceneInfoPublic(sha256=record.scene.sha256, name=record.scene.name, entry=record.scene.entry),
+        )
+
+
+class WorkerPublic(BaseModel):
+    name: str
+    host: str
+    pid: int
+    status: str = Field(description="idle, rendering, stopping or stopped")
+    variant: str
+    threads: int
+    tiles_done: int
+    started_at: float
+    last_seen: float
+    job: str | None = None
+    frame: int | None = None
+    tile: int | None = None
+    tile_started_at: float | None = None

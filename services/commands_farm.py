@@ -1,0 +1,209 @@
+"""The farm's commands: ``pssfarm api | worker | compositor | up | submit``.
+
+Settings come from the environment (``PSSFARM_*``, see services.settings) and
+are read when a command starts; options on the command line win over them.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from services.settings import get_settings
+
+
+def _logging(verbose: bool = False) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+
+
+def _fail(message: str) -> None:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(2)
+
+
+def api(host: Annotated[Optional[str], typer.Option(help="bind address [PSSFARM_API_HOST]")] = None,
+        port: Annotated[Optional[int], typer.Option(help="port [PSSFARM_API_PORT]")] = None) -> None:
+    """Serve the HTTP API (docs at /docs)."""
+    import uvicorn
+
+    from api.main import MissingToken, create_app
+    from services.farm import NoRedisConfigured
+
+    overrides = {k: v for k, v in {"api_host": host, "api_port": port}.items() if v is not None}
+    settings = get_settings(**overrides)
+    try:
+        app = create_app(settings)
+    except (MissingToken, NoRedisConfigured) as exc:
+        _fail(str(exc))
+    uvicorn.run(app, host=settings.api_host, port=settings.api_port, log_level="info")
+
+
+def worker(threads: Annotated[Optional[int], typer.Option(help="Dr.Jit threads, 0 = all cores "
+                                                                 "[PSSFARM_WORKER_THREADS]")] = None,
+           name: Annotated[Optional[str], typer.Option(help="consumer name (default: host-pid-random)")] = None,
+           cache_size: Annotated[int, typer.Option(help="loaded scenes kept")] = 4,
+           grace: Annotated[float, typer.Option(help="seconds a stop waits for the current tile "
+                                                     "before handing it back")] = 30.0) -> None:
+    """Render tiles from the queue until stopped (SIGTERM/Ctrl-C: finish or hand back the tile)."""
+    from services.farm import Farm, NoRedisConfigured
+    from worker.farm_worker import FarmWorker, handle_stop_signals
+    from worker.mitsuba_env import VariantError
+
+    _logging()
+    settings = get_settings(**({"worker_threads": threads} if threads is not None else {}))
+    try:
+        farm = Farm.from_settings(settings)
+    except NoRedisConfigured as exc:
+        _fail(str(exc))
+    farm_worker = FarmWorker(farm, name=name, threads=settings.worker_threads, cache_size=cache_size,
+                             grace_s=grace)
+    handle_stop_signals(farm_worker)
+    try:
+        farm_worker.run()
+    except VariantError as exc:
+        _fail(str(exc))
+
+
+def compositor() -> None:
+    """Assemble finished frames into EXR, preview and stats files until stopped."""
+    from services.compositor_service import Compositor
+    from services.farm import Farm, NoRedisConfigured
+
+    _logging()
+    try:
+        farm = Farm.from_settings(get_settings())
+    except NoRedisConfigured as exc:
+        _fail(str(exc))
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    Compositor(farm).run(stop)
+
+
+def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
+       worker_threads: Annotated[int, typer.Option(help="Dr.Jit threads per worker (0 = all cores)")] = 0,
+       port: Annotated[Optional[int], typer.Option(help="API port [PSSFARM_API_PORT]")] = None) -> None:
+    """Run a whole farm on this machine (loopback only) until Ctrl-C."""
+    from services.stack import Stack, StackError
+
+    settings = get_settings(**({"api_port": port} if port is not None else {}))
+    if settings.api_host not in ("127.0.0.1", "localhost", "::1"):
+        _fail(f"pssfarm up serves on loopback only, not PSSFARM_API_HOST={settings.api_host}; "
+              "run `pssfarm api` behind your own proxy to serve a network")
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    stack = Stack(settings, workers=workers, worker_threads=worker_threads)
+    try:
+        stack.start()
+        typer.echo(f"pssfarm is up\n  API:   {stack.url}  (docs: {stack.url}/docs)\n  token: {stack.token}\n"
+                   f"  redis: {stack.redis.url if stack.redis else settings.redis_url}\n"
+                   f"  export PSSFARM_API_TOKEN={stack.token}\nCtrl-C stops everything.", err=False)
+        sys.stdout.flush()
+        exited = stack.wait(stop)
+        if exited:
+            typer.secho(f"{exited} exited; stopping the farm", fg=typer.colors.RED, err=True)
+    except StackError as exc:
+        stack.stop()
+        _fail(str(exc))
+    stack.stop()
+    typer.echo("pssfarm stopped")
+
+
+def _parse_size(value: str | None) -> list[int] | None:
+    if value is None:
+        return None
+    try:
+        width, height = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"{value!r}: use WIDTHxHEIGHT, e.g. 320x180") from None
+    return [width, height]
+
+
+def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a folder (zipped for upload)",
+                                                exists=True)],
+           frames: Annotated[str, typer.Option(help='"1-24", "1,3,5"')] = "1",
+           spp: Annotated[Optional[int], typer.Option()] = None,
+           resolution: Annotated[Optional[str], typer.Option(help="WIDTHxHEIGHT (default: the film's)")] = None,
+           max_depth: Annotated[Optional[int], typer.Option()] = None,
+           tile_size: Annotated[Optional[int], typer.Option()] = None,
+           integrator: Annotated[Optional[str], typer.Option(help="pss_guided or path")] = None,
+           guiding: Annotated[Optional[bool], typer.Option("--guiding/--no-guiding")] = None,
+           param: Annotated[Optional[list[str]], typer.Option(help="scene parameter NAME=VALUE (repeatable)")] = None,
+           priority: Annotated[Optional[str], typer.Option(help="high, normal or low")] = None,
+           half: Annotated[bool, typer.Option(help="half-float RGB in the EXR")] = False,
+           seed: Annotated[Optional[str], typer.Option(help="noise seed (default: the job id)")] = None,
+           spec_json: Annotated[Optional[str], typer.Option("--spec", help="more spec fields as JSON")] = None,
+           wait: Annotated[bool, typer.Option(help="follow the job with a progress bar")] = False,
+           out: Annotated[Optional[Path], typer.Option(help="download the frames here (implies --wait)")] = None,
+           api_url: Annotated[Optional[str], typer.Option("--api", help="API URL [PSSFARM_API_HOST/PORT]")] = None,
+           token: Annotated[Optional[str], typer.Option(help="API token [PSSFARM_API_TOKEN]")] = None) -> None:
+    """Submit a job over HTTP; with --wait or --out, follow it and fetch its frames."""
+    from services.client import FarmAPIError, FarmClient
+
+    settings = get_settings()
+    token = token or settings.api_token
+    if not token:
+        _fail("no API token: pass --token or set PSSFARM_API_TOKEN (pssfarm up prints it)")
+    spec: dict = json.loads(spec_json) if spec_json else {}
+    spec["frames"] = frames
+    options = {"spp": spp, "resolution": _parse_size(resolution), "max_depth": max_depth, "tile_size": tile_size,
+               "integrator": integrator, "priority": priority, "seed": seed}
+    spec.update({k: v for k, v in options.items() if v is not None})
+    if half:
+        spec["half"] = True
+    if guiding is not None:
+        spec.setdefault("guiding", {})["enabled"] = guiding
+    for item in param or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise typer.BadParameter(f"--param {item!r}: use NAME=VALUE")
+        spec.setdefault("params", {})[key] = value
+    url = api_url or f"http://{settings.api_host}:{settings.api_port}"
+    with FarmClient(url, token) as client:
+        try:
+            job = client.submit(scene, spec)
+            typer.echo(f"job {job['id']}: {job['tiles_total']} tiles in {len(job['frames'])} frames")
+            if wait or out:
+                job = follow(client, job)
+                if out:
+                    for path in client.download(job, out):
+                        typer.echo(f"  {path}")
+        except FarmAPIError as exc:
+            _fail(str(exc))
+    if job["status"] != "done" and (wait or out):
+        _fail(f"job {job['id']} {job['status']}: {job.get('error') or ''}")
+
+
+def follow(client, job: dict) -> dict:
+    """A rich progress bar over a job's tiles until it ends; returns the final job."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    started = time.monotonic()
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("tiles"), TimeElapsedColumn()) as bar:
+        task = bar.add_task(f"job {job['id']}", total=job["tiles_total"])
+
+        def update(event: dict) -> None:
+            frames = event["frames"]
+            done = sum(1 for s in frames.values() if s == "done")
+            bar.update(task, completed=event["tiles_done"],
+                       description=f"job {job['id']} {event['status']} ({done}/{len(frames)} frames)")
+
+        final = client.wait(job["id"], update)
+    final["elapsed_s"] = time.monotonic() - started
+    return final
+
+
+def register(app: typer.Typer) -> None:
+    for command in (api, worker, compositor, up, submit):
+        app.command()(command)

@@ -1,0 +1,126 @@
+"""Assembling a frame from its tiles, and writing a frame's outputs.
+
+:func:`assemble_frame` is pure (numpy in, numpy out) and shared by the farm's
+compositor and the local ``pssfarm render``, so a farm frame and a one-process
+frame are put together by the same code. :func:`write_frame` writes the
+products of one frame into a job's folder::
+
+    frame_NNNN.exr           R, G, B (+ variance, spp) with pssfarm header attributes
+    frame_NNNN.preview.png   tonemapped 8-bit sRGB
+    frame_NNNN.stats.json    one row per (tile, guiding region), plus a summary
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from services.imageio import write_exr, write_preview_png
+from worker.tile_result import TileResult
+
+
+class AssemblyError(ValueError):
+    """The tiles do not make up the frame (a gap, an overlap, a tile outside it or of the wrong shape)."""
+
+
+def assemble_frame(width: int, height: int, tile_results: list[TileResult]
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+    """Put tiles together into (rgb (H,W,3) float32, spp (H,W) uint32, variance (H,W) float32, stats_rows).
+
+    Every pixel must come from exactly one tile. ``stats_rows`` has one row per
+    (tile, guiding region), ordered by tile index then region: the tile's rectangle
+    and timings and the region's own statistics;
+    a tile without regions gives one row with ``region`` = None. Tile-level values carry a
+    ``tile_`` prefix (``tile_total_s``, ``tile_compile_s``, ...).
+    """
+    rgb = np.zeros((height, width, 3), np.float32)
+    spp = np.zeros((height, width), np.uint32)
+    variance = np.zeros((height, width), np.float32)
+    covered = np.zeros((height, width), bool)
+    rows: list[dict] = []
+    for result in sorted(tile_results, key=lambda r: r.tile.index):
+        t = result.tile
+        if t.x0 < 0 or t.y0 < 0 or t.x0 + t.width > width or t.y0 + t.height > height:
+            raise AssemblyError(f"tile {t.index} ({t.width}x{t.height} at {t.x0},{t.y0}) lies outside "
+                                f"the {width}x{height} frame")
+        shapes = {"rgb": (result.rgb.shape, (t.height, t.width, 3)),
+                  "spp": (result.spp.shape, (t.height, t.width)),
+                  "variance": (result.variance.shape, (t.height, t.width))}
+        for name, (got, want) in shapes.items():
+            if tuple(got) != want:
+                raise AssemblyError(f"tile {t.index}: {name} has shape {tuple(got)}, expected {want}")
+        window = (slice(t.y0, t.y0 + t.height), slice(t.x0, t.x0 + t.width))
+        if covered[window].any():
+            raise AssemblyError(f"tile {t.index} overlaps another tile")
+        covered[window] = True
+        rgb[window] = result.rgb
+        spp[window] = result.spp
+        variance[window] = result.variance
+
+        base = {"tile": t.index, "tile_x0": t.x0, "tile_y0": t.y0, "tile_width": t.width, "tile_height": t.height}
+        base.update({f"tile_{k}": v for k, v in sorted(result.timings.items())})
+        if not result.regions:
+            rows.append({**base, "region": None})
+        for index, region in enumerate(result.regions):
+            rows.append({**base, "region": index, **region})
+    if not covered.all():
+        missing = int((~covered).sum())
+        raise AssemblyError(f"the tiles leave {missing} of {width * height} pixels of the frame uncovered")
+    return rgb, spp, variance, rows
+
+
+@dataclass(frozen=True)
+class FramePaths:
+    exr: Path
+    preview: Path
+    stats: Path
+
+
+def frame_paths(out_dir: str | Path, frame: int) -> FramePaths:
+    """The files of one frame in a job's (or a local render's) output folder."""
+    out_dir = Path(out_dir)
+    stem = f"frame_{frame:04d}"
+    return FramePaths(out_dir / f"{stem}.exr", out_dir / f"{stem}.preview.png", out_dir / f"{stem}.stats.json")
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Frame-level numbers from the stats rows: tile time, and the mean zero-radiance ratio of the
+    regions on the first and the last iteration (how often a path found no light, before and
+    after guiding has learnt)."""
+    tiles = {r["tile"]: r for r in rows}
+    summary: dict = {"tiles": len(tiles), "regions": sum(1 for r in rows if r.get("region") is not None),
+                     "tile_total_s": sum(float(r.get("tile_total_s", 0.0)) for r in tiles.values())}
+    # Regions whose ratio was measured on both iterations (None: not measured, e.g. Mitsuba's `path`).
+    ratios = [r["zero_radiance_ratio_per_iteration"] for r in rows
+              if r.get("zero_radiance_ratio_per_iteration")]
+    ratios = [r for r in ratios if r[0] is not None and r[-1] is not None]
+    if ratios:
+        summary["zero_radiance_ratio_first_iteration"] = float(np.mean([r[0] for r in ratios]))
+        summary["zero_radiance_ratio_last_iteration"] = float(np.mean([r[-1] for r in ratios]))
+    return summary
+
+
+def write_frame(out_dir: str | Path, frame: int, rgb: np.ndarray, spp: np.ndarray, variance: np.ndarray,
+                rows: list[dict], attributes: dict | None = None, half: bool = False) -> FramePaths:
+    """Write a frame's EXR, preview and stats into ``out_dir``; returns their paths."""
+    paths = frame_paths(out_dir, frame)
+    summary = summarize(rows)
+    write_exr(paths.exr, rgb, variance, spp, attributes=attributes, half=half)
+    write_preview_png(paths.preview, rgb)
+    document = {"frame": frame, "width": int(rgb.shape[1]), "height": int(rgb.shape[0]),
+                "attributes": attributes or {}, "summary": summary, "rows": rows}
+    tmp = paths.stats.with_suffix(".tmp")
+    tmp.write_text(json.dumps(document, indent=1, default=_json_default))
+    tmp.replace(paths.stats)
+    return paths
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")

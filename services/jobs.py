@@ -1,0 +1,320 @@
+"""Jobs: their statuses, the stored record, and the job store in Redis.
+
+A job is one scene rendered over a list of frames with one RenderSpec. Its
+record (``JobRecord``) is written once, as JSON, when the job is accepted; what
+changes afterwards (status, counters, per-frame progress) lives in fields of the
+same Redis hash and is only changed by the Lua scripts of services.queue and by
+:meth:`JobStore.cancel`, so every transition is atomic::
+
+    queued -> running -> done | failed | cancelled
+
+``running`` starts when the first tile is claimed; ``done`` when the compositor
+has written the last frame; ``failed`` when a tile failed ``max_attempts``
+times (or its scene does not load); ``cancelled`` on request.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+import uuid
+from enum import Enum
+from string import Template
+
+import redis
+from pydantic import BaseModel, Field
+
+from services import keys
+from services.render_spec import RenderSpec, Tile, split_tiles
+
+MAX_FRAMES = 10_000
+#: Only the newest tile errors are kept per job (the first failure's text is kept in ``error``).
+MAX_ERRORS_KEPT = 50
+
+
+class JobStatus(str, Enum):
+    queued = "queued"
+    running = "running"
+    done = "done"
+    failed = "failed"
+    cancelled = "cancelled"
+
+    @property
+    def active(self) -> bool:
+        return self in (JobStatus.queued, JobStatus.running)
+
+
+class FrameStatus(str, Enum):
+    queued = "queued"
+    rendering = "rendering"      # at least one tile claimed
+    compositing = "compositing"  # all tiles in, waiting for (or in) the compositor
+    done = "done"                # EXR, preview and stats written
+    failed = "failed"
+
+
+class Priority(str, Enum):
+    """Each priority is its own task stream ("lane"); workers take from the highest lane first."""
+
+    high = "high"
+    normal = "normal"
+    low = "low"
+
+
+#: Lanes in the order workers look at them.
+LANES = [Priority.high.value, Priority.normal.value, Priority.low.value]
+
+
+class JobNotFound(LookupError):
+    def __init__(self, job_id: str):
+        super().__init__(f"Job {job_id!r} not found")
+
+
+class JobNotActive(RuntimeError):
+    """The job already ended, so it cannot be cancelled (or changed) any more."""
+
+
+def lua(source: str) -> str:
+    """Fill ``$queued``, ``$running``, ... in a Lua script, so statuses are spelled once (here)."""
+    names = {f"job_{s.name}": s.value for s in JobStatus} | {f"frame_{s.name}": s.value for s in FrameStatus}
+    return Template(source).substitute(names, max_errors=MAX_ERRORS_KEPT)
+
+
+# --------------------------------------------------------------- frames ---
+_RANGE = re.compile(r"^(\d+)(?:\s*-\s*(\d+)(?:\s*:\s*(\d+))?)?$")
+
+
+def parse_frames(value: str | int | list[int]) -> list[int]:
+    """``"1-24"``, ``"1-24:2"`` (every 2nd), ``"1,3,10-12"``, ``7`` or ``[1, 2, 5]`` -> sorted frame numbers."""
+    if isinstance(value, int):
+        value = [value]
+    if isinstance(value, list):
+        frames = list(value)
+    else:
+        frames = []
+        for part in str(value).split(","):
+            match = _RANGE.match(part.strip())
+            if not match:
+                raise ValueError(
+                    f"frames {value!r}: {part.strip()!r} is not a frame range; "
+                    "use e.g. \"1-24\", \"1-24:2\" (every 2nd frame), \"1,3,5\" or a JSON list [1, 2, 3]")
+            first = int(match.group(1))
+            last = int(match.group(2)) if match.group(2) is not None else first
+            step = int(match.group(3)) if match.group(3) is not None else 1
+            if last < first or step < 1:
+                raise ValueError(f"frames {value!r}: in {part.strip()!r} the range must go up with a step >= 1")
+            if (last - first) // step + 1 > MAX_FRAMES:
+                raise ValueError(f"frames {value!r}: at most {MAX_FRAMES} frames per job")
+            frames.extend(range(first, last + 1, step))
+    if not frames:
+        raise ValueError("frames is empty: give at least one frame, e.g. \"1\"")
+    if any(f < 0 for f in frames):
+        raise ValueError(f"frames {value!r}: frame numbers must be >= 0")
+    if len(set(frames)) != len(frames):
+        raise ValueError(f"frames {value!r}: a frame appears twice")
+    if len(frames) > MAX_FRAMES:
+        raise ValueError(f"frames {value!r}: at most {MAX_FRAMES} frames per job")
+    return sorted(frames)
+
+
+# --------------------------------------------------------------- record ---
+class SceneRef(BaseModel):
+    """Where a job's scene is: content-addressed in the scene store (services.scene_store)."""
+
+    sha256: str
+    kind: str              # "zip" or "xml"
+    entry: str             # the scene XML's path inside the upload
+    name: str              # the uploaded file name, for people
+    param_names: list[str] = Field(default_factory=list)  # <default> names and $references in the XML
+
+
+class JobRecord(BaseModel):
+    """Everything needed to render a job, fixed when the job is accepted."""
+
+    id: str
+    name: str | None = None
+    created_at: float
+    frames: list[int]
+    spec: RenderSpec                                   # as submitted (resolution may be None)
+    sizes: dict[int, tuple[int, int]]                  # frame -> (width, height) its tiles cover
+    params: dict[str, str] = Field(default_factory=dict)
+    per_frame: dict[int, dict[str, str]] = Field(default_factory=dict)
+    half: bool = False
+    priority: Priority = Priority.normal
+    seed: str                                          # seed_key = (seed, frame); the job id unless given
+    scene: SceneRef
+
+    def frame_params(self, frame: int) -> dict[str, str]:
+        """Scene ``<default>`` values for one frame: params, the frame's overrides, then ``frame``."""
+        values = dict(self.params)
+        values.update(self.per_frame.get(frame, {}))
+        if "frame" in self.scene.param_names:
+            values["frame"] = str(frame)
+        return values
+
+    def frame_spec(self, frame: int) -> RenderSpec:
+        """The spec a worker renders this frame with: the resolution is pinned to the tiled size."""
+        return self.spec.model_copy(update={"resolution": tuple(self.sizes[frame])})
+
+    def tiles(self, frame: int) -> list[Tile]:
+        width, height = self.sizes[frame]
+        return split_tiles(width, height, self.spec.tile_size)
+
+    @property
+    def tiles_total(self) -> int:
+        return sum(len(self.tiles(f)) for f in self.frames)
+
+
+def new_job_id() -> str:
+    return uuid.uuid4().hex[:16]
+
+
+# ---------------------------------------------------------------- state ---
+class FrameProgress(BaseModel):
+    frame: int
+    status: FrameStatus
+    tiles_done: int
+    tiles_total: int
+
+
+class TileError(BaseModel):
+    frame: int
+    tile: int
+    attempt: int
+    worker: str
+    error: str
+    time: float
+
+
+class JobState(BaseModel):
+    """A job as read back: its record plus where it stands."""
+
+    record: JobRecord
+    status: JobStatus
+    error: str | None = None
+    started_at: float | None = None
+    finished_at: float | None = None
+    tiles_done: int = 0
+    tiles_total: int = 0
+    frames_done: int = 0
+    frames: list[FrameProgress] = Field(default_factory=list)
+    errors: list[TileError] = Field(default_factory=list)
+
+
+_CANCEL = lua("""
+local status = redis.call('HGET', KEYS[1], 'status')
+if not status then return {0, 'missing'} end
+if status ~= '$job_queued' and status ~= '$job_running' then return {0, status} end
+redis.call('HSET', KEYS[1], 'status', '$job_cancelled', 'finished_at', ARGV[1])
+return {1, '$job_cancelled'}
+""")
+
+_FAIL = lua("""
+local status = redis.call('HGET', KEYS[1], 'status')
+if status ~= '$job_queued' and status ~= '$job_running' then return status end
+redis.call('HSET', KEYS[1], 'status', '$job_failed', 'error', ARGV[1], 'finished_at', ARGV[2])
+if ARGV[3] ~= '' then redis.call('HSET', KEYS[1], 'frame:' .. ARGV[3] .. ':status', '$frame_failed') end
+return '$job_failed'
+""")
+
+
+class JobStore:
+    """Jobs in Redis (a text client: ``decode_responses=True``)."""
+
+    def __init__(self, client: redis.Redis):
+        self.r = client
+        self._cancel = client.register_script(_CANCEL)
+        self._fail = client.register_script(_FAIL)
+
+    def create(self, record: JobRecord, queue) -> JobState:
+        """Store the job and queue one task per tile, in one MULTI/EXEC: all of it or none of it."""
+        fields = {"record": record.model_dump_json(), "status": JobStatus.queued.value,
+                  "tiles_done": 0, "frames_done": 0}
+        for frame in record.frames:
+            fields[f"frame:{frame}:status"] = FrameStatus.queued.value
+            fields[f"frame:{frame}:tiles_done"] = 0
+        with self.r.pipeline(transaction=True) as pipe:
+            pipe.hset(keys.job(record.id), mapping=fields)
+            pipe.zadd(keys.JOB_INDEX, {record.id: record.created_at})
+            for frame in record.frames:
+                tiles = record.tiles(frame)
+                for tile in tiles:
+                    queue.add_task(pipe, record, frame, tile, len(tiles))
+            pipe.execute()
+        return self.get(record.id)
+
+    def get(self, job_id: str) -> JobState:
+        fields = self.r.hgetall(keys.job(job_id))
+        if not fields:
+            raise JobNotFound(job_id)
+        errors = [TileError.model_validate_json(e) for e in self.r.lrange(keys.job_errors(job_id), 0, -1)]
+        return self._state(fields, errors)
+
+    def record(self, job_id: str) -> JobRecord:
+        data = self.r.hget(keys.job(job_id), "record")
+        if data is None:
+            raise JobNotFound(job_id)
+        return JobRecord.model_validate_json(data)
+
+    def status(self, job_id: str) -> JobStatus:
+        value = self.r.hget(keys.job(job_id), "status")
+        if value is None:
+            raise JobNotFound(job_id)
+        return JobStatus(value)
+
+    def list(self, limit: int = 100, status: JobStatus | None = None) -> list[JobState]:
+        """Newest first. With ``status``, only jobs in that status (among the newest 10 x limit)."""
+        ids = self.r.zrevrange(keys.JOB_INDEX, 0, (limit if status is None else 10 * limit) - 1)
+        with self.r.pipeline(transaction=False) as pipe:
+            for job_id in ids:
+                pipe.hgetall(keys.job(job_id))
+            rows = pipe.execute()
+        states = [self._state(fields, []) for fields in rows if fields]
+        if status is not None:
+            states = [s for s in states if s.status == status]
+        return states[:limit]
+
+    def cancel(self, job_id: str) -> JobState:
+        """Cancel a queued or running job. Its queued tasks are dropped as workers reach them."""
+        changed, status = self._cancel(keys=[keys.job(job_id)], args=[time.time()])
+        if status == "missing":
+            raise JobNotFound(job_id)
+        if not changed:
+            raise JobNotActive(f"job {job_id} is {status} already; only queued or running jobs can be cancelled")
+        self.purge_tiles(self.record(job_id))
+        return self.get(job_id)
+
+    def fail(self, job_id: str, message: str, frame: int | None = None) -> None:
+        """Fail an active job (a no-op on a job that already ended)."""
+        self._fail(keys=[keys.job(job_id)], args=[message, time.time(), "" if frame is None else frame])
+
+    def purge_tiles(self, record: JobRecord, frames: list[int] | None = None) -> None:
+        """Delete the per-tile keys (states, results) of frames that will not be composited."""
+        with self.r.pipeline(transaction=False) as pipe:
+            for frame in record.frames if frames is None else frames:
+                pipe.delete(keys.frame_done(record.id, frame))
+                for tile in record.tiles(frame):
+                    pipe.delete(keys.tile_state(record.id, frame, tile.index),
+                                keys.tile_result(record.id, frame, tile.index))
+            pipe.execute()
+
+    @staticmethod
+    def _state(fields: dict[str, str], errors: list[TileError]) -> JobState:
+        record = JobRecord.model_validate_json(fields["record"])
+        frames = [
+            FrameProgress(frame=f, status=FrameStatus(fields.get(f"frame:{f}:status", FrameStatus.queued.value)),
+                          tiles_done=int(fields.get(f"frame:{f}:tiles_done", 0)),
+                          tiles_total=len(record.tiles(f)))
+            for f in record.frames
+        ]
+        return JobState(
+            record=record,
+            status=JobStatus(fields["status"]),
+            error=fields.get("error") or None,
+            started_at=float(fields["started_at"]) if fields.get("started_at") else None,
+            finished_at=float(fields["finished_at"]) if fields.get("finished_at") else None,
+            tiles_done=int(fields.get("tiles_done", 0)),
+            tiles_total=sum(f.tiles_total for f in frames),
+            frames_done=int(fields.get("frames_done", 0)),
+            frames=frames,
+            errors=errors,
+        )

@@ -1,0 +1,77 @@
+"""Every Redis key, stream and group name pssfarm uses, in one place.
+
+A job lives under ``pssfarm:job:<id>``; the keys below it are built here and
+nowhere else, so a reader can see the whole layout at a glance (docs/farm.md
+draws it). All keys of a job are plain keys (no cluster hash tags): pssfarm
+runs against one Redis server, and its Lua scripts touch several of them.
+"""
+
+from __future__ import annotations
+
+PREFIX = "pssfarm"
+
+# ---------------------------------------------------------------- queues ---
+#: Tile tasks, one stream per priority lane (see services.jobs.Priority).
+TASK_STREAM = PREFIX + ":tasks:{lane}"
+#: The consumer group all workers read tile tasks through.
+WORKER_GROUP = "workers"
+#: "All tiles of this frame are in": one entry per frame, read by the compositors.
+FRAME_STREAM = PREFIX + ":frames"
+#: The consumer group all compositors read finished frames through.
+COMPOSITOR_GROUP = "compositors"
+
+# ------------------------------------------------------------------ jobs ---
+#: Sorted set of job ids, scored by creation time.
+JOB_INDEX = PREFIX + ":jobs"
+
+
+def task_stream(lane: str) -> str:
+    return TASK_STREAM.format(lane=lane)
+
+
+def job(job_id: str) -> str:
+    """Hash of one job. Fields: ``record`` (JobRecord JSON, written once), ``status``, ``error``,
+    ``started_at``, ``finished_at``, ``tiles_done``, ``frames_done``, and per frame N
+    ``frame:N:status`` and ``frame:N:tiles_done``."""
+    return f"{PREFIX}:job:{job_id}"
+
+
+def job_errors(job_id: str) -> str:
+    """List of JSON error records (tile failures, lost workers), newest last, capped."""
+    return f"{PREFIX}:job:{job_id}:errors"
+
+
+def frame_done(job_id: str, frame: int) -> str:
+    """Set of the tile indices of a frame whose result was accepted (the exactly-once guard)."""
+    return f"{PREFIX}:job:{job_id}:frame:{frame}:done"
+
+
+def tile_state(job_id: str, frame: int, tile: int) -> str:
+    """Hash: fencing token, current owner, failure count and last error of one tile."""
+    return f"{PREFIX}:job:{job_id}:frame:{frame}:tile:{tile}"
+
+
+def tile_result(job_id: str, frame: int, tile: int) -> str:
+    """Hash: the accepted TileResult bytes (``data``), its ``token`` and ``worker``."""
+    return f"{PREFIX}:job:{job_id}:frame:{frame}:tile:{tile}:result"
+
+
+# ---------------------------------------------------------------- scenes ---
+def scene(sha256: str) -> str:
+    """Hash: an uploaded scene, content-addressed: ``data`` (bytes), ``kind`` (zip|xml), ``entry``, ``name``."""
+    return f"{PREFIX}:scene:{sha256}"
+
+
+# --------------------------------------------------------------- workers ---
+#: Set of worker names ever seen; entries whose liveness key expired are pruned on read.
+WORKER_INDEX = PREFIX + ":workers"
+
+
+def worker(name: str) -> str:
+    """String (JSON) with a worker's state; it expires unless the worker's heartbeat renews it."""
+    return f"{PREFIX}:worker:{name}"
+
+
+# ---------------------------------------------------------------- counters ---
+#: Hash of farm-wide counters (tiles_done, tiles_failed, tiles_reclaimed, ...) for /metrics.
+COUNTERS = PREFIX + ":counters"

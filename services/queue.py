@@ -1,0 +1,380 @@
+"""The tile queue: Redis Streams with a consumer group, fencing tokens and reclaiming.
+
+One task (a stream entry) per tile, in the stream of the job's priority lane.
+A task's life, each step one atomic Lua script unless noted::
+
+    XADD (job creation, in the job's MULTI)
+      -> XREADGROUP by a worker, or XAUTOCLAIM of a task idle past the timeout (plain commands)
+      -> claim:     bump the tile's fencing token, make the worker its owner
+      -> heartbeat: while rendering, XCLAIM the entry to itself (JUSTID) so it stays fresh
+      -> submit:    store the result under the tile's key if the token is still current,
+                    mark the tile done, XACK + XDEL; the frame's last tile queues the frame
+                    for the compositor
+      or fail:      count a failure; requeue (XADD a fresh entry, XACK + XDEL the old one)
+                    or, after max_attempts, fail the frame and the job
+
+The fencing token is the tile's claim counter. A worker that went silent and
+comes back late still holds the old token, so its ``submit`` finds a newer one
+and is rejected ("stale"); the tile's done-set makes a second acceptance
+impossible even for the same token. A claimed tile whose previous owner never
+submitted, failed or handed back counts as a failed attempt of that owner.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from enum import Enum
+
+import redis
+
+from services import keys
+from services.jobs import LANES, JobRecord, lua
+from services.render_spec import Tile
+
+# XAUTOCLAIM scans at most 10 x COUNT pending entries per call; workers keep a cursor per lane.
+_CURSOR_START = "0-0"
+
+
+@dataclass(frozen=True)
+class Task:
+    """One tile of one frame of one job, as read from a task stream."""
+
+    lane: str
+    message_id: str
+    job_id: str
+    frame: int
+    tile: Tile
+    frame_width: int
+    frame_height: int
+    tiles_in_frame: int
+    reclaimed: bool = False  # taken over from a worker that went silent
+
+    @property
+    def stream(self) -> str:
+        return keys.task_stream(self.lane)
+
+    def fields(self) -> dict[str, str | int]:
+        t = self.tile
+        return {"job": self.job_id, "frame": self.frame, "tile": t.index, "x0": t.x0, "y0": t.y0,
+                "w": t.width, "h": t.height, "fw": self.frame_width, "fh": self.frame_height,
+                "n": self.tiles_in_frame}
+
+    @classmethod
+    def from_entry(cls, lane: str, message_id: str, fields: dict[str, str], reclaimed: bool = False) -> "Task":
+        tile = Tile(int(fields["tile"]), int(fields["x0"]), int(fields["y0"]), int(fields["w"]), int(fields["h"]))
+        return cls(lane, message_id, fields["job"], int(fields["frame"]), tile,
+                   int(fields["fw"]), int(fields["fh"]), int(fields["n"]), reclaimed)
+
+
+class ClaimOutcome(str, Enum):
+    ok = "ok"            # the worker owns the tile now and holds the returned token
+    skip = "skip"        # nothing to do (job ended, tile already done): the entry was acked
+    failed = "failed"    # the tile ran out of attempts (its last worker went silent): job failed
+
+
+class SubmitOutcome(str, Enum):
+    accepted = "accepted"    # stored, acked; this tile is in its frame
+    stale = "stale"          # the token is no longer current: another worker owns the tile
+    duplicate = "duplicate"  # the tile was already accepted (a retried call): acked
+    inactive = "inactive"    # the job ended meanwhile (cancelled, failed): acked, dropped
+
+
+class FailOutcome(str, Enum):
+    retry = "retry"        # requeued as a fresh task
+    failed = "failed"      # out of attempts (or a permanent error): the frame and job failed
+    stale = "stale"
+    inactive = "inactive"
+
+
+class HeartbeatOutcome(str, Enum):
+    ok = "ok"
+    lost = "lost"          # another worker took the tile over: stop, its result would be stale
+    inactive = "inactive"  # the job ended: the result will be dropped
+
+
+# Shared Lua: acknowledge and delete an entry (an acked entry is never needed again).
+_ACK = """
+local function ack(stream, group, id)
+  redis.call('XACK', stream, group, id)
+  redis.call('XDEL', stream, id)
+end
+local function active(status)
+  return status == '$job_queued' or status == '$job_running'
+end
+local function fail_job(job, frame, message, now)
+  redis.call('HSET', job, 'status', '$job_failed', 'error', message, 'finished_at', now,
+             'frame:' .. frame .. ':status', '$frame_failed')
+end
+local function push_error(list, frame, tile, attempt, worker, message, now)
+  redis.call('RPUSH', list, cjson.encode({frame = tonumber(frame), tile = tonumber(tile),
+    attempt = tonumber(attempt), worker = worker, error = message, time = tonumber(now)}))
+  redis.call('LTRIM', list, -$max_errors, -1)
+end
+"""
+
+# KEYS: job, tile state, frame done set, errors, counters, stream
+# ARGV: worker, frame, tile, max_attempts, now, group, message id
+_CLAIM = lua(_ACK + """
+local status = redis.call('HGET', KEYS[1], 'status')
+if not active(status) then
+  ack(KEYS[6], ARGV[6], ARGV[7])
+  return {'skip', status or 'missing'}
+end
+if redis.call('SISMEMBER', KEYS[3], ARGV[3]) == 1 then
+  ack(KEYS[6], ARGV[6], ARGV[7])
+  return {'skip', 'done'}
+end
+local owner = redis.call('HGET', KEYS[2], 'owner')
+if owner and owner ~= '' then
+  -- The previous attempt never ended: its worker went silent. That attempt failed.
+  local failures = redis.call('HINCRBY', KEYS[2], 'failures', 1)
+  local message = 'worker ' .. owner .. ' went silent while rendering this tile'
+  redis.call('HSET', KEYS[2], 'owner', '', 'last_error', message)
+  redis.call('HINCRBY', KEYS[5], 'tiles_reclaimed', 1)
+  push_error(KEYS[4], ARGV[2], ARGV[3], failures, owner, message, ARGV[5])
+  if failures >= tonumber(ARGV[4]) then
+    fail_job(KEYS[1], ARGV[2], 'frame ' .. ARGV[2] .. ' tile ' .. ARGV[3] .. ' failed ' .. failures ..
+             ' times; last: ' .. message, ARGV[5])
+    redis.call('HINCRBY', KEYS[5], 'tiles_failed', 1)
+    ack(KEYS[6], ARGV[6], ARGV[7])
+    return {'failed', message}
+  end
+end
+local token = redis.call('HINCRBY', KEYS[2], 'token', 1)
+redis.call('HSET', KEYS[2], 'owner', ARGV[1], 'claimed_at', ARGV[5], 'heartbeat_at', ARGV[5])
+if status == '$job_queued' then
+  redis.call('HSET', KEYS[1], 'status', '$job_running', 'started_at', ARGV[5])
+end
+local fstatus = 'frame:' .. ARGV[2] .. ':status'
+if redis.call('HGET', KEYS[1], fstatus) == '$frame_queued' then
+  redis.call('HSET', KEYS[1], fstatus, '$frame_rendering')
+end
+return {'ok', tostring(token)}
+""")
+
+# KEYS: tile state, stream, job
+# ARGV: worker, token, group, message id, now
+_HEARTBEAT = lua(_ACK + """
+if redis.call('HGET', KEYS[1], 'token') ~= ARGV[2] or redis.call('HGET', KEYS[1], 'owner') ~= ARGV[1] then
+  return 'lost'
+end
+if not active(redis.call('HGET', KEYS[3], 'status')) then return 'inactive' end
+-- Re-claiming the entry to ourselves resets its idle time, so XAUTOCLAIM leaves it alone.
+redis.call('XCLAIM', KEYS[2], ARGV[3], ARGV[1], 0, ARGV[4], 'JUSTID')
+redis.call('HSET', KEYS[1], 'heartbeat_at', ARGV[5])
+return 'ok'
+""")
+
+# KEYS: job, tile state, frame done set, tile result, counters, stream, frame stream
+# ARGV: worker, frame, tile, token, now, group, message id, data, tiles in frame, render seconds, job id
+_SUBMIT = lua(_ACK + """
+if not active(redis.call('HGET', KEYS[1], 'status')) then
+  ack(KEYS[6], ARGV[6], ARGV[7])
+  return 'inactive'
+end
+if redis.call('HGET', KEYS[2], 'token') ~= ARGV[4] then
+  return 'stale'  -- not acked: the entry belongs to the tile's current owner now
+end
+if redis.call('SISMEMBER', KEYS[3], ARGV[3]) == 1 then
+  ack(KEYS[6], ARGV[6], ARGV[7])
+  return 'duplicate'
+end
+redis.call('HSET', KEYS[4], 'data', ARGV[8], 'token', ARGV[4], 'worker', ARGV[1])
+redis.call('SADD', KEYS[3], ARGV[3])
+redis.call('HSET', KEYS[2], 'owner', '')
+redis.call('HINCRBY', KEYS[1], 'tiles_done', 1)
+redis.call('HINCRBY', KEYS[1], 'frame:' .. ARGV[2] .. ':tiles_done', 1)
+redis.call('HINCRBY', KEYS[5], 'tiles_done', 1)
+redis.call('HINCRBYFLOAT', KEYS[5], 'tile_seconds', ARGV[10])
+ack(KEYS[6], ARGV[6], ARGV[7])
+if redis.call('SCARD', KEYS[3]) == tonumber(ARGV[9]) then
+  redis.call('HSET', KEYS[1], 'frame:' .. ARGV[2] .. ':status', '$frame_compositing')
+  redis.call('XADD', KEYS[7], '*', 'job', ARGV[11], 'frame', ARGV[2])
+end
+return 'accepted'
+""")
+
+# KEYS: job, tile state, errors, counters, stream
+# ARGV: worker, frame, tile, token, now, group, message id, error, max_attempts, permanent, then the
+#       task's fields as name, value pairs (for the requeued entry)
+_FAIL = lua(_ACK + """
+if not active(redis.call('HGET', KEYS[1], 'status')) then
+  ack(KEYS[5], ARGV[6], ARGV[7])
+  return 'inactive'
+end
+if redis.call('HGET', KEYS[2], 'token') ~= ARGV[4] then return 'stale' end
+local failures = redis.call('HINCRBY', KEYS[2], 'failures', 1)
+redis.call('HSET', KEYS[2], 'owner', '', 'last_error', ARGV[8])
+redis.call('HINCRBY', KEYS[4], 'tile_errors', 1)
+push_error(KEYS[3], ARGV[2], ARGV[3], failures, ARGV[1], ARGV[8], ARGV[5])
+ack(KEYS[5], ARGV[6], ARGV[7])
+if ARGV[10] == '1' or failures >= tonumber(ARGV[9]) then
+  local message
+  if ARGV[10] == '1' then
+    message = 'frame ' .. ARGV[2] .. ': ' .. ARGV[8]
+  else
+    message = 'frame ' .. ARGV[2] .. ' tile ' .. ARGV[3] .. ' failed ' .. failures .. ' times; last: ' .. ARGV[8]
+  end
+  fail_job(KEYS[1], ARGV[2], message, ARGV[5])
+  redis.call('HINCRBY', KEYS[4], 'tiles_failed', 1)
+  return 'failed'
+end
+redis.call('XADD', KEYS[5], '*', unpack(ARGV, 11))
+return 'retry'
+""")
+
+# KEYS: tile state, stream
+# ARGV: worker, token, group, message id, then the task's fields (name, value pairs)
+_HAND_BACK = lua(_ACK + """
+if redis.call('HGET', KEYS[1], 'token') ~= ARGV[2] or redis.call('HGET', KEYS[1], 'owner') ~= ARGV[1] then
+  return 0
+end
+-- Bump the token too: should this worker's render still finish, its result is stale.
+redis.call('HINCRBY', KEYS[1], 'token', 1)
+redis.call('HSET', KEYS[1], 'owner', '')
+ack(KEYS[2], ARGV[3], ARGV[4])
+redis.call('XADD', KEYS[2], '*', unpack(ARGV, 5))
+return 1
+""")
+
+# An entry delivered to us that we never claimed (see TaskQueue.next_task): give it back as is.
+# KEYS: stream; ARGV: group, message id, then the task's fields
+_RELEASE = lua(_ACK + """
+ack(KEYS[1], ARGV[1], ARGV[2])
+redis.call('XADD', KEYS[1], '*', unpack(ARGV, 3))
+return 1
+""")
+
+
+def _pairs(fields: dict) -> list:
+    return [x for item in fields.items() for x in item]
+
+
+class TaskQueue:
+    """The worker side of the tile queue (a text client: ``decode_responses=True``).
+
+    ``idle_timeout_s``: a task whose worker sent no heartbeat for this long is taken over.
+    Heartbeats should come at least every ``idle_timeout_s / 3``.
+    """
+
+    def __init__(self, client: redis.Redis, idle_timeout_s: float = 60.0, max_attempts: int = 3):
+        self.r = client
+        self.idle_timeout_ms = max(1, int(idle_timeout_s * 1000))
+        self.max_attempts = max_attempts
+        self._cursors = {lane: _CURSOR_START for lane in LANES}
+        self._claim = client.register_script(_CLAIM)
+        self._heartbeat = client.register_script(_HEARTBEAT)
+        self._submit = client.register_script(_SUBMIT)
+        self._fail = client.register_script(_FAIL)
+        self._hand_back = client.register_script(_HAND_BACK)
+        self._release = client.register_script(_RELEASE)
+
+    # ------------------------------------------------------------ set-up ---
+    def ensure_groups(self) -> None:
+        """Create the streams and the workers' consumer group once (idempotent)."""
+        for lane in LANES:
+            ensure_group(self.r, keys.task_stream(lane), keys.WORKER_GROUP)
+
+    @staticmethod
+    def add_task(pipe, record: JobRecord, frame: int, tile: Tile, tiles_in_frame: int) -> None:
+        """Queue one tile (on a pipeline: the job store adds all of a job's tasks in one transaction)."""
+        width, height = record.sizes[frame]
+        task = Task(record.priority.value, "", record.id, frame, tile, width, height, tiles_in_frame)
+        pipe.xadd(task.stream, task.fields())
+
+    # ----------------------------------------------------------- taking ---
+    def next_task(self, consumer: str, block_ms: int = 1000) -> Task | None:
+        """A task for ``consumer``: a stale one taken over first, then new ones from the highest lane.
+
+        The returned task is delivered (pending on ``consumer``) but not yet claimed:
+        call :meth:`claim` before rendering it.
+        """
+        for lane in LANES:
+            stream = keys.task_stream(lane)
+            cursor, entries, *_ = self.r.xautoclaim(stream, keys.WORKER_GROUP, consumer, self.idle_timeout_ms,
+                                                    start_id=self._cursors[lane], count=1)
+            self._cursors[lane] = cursor
+            entries = [e for e in entries if e and e[1]]  # entries deleted meanwhile come back empty
+            if entries:
+                message_id, fields = entries[0]
+                return Task.from_entry(lane, message_id, fields, reclaimed=True)
+        for lane in LANES:
+            reply = self.r.xreadgroup(keys.WORKER_GROUP, consumer, {keys.task_stream(lane): ">"}, count=1)
+            if reply:
+                return self._first(reply)
+        # Nothing anywhere: wait on all lanes at once.
+        reply = self.r.xreadgroup(keys.WORKER_GROUP, consumer, {keys.task_stream(lane): ">" for lane in LANES},
+                                  count=1, block=block_ms)
+        return self._first(reply) if reply else None
+
+    def _first(self, reply) -> Task:
+        """The first delivered entry. A read over several streams can deliver one entry per stream:
+        the extra ones are given straight back (requeued) instead of waiting for their idle timeout."""
+        tasks = [Task.from_entry(stream.rsplit(":", 1)[1], message_id, fields)
+                 for stream, entries in reply for message_id, fields in entries]
+        tasks.sort(key=lambda t: LANES.index(t.lane))
+        for extra in tasks[1:]:
+            self._release(keys=[extra.stream],
+                          args=[keys.WORKER_GROUP, extra.message_id, *_pairs(extra.fields())])
+        return tasks[0]
+
+    def claim(self, task: Task, consumer: str) -> tuple[ClaimOutcome, str]:
+        """Become the tile's owner. Returns (ok, token), (skip, why) or (failed, message)."""
+        outcome, value = self._claim(
+            keys=[keys.job(task.job_id), keys.tile_state(task.job_id, task.frame, task.tile.index),
+                  keys.frame_done(task.job_id, task.frame), keys.job_errors(task.job_id), keys.COUNTERS,
+                  task.stream],
+            args=[consumer, task.frame, task.tile.index, self.max_attempts, time.time(),
+                  keys.WORKER_GROUP, task.message_id])
+        return ClaimOutcome(outcome), value
+
+    # --------------------------------------------------------- rendering ---
+    def heartbeat(self, task: Task, token: str, consumer: str) -> HeartbeatOutcome:
+        outcome = self._heartbeat(
+            keys=[keys.tile_state(task.job_id, task.frame, task.tile.index), task.stream, keys.job(task.job_id)],
+            args=[consumer, token, keys.WORKER_GROUP, task.message_id, time.time()])
+        return HeartbeatOutcome(outcome)
+
+    def submit(self, task: Task, token: str, consumer: str, data: bytes, tile_seconds: float = 0.0) -> SubmitOutcome:
+        """Store a tile's result (TileResult.to_bytes) if ``token`` is still the tile's current one."""
+        outcome = self._submit(
+            keys=[keys.job(task.job_id), keys.tile_state(task.job_id, task.frame, task.tile.index),
+                  keys.frame_done(task.job_id, task.frame),
+                  keys.tile_result(task.job_id, task.frame, task.tile.index),
+                  keys.COUNTERS, task.stream, keys.FRAME_STREAM],
+            args=[consumer, task.frame, task.tile.index, token, time.time(), keys.WORKER_GROUP,
+                  task.message_id, data, task.tiles_in_frame, float(tile_seconds), task.job_id])
+        return SubmitOutcome(outcome)
+
+    def fail(self, task: Task, token: str, consumer: str, error: str, permanent: bool = False) -> FailOutcome:
+        """Record a failed attempt: requeue the tile, or fail the job after max_attempts (at once if permanent)."""
+        outcome = self._fail(
+            keys=[keys.job(task.job_id), keys.tile_state(task.job_id, task.frame, task.tile.index),
+                  keys.job_errors(task.job_id), keys.COUNTERS, task.stream],
+            args=[consumer, task.frame, task.tile.index, token, time.time(), keys.WORKER_GROUP,
+                  task.message_id, error, self.max_attempts, "1" if permanent else "0",
+                  *_pairs(task.fields())])
+        return FailOutcome(outcome)
+
+    def hand_back(self, task: Task, token: str, consumer: str) -> bool:
+        """Give a claimed tile back to the queue at once (a worker stopping mid-tile). Not a failure."""
+        return bool(self._hand_back(
+            keys=[keys.tile_state(task.job_id, task.frame, task.tile.index), task.stream],
+            args=[consumer, token, keys.WORKER_GROUP, task.message_id, *_pairs(task.fields())]))
+
+    def forget_consumer(self, consumer: str) -> None:
+        """Remove a stopping worker's consumer from the group, unless it still has pending tasks."""
+        for lane in LANES:
+            stream = keys.task_stream(lane)
+            pending = self.r.xpending_range(stream, keys.WORKER_GROUP, "-", "+", 1, consumername=consumer)
+            if not pending:
+                self.r.xgroup_delconsumer(stream, keys.WORKER_GROUP, consumer)
+
+
+def ensure_group(client: redis.Redis, stream: str, group: str) -> None:
+    try:
+        client.xgroup_create(stream, group, id="0", mkstream=True)
+    except redis.ResponseError as exc:
+        if "BUSYGROUP" not in str(exc):
+            raise

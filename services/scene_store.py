@@ -1,0 +1,236 @@
+"""Uploaded scenes: validation, content-addressed storage in Redis, and a local cache on each worker.
+
+A scene is uploaded as a single Mitsuba ``.xml`` or as a ``.zip`` of the XML with
+its meshes and textures. The upload's bytes are stored once under their sha256
+(``pssfarm:scene:<sha>``), so a worker on any machine fetches them through Redis
+and unpacks them into ``<cache_dir>/<sha>/``, once per machine; no shared
+filesystem is needed.
+
+Validation happens before anything is stored, and every problem is a
+:class:`SceneError` whose message says what to change:
+
+* a zip must hold exactly one scene XML at its top level (or one named ``scene.xml``);
+  a zip whose files all sit in one folder is read as if that folder were the top;
+* no absolute paths, ``..`` or links in the zip;
+* the XML must parse, have a ``<scene>`` root and no DOCTYPE (no entity tricks);
+* every file the XML names (``<string name="filename" value="...">``) must be in the upload.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import posixpath
+import re
+import shutil
+import stat
+import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import redis
+
+from services import keys
+from services.jobs import SceneRef
+
+#: Largest upload accepted (Redis strings hold at most 512 MiB).
+MAX_UPLOAD_BYTES = 256 * 1024 * 1024
+#: Largest unpacked size of a zip (a zip bomb guard).
+MAX_UNPACKED_BYTES = 2 * 1024 * 1024 * 1024
+MAX_ZIP_ENTRIES = 20_000
+#: Mitsuba's hdrfilm default size, used when the scene's film sets none.
+DEFAULT_FILM = (768, 576)
+
+_REFERENCE = re.compile(r"\$([A-Za-z_][A-Za-z0-9_]*)")
+
+
+class SceneError(ValueError):
+    """An upload that is not a usable scene; the message says why and what to do."""
+
+
+@dataclass
+class SceneInfo:
+    """What the API needs to know about a scene without loading it in Mitsuba."""
+
+    kind: str                                  # "zip" or "xml"
+    entry: str                                 # path of the scene XML inside the upload
+    root: ET.Element                           # the parsed scene XML
+    defaults: dict[str, str] = field(default_factory=dict)   # <default name=... value=...>
+    param_names: set[str] = field(default_factory=set)       # defaults and every $name referenced
+
+    def film_size(self, params: dict[str, str]) -> tuple[int, int] | None:
+        """The film's (width, height) with ``params`` applied, or None when the XML alone cannot tell
+        (no sensor, or a size that comes from an include or an unset parameter)."""
+        sensor = self.root.find("sensor")
+        if sensor is None:
+            return None
+        film = sensor.find("film")
+        if film is None:
+            return DEFAULT_FILM
+        values = {**self.defaults, **params}
+        size = list(DEFAULT_FILM)
+        for element in film.findall("integer"):
+            name = element.get("name")
+            if name not in ("width", "height"):
+                continue
+            text = _REFERENCE.sub(lambda m: values.get(m.group(1), m.group(0)), element.get("value", ""))
+            try:
+                size[0 if name == "width" else 1] = int(text)
+            except ValueError:
+                return None
+        return size[0], size[1]
+
+
+# ------------------------------------------------------------ validation ---
+def inspect_upload(filename: str, data: bytes) -> SceneInfo:
+    """Validate an upload and describe it; raises SceneError with what to fix."""
+    if len(data) > MAX_UPLOAD_BYTES:
+        raise SceneError(f"{filename} is {len(data) >> 20} MiB; uploads are limited to "
+                         f"{MAX_UPLOAD_BYTES >> 20} MiB (compress textures or decimate meshes)")
+    if data[:4] == b"PK\x03\x04" or filename.lower().endswith(".zip"):
+        return _inspect_zip(filename, data)
+    if filename.lower().endswith(".xml") or data.lstrip()[:1] == b"<":
+        info = _parse_scene_xml(filename, data, "xml", "scene.xml")
+        referenced = _referenced_files(info.root)
+        if referenced:
+            raise SceneError(
+                f"{filename} refers to files ({', '.join(sorted(referenced)[:5])}); a single .xml upload "
+                "cannot carry them: upload a .zip of the scene folder instead (or pass the folder to pssfarm submit)")
+        return info
+    raise SceneError(f"{filename} is neither a Mitsuba scene .xml nor a .zip of one")
+
+
+def _safe_name(name: str) -> bool:
+    if name.startswith(("/", "\\")) or "\\" in name or re.match(r"^[A-Za-z]:", name):
+        return False
+    return ".." not in name.split("/")
+
+
+def _inspect_zip(filename: str, data: bytes) -> SceneInfo:
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+    except zipfile.BadZipFile as exc:
+        raise SceneError(f"{filename} is not a valid zip archive ({exc})") from exc
+    with archive:
+        infos = archive.infolist()
+        if len(infos) > MAX_ZIP_ENTRIES:
+            raise SceneError(f"{filename} holds {len(infos)} entries; at most {MAX_ZIP_ENTRIES} are allowed")
+        files = []
+        for info in infos:
+            if not _safe_name(info.filename):
+                raise SceneError(f"{filename}: the entry {info.filename!r} has an absolute path or '..'; "
+                                 "zip the scene folder with relative paths")
+            if stat.S_ISLNK(info.external_attr >> 16):
+                raise SceneError(f"{filename}: the entry {info.filename!r} is a symbolic link; zip real files")
+            if not info.is_dir():
+                files.append(info.filename)
+        if sum(i.file_size for i in infos) > MAX_UNPACKED_BYTES:
+            raise SceneError(f"{filename} unpacks to more than {MAX_UNPACKED_BYTES >> 30} GiB")
+        if not files:
+            raise SceneError(f"{filename} is an empty zip; it must hold the scene XML and its files")
+
+        # A zip of a folder ("door-gap/scene.xml", ...) reads as if the folder were the top level.
+        tops = {name.split("/", 1)[0] for name in files}
+        base = next(iter(tops)) + "/" if len(tops) == 1 and all("/" in n for n in files) else ""
+        top_xml = [n for n in files if n.lower().endswith(".xml") and "/" not in n[len(base):]]
+        named = [n for n in files if posixpath.basename(n) == "scene.xml"]
+        if base + "scene.xml" in top_xml:
+            entry = base + "scene.xml"
+        elif len(top_xml) == 1:
+            entry = top_xml[0]
+        elif not top_xml and len(named) == 1:
+            entry = named[0]
+        else:
+            found = ", ".join(top_xml) if top_xml else "none"
+            raise SceneError(
+                f"{filename} must hold exactly one scene XML at its top level, or one named scene.xml; "
+                f"found at the top level: {found}. Rename the scene to scene.xml or remove the other XML files")
+        info = _parse_scene_xml(filename, archive.read(entry), "zip", entry)
+        present = set(files)
+        here = posixpath.dirname(entry)
+        for ref in sorted(_referenced_files(info.root)):
+            if not _safe_name(ref):
+                raise SceneError(f"{entry} refers to {ref!r}, outside the scene folder; "
+                                 "use a path relative to the XML, inside the zip")
+            if posixpath.normpath(posixpath.join(here, ref)) not in present:
+                raise SceneError(f"{entry} refers to {ref!r}, which is not in {filename}; add it to the zip")
+        return info
+
+
+def _parse_scene_xml(filename: str, data: bytes, kind: str, entry: str) -> SceneInfo:
+    if b"<!DOCTYPE" in data or b"<!ENTITY" in data:
+        raise SceneError(f"{entry} in {filename} has a DOCTYPE or ENTITY declaration; Mitsuba scenes need "
+                         "none: remove it")
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise SceneError(f"{entry} in {filename} is not well-formed XML: {exc}") from exc
+    if root.tag != "scene":
+        raise SceneError(f"{entry} in {filename} has the root element <{root.tag}>; "
+                         "a Mitsuba scene starts with <scene version=\"3.0.0\">")
+    defaults = {d.get("name"): d.get("value", "") for d in root.iter("default") if d.get("name")}
+    names = set(defaults)
+    for element in root.iter():
+        for value in element.attrib.values():
+            names.update(_REFERENCE.findall(value))
+    return SceneInfo(kind=kind, entry=entry, root=root, defaults=defaults, param_names=names)
+
+
+def _referenced_files(root: ET.Element) -> set[str]:
+    """Files named by the scene (meshes, textures, includes), except names built from parameters."""
+    refs = {e.get("value", "") for e in root.iter("string") if e.get("name") == "filename"}
+    refs |= {e.get("filename", "") for e in root.iter("include")}
+    return {r for r in refs if r and "$" not in r}
+
+
+# ---------------------------------------------------------------- store ---
+def scene_ref(filename: str, data: bytes, info: SceneInfo) -> SceneRef:
+    """The content address (sha256) and description of a validated upload."""
+    return SceneRef(sha256=hashlib.sha256(data).hexdigest(), kind=info.kind, entry=info.entry,
+                    name=os.path.basename(filename), param_names=sorted(info.param_names))
+
+
+class SceneStore:
+    """Scenes by sha256 in Redis (a binary client: ``decode_responses=False``), cached on disk."""
+
+    def __init__(self, client: redis.Redis, cache_dir: str | Path):
+        self.r = client
+        self.cache_dir = Path(cache_dir)
+
+    def put(self, ref: SceneRef, data: bytes) -> None:
+        """Store an upload described by :func:`scene_ref` (a no-op when the same bytes are stored)."""
+        key = keys.scene(ref.sha256)
+        if not self.r.exists(key):
+            self.r.hset(key, mapping={"data": data, "kind": ref.kind, "entry": ref.entry, "name": ref.name})
+
+    def local_path(self, ref: SceneRef) -> Path:
+        """The scene XML on this machine: fetched from Redis and unpacked once, then reused."""
+        folder = self.cache_dir / ref.sha256
+        if not folder.is_dir():
+            data = self.r.hget(keys.scene(ref.sha256), "data")
+            if data is None:
+                raise SceneError(f"scene {ref.sha256} is not in the scene store (was Redis flushed?)")
+            if hashlib.sha256(data).hexdigest() != ref.sha256:
+                raise SceneError(f"scene {ref.sha256}: the stored bytes do not match their hash")
+            self.cache_dir.mkdir(parents=True, exist_ok=True)
+            # Unpack beside the final folder, then rename: a concurrent worker never sees half a scene.
+            tmp = Path(tempfile.mkdtemp(prefix=f".{ref.sha256[:12]}-", dir=self.cache_dir))
+            try:
+                if ref.kind == "zip":
+                    with zipfile.ZipFile(io.BytesIO(data)) as archive:
+                        for info in archive.infolist():
+                            if not _safe_name(info.filename):  # validated at upload; checked again here
+                                raise SceneError(f"unsafe entry {info.filename!r} in scene {ref.sha256}")
+                        archive.extractall(tmp)
+                else:
+                    (tmp / ref.entry).write_bytes(data)
+                os.replace(tmp, folder)
+            except OSError:
+                if not folder.is_dir():
+                    raise
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+        return folder / ref.entry

@@ -1,0 +1,117 @@
+"""The HTTP API under real uvicorn, without workers: auth, validation messages, job bookkeeping."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.conftest import ApiServer
+
+DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
+TOKEN = {"Authorization": "Bearer test-token"}
+SPEC = {"frames": "1-2", "spp": 8, "resolution": [32, 18], "tile_size": 16}
+
+
+@pytest.fixture
+def api(redis_url, make_settings):
+    with ApiServer(make_settings(redis_url)) as server:
+        with httpx.Client(base_url=server.url, headers=TOKEN, timeout=10) as client:
+            yield client
+
+
+def submit(client, spec=SPEC, scene=None):
+    scene = scene or ("scene.xml", DOOR_GAP.read_bytes())
+    return client.post("/jobs", files={"scene": scene}, data={"spec": json.dumps(spec)})
+
+
+def test_everything_but_healthz_needs_the_token(api):
+    assert api.get("/healthz", headers={"Authorization": ""}).json() == {"status": "ok"}
+    for method, path in [("GET", "/jobs"), ("POST", "/jobs"), ("GET", "/jobs/x"), ("GET", "/workers"),
+                         ("GET", "/metrics"), ("POST", "/jobs/x/cancel"), ("GET", "/jobs/x/events")]:
+        for headers in ({"Authorization": ""}, {"Authorization": "Bearer wrong"}):
+            response = api.request(method, path, headers=headers)
+            assert response.status_code == 401, (method, path)
+            assert "bearer token" in response.json()["detail"]
+    assert api.get("/docs").status_code == 200
+
+
+def test_submit_queues_the_tiles_of_every_frame(api):
+    response = submit(api, {**SPEC, "params": {"max_depth": 6}, "per_frame": {"2": {"max_depth": "4"}},
+                            "priority": "high", "guiding": {"guide_prob": 0.25}})
+    assert response.status_code == 201, response.text
+    job = response.json()
+    assert job["status"] == "queued" and job["tiles_total"] == 8 and job["tiles_done"] == 0
+    assert [(f["frame"], f["width"], f["height"], f["tiles_total"]) for f in job["frames"]] == \
+        [(1, 32, 18, 4), (2, 32, 18, 4)]
+    assert job["params"] == {"max_depth": "6"} and job["per_frame"] == {"2": {"max_depth": "4"}}
+    assert job["spec"]["guiding"]["guide_prob"] == 0.25 and job["seed"] == job["id"]
+    assert api.get(f"/jobs/{job['id']}").json()["id"] == job["id"]
+    assert [j["id"] for j in api.get("/jobs").json()] == [job["id"]]
+    assert api.get("/jobs", params={"status": "done"}).json() == []
+    # Not rendered yet: the frame files say so.
+    response = api.get(f"/jobs/{job['id']}/frames/1.exr")
+    assert response.status_code == 404 and "not rendered yet (queued, 0/4 tiles)" in response.json()["detail"]
+    assert "has no frame 9" in api.get(f"/jobs/{job['id']}/frames/9/stats").json()["detail"]
+    metrics = api.get("/metrics").text
+    assert 'pssfarm_jobs{status="queued"} 1.0' in metrics and 'pssfarm_tasks_waiting{lane="high"} 8.0' in metrics
+
+
+def test_film_size_comes_from_the_scene_and_its_params(api):
+    job = submit(api, {"frames": [3], "spp": 4, "params": {"resx": "48", "resy": "27"}}).json()
+    assert (job["frames"][0]["width"], job["frames"][0]["height"]) == (48, 27)
+
+
+@pytest.mark.parametrize("spec, status, message", [
+    ("{not json", 422, "spec is not valid JSON"),
+    ({**SPEC, "spp": 0}, 422, "spec.spp: Input should be greater than or equal to 1"),
+    ({**SPEC, "colour": "red"}, 422, "spec.colour: Extra inputs are not permitted"),
+    ({**SPEC, "frames": "5-1"}, 422, "the range must go up"),
+    ({**SPEC, "guiding": {"guide_prob": 1.5}}, 422, "spec.guiding.guide_prob: Input should be less than 1"),
+    ({**SPEC, "params": {"frame": "3"}}, 422, "'frame' is set from the frame number"),
+    ({**SPEC, "params": {"exposure": "2"}}, 422, "params ['exposure'] are not parameters of scene.xml"),
+    ({**SPEC, "per_frame": {"7": {"spp": "2"}}}, 422, "per_frame has frames [7]"),
+    ({**SPEC, "resolution": [0, 10]}, 422, "resolution (0, 10) is out of range"),
+    ({**SPEC, "priority": "urgent"}, 422, "spec.priority: Input should be 'high', 'normal' or 'low'"),
+])
+def test_bad_specs_say_what_is_wrong(api, spec, status, message):
+    if isinstance(spec, dict):
+        response = submit(api, spec)
+    else:  # not JSON at all
+        response = api.post("/jobs", files={"scene": ("scene.xml", DOOR_GAP.read_bytes())}, data={"spec": spec})
+    assert response.status_code == status, response.text
+    assert message in response.json()["detail"]
+    assert api.get("/jobs").json() == []  # nothing half-created
+
+
+def test_bad_scenes_are_refused_with_400(api):
+    evil = io.BytesIO()
+    with zipfile.ZipFile(evil, "w") as archive:
+        archive.writestr("../../scene.xml", DOOR_GAP.read_bytes())
+    for scene, message in [(("scene.zip", evil.getvalue()), "absolute path or '..'"),
+                           (("notes.txt", b"hello"), "neither a Mitsuba scene"),
+                           (("scene.xml", b"<scene><oops"), "not well-formed XML")]:
+        response = submit(api, SPEC, scene)
+        assert response.status_code == 400 and message in response.json()["detail"], response.text
+
+
+def test_cancel_then_cancel_again(api):
+    job = submit(api).json()
+    response = api.post(f"/jobs/{job['id']}/cancel")
+    assert response.status_code == 200 and response.json()["status"] == "cancelled"
+    again = api.post(f"/jobs/{job['id']}/cancel")
+    assert again.status_code == 409 and "cancelled already" in again.json()["detail"]
+    assert api.post("/jobs/nope/cancel").status_code == 404
+    # The event stream of an ended job: its state, then the end.
+    with api.stream("GET", f"/jobs/{job['id']}/events") as events:
+        lines = [line for line in events.iter_lines() if line]
+    assert lines[0] == "event: progress" and lines[2] == "event: end"
+    assert json.loads(lines[3].removeprefix("data: "))["status"] == "cancelled"
+
+
+def test_workers_is_empty_without_workers(api):
+    assert api.get("/workers").json() == []

@@ -1,0 +1,132 @@
+"""Shared fixtures: a private redis-server for the whole session, flushed between tests.
+
+The tests never touch a Redis that was already running (e.g. on 6379): the
+session starts its own ``redis-server`` on a free loopback port in a temporary
+folder, without persistence, and stops it at the end.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import redis
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def redis_server(tmp_path_factory) -> str:
+    """URL of a redis-server started for this test session."""
+    exe = shutil.which("redis-server")
+    if exe is None:
+        pytest.fail("redis-server is not on PATH: apt-get install redis-server (make setup does it)")
+    folder = tmp_path_factory.mktemp("redis")
+    port = free_port()
+    process = subprocess.Popen([exe, "--port", str(port), "--bind", "127.0.0.1", "--save", "",
+                                "--appendonly", "no", "--dir", str(folder), "--daemonize", "no"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    url = f"redis://127.0.0.1:{port}/0"
+    client = redis.Redis.from_url(url)
+    for _ in range(200):
+        try:
+            client.ping()
+            break
+        except redis.ConnectionError:
+            if process.poll() is not None:
+                pytest.fail(f"redis-server exited with {process.returncode}")
+            time.sleep(0.05)
+    else:
+        pytest.fail("redis-server did not answer within 10 s")
+    client.close()
+    yield url
+    process.terminate()
+    process.wait(10)
+
+
+@pytest.fixture
+def redis_url(redis_server) -> str:
+    """The session's Redis, emptied before each test."""
+    client = redis.Redis.from_url(redis_server)
+    client.flushall()
+    client.close()
+    return redis_server
+
+
+@pytest.fixture
+def make_settings(tmp_path):
+    """Settings for a test: the test's Redis and data folder, nothing from the environment."""
+    from services.settings import Settings
+
+    def make(redis_url: str, **overrides) -> Settings:
+        values = dict(redis_url=redis_url, data_dir=tmp_path / "data", api_token="test-token",
+                      task_idle_timeout_s=60.0, max_attempts=3)
+        values.update(overrides)
+        return Settings(_env_file=None, **values)
+
+    return make
+
+
+@pytest.fixture
+def farm(redis_url, make_settings):
+    from services.farm import Farm
+
+    farm = Farm.from_settings(make_settings(redis_url))
+    farm.queue.ensure_groups()
+    yield farm
+    farm.close()
+
+
+def child_env(**extra: str) -> dict[str, str]:
+    """The environment for pssfarm child processes: no PSSFARM_* of the caller, plus ``extra``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PSSFARM_")}
+    env.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
+    env["PYTHONPATH"] = str(REPO)
+    env.update(extra)
+    return env
+
+
+def pssfarm(*args: str) -> list[str]:
+    """The command line of `pssfarm ARGS` with this interpreter."""
+    return [sys.executable, "-m", "services.cli", *args]
+
+
+class ApiServer:
+    """The real API under uvicorn on a free loopback port, in a thread of the test process."""
+
+    def __init__(self, settings):
+        import uvicorn
+
+        from api.main import create_app
+
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=self.port, log_level="warning")
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+
+    def __enter__(self) -> "ApiServer":
+        self.thread.start()
+        deadline = time.monotonic() + 10
+        while not self.server.started:
+            if time.monotonic() > deadline or not self.thread.is_alive():
+                raise RuntimeError("uvicorn did not start")
+            time.sleep(0.02)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.should_exit = True
+        self.thread.join(10)

@@ -1,0 +1,81 @@
+"""Scene uploads: validation messages, content addressing, the worker-side cache."""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from services.scene_store import SceneError, SceneStore, inspect_upload, scene_ref
+
+DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
+MESH_SCENE = b"""<scene version="3.0.0"><default name="spp" value="4"/>
+<sensor type="perspective"><film type="hdrfilm"><integer name="width" value="$w"/>
+<integer name="height" value="10"/></film></sensor>
+<shape type="obj"><string name="filename" value="meshes/box.obj"/></shape></scene>"""
+
+
+def make_zip(files: dict[str, bytes]) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for name, data in files.items():
+            archive.writestr(name, data)
+    return buffer.getvalue()
+
+
+def test_xml_scene_describes_its_parameters_and_film():
+    info = inspect_upload("scene.xml", DOOR_GAP.read_bytes())
+    assert info.kind == "xml" and {"frame", "resx", "resy", "spp", "max_depth"} <= info.param_names
+    assert info.film_size({}) == (320, 180)
+    assert info.film_size({"resx": "64", "resy": "36"}) == (64, 36)
+
+
+def test_zip_of_a_folder_with_its_mesh():
+    info = inspect_upload("s.zip", make_zip({"room/scene.xml": MESH_SCENE, "room/meshes/box.obj": b"v 0 0 0"}))
+    assert info.entry == "room/scene.xml" and "w" in info.param_names
+    assert info.film_size({"w": "20"}) == (20, 10)
+    assert info.film_size({}) is None  # $w unset: the API then asks for a resolution
+
+
+@pytest.mark.parametrize("files, message", [
+    ({"../evil.xml": b"<scene/>"}, "absolute path or '..'"),
+    ({"/etc/scene.xml": b"<scene/>"}, "absolute path or '..'"),
+    ({"a.xml": b"<scene/>", "b.xml": b"<scene/>"}, "exactly one scene XML"),
+    ({"scene.xml": MESH_SCENE}, "meshes/box.obj', which is not in"),
+    ({"scene.xml": b"<scene><shape"}, "not well-formed XML"),
+    ({"scene.xml": b"<html/>"}, "root element <html>"),
+    ({"scene.xml": b'<!DOCTYPE x [<!ENTITY a "b">]><scene/>'}, "DOCTYPE"),
+])
+def test_bad_zips_say_what_to_fix(files, message):
+    with pytest.raises(SceneError, match=message.replace("(", r"\(").replace(".", r"\.")):
+        inspect_upload("s.zip", make_zip(files))
+
+
+def test_scene_xml_wins_over_other_top_level_xml():
+    info = inspect_upload("s.zip", make_zip({"scene.xml": b"<scene/>", "other.xml": b"<scene/>"}))
+    assert info.entry == "scene.xml"
+
+
+def test_single_xml_with_files_and_non_scenes_are_refused():
+    with pytest.raises(SceneError, match="upload a .zip"):
+        inspect_upload("scene.xml", MESH_SCENE)
+    with pytest.raises(SceneError, match="not a valid zip"):
+        inspect_upload("scene.zip", b"PK\x03\x04 broken")
+    with pytest.raises(SceneError, match="neither"):
+        inspect_upload("scene.blend", b"\x00BLENDER")
+
+
+def test_store_once_and_unpack_on_a_worker(farm, tmp_path):
+    data = make_zip({"room/scene.xml": MESH_SCENE, "room/meshes/box.obj": b"v 0 0 0"})
+    ref = scene_ref("room.zip", data, inspect_upload("room.zip", data))
+    farm.scenes.put(ref, data)
+    farm.scenes.put(ref, data)  # content-addressed: stored once
+    assert farm.redis.keys("pssfarm:scene:*") == [f"pssfarm:scene:{ref.sha256}"]
+    # A worker on another machine: its own cache folder, the scene comes through Redis.
+    remote = SceneStore(farm.redis_bin, tmp_path / "other-machine")
+    path = remote.local_path(ref)
+    assert path == tmp_path / "other-machine" / ref.sha256 / "room" / "scene.xml"
+    assert (path.parent / "meshes" / "box.obj").read_bytes() == b"v 0 0 0"
+    assert remote.local_path(ref) == path  # cached

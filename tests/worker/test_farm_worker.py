@@ -1,0 +1,238 @@
+"""The farm end to end: real uvicorn, a real `pssfarm compositor` and real `pssfarm worker` processes.
+
+One farm (Redis, API, compositor) serves the whole module; workers come and go
+per test. Each worker has its own data folder, as if on its own machine: scenes
+reach them only through Redis. Frames are tiny (door-gap at 32x18 or 64x36).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import redis
+
+from services import keys
+from services.client import FarmClient
+from services.compositor import assemble_frame
+from services.imageio import read_exr
+from services.jobs import JobStore
+from services.settings import Settings
+from tests.conftest import ApiServer, child_env, pssfarm
+
+DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
+#: Workers take a silent worker's tile over after this long (heartbeats come every 0.5 s).
+IDLE_TIMEOUT_S = 2.0
+BROKEN_SCENE = b"""<scene version="3.0.0">
+  <sensor type="perspective"><film type="hdrfilm"><integer name="width" value="16"/>
+    <integer name="height" value="16"/></film></sensor>
+  <shape type="sphere"><bsdf type="no_such_bsdf"/></shape>
+</scene>"""
+
+
+class E2EFarm:
+    def __init__(self, redis_url: str, root: Path):
+        self.root = root
+        self.redis_url = redis_url
+        self.settings = Settings(_env_file=None, redis_url=redis_url, data_dir=root / "api-data",
+                                 api_token="e2e-token", task_idle_timeout_s=IDLE_TIMEOUT_S)
+        self.env = child_env(PSSFARM_REDIS_URL=redis_url, PSSFARM_TASK_IDLE_TIMEOUT_S=str(IDLE_TIMEOUT_S))
+        self.workers: list[subprocess.Popen] = []
+        self.logs: list[Path] = []
+
+    def spawn(self, name: str, args: list[str], data_dir: Path) -> subprocess.Popen:
+        log = self.root / f"{name}.log"
+        self.logs.append(log)
+        with open(log, "ab") as out:
+            return subprocess.Popen(pssfarm(*args), env={**self.env, "PSSFARM_DATA_DIR": str(data_dir)},
+                                    stdout=out, stderr=subprocess.STDOUT)
+
+    def start_worker(self, grace_s: float = 20) -> subprocess.Popen:
+        index = len(self.workers) + 1
+        worker = self.spawn(f"worker-{index}", ["worker", "--threads", "1", "--grace", str(grace_s)],
+                            self.root / f"machine-{index}")
+        self.workers.append(worker)
+        return worker
+
+    def stop_workers(self) -> list[int]:
+        """SIGTERM every worker; their exit codes (0: stopped cleanly, -9: killed by a test)."""
+        for worker in self.workers:
+            if worker.poll() is None:
+                worker.send_signal(signal.SIGTERM)
+        codes = [worker.wait(30) for worker in self.workers]
+        self.workers.clear()
+        return codes
+
+    def live_workers(self) -> list[dict]:
+        """GET /workers, restricted to the worker processes of the current test."""
+        pids = {w.pid for w in self.workers}
+        return [w for w in self.client.http.get("/workers").json() if w["pid"] in pids]
+
+    def log_tail(self) -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text()[-3000:]}" for p in self.logs if p.exists())
+
+
+@pytest.fixture(scope="module")
+def e2e(redis_server, tmp_path_factory):
+    redis.Redis.from_url(redis_server).flushall()
+    farm = E2EFarm(redis_server, tmp_path_factory.mktemp("farm"))
+    # The compositor writes where the API reads: they share the API's data folder.
+    compositor = farm.spawn("compositor", ["compositor"], farm.settings.data_dir)
+    with ApiServer(farm.settings) as api:
+        farm.client = FarmClient(api.url, "e2e-token", timeout=30)
+        yield farm
+        farm.stop_workers()
+        compositor.send_signal(signal.SIGTERM)
+        compositor.wait(10)
+        farm.client.close()
+
+
+@pytest.fixture
+def farm(e2e):
+    yield e2e
+    codes = e2e.stop_workers()
+    assert all(code in (0, -signal.SIGKILL) for code in codes), (codes, e2e.log_tail())
+
+
+def wait_until(predicate, timeout_s: float, farm: E2EFarm, what: str):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    pytest.fail(f"timed out waiting for {what}\n{farm.log_tail()}")
+
+
+def finish(farm: E2EFarm, job: dict, timeout_s: float = 90) -> dict:
+    wait_until(lambda: farm.client.job(job["id"])["status"] not in ("queued", "running"), timeout_s, farm,
+               f"job {job['id']} to end")
+    return farm.client.job(job["id"])
+
+
+def frame_pixels(farm: E2EFarm, job: dict, frame: int, tmp_path: Path) -> dict:
+    path = tmp_path / f"{job['id']}-{frame}.exr"
+    path.write_bytes(farm.client.http.get(f"/jobs/{job['id']}/frames/{frame}.exr").content)
+    return read_exr(path)
+
+
+def test_two_frame_animation_gives_two_exrs_equal_to_a_one_process_render(farm, tmp_path):
+    farm.start_worker()
+    job = farm.client.submit(DOOR_GAP, {"frames": "1-2", "spp": 8, "resolution": [32, 18], "tile_size": 16,
+                                        "seed": "animation"})
+    job = finish(farm, job)
+    assert job["status"] == "done", (job, farm.log_tail())
+    assert job["tiles_done"] == job["tiles_total"] == 8
+    for frame in (1, 2):
+        channels, header = frame_pixels(farm, job, frame, tmp_path)
+        assert channels["RGB"].shape == (18, 32, 3) and channels["RGB"].dtype == np.float32
+        assert channels["variance"].shape == (18, 32) and (channels["spp"] > 0).all()
+        assert header["pssfarm_job"] == job["id"] and header["pssfarm_frame"] == frame
+        assert json.loads(header["pssfarm_params"]) == {"frame": str(frame)}
+        assert header["pssfarm_render_time_s"] > 0
+        stats = farm.client.http.get(f"/jobs/{job['id']}/frames/{frame}/stats").json()
+        assert len(stats["rows"]) == 4 and "zero_radiance_ratio_per_iteration" in stats["rows"][0]
+        preview = farm.client.http.get(f"/jobs/{job['id']}/frames/{frame}/preview.png")
+        assert preview.headers["content-type"] == "image/png"
+    assert (Path(farm.settings.data_dir) / "jobs" / job["id"] / "frame_0002.stats.json").is_file()
+
+    # The same frame rendered in this process, tile by tile, assembled by the same function.
+    from worker.tile_runner import FrameRenderer
+
+    record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
+    renderer = FrameRenderer(DOOR_GAP, record.frame_spec(2), record.frame_params(2))
+    local = [renderer.render_tile(tile, seed_key=(record.seed, 2)) for tile in record.tiles(2)]
+    rgb, spp, variance, _ = assemble_frame(32, 18, local)
+    channels, _ = frame_pixels(farm, job, 2, tmp_path)
+    np.testing.assert_array_equal(channels["RGB"], rgb)
+    np.testing.assert_array_equal(channels["variance"], variance)
+    np.testing.assert_array_equal(channels["spp"], spp.astype(np.float32))
+
+
+def test_one_or_two_workers_give_identical_pixels(farm, tmp_path):
+    spec = {"frames": [5], "spp": 16, "resolution": [64, 36], "tile_size": 16, "seed": "same-noise"}
+    farm.start_worker()
+    one = finish(farm, farm.client.submit(DOOR_GAP, spec))
+    farm.start_worker()
+    wait_until(lambda: len(farm.live_workers()) == 2, 30, farm, "two workers")
+    before = {w["pid"]: w["tiles_done"] for w in farm.live_workers()}
+    two = finish(farm, farm.client.submit(DOOR_GAP, spec))
+    assert one["status"] == two["status"] == "done", farm.log_tail()
+    assert one["id"] != two["id"]
+    # Both workers rendered some of the 12 tiles (they publish their count with each heartbeat).
+    time.sleep(0.6)
+    after = {w["pid"]: w["tiles_done"] for w in farm.live_workers()}
+    assert all(after[pid] > before[pid] for pid in before), (before, after)
+    np.testing.assert_array_equal(frame_pixels(farm, one, 5, tmp_path)[0]["RGB"],
+                                  frame_pixels(farm, two, 5, tmp_path)[0]["RGB"])
+
+
+def test_cancel_mid_job(farm):
+    farm.start_worker()
+    job = farm.client.submit(DOOR_GAP, {"frames": "1-6", "spp": 64, "resolution": [64, 36], "tile_size": 16})
+    wait_until(lambda: farm.client.job(job["id"])["tiles_done"] >= 2, 60, farm, "the first tiles")
+    cancelled = farm.client.cancel(job["id"])
+    assert cancelled["status"] == "cancelled"
+    time.sleep(1.0)  # a tile in flight when the job was cancelled is dropped, not counted
+    after = farm.client.job(job["id"])
+    assert after["status"] == "cancelled" and after["tiles_done"] == cancelled["tiles_done"]
+    r = redis.Redis.from_url(farm.redis_url)
+    wait_until(lambda: r.xlen(keys.task_stream("normal")) == 0, 30, farm, "the cancelled tasks to be dropped")
+
+
+def test_a_broken_scene_fails_its_job_with_mitsubas_message(farm):
+    farm.start_worker()
+    scene = farm.root / "broken.xml"
+    scene.write_bytes(BROKEN_SCENE)
+    job = farm.client.submit(scene, {"frames": "1", "spp": 4, "tile_size": 8})
+    job = finish(farm, job, timeout_s=60)
+    assert job["status"] == "failed"
+    assert "cannot load scene" in job["error"] and "no_such_bsdf" in job["error"], job["error"]
+    assert job["frames"][0]["status"] == "failed"
+
+
+def test_a_killed_workers_tile_is_finished_by_another(farm, tmp_path):
+    """kill -9 the worker that renders the only tile; the other one takes it over after the idle timeout."""
+    farm.start_worker()
+    farm.start_worker()
+    wait_until(lambda: len(farm.live_workers()) == 2, 30, farm, "two workers")
+    job = farm.client.submit(DOOR_GAP, {"frames": "1", "spp": 512, "resolution": [64, 36], "tile_size": 64,
+                                        "half": True})
+    rendering = wait_until(
+        lambda: [w for w in farm.live_workers() if w.get("job") == job["id"]], 30, farm,
+        "a worker to start the tile")[0]
+    os.kill(rendering["pid"], signal.SIGKILL)
+    job = finish(farm, job, timeout_s=90)
+    assert job["status"] == "done", (job, farm.log_tail())
+    assert [e["worker"] for e in job["errors"]] == [rendering["name"]]
+    assert "went silent" in job["errors"][0]["error"]
+    channels, _ = frame_pixels(farm, job, 1, tmp_path)
+    assert channels["RGB"].dtype == np.float16 and channels["RGB"].shape == (36, 64, 3)
+
+    # The survivor stops cleanly on SIGTERM and leaves the worker list.
+    survivor = next(w for w in farm.workers if w.poll() is None)
+    survivor.send_signal(signal.SIGTERM)
+    assert survivor.wait(20) == 0
+    assert farm.client.http.get("/workers").json() == []
+
+
+def test_a_stopping_worker_hands_its_tile_back(farm):
+    """SIGTERM mid-tile with a short grace: the worker requeues the tile and exits; another one renders
+    it at once (no idle timeout to wait for), and no attempt is counted as failed."""
+    farm.start_worker(grace_s=0.3)
+    farm.start_worker(grace_s=0.3)
+    wait_until(lambda: len(farm.live_workers()) == 2, 30, farm, "two workers")
+    job = farm.client.submit(DOOR_GAP, {"frames": "1", "spp": 512, "resolution": [64, 36], "tile_size": 64})
+    rendering = wait_until(lambda: [w for w in farm.live_workers() if w.get("job") == job["id"]], 30, farm,
+                           "a worker to start the tile")[0]
+    stopping = next(w for w in farm.workers if w.pid == rendering["pid"])
+    stopping.send_signal(signal.SIGTERM)
+    assert stopping.wait(10) == 0
+    job = finish(farm, job, timeout_s=60)
+    assert job["status"] == "done" and job["errors"] == [], (job, farm.log_tail())
