@@ -1,8 +1,9 @@
 """The ``pssfarm`` command line (typer).
 
 Each group of commands lives in its own module and registers itself here:
-``services.commands_render`` (local rendering) and ``services.commands_farm``
-(API, worker, compositor, the local stack). Heavy imports (Mitsuba) happen
+``services.commands_render`` (local rendering), ``services.commands_bench``
+(benchmarks) and ``services.commands_farm`` (API, worker, compositor, the local
+stack, job submission). Heavy imports (Mitsuba) happen
 inside the commands, so ``pssfarm --help`` is instant and reads no configuration.
 """
 
@@ -27,10 +28,9 @@ def main() -> None:
 def _register() -> None:
     from services import commands_render
     commands_render.register(app)
-    try:
-        from services import commands_farm
-    except ImportError:  # the farm commands are optional until their module exists
-        return
+    from services import commands_bench
+    commands_bench.register(app)
+    from services import commands_farm
     commands_farm.register(app)
 
 

@@ -1,0 +1,195 @@
+"""The ``pssfarm bench`` commands, end to end at tiny resolutions (scenes/direct at 32x32).
+
+They run in-process through typer's CliRunner (one Mitsuba for all, kernels
+compiled once); each keeps its reference cache in the test's own data folder.
+The numbers are not checked for quality here, only that the commands work and
+that what they write follows the schema in BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from services.cli import app
+
+REPO = Path(__file__).resolve().parents[3]
+SCENE = REPO / "scenes" / "direct" / "scene.xml"
+METHODS = ("path", "unguided", "guided", "unguided_nonee1", "guided_nonee1")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture
+def data_dir(tmp_path, monkeypatch) -> Path:
+    folder = tmp_path / "data"
+    monkeypatch.setenv("PSSFARM_DATA_DIR", str(folder))
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
+    return folder
+
+
+def invoke(*args: str):
+    result = CliRunner().invoke(app, ["bench", *args], catch_exceptions=False)
+    return result
+
+
+def finite(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+@pytest.fixture(scope="module")
+def quality_run(tmp_path_factory):
+    """One small `bench quality` run shared by the schema checks (about 10 s)."""
+    base = tmp_path_factory.mktemp("quality")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("PSSFARM_DATA_DIR", str(base / "data"))
+    try:
+        out = base / "out"
+        result = invoke("quality", "--scene", str(SCENE), "--res", "32x32", "--seconds", "1", "--ref-spp", "256",
+                        "--max-rungs", "3", "--out", str(out),
+                        "--variant", 'guided_1b:{"guided_bounces": 1, "combine": "all"}')
+    finally:
+        mp.undo()
+    assert result.exit_code == 0, result.output
+    return out, result
+
+
+def test_quality_result_json_follows_the_schema(quality_run):
+    out, _ = quality_run
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["scene"] == str(SCENE)
+    assert doc["seconds"] == 1.0 and doc["resolution"] == [32, 32]
+    assert set(doc["methods"]) == {*METHODS, "guided_1b"}
+    for name, entry in doc["methods"].items():
+        for key in ("relmse", "mse", "mape", "time_s", "relmse_at_budget", "efficiency", "warmup_s"):
+            assert finite(entry[key]) and entry[key] >= 0, (name, key, entry[key])
+        assert isinstance(entry["spp"], int) and entry["spp"] >= 8
+        assert entry["relmse"] > 0
+        if name == "path":
+            assert entry["zero_radiance_ratio"] is None  # Mitsuba's path does not measure it
+            assert entry["vs_path"] == pytest.approx(1.0)
+        else:
+            assert 0.0 <= entry["zero_radiance_ratio"] <= 1.0
+        curve = entry["curve"]
+        assert 1 <= len(curve) <= 3 and len(curve) == len(entry["rungs"])
+        assert all(len(p) == 2 and finite(p[0]) and finite(p[1]) for p in curve)
+        times = [t for t, _ in curve]
+        assert times == sorted(times), f"{name}: curve not monotone in time"
+        assert entry["spp"] == entry["rungs"][-1]["spp"] and entry["time_s"] == entry["rungs"][-1]["time_s"]
+        assert (out / entry["image"]).is_file()
+    assert doc["methods"]["guided_1b"]["spec"]["guiding"]["guided_bounces"] == 1
+    assert not doc["methods"]["guided_nonee1"]["spec"]["guiding"]["nee_first_bounce"]
+    assert doc["reference"]["spp"] == 256 and Path(doc["reference"]["path"]).is_file()
+
+
+def test_quality_writes_valid_pngs(quality_run):
+    out, result = quality_run
+    for name in ("convergence.png", "compare.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == PNG_MAGIC, name
+        from PIL import Image
+        with Image.open(out / name) as img:
+            img.verify()
+    assert "relMSE" in result.output
+
+
+def test_reference_is_cached(data_dir):
+    args = ("reference", "--scene", str(SCENE), "--res", "32x32", "--spp", "64")
+    first = invoke(*args)
+    assert first.exit_code == 0, first.output
+    assert "rendered" in first.output
+    files = list((data_dir / "references").glob("*.exr"))
+    assert len(files) == 1
+    before = files[0].read_bytes()
+    mtime = files[0].stat().st_mtime_ns
+    second = invoke(*args)
+    assert second.exit_code == 0, second.output
+    assert "cache hit" in second.output
+    assert files[0].read_bytes() == before and files[0].stat().st_mtime_ns == mtime
+    # Another spp is another reference.
+    assert invoke("reference", "--scene", str(SCENE), "--res", "32x32", "--spp", "32").exit_code == 0
+    assert len(list((data_dir / "references").glob("*.exr"))) == 2
+
+
+def test_reference_cache_hit_returns_the_same_pixels(data_dir):
+    from services.bench.reference import get_reference
+
+    kwargs = dict(spp=16, resolution=(32, 32), params={}, max_depth=None, data_dir=data_dir)
+    fresh = get_reference(SCENE, **kwargs)
+    hit = get_reference(SCENE, **kwargs)
+    assert not fresh.cached and hit.cached and fresh.key == hit.key
+    assert (fresh.rgb == hit.rgb).all() and fresh.max_depth == 8
+
+
+def test_zero_radiance_table(data_dir, tmp_path):
+    out = tmp_path / "zero"
+    result = invoke("zero-radiance", "--scene", str(SCENE), "--res", "32x32", "--spp-list", "64,128",
+                    "--out", str(out))
+    assert result.exit_code == 0, result.output
+    doc = json.loads((out / "zero_radiance.json").read_text())
+    assert [row["spp"] for row in doc["rows"]] == [64, 128]
+    for row in doc["rows"]:
+        for key in ("unguided", "guided", "guided_first_iteration"):
+            assert 0.0 <= row[key] <= 1.0
+    assert doc["rows"][0]["paper_ajar_ours"] == 94.70
+    table = (out / "zero_radiance.md").read_text()
+    assert "| 64 |" in table and "94.70%" in table and "96.58%" in table
+
+
+def test_throughput(data_dir, tmp_path):
+    out = tmp_path / "tp"
+    result = invoke("throughput", "--scene", str(SCENE), "--res", "32x32", "--spp", "16", "--repeats", "1",
+                    "--out", str(out))
+    assert result.exit_code == 0, result.output
+    doc = json.loads((out / "throughput.json").read_text())
+    assert set(doc["methods"]) == {"path", "unguided", "guided"}
+    for name, entry in doc["methods"].items():
+        assert entry["samples"] == 32 * 32 * 16
+        assert finite(entry["samples_per_s"]) and entry["samples_per_s"] > 0
+        assert 0.0 <= entry["tree_share"] <= 1.0
+        assert entry["kernels_compiled_warm"] == 0, f"{name} compiled kernels in a warm frame"
+    assert doc["methods"]["path"]["tree_share"] == 0.0 and doc["methods"]["path"]["vs_path"] == 1.0
+    assert doc["farm"]["status"] == "not measured"
+    assert "not measured" in result.output
+
+
+def test_farm_overhead_with_a_fake_client(tmp_path):
+    from services.bench.throughput import farm_job_spec, measure_farm
+    from services.render_spec import RenderSpec
+
+    class FakeClient:
+        def __init__(self):
+            self.submitted = []
+
+        def submit(self, scene, spec):
+            self.submitted.append((scene, spec))
+            return {"id": f"job{len(self.submitted)}"}
+
+        def wait(self, job_id):
+            return {"id": job_id, "status": "done"}
+
+    client = FakeClient()
+    spec = farm_job_spec(RenderSpec(), 16, [32, 32], {"frame": "3", "light": "2"}, "seed")
+    assert spec["frames"] == "3" and spec["params"] == {"light": "2"} and spec["spp"] == 16
+    report = measure_farm(client, SCENE, spec, {"first_frame_s": 1.0, "wall_s": 0.5})
+    assert report["status"] == "measured" and [r["run"] for r in report["runs"]] == ["cold", "warm"]
+    assert client.submitted[0][0] == SCENE.parent  # a scene.xml travels with its folder
+    assert client.submitted[0][1]["seed"] != client.submitted[1][1]["seed"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (("quality", "--scene", "no/such/scene.xml", "--seconds", "1", "--out", "x"), "is not a file"),
+    (("quality", "--scene", str(SCENE), "--seconds", "0", "--out", "x"), "positive budget"),
+    (("quality", "--scene", str(SCENE), "--seconds", "1", "--out", "x", "--methods", "pth"), "choose from"),
+    (("quality", "--scene", str(SCENE), "--seconds", "1", "--out", "x", "--variant", "v:{bad"), "not JSON"),
+    (("reference", "--scene", str(SCENE), "--res", "32by32"), "WIDTHxHEIGHT"),
+    (("reference", "--scene", str(SCENE), "--res", "64x32"), "aspect ratio"),
+    (("zero-radiance", "--scene", str(SCENE), "--spp-list", "64,x", "--out", "x"), "comma-separated"),
+])
+def test_bad_input_exits_2_with_a_fix(data_dir, args, message):
+    result = invoke(*args)
+    assert result.exit_code == 2
+    assert message in result.output
