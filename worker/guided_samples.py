@@ -18,12 +18,7 @@ def draw_guided(forest, tree_ids: np.ndarray, dims: int, guide_prob: float,
     n = len(tree_ids)
     u = rng.random((n, dims), dtype=np.float32)   # float32 draws lie in [0, 1) strictly
     from_tree = rng.random(n) < guide_prob
-    p_tree = np.empty(n, dtype=np.float64)
-    if from_tree.any():
-        # sample() returns the tree density of what it drew: pdf() would give the same bits.
-        u[from_tree], p_tree[from_tree] = forest.sample(tree_ids[from_tree], u[from_tree])
-    uniform = ~from_tree
-    if uniform.any():
-        p_tree[uniform] = forest.pdf(tree_ids[uniform], u[uniform])
+    # One pass: tree samples are warped, the others keep u; both get p_tree at their final u.
+    u, p_tree = forest.sample(tree_ids, u, from_tree)
     q = (1.0 - guide_prob) + guide_prob * p_tree
     return u, (1.0 / q).astype(np.float32)

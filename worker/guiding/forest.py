@@ -212,20 +212,30 @@ class KDForest:
     # ------------------------------------------------------------------
     # Sampling tree queries
     # ------------------------------------------------------------------
-    def sample(self, tree_ids, u):
+    def sample(self, tree_ids, u, from_tree=None):
         """Warp uniform samples ``u`` through the sampling trees.
 
         ``u``: (N, D) floats in ``[0, 1)``; ``tree_ids``: (N,) ints (or one
         int for all samples).  Returns ``(u2, pdf)``: (N, D) float32 points
         in ``[0, 1)`` and their (N,) float64 density, equal to
         ``pdf(tree_ids, u2)`` bit for bit.
+
+        ``from_tree`` ((N,) bools, default all True) picks the samples to
+        warp; the others come back as ``float32(u)`` with their tree density:
+        one call draws a one-sample mixture of tree and uniform.
         """
         u = self._points(u, "u")
         ids = self._tree_ids(tree_ids, u.shape[0])
+        if from_tree is None:
+            from_tree = np.ones(u.shape[0], dtype=np.bool_)
+        else:
+            from_tree = np.ascontiguousarray(from_tree, dtype=np.bool_)
+            if from_tree.shape != (u.shape[0],):
+                raise ValueError(f"from_tree must have shape ({u.shape[0]},), got {from_tree.shape}")
         out_u = np.empty(u.shape, dtype=np.float32)
         out_pdf = np.empty(u.shape[0], dtype=np.float64)
         if u.shape[0]:
-            bad = kern.sample_trees(ids, u, self._s_roots, self._s_right,
+            bad = kern.sample_trees(ids, u, from_tree, self._s_roots, self._s_right,
                                     self._s_pleft, out_u, out_pdf)
             if bad:
                 raise ValueError(

@@ -246,8 +246,15 @@ def build_sampling_trees(c_roots, child, value, s_roots, right, pleft,
 # Sampling tree: sampling and density evaluation
 # --------------------------------------------------------------------------
 @njit(cache=True)
-def sample_trees(tree_ids, u, roots, right, pleft, out_u, out_pdf):
+def sample_trees(tree_ids, u, from_tree, roots, right, pleft, out_u, out_pdf):
     """Hierarchical sample warping of ``u`` through the sampling trees.
+
+    Samples with ``from_tree[i]`` False are not warped: they descend as if
+    every split had p = 1/2 (an exact binary descent by their coordinates, so
+    ``out_u`` = ``u``), while their density still multiplies the tree's real
+    ``2 * p_choice`` factors, in the same order as ``pdf_trees``. One pass thus
+    serves a one-sample mixture of tree and uniform without gathering the two
+    groups apart.
 
     Each sample carries its local coordinates ``t`` in the current node.  At
     an inner node with split axis ``a`` and left probability ``p``: if
@@ -308,12 +315,15 @@ def sample_trees(tree_ids, u, roots, right, pleft, out_u, out_pdf):
                     continue
                 active += 1
                 p = np.float64(pleft[nd])
+                # The probability that steers this sample: the tree's, or 1/2 (not warped).
+                p_steer = p if from_tree[first + k] else 0.5
                 x = t[k, a]
-                go_right = np.int64(x >= p)
+                go_right = np.int64(x >= p_steer)
                 g = np.float64(go_right)
                 # p or 1 - p; exact, because p is a float32 in (0, 1).
                 p_choice = p + g * (1.0 - 2.0 * p)
-                x = (x - g * p) / p_choice
+                steer_choice = p_steer + g * (1.0 - 2.0 * p_steer)
+                x = (x - g * p_steer) / steer_choice
                 t[k, a] = min(x, ONE_MINUS)
                 density[k] *= 2.0 * p_choice
                 lo[k, a] += g * half

@@ -160,7 +160,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         nee_count = mi.UInt32(0)             # Emitter samples taken
         nee_zero = mi.UInt32(0)              # ... that contributed nothing
         valid = mi.Bool(False)               # Camera ray hit something
-        prev_si = dr.zeros(mi.SurfaceInteraction3f)
+        prev_si = dr.zeros(mi.Interaction3f)         # Previous vertex (position, normal): for MIS
         prev_bsdf_pdf = mi.Float(1.0)
         prev_bsdf_delta = mi.Bool(True)
         prev_nee = mi.Bool(False)            # NEE was taken at the previous vertex (for MIS)
@@ -206,7 +206,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             β *= bsdf_weight
             β *= dr.select(depth == 0, w, 1.0)   # 1/q(u): the whole guided vector's density
 
-            prev_si = si
+            prev_si = mi.Interaction3f(si)
             prev_bsdf_pdf = bsdf_sample.pdf
             prev_bsdf_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
             prev_nee = nee_here

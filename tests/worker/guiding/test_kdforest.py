@@ -431,3 +431,28 @@ def test_warping_is_monotone_per_axis():
 def test_kernel_constants():
     assert kern.ONE_MINUS < 1.0 and np.nextafter(kern.ONE_MINUS, 2.0) == 1.0
     assert kern.P_EPS == 1e-6
+
+
+def test_sample_with_mask_keeps_unselected_points_and_their_density():
+    # A one-sample mixture in one call: unselected samples must come back as float32(u)
+    # with exactly pdf(u), selected ones exactly as a plain sample() warps them.
+    rng = np.random.default_rng(11)
+    forest = KDForest(num_trees=3, dims=4, split_threshold=16)
+    for _ in range(2):
+        u = rng.random((30000, 4))
+        ids = rng.integers(0, 3, len(u))
+        forest.collect(ids, u, np.exp(-20 * ((u[:, 0] - 0.3) ** 2 + (u[:, 2] - 0.7) ** 2)))
+        forest.update()
+    u = rng.random((5000, 4)).astype(np.float32)
+    ids = rng.integers(0, 3, len(u))
+    mask = rng.random(len(u)) < 0.5
+    u2, pdf = forest.sample(ids, u, mask)
+    np.testing.assert_array_equal(u2[~mask], u[~mask])
+    np.testing.assert_array_equal(pdf[~mask], forest.pdf(ids[~mask], u[~mask]))
+    warped, warped_pdf = forest.sample(ids, u)
+    np.testing.assert_array_equal(u2[mask], warped[mask])
+    np.testing.assert_array_equal(pdf[mask], warped_pdf[mask])
+    np.testing.assert_array_equal(pdf, forest.pdf(ids, u2))
+    assert not np.array_equal(u2[mask], u[mask])  # the trees are not uniform
+    with pytest.raises(ValueError, match="from_tree"):
+        forest.sample(ids, u, mask[:10])
