@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 # Dr.Jit's LLVM back end needs LLVM >= 19 (see MITSUBA_NOTES): point it at Debian's libllvm19.
 export DRJIT_LIBLLVM_PATH ?= $(firstword $(wildcard /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 /usr/lib/*/libLLVM.so.19*))
 
-.PHONY: setup system-deps test test-slow bench demo clean
+.PHONY: setup system-deps test demo clean
 
 setup: system-deps $(STAMP)
 
@@ -26,10 +26,6 @@ $(STAMP): pyproject.toml
 
 test: setup
 	$(PY) -m pytest -q
-
-# Long statistical tests, kept out of `make test`.
-test-slow: setup
-	$(PY) -m pytest -q -m slow
 
 # A local farm (`pssfarm up`) renders scenes/door-gap over HTTP; frames and stats land in out/.
 demo: setup

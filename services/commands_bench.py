@@ -13,6 +13,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from services.cli_parsing import parse_params, parse_resolution
+
 bench_app = typer.Typer(name="bench", no_args_is_help=True,
                         help="Benchmarks: references, equal-time quality, zero-radiance ratios, throughput.")
 
@@ -29,28 +31,6 @@ TileOpt = Annotated[int, typer.Option("--tile-size", help="tile edge in pixels (
 # ---------------------------------------------------------------------------
 # Parsing and shared plumbing
 # ---------------------------------------------------------------------------
-def _resolution(value: str | None) -> tuple[int, int] | None:
-    if value is None:
-        return None
-    try:
-        width, height = (int(v) for v in value.lower().split("x"))
-    except ValueError:
-        raise typer.BadParameter(f"{value!r} is not WIDTHxHEIGHT; use e.g. --res 160x90", param_hint="--res") from None
-    if width < 1 or height < 1:
-        raise typer.BadParameter(f"{value!r}: both sides must be at least 1 pixel", param_hint="--res")
-    return width, height
-
-
-def _params(values: list[str] | None) -> dict[str, str]:
-    params = {}
-    for item in values or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise typer.BadParameter(f"{item!r} is not KEY=VALUE; use e.g. --param frame=3", param_hint="--param")
-        params[key] = value
-    return params
-
-
 def _int_list(value: str, option: str) -> list[int]:
     try:
         items = [int(v) for v in value.split(",") if v.strip()]
@@ -124,7 +104,7 @@ def reference(
     """Render (or find in the cache) a high-spp reference with Mitsuba's native path integrator."""
     from services.bench.reference import get_reference
 
-    scene, resolution, params = _scene(scene), _resolution(res), _params(param)
+    scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     if spp < 1:
         raise typer.BadParameter(f"{spp}: use at least 1 sample per pixel", param_hint="--spp")
     settings = _settings()
@@ -164,7 +144,7 @@ def quality(
     from services.bench.quality import run_quality
     from services.bench.reference import get_reference
 
-    scene, resolution, params = _scene(scene), _resolution(res), _params(param)
+    scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     if seconds <= 0:
         raise typer.BadParameter(f"{seconds}: give a positive budget, e.g. --seconds 30", param_hint="--seconds")
     if ref_spp < 1 or start_spp < 1 or max_rungs < 1:
@@ -209,7 +189,7 @@ def zero_radiance(
     from services.bench.frames import write_json
     from services.bench.zero_radiance import markdown_table, run_zero_radiance
 
-    scene, resolution, params = _scene(scene), _resolution(res), _params(param)
+    scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     spp_values = _int_list(spp_list, "--spp-list")
     settings = _settings()
     with _progress() as bar:
@@ -245,7 +225,7 @@ def throughput(
     from services.bench.frames import base_spec, standard_method, write_json
     from services.bench.throughput import farm_job_spec, measure_farm, not_measured, run_throughput
 
-    scene, resolution, params = _scene(scene), _resolution(res), _params(param)
+    scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     if spp < 1 or repeats < 1:
         raise typer.BadParameter("--spp and --repeats must be at least 1")
     settings = _settings()

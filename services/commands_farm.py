@@ -17,6 +17,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from services.cli_parsing import parse_params, parse_resolution
 from services.settings import get_settings
 
 
@@ -119,16 +120,6 @@ def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
     typer.echo("pssfarm stopped")
 
 
-def _parse_size(value: str | None) -> list[int] | None:
-    if value is None:
-        return None
-    try:
-        width, height = (int(v) for v in value.lower().split("x"))
-    except ValueError:
-        raise typer.BadParameter(f"{value!r}: use WIDTHxHEIGHT, e.g. 320x180") from None
-    return [width, height]
-
-
 def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a folder (zipped for upload)",
                                                 exists=True)],
            frames: Annotated[str, typer.Option(help='"1-24", "1,3,5"')] = "1",
@@ -156,18 +147,15 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
         _fail("no API token: pass --token or set PSSFARM_API_TOKEN (pssfarm up prints it)")
     spec: dict = json.loads(spec_json) if spec_json else {}
     spec["frames"] = frames
-    options = {"spp": spp, "resolution": _parse_size(resolution), "max_depth": max_depth, "tile_size": tile_size,
-               "integrator": integrator, "priority": priority, "seed": seed}
+    options = {"spp": spp, "resolution": parse_resolution(resolution, "--resolution"), "max_depth": max_depth,
+               "tile_size": tile_size, "integrator": integrator, "priority": priority, "seed": seed}
     spec.update({k: v for k, v in options.items() if v is not None})
     if half:
         spec["half"] = True
     if guiding is not None:
         spec.setdefault("guiding", {})["enabled"] = guiding
-    for item in param or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise typer.BadParameter(f"--param {item!r}: use NAME=VALUE")
-        spec.setdefault("params", {})[key] = value
+    if param:
+        spec.setdefault("params", {}).update(parse_params(param))
     url = api_url or f"http://{settings.api_host}:{settings.api_port}"
     with FarmClient(url, token) as client:
         try:

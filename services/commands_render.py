@@ -15,25 +15,7 @@ from typing import Annotated, Optional
 
 import typer
 
-
-def _parse_resolution(value: str | None) -> tuple[int, int] | None:
-    if value is None:
-        return None
-    try:
-        width, height = (int(v) for v in value.lower().split("x"))
-    except ValueError:
-        raise typer.BadParameter(f"{value!r} is not WIDTHxHEIGHT, e.g. 320x180") from None
-    return width, height
-
-
-def _parse_params(values: list[str]) -> dict[str, str]:
-    params = {}
-    for item in values:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise typer.BadParameter(f"{item!r} is not KEY=VALUE (a scene <default>), e.g. --param frame=3")
-        params[key] = value
-    return params
+from services.cli_parsing import parse_params, parse_resolution
 
 
 def render(
@@ -71,13 +53,13 @@ def render(
     try:
         frame_list = parse_frames(frames) if frames else [None]
         spec = RenderSpec(
-            spp=spp, resolution=_parse_resolution(res), integrator=integrator, max_depth=max_depth,
+            spp=spp, resolution=parse_resolution(res), integrator=integrator, max_depth=max_depth,
             tile_size=tile_size,
             guiding=GuidingSpec(enabled=not no_guiding, guide_prob=guide_prob, guided_bounces=guided_bounces,
                                 nee_first_bounce=not no_nee_first_bounce))
     except (ValidationError, ValueError) as exc:
         raise typer.BadParameter(str(exc)) from None
-    params = _parse_params(param)
+    params = parse_params(param)
     settings = get_settings()
 
     from worker.mitsuba_env import VariantError

@@ -26,6 +26,9 @@ class GuidingSpec(BaseModel):
         None, ge=1, le=16, description="collection iterations; default: 1, or 2 above 1024 spp (the paper)")
     max_tree_depth: int = Field(20, ge=1, le=30)
     split_threshold: int = Field(64, ge=2, description="records in a leaf before it splits")
+    split_on: Literal["records", "light"] = Field(
+        "records", description="what counts toward a split: every record (the paper) or only records "
+                               "that brought back light")
     region_size: int = Field(16, ge=4, le=256, description="guiding region (one tree) edge in pixels")
     nee_first_bounce: bool = Field(True, description="false = the paper's protocol: no NEE at the first vertex")
     combine: Literal["last", "all", "inverse_variance"] = Field(

@@ -124,7 +124,8 @@ class FrameRenderer:
         if guided:
             from worker.guiding import KDForest
             forest = KDForest(num_trees=num_regions, dims=guiding.dims, max_depth=guiding.max_tree_depth,
-                              split_threshold=guiding.split_threshold)
+                              split_threshold=guiding.split_threshold,
+                              count_zero_records=guiding.split_on == "records")
 
         pixel_sums = [PixelSums(pixels) for _ in plan]
         nonfinite = np.zeros(num_regions, dtype=np.int64)

@@ -7,7 +7,9 @@ import subprocess
 import time
 from pathlib import Path
 
+from services.bench.throughput import farm_job_spec, measure_farm
 from services.client import FarmClient
+from services.render_spec import RenderSpec
 from tests.conftest import child_env, free_port, pssfarm
 
 DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
@@ -37,6 +39,13 @@ def test_up_renders_a_job_and_stops_everything_on_ctrl_c(tmp_path):
         job_id = submit.stdout.split()[1].rstrip(":")
         with FarmClient(f"http://127.0.0.1:{port}", token) as client:
             assert client.job(job_id)["params"] == {"max_depth": "4"}
+            # The throughput benchmark's farm hook, against this real farm: cold then warm workers.
+            spec = farm_job_spec(RenderSpec(tile_size=16), 4, [32, 18], {"frame": "3"}, "bench")
+            assert spec["frames"] == "3" and spec["spp"] == 4
+            report = measure_farm(client, DOOR_GAP, spec, {"first_frame_s": 1.0, "wall_s": 0.5})
+            assert report["status"] == "measured", report
+            assert [r["run"] for r in report["runs"]] == ["cold", "warm"]
+            assert all(r["farm_s"] > 0 for r in report["runs"])
         # A bad request: the API's message, and a non-zero exit.
         bad = subprocess.run(pssfarm("submit", str(DOOR_GAP), "--spp", "0", *api), env=env,
                              capture_output=True, text=True, timeout=60)

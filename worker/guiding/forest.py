@@ -149,12 +149,17 @@ class KDForest:
         Maximum depth of a leaf (the root has depth 0).
     split_threshold:
         A leaf splits once this many records have reached it.
+    count_zero_records:
+        True (the paper): every record counts toward a split. False: only
+        records with a positive value count, so leaves split where light was
+        found (records of value 0 add no mass either way).
     max_nodes_per_tree:
         Node budget of one tree (collection and sampling tree alike).
     """
 
     def __init__(self, num_trees: int, dims: int, max_depth: int = 20,
-                 split_threshold: int = 64, max_nodes_per_tree: int = 2**16):
+                 split_threshold: int = 64, max_nodes_per_tree: int = 2**16,
+                 count_zero_records: bool = True):
         num_trees = _positive_int("num_trees", num_trees)
         dims = _positive_int("dims", dims)
         split_threshold = _positive_int("split_threshold", split_threshold)
@@ -179,6 +184,7 @@ class KDForest:
         self.max_depth = max_depth
         self.split_threshold = split_threshold
         self.max_nodes_per_tree = max_nodes_per_tree
+        self.count_zero_records = bool(count_zero_records)
         #: Number of completed iterations (calls to :meth:`update`).
         self.iteration = 0
 
@@ -277,7 +283,7 @@ class KDForest:
                 ids, u, values, start, self._roots, self._child, self._value,
                 self._count, self._nodes, self._depth, self._records,
                 self._rejected, self._refused, self._used, self.max_depth,
-                self.split_threshold, self.max_nodes_per_tree)
+                self.split_threshold, self.max_nodes_per_tree, self.count_zero_records)
             if start < n:
                 self._grow_pool()
 

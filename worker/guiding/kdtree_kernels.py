@@ -86,8 +86,13 @@ LANES = 8
 @njit(cache=True)
 def collect_records(tree_ids, u, values, start, roots, child, value, count,
                     tree_nodes, tree_depth, records, rejected, refused,
-                    used_box, max_depth, split_threshold, max_nodes):
+                    used_box, max_depth, split_threshold, max_nodes, count_zero):
     """Insert records ``start, start + 1, ...`` into the collection trees.
+
+    With ``count_zero`` False, records of value 0 are accepted and counted in
+    ``records`` but touch no node: they add no mass, and a leaf then splits
+    after ``split_threshold`` records that found light, so the structure
+    refines where the energy is rather than where the samples fell.
 
     For every accepted record the value is added to every node on its
     root-to-leaf path and the leaf's count is incremented.  A leaf whose count
@@ -128,6 +133,8 @@ def collect_records(tree_ids, u, values, start, roots, child, value, count,
             rejected[tree] += 1
             continue
         records[tree] += 1
+        if v == 0.0 and not count_zero:
+            continue
 
         # Descend, adding the value to every node on the path.
         node = roots[tree]

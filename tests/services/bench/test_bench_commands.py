@@ -156,30 +156,6 @@ def test_throughput(data_dir, tmp_path):
     assert "not measured" in result.output
 
 
-def test_farm_overhead_with_a_fake_client(tmp_path):
-    from services.bench.throughput import farm_job_spec, measure_farm
-    from services.render_spec import RenderSpec
-
-    class FakeClient:
-        def __init__(self):
-            self.submitted = []
-
-        def submit(self, scene, spec):
-            self.submitted.append((scene, spec))
-            return {"id": f"job{len(self.submitted)}"}
-
-        def wait(self, job_id):
-            return {"id": job_id, "status": "done"}
-
-    client = FakeClient()
-    spec = farm_job_spec(RenderSpec(), 16, [32, 32], {"frame": "3", "light": "2"}, "seed")
-    assert spec["frames"] == "3" and spec["params"] == {"light": "2"} and spec["spp"] == 16
-    report = measure_farm(client, SCENE, spec, {"first_frame_s": 1.0, "wall_s": 0.5})
-    assert report["status"] == "measured" and [r["run"] for r in report["runs"]] == ["cold", "warm"]
-    assert client.submitted[0][0] == SCENE.parent  # a scene.xml travels with its folder
-    assert client.submitted[0][1]["seed"] != client.submitted[1][1]["seed"]
-
-
 @pytest.mark.parametrize("args, message", [
     (("quality", "--scene", "no/such/scene.xml", "--seconds", "1", "--out", "x"), "is not a file"),
     (("quality", "--scene", str(SCENE), "--seconds", "0", "--out", "x"), "positive budget"),

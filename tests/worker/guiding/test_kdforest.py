@@ -456,3 +456,31 @@ def test_sample_with_mask_keeps_unselected_points_and_their_density():
     assert not np.array_equal(u2[mask], u[mask])  # the trees are not uniform
     with pytest.raises(ValueError, match="from_tree"):
         forest.sample(ids, u, mask[:10])
+
+
+def test_zero_records_can_be_kept_out_of_the_split_counts():
+    # Records of value 0 never split a leaf when count_zero_records is False; records with light do.
+    rng = np.random.default_rng(5)
+    u = rng.random((4000, 2))
+    values = np.where(u[:, 0] < 0.25, 1.0, 0.0)  # light only in the first quarter along axis 0
+    paper = KDForest(num_trees=1, dims=2, split_threshold=16)
+    light = KDForest(num_trees=1, dims=2, split_threshold=16, count_zero_records=False)
+    for forest in (paper, light):
+        forest.collect(0, u, values)
+        forest.update()
+    assert paper.stats(0)["records_total"] == light.stats(0)["records_total"] == len(u)
+    assert paper.stats(0)["mass"] == pytest.approx(light.stats(0)["mass"])
+    # The dark half (u0 >= 0.5) never splits when only light counts; the paper's rule splits it.
+    for forest, dark_leaves in ((light, 1), (paper, None)):
+        lo, hi, pdf = forest.leaf_boxes(0)
+        in_dark_half = lo[:, 0] >= 0.5
+        if dark_leaves is None:
+            assert in_dark_half.sum() > 1
+        else:
+            assert in_dark_half.sum() == dark_leaves
+    assert light.stats(0)["leaves"] < paper.stats(0)["leaves"]
+    # Only zero records: no split at all.
+    dark = KDForest(num_trees=1, dims=2, split_threshold=4, count_zero_records=False)
+    dark.collect(0, u, np.zeros(len(u)))
+    dark.update()
+    assert dark.stats(0)["leaves"] == 1

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Runs every benchmark whose numbers BENCHMARKS.md quotes, one after another (about 40 minutes on
+# 2 cores). Results land in benchmarks/results/<name>/; references are cached in $PSSFARM_DATA_DIR.
+# Run it on a quiet machine: the quality runs are equal-time comparisons.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export DRJIT_LIBLLVM_PATH=${DRJIT_LIBLLVM_PATH:-/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1}
+P=.venv/bin/pssfarm
+R=benchmarks/results
+SH=../shared/scenes
+BEST='guided_best:{"guided_bounces":1,"combine":"all","split_threshold":512}'
+ALL='guided_all:{"combine":"all"}'
+
+$P bench throughput --scene $SH/veach-ajar/scene.xml --res 320x180 --spp 64 --repeats 3 --out $R/throughput-veach-ajar
+$P bench quality --scene $SH/veach-ajar/scene.xml --res 320x180 --seconds 20 --ref-spp 4096 --variant "$ALL" --variant "$BEST" --out $R/quality-veach-ajar
+$P bench quality --scene scenes/door-gap/scene.xml --res 320x180 --seconds 15 --ref-spp 4096 --variant "$BEST" --out $R/quality-door-gap
+$P bench quality --scene scenes/direct/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --out $R/quality-direct
+$P bench quality --scene $SH/cornell-box/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --out $R/quality-cornell-box
+$P bench quality --scene $SH/staircase2/scene.xml --res 320x180 --seconds 15 --ref-spp 4096 --variant "$BEST" --out $R/quality-staircase2
+$P bench quality --scene $SH/veach-bidir/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --out $R/quality-veach-bidir
+$P bench zero-radiance --scene $SH/veach-ajar/scene.xml --res 160x90 --out $R/zero-radiance-veach-ajar

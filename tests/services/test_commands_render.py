@@ -1,0 +1,60 @@
+"""`pssfarm render`: a local render writes EXR frames and stats; bad input exits 2 with a message."""
+
+import json
+
+import numpy as np
+from typer.testing import CliRunner
+
+from services.cli import app
+from services.imageio import read_exr
+from tests.worker.render_helpers import SCENES
+
+DOOR = str(SCENES / "door-gap" / "scene.xml")
+runner = CliRunner()
+
+
+def test_render_two_frames(tmp_path):
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "16", "--frames", "3-4",
+                                 "--tile-size", "16", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    for frame in (3, 4):
+        channels, header = read_exr(out / f"frame_{frame:04d}.exr")
+        assert channels["RGB"].shape == (18, 32, 3) and np.isfinite(channels["RGB"]).all()
+        assert header["pssfarm_frame"] == frame
+        assert (out / f"frame_{frame:04d}.preview.png").exists()
+    stats = json.loads((out / "stats.json").read_text())
+    assert [f["frame"] for f in stats["frames"]] == [3, 4]
+    assert stats["frames"][0]["tiles"] == 2 * 2
+    # The door angle is the frame: the two frames differ.
+    a, _ = read_exr(out / "frame_0003.exr")
+    b, _ = read_exr(out / "frame_0004.exr")
+    assert not np.array_equal(a["RGB"], b["RGB"])
+
+
+def test_native_integrator_through_the_same_tiles(tmp_path):
+    result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "8", "--integrator", "path",
+                                 "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    channels, header = read_exr(tmp_path / "frame_0000.exr")
+    assert header["pssfarm_integrator"] == "path" and (channels["spp"] == 8).all()
+
+
+def test_bad_input_exits_2_with_a_message(tmp_path):
+    cases = [
+        (["render", str(tmp_path / "missing.xml")], "does not exist"),
+        (["render", DOOR, "--res", "wide"], "WIDTHxHEIGHT"),
+        (["render", DOOR, "--integrator", "bdpt"], "pss_guided or path"),
+        (["render", DOOR, "--frames", "5-1"], "frames"),
+        (["render", DOOR, "--guide-prob", "1.5"], "guide_prob"),
+    ]
+    for args, message in cases:
+        result = runner.invoke(app, args + ["--out", str(tmp_path)])
+        assert result.exit_code == 2, (args, result.output)
+        assert message in result.output, (args, result.output)
+
+
+def test_render_failure_exits_1(tmp_path):
+    result = runner.invoke(app, ["render", DOOR, "--res", "64x64", "--out", str(tmp_path)])
+    assert result.exit_code == 1
+    assert "aspect ratio" in result.output
