@@ -30,6 +30,11 @@ def render(
     tile_size: Annotated[int, typer.Option(help="queued tile edge, pixels")] = 64,
     guide_prob: Annotated[float, typer.Option(help="probability of drawing from the tree")] = 0.5,
     guided_bounces: Annotated[int, typer.Option(help="n: guided bounces")] = 2,
+    combine: Annotated[str, typer.Option(help="iterations in the image: last (paper), all, inverse_variance")] = "last",
+    split_threshold: Annotated[int, typer.Option(help="records in a tree leaf before it splits")] = 64,
+    split_on: Annotated[str, typer.Option(help="records (paper) or light: what counts toward a split")] = "records",
+    collect_fraction: Annotated[float, typer.Option(help="share of the spp spent on collection")] = 0.125,
+    region_size: Annotated[int, typer.Option(help="guiding region (one tree) edge, pixels")] = 16,
     no_nee_first_bounce: Annotated[bool, typer.Option("--no-nee-first-bounce",
                                                       help="the paper's protocol: no NEE at the first vertex")] = False,
     param: Annotated[list[str], typer.Option("--param", "-p", help="scene <default> KEY=VALUE")] = [],  # noqa: B006
@@ -56,7 +61,9 @@ def render(
             spp=spp, resolution=parse_resolution(res), integrator=integrator, max_depth=max_depth,
             tile_size=tile_size,
             guiding=GuidingSpec(enabled=not no_guiding, guide_prob=guide_prob, guided_bounces=guided_bounces,
-                                nee_first_bounce=not no_nee_first_bounce))
+                                nee_first_bounce=not no_nee_first_bounce, combine=combine,
+                                split_threshold=split_threshold, split_on=split_on,
+                                collect_fraction=collect_fraction, region_size=region_size))
     except (ValidationError, ValueError) as exc:
         raise typer.BadParameter(str(exc)) from None
     params = parse_params(param)

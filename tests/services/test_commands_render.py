@@ -47,6 +47,7 @@ def test_bad_input_exits_2_with_a_message(tmp_path):
         (["render", DOOR, "--integrator", "bdpt"], "pss_guided or path"),
         (["render", DOOR, "--frames", "5-1"], "frames"),
         (["render", DOOR, "--guide-prob", "1.5"], "guide_prob"),
+        (["render", DOOR, "--combine", "median"], "combine"),
     ]
     for args, message in cases:
         result = runner.invoke(app, args + ["--out", str(tmp_path)])
