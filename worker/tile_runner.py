@@ -57,10 +57,12 @@ class FrameRenderer:
     """One loaded scene (with its parameters), ready to render tiles of one frame size.
 
     Load once, then call :meth:`render_tile` for any tile: no kernel is compiled per tile.
+    ``freeze`` replays recorded kernel launches instead of tracing each tile anew
+    (``worker.wavefront.WavefrontTracer``); off gives the same bits, slower.
     """
 
     def __init__(self, scene_path: str | Path, spec: RenderSpec, params: dict[str, str] | None = None,
-                 variant: str = "llvm_ad_rgb", threads: int = 0):
+                 variant: str = "llvm_ad_rgb", threads: int = 0, freeze: bool = True):
         from worker.mitsuba_env import init_mitsuba
         mi = init_mitsuba(variant, threads)
         import drjit as dr
@@ -99,11 +101,12 @@ class FrameRenderer:
                 "nee_first_bounce": guiding.nee_first_bounce})
         self.sampler = mi.load_dict({"type": "independent"})
         dr.set_flag(dr.JitFlag.KernelHistory, True)
+        from worker.wavefront import WavefrontTracer
+        self.tracer = WavefrontTracer(self.scene, self.sensor, self.integrator, self.sampler,
+                                      (self.width, self.height), freeze=freeze)
 
     # ------------------------------------------------------------------
     def render_tile(self, tile: Tile, seed_key: tuple = ("local", 0)) -> TileResult:
-        from worker.wavefront import trace_wavefront
-
         start = time.perf_counter()
         spec, guiding = self.spec, self.spec.guiding
         if tile.x0 < 0 or tile.y0 < 0 or tile.x0 + tile.width > self.width or tile.y0 + tile.height > self.height:
@@ -155,9 +158,8 @@ class FrameRenderer:
                     np.maximum.at(max_weight, pixel_region, w.reshape(pixels, pass_spp).max(axis=1))
                     t_tree += time.perf_counter() - t0
 
-                out = trace_wavefront(self.scene, self.sensor, self.integrator, self.sampler,
-                                      (self.width, self.height), tile.x0, tile.y0, tile.width, tile.height,
-                                      pass_spp, seed & 0xFFFFFFFF, u, w)
+                out = self.tracer.trace(tile.x0, tile.y0, tile.width, tile.height, pass_spp,
+                                        seed & 0xFFFFFFFF, u, w)
                 t_compile += out.compile_s
                 t_render += out.kernel_s - out.compile_s
                 kernels += out.kernels_compiled

@@ -77,3 +77,18 @@ def test_bad_resolution_and_missing_scene_are_clear_errors(tmp_path):
     broken.write_text("<scene version='3.0.0'><shape type='no-such-plugin'/></scene>")
     with pytest.raises(SceneError, match="cannot load scene broken.xml"):
         FrameRenderer(broken, RenderSpec())
+
+
+@pytest.mark.parametrize("integrator, enabled", [("pss_guided", True), ("path", False)])
+def test_frozen_kernel_launches_give_the_same_bits(integrator, enabled):
+    # dr.freeze replays recorded launches; it must not change a single pixel, on tiles of
+    # several sizes (a new size records anew) and across iterations.
+    spec = RenderSpec(spp=16, resolution=(96, 54), tile_size=32, integrator=integrator,
+                      guiding=GuidingSpec(enabled=enabled, collect_fraction=0.25))
+    frozen = FrameRenderer(DOOR, spec, freeze=True)
+    plain = FrameRenderer(DOOR, spec, freeze=False)
+    for tile in split_tiles(96, 54, 32):
+        a = frozen.render_tile(tile, ("freeze", 1))
+        b = plain.render_tile(tile, ("freeze", 1))
+        assert a.rgb.tobytes() == b.rgb.tobytes() and a.variance.tobytes() == b.variance.tobytes()
+        assert a.regions == b.regions
