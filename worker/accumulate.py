@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+# Rec. 709 luminance weights: the one definition on the host side (the kernel has its own
+# copy as Python floats in worker/integrators/pss_guided.py).
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 

@@ -19,8 +19,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from worker.accumulate import LUMINANCE  # noqa: F401 - Rec. 709, as the tile runner's variance
+
 EPSILON = 0.01  # tev's epsilon for the relative metrics
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709, as the tile runner's variance
 
 
 def _pair(img: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -6,13 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
+from services.bench.metrics import relmse  # noqa: F401 - re-exported for the tests
 from services.render_spec import RenderSpec, split_tiles
+from worker.accumulate import LUMINANCE
 from worker.tile_runner import FrameRenderer
 
 REPO = Path(__file__).resolve().parents[2]
 SCENES = REPO / "scenes"
 SHARED_SCENES = REPO.parent / "shared" / "scenes"
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
 def render_frame(scene, spec: RenderSpec, params=None, seed_key=("test", 0), renderer=None):
@@ -47,8 +48,3 @@ def block_z_scores(rgb_a, var_a, rgb_b, var_b, block=16):
         se = np.sqrt((var_a[y0:y1, x0:x1].sum() + var_b[y0:y1, x0:x1].sum())) / n
         zs.append(0.0 if se == 0 and diff == 0 else diff / se if se > 0 else np.inf)
     return np.array(zs)
-
-
-def relmse(img, ref, eps=0.01):
-    """Relative MSE as tev computes it: mean over pixels and channels of (img - ref)^2 / (ref^2 + eps)."""
-    return float(np.mean((img - ref) ** 2 / (ref ** 2 + eps)))
