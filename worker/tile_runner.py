@@ -75,7 +75,10 @@ class FrameRenderer:
         if not scene_path.is_file():
             raise SceneError(f"scene file {scene_path} does not exist")
         try:
-            self.scene = mi.load_file(str(scene_path), **self.params)
+            # optimize=False: Mitsuba's shape merging orders the merged shapes (and so the
+            # emitters NEE picks from) differently from one load to the next, so two workers
+            # loading the same scene would trace different samples from the same seeds.
+            self.scene = mi.load_file(str(scene_path), optimize=False, **self.params)
         except Exception as exc:  # noqa: BLE001 - Mitsuba raises RuntimeError with the parser's text
             raise SceneError(f"cannot load scene {scene_path.name}: {exc}") from exc
         if not self.scene.sensors():

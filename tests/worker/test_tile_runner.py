@@ -92,3 +92,18 @@ def test_frozen_kernel_launches_give_the_same_bits(integrator, enabled):
         b = plain.render_tile(tile, ("freeze", 1))
         assert a.rgb.tobytes() == b.rgb.tobytes() and a.variance.tobytes() == b.variance.tobytes()
         assert a.regions == b.regions
+
+
+def test_separate_loads_of_a_many_mesh_scene_give_identical_bytes():
+    # Two workers load a scene independently: with Mitsuba's shape merging on, staircase2's
+    # shapes (and emitters) came out in a different order per load, and so did the pixels.
+    from tests.worker.render_helpers import SHARED_SCENES
+
+    scene = SHARED_SCENES / "staircase2" / "scene.xml"
+    if not scene.exists():
+        pytest.skip(f"{scene} is absent: ../shared/scenes must lie beside the repository")
+    spec = RenderSpec(spp=8, resolution=(64, 36), tile_size=32)
+    tile = Tile(0, 0, 0, 32, 32)
+    a = FrameRenderer(scene, spec).render_tile(tile, ("loads", 0))
+    b = FrameRenderer(scene, spec).render_tile(tile, ("loads", 0))
+    assert a.rgb.tobytes() == b.rgb.tobytes()
