@@ -53,12 +53,13 @@ class PixelSums:
         return np.maximum(self.lum_sq - n * mean_lum ** 2, 0.0) / (n - 1)
 
 
-def combine(iterations: list[PixelSums], final_index: int, mode: str,
+def combine(iterations: list[PixelSums], mode: str,
             pixel_region: np.ndarray, num_regions: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """(rgb mean (P,3), variance of the mean (P,), samples in the image) from the iterations."""
+    """(rgb mean (P,3), variance of the mean (P,), samples in the image) from the iterations,
+    in schedule order (the last one is the render iteration)."""
     used = [s for s in iterations if s.count > 0]
     if mode == "last" or len(used) == 1:
-        final = iterations[final_index]
+        final = iterations[-1]
         return final.mean(), final.sample_variance() / max(final.count, 1), final.count
     if mode == "all":
         weights = np.array([[s.count] for s in used], dtype=np.float64).repeat(len(pixel_region), axis=1)

@@ -109,13 +109,18 @@ class FrameRenderer:
                                       (self.width, self.height), freeze=freeze)
 
     # ------------------------------------------------------------------
-    def render_tile(self, tile: Tile, seed_key: tuple = ("local", 0)) -> TileResult:
+    def render_tile(self, tile: Tile, seed_key: tuple = ("local", 0), spp: int | None = None) -> TileResult:
+        """Render ``tile`` from seeds derived from ``seed_key``; ``spp`` overrides the spec's
+        budget for this tile (the benchmarks' spp ladder reuses one loaded scene)."""
         start = time.perf_counter()
         spec, guiding = self.spec, self.spec.guiding
+        budget = spec.spp if spp is None else int(spp)
+        if budget < 1:
+            raise ValueError(f"spp must be >= 1, got {spp}")
         if tile.x0 < 0 or tile.y0 < 0 or tile.x0 + tile.width > self.width or tile.y0 + tile.height > self.height:
             raise SceneError(f"tile {tile} lies outside the {self.width}x{self.height} frame")
         guided = spec.guided
-        plan = plan_iterations(spec.spp, guiding if guided else None)
+        plan = plan_iterations(budget, guiding if guided else None)
 
         # Guiding regions: R x R pixel squares of the tile, row-major; one tree each.
         R = guiding.region_size
@@ -124,7 +129,12 @@ class FrameRenderer:
         pixels = tile.width * tile.height
         pix_y, pix_x = np.divmod(np.arange(pixels), tile.width)
         pixel_region = (pix_y // R) * regions_x + pix_x // R
-        region_pixels = np.bincount(pixel_region, minlength=regions_x * regions_y)
+        region_pixels = np.bincount(pixel_region, minlength=num_regions)
+
+        def per_region(values: np.ndarray, spp: int) -> np.ndarray:
+            """Sums over each region of per-sample values ordered by pixel (``pixels * spp``)."""
+            per_pixel = values.reshape(pixels, spp).sum(axis=1, dtype=np.float64)
+            return np.bincount(pixel_region, weights=per_pixel, minlength=num_regions)
 
         forest = None
         if guided:
@@ -174,19 +184,15 @@ class FrameRenderer:
                     out.record[bad] = 0.0
                     nonfinite += np.bincount(tree_ids[bad], minlength=num_regions)
 
-                def per_region(values):
-                    per_pixel = values.reshape(pixels, pass_spp).sum(axis=1, dtype=np.float64)
-                    return np.bincount(pixel_region, weights=per_pixel, minlength=num_regions)
-
                 counts["samples"] += pass_spp * region_pixels
-                counts["zero"] += per_region(out.zero_path).astype(np.int64)
-                counts["nee"] += per_region(out.nee_count).astype(np.int64)
-                counts["nee_zero"] += per_region(out.nee_zero).astype(np.int64)
+                counts["zero"] += per_region(out.zero_path, pass_spp).astype(np.int64)
+                counts["nee"] += per_region(out.nee_count, pass_spp).astype(np.int64)
+                counts["nee_zero"] += per_region(out.nee_zero, pass_spp).astype(np.int64)
 
                 if iteration.collect:
                     t0 = time.perf_counter()
                     forest.collect(tree_ids, u, out.record)
-                    records += per_region(out.record)
+                    records += per_region(out.record, pass_spp)
                     t_tree += time.perf_counter() - t0
                 if iteration.final or guiding.combine != "last":
                     pixel_sums[it_index].add(out.rgb, pass_spp)
@@ -197,7 +203,7 @@ class FrameRenderer:
             iteration_stats.append((iteration, counts, records))
 
         # ----------------- Pixels -----------------
-        mean, variance, spp_image = combine(pixel_sums, len(plan) - 1, guiding.combine if guided else "last",
+        mean, variance, spp_image = combine(pixel_sums, guiding.combine if guided else "last",
                                             pixel_region, num_regions)
         h, w_ = tile.height, tile.width
         rgb_img = mean.reshape(h, w_, 3).astype(np.float32)

@@ -39,7 +39,7 @@ class BenchError(ValueError):
 @dataclass(frozen=True)
 class Method:
     name: str
-    spec: RenderSpec  # its spp is replaced per render
+    spec: RenderSpec  # its spp is ignored: each render passes its own
     description: str
 
 
@@ -135,18 +135,17 @@ class FrameRender:
 def render_frame(renderer, spp: int, seed_key: tuple, progress=None, description: str = "") -> FrameRender:
     """Render every tile of the renderer's frame at ``spp`` (collection + rendering), seeded by ``seed_key``.
 
-    The renderer keeps its scene and kernels; only the spec's spp changes between calls.
+    The renderer keeps its scene and kernels; each call passes its own spp to ``render_tile``.
     ``progress`` is a rich Progress (or None): one task advancing per tile.
     """
     from services.compositor import assemble_frame
 
-    renderer.spec = renderer.spec.model_copy(update={"spp": int(spp)})
     tiles = split_tiles(renderer.width, renderer.height, renderer.spec.tile_size)
     task = progress.add_task(description or f"{spp} spp", total=len(tiles)) if progress is not None else None
     start = time.perf_counter()
     results = []
     for tile in tiles:
-        results.append(renderer.render_tile(tile, seed_key))
+        results.append(renderer.render_tile(tile, seed_key, spp=spp))
         if task is not None:
             progress.advance(task)
     rgb, spp_img, variance, _rows = assemble_frame(renderer.width, renderer.height, results)
@@ -160,7 +159,7 @@ def render_frame(renderer, spp: int, seed_key: tuple, progress=None, description
     expected = renderer.width * renderer.height * int(spp)
     if timings.get("samples", expected) != expected:
         raise RuntimeError(f"the tile runner traced {timings['samples']} samples, expected {expected} "
-                           f"({spp} spp): FrameRenderer no longer reads spp from .spec at render time")
+                           f"({spp} spp): render_tile did not honour its spp argument")
     return FrameRender(rgb, spp_img, variance, results, wall, timings)
 
 

@@ -27,10 +27,10 @@ def test_combine_modes():
     region = np.array([0, 0])
     early = _sums([[0.0, 4.0, 0.0, 4.0], [1.0, 1.0, 1.0, 1.0]])   # mean 2 (noisy), mean 1
     late = _sums([[2.0] * 12, [1.0] * 12])                         # mean 2 (exact), mean 1
-    mean, var, n = combine([early, late], 1, "last", region, 1)
+    mean, var, n = combine([early, late], "last", region, 1)
     np.testing.assert_allclose(mean[:, 0], [2.0, 1.0])
     assert n == 12
-    mean, var, n = combine([early, late], 1, "all", region, 1)
+    mean, var, n = combine([early, late], "all", region, 1)
     assert n == 16
     np.testing.assert_allclose(mean[:, 0], [(2 * 4 + 2 * 12) / 16, 1.0])
     # Variance of the mean with weights 4/16 and 12/16: (1/4)^2 * s^2/4 for pixel 0.
@@ -38,14 +38,14 @@ def test_combine_modes():
     assert var[0] == pytest.approx((4 / 16) ** 2 * s2 / 4)
     # Inverse variance, per region: both pixels form region 0, whose mean per-sample variance
     # is s2/2 early and 0 late; a zero variance falls back to sample-count weights.
-    mean, var, n = combine([early, late], 1, "inverse_variance", region, 1)
+    mean, var, n = combine([early, late], "inverse_variance", region, 1)
     np.testing.assert_allclose(mean[:, 0], [(2 * 4 + 2 * 12) / 16, 1.0])
     # Two regions: region 1 (pixel 1) has no variance in either iteration; region 0 has
     # variance only early, so it falls back too. Make the late one noisy in region 0 instead.
     late_noisy = _sums([[1.0, 3.0] * 6, [1.0] * 12])
-    mean, var, n = combine([early, late_noisy], 1, "inverse_variance", np.array([0, 1]), 2)
+    mean, var, n = combine([early, late_noisy], "inverse_variance", np.array([0, 1]), 2)
     w_early, w_late = 4 / early.sample_variance()[0], 12 / late_noisy.sample_variance()[0]
     expected = (w_early * 2 + w_late * 2) / (w_early + w_late)
     assert mean[0, 0] == pytest.approx(expected)
     with pytest.raises(ValueError, match="combine mode"):
-        combine([early, late], 1, "median", region, 1)
+        combine([early, late], "median", region, 1)

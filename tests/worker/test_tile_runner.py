@@ -107,3 +107,15 @@ def test_separate_loads_of_a_many_mesh_scene_give_identical_bytes():
     a = FrameRenderer(scene, spec).render_tile(tile, ("loads", 0))
     b = FrameRenderer(scene, spec).render_tile(tile, ("loads", 0))
     assert a.rgb.tobytes() == b.rgb.tobytes()
+
+
+def test_spp_argument_overrides_the_spec_budget():
+    spec = RenderSpec(spp=64, resolution=(64, 36), tile_size=32, guiding=GuidingSpec(collect_fraction=0.25))
+    renderer = FrameRenderer(DOOR, spec)
+    tile = Tile(0, 0, 0, 32, 32)
+    result = renderer.render_tile(tile, ("budget", 0), spp=16)
+    assert result.timings["samples"] == 16 * 32 * 32
+    assert (result.spp == 12).all()  # 16 - 1/4 collection
+    assert renderer.render_tile(tile, ("budget", 0)).timings["samples"] == 64 * 32 * 32
+    with pytest.raises(ValueError, match="spp must be >= 1"):
+        renderer.render_tile(tile, ("budget", 0), spp=0)
