@@ -87,9 +87,9 @@ def frame_paths(out_dir: str | Path, frame: int) -> FramePaths:
 
 
 def summarize(rows: list[dict]) -> dict:
-    """Frame-level numbers from the stats rows: tile time, and the mean zero-radiance ratio of the
+    """Frame-level numbers from the stats rows: tile time, the mean zero-radiance ratio of the
     regions on the first and the last iteration (how often a path found no light, before and
-    after guiding has learnt)."""
+    after guiding has learnt), and what drew each region's render iteration."""
     tiles = {r["tile"]: r for r in rows}
     summary: dict = {"tiles": len(tiles), "regions": sum(1 for r in rows if r.get("region") is not None),
                      "tile_total_s": sum(float(r.get("tile_total_s", 0.0)) for r in tiles.values())}
@@ -100,6 +100,11 @@ def summarize(rows: list[dict]) -> dict:
     if ratios:
         summary["zero_radiance_ratio_first_iteration"] = float(np.mean([r[0] for r in ratios]))
         summary["zero_radiance_ratio_last_iteration"] = float(np.mean([r[-1] for r in ratios]))
+    # What drew the render iteration, in how many regions: guided, uniform or Mitsuba's path
+    # (adaptive guiding chooses per region; see worker/adaptive.py).
+    samplers = [r["iterations"][-1].get("sampler") for r in rows if r.get("iterations")]
+    if samplers:
+        summary["render_iteration_samplers"] = {name: samplers.count(name) for name in sorted(set(samplers))}
     return summary
 
 

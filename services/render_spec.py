@@ -34,6 +34,28 @@ class GuidingSpec(BaseModel):
     combine: Literal["last", "all", "inverse_variance"] = Field(
         "last", description="which iterations reach the image: the paper's last only, all samples, or "
                             "inverse-variance weights (see worker/accumulate.py)")
+    adaptive: bool = Field(
+        False, description="measure before guiding (worker/adaptive.py): the first collection iteration is "
+                           "uniform, the second guided; a region keeps its tree for the render iteration "
+                           "only where the guided samples measured less error per unit of cost, and a tile "
+                           "with no such region renders the rest with Mitsuba's path")
+    adaptive_cost: float = Field(
+        1.25, ge=1.0, le=10.0, description="cost of a guided sample relative to one of Mitsuba's path "
+                                           "(measured: guided runs at 0.80x path's samples per second)")
+
+    @model_validator(mode="after")
+    def _check_adaptive(self) -> "GuidingSpec":
+        if self.adaptive and self.collect_iterations is not None and self.collect_iterations < 2:
+            raise ValueError("adaptive guiding needs collect_iterations >= 2 (a uniform and a guided "
+                             "iteration to compare): leave it unset or raise it")
+        return self
+
+    @classmethod
+    def farm_default(cls) -> "GuidingSpec":
+        """What the farm renders when a job asks for nothing else: the paper's method with the
+        measured levers of BENCHMARKS.md (every sample in the image, a guided region only
+        where it pays, Mitsuba's path elsewhere)."""
+        return cls(combine="all", adaptive=True)
 
     @property
     def dims(self) -> int:

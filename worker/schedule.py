@@ -2,9 +2,9 @@
 
 One budget of ``spp`` samples per pixel is shared: ``collect_fraction`` of it (1/8
 in the paper) goes to collection, in 1 iteration, or 2 equal ones above 1024 spp
-(section 4.3); the rest renders with the tree of the last iteration. Only the
-render iteration reaches the image: mixing iterations drawn from different
-distributions would need weights the paper does not use.
+(section 4.3) or when guiding is adaptive; the rest renders with the trees of the
+last iteration. Which iterations reach the image is ``GuidingSpec.combine``
+(``worker/accumulate.py``): the paper keeps the render iteration only.
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ def plan_iterations(spp: int, guiding: GuidingSpec | None) -> list[Iteration]:
     """The iterations for a tile. Unguided (``guiding`` None or disabled): one final iteration."""
     if guiding is None or not guiding.enabled:
         return [Iteration(spp, collect=False, final=True)]
-    count = guiding.collect_iterations or (2 if spp > 1024 else 1)
+    # Adaptive guiding compares a uniform iteration with a guided one: at least two.
+    count = guiding.collect_iterations or (2 if spp > 1024 or guiding.adaptive else 1)
     per_iteration = int(spp * guiding.collect_fraction) // count
     if per_iteration < 1:
         # Too few samples to learn anything: render it all, unguided (the trees stay empty).

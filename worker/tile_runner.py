@@ -7,8 +7,12 @@ iteration of the schedule (``worker.schedule``) the runner
 1. draws the guided numbers of every sample from its region's tree mixed with
    uniform (``worker.guided_samples``), outside the kernel;
 2. traces all samples of the tile in one wavefront (``worker.wavefront``);
-3. feeds the records to the trees (collection iterations) or accumulates the
-   pixels (the final iteration only).
+3. feeds the records to the trees (collection iterations) and accumulates the
+   pixels of the iterations that reach the image (``GuidingSpec.combine``).
+
+With adaptive guiding (``worker.adaptive``) the render iteration keeps the trees
+only of the regions where a guided iteration measured a gain, and a tile where
+no region did renders it with Mitsuba's ``path``.
 
 Everything random is seeded from (job, frame, tile, iteration, pass), so the same
 tile gives the same bytes on any worker, in any order, after any retry.
@@ -26,6 +30,7 @@ import numpy as np
 
 from services.render_spec import RenderSpec, Tile
 from worker.accumulate import PixelSums, combine
+from worker.adaptive import decide
 from worker.guided_samples import draw_guided
 from worker.schedule import plan_iterations
 from worker.tile_result import TileResult
@@ -107,6 +112,20 @@ class FrameRenderer:
         from worker.wavefront import WavefrontTracer
         self.tracer = WavefrontTracer(self.scene, self.sensor, self.integrator, self.sampler,
                                       (self.width, self.height), freeze=freeze)
+        self._freeze = freeze
+        self._path_tracer = None  # adaptive guiding's fallback, built on first use
+
+    def path_tracer(self):
+        """A tracer with Mitsuba's ``path`` (same max_depth and rr_depth): where adaptive guiding
+        finds nothing to guide in a tile, its render iteration needs no guided kernel."""
+        if self.spec.integrator == "path":
+            return self.tracer
+        if self._path_tracer is None:
+            from worker.wavefront import WavefrontTracer
+            path = self.mi.load_dict({"type": "path", "max_depth": self.max_depth, "rr_depth": self.spec.rr_depth})
+            self._path_tracer = WavefrontTracer(self.scene, self.sensor, path, self.sampler,
+                                                (self.width, self.height), freeze=self._freeze)
+        return self._path_tracer
 
     # ------------------------------------------------------------------
     def render_tile(self, tile: Tile, seed_key: tuple = ("local", 0), spp: int | None = None) -> TileResult:
@@ -144,12 +163,24 @@ class FrameRenderer:
                               count_zero_records=guiding.split_on == "records")
 
         pixel_sums = [PixelSums(pixels) for _ in plan]
+        adaptive = guided and guiding.adaptive and sum(it.collect for it in plan) >= 2
+        decision = None            # adaptive guiding's choice, made before the render iteration
+        guided_trees = None        # (regions,) bool: trees the current iteration draws from (None: all)
         nonfinite = np.zeros(num_regions, dtype=np.int64)
         max_weight = np.zeros(num_regions)  # largest 1/q(u) drawn: bounded by 1 / (1 - guide_prob)
         iteration_stats = []
         t_compile = t_render = t_tree = kernels = 0.0
 
         for it_index, iteration in enumerate(plan):
+            tracer, use_trees = self.tracer, guided
+            if adaptive and iteration.final:
+                # Compare the uniform first iteration with the last (guided) collection iteration.
+                last_collect = max(i for i, it in enumerate(plan) if it.collect)
+                decision = decide(pixel_sums[0], pixel_sums[last_collect], pixel_region, num_regions,
+                                  guiding.adaptive_cost)
+                guided_trees = decision.guide
+                if not guided_trees.any():
+                    tracer, use_trees = self.path_tracer(), False
             counts = {k: np.zeros(num_regions, dtype=np.int64) for k in ("samples", "zero", "nee", "nee_zero")}
             records = np.zeros(num_regions)
             passes = max(1, math.ceil(pixels * iteration.spp / MAX_WAVEFRONT))
@@ -164,14 +195,14 @@ class FrameRenderer:
                 tree_ids = np.repeat(pixel_region, pass_spp)
 
                 u = w = None
-                if guided:
+                if use_trees:
                     t0 = time.perf_counter()
                     rng = np.random.Generator(np.random.PCG64(seed))
-                    u, w = draw_guided(forest, tree_ids, guiding.dims, guiding.guide_prob, rng)
+                    u, w = draw_guided(forest, tree_ids, guiding.dims, guiding.guide_prob, rng, guided_trees)
                     np.maximum.at(max_weight, pixel_region, w.reshape(pixels, pass_spp).max(axis=1))
                     t_tree += time.perf_counter() - t0
 
-                out = self.tracer.trace(tile.x0, tile.y0, tile.width, tile.height, pass_spp,
+                out = tracer.trace(tile.x0, tile.y0, tile.width, tile.height, pass_spp,
                                         seed & 0xFFFFFFFF, u, w)
                 t_compile += out.compile_s
                 t_render += out.kernel_s - out.compile_s
@@ -194,13 +225,22 @@ class FrameRenderer:
                     forest.collect(tree_ids, u, out.record)
                     records += per_region(out.record, pass_spp)
                     t_tree += time.perf_counter() - t0
-                if iteration.final or guiding.combine != "last":
+                if iteration.final or guiding.combine != "last" or adaptive:
                     pixel_sums[it_index].add(out.rgb, pass_spp)
             if iteration.collect:
                 t0 = time.perf_counter()
                 forest.update()
                 t_tree += time.perf_counter() - t0
-            iteration_stats.append((iteration, counts, records))
+            # What drew this iteration's samples, per region: the first guided iteration has
+            # empty trees (uniform); adaptive guiding may switch trees off or use Mitsuba's path.
+            if tracer is not self.tracer:
+                samplers = ["path"] * num_regions
+            elif not guided or it_index == 0:
+                samplers = ["uniform"] * num_regions
+            else:
+                samplers = ["guided" if guided_trees is None or guided_trees[r] else "uniform"
+                            for r in range(num_regions)]
+            iteration_stats.append((iteration, counts, records, samplers))
 
         # ----------------- Pixels -----------------
         mean, variance, spp_image = combine(pixel_sums, guiding.combine if guided else "last",
@@ -214,16 +254,18 @@ class FrameRenderer:
         for r in range(num_regions):
             ry, rx = divmod(r, regions_x)
             per_iteration = []
-            for iteration, counts, records in iteration_stats:
+            for iteration, counts, records, samplers in iteration_stats:
                 samples = int(counts["samples"][r])
                 nee, zero, nee_zero = int(counts["nee"][r]), int(counts["zero"][r]), int(counts["nee_zero"][r])
+                # Mitsuba's path reports no path statistics.
+                unmeasured = native or samplers[r] == "path" or samples == 0
                 per_iteration.append({
                     "spp": iteration.spp, "collect": iteration.collect, "final": iteration.final,
-                    "samples": samples,
+                    "samples": samples, "sampler": "path" if native else samplers[r],
                     # The paper's statistic: full paths that bring back nothing plus occluded
                     # NEE sub-paths, over all full paths and NEE sub-paths. None: not measured.
-                    "zero_radiance_ratio": None if native or samples == 0 else (zero + nee_zero) / (samples + nee),
-                    "zero_path_ratio": None if native or samples == 0 else zero / samples,
+                    "zero_radiance_ratio": None if unmeasured else (zero + nee_zero) / (samples + nee),
+                    "zero_path_ratio": None if unmeasured else zero / samples,
                     "record_sum": float(records[r]),
                 })
             region = {
@@ -235,6 +277,12 @@ class FrameRenderer:
                 "nonfinite": int(nonfinite[r]),
                 "max_guided_weight": float(max_weight[r]) if guided else None,
                 "tree": forest.stats(r) if forest is not None else None,
+                # Adaptive guiding: the measured relMSE per sample of the uniform and the guided
+                # collection iteration, and whether the region kept its tree (worker/adaptive.py).
+                "adaptive": None if decision is None else {
+                    "guided": bool(decision.guide[r]),
+                    "error_uniform": float(decision.error_uniform[r]),
+                    "error_guided": float(decision.error_guided[r])},
             }
             regions.append(region)
 

@@ -1,0 +1,67 @@
+"""Adaptive guiding: keep a region's tree only where guided samples measured a gain.
+
+Guiding is not free: a guided sample costs ``c`` (about 1.25) times one of
+Mitsuba's ``path`` (tree draws, records, the Python side), and a tree learnt
+from a few noisy records can raise the variance as easily as lower it. Rather
+than assume, the runner measures. With ``GuidingSpec.adaptive`` the schedule has
+two collection iterations: the first is uniform (no tree yet), the second is
+drawn from the tree the first built. Both are unbiased estimates of the same
+pixels, drawn from different densities, so their per-sample variances compare
+the two samplers on fresh samples (the tree did not see the second iteration's
+samples, so the comparison is not flattered by overfitting).
+
+For guiding region r, with V_k(p) the per-sample variance of pixel p's
+luminance in iteration k and m(p) the pixel's mean luminance,
+
+    E_k(r) = sum over pixels p of r of  V_k(p) / (m(p)^2 + 0.01)
+
+is the region's relMSE per sample (epsilon 0.01, as in the benchmarks). At
+equal time a guided sample is worth it when ``c * E_guided < E_uniform``; the
+region then keeps its tree for the render iteration, otherwise it is rendered
+with uniform numbers. A tile whose regions all say no renders the render
+iteration with Mitsuba's ``path``: the scene does not need guiding there, and
+the native kernel is the fastest way to draw those samples.
+
+The decision reads samples only (never timings), so a tile gives the same bytes
+on any worker. It depends on the collection samples, not on the render
+iteration's: the render iteration's samples, given the decision, are still
+unbiased, and combining iterations with fixed weights keeps the image unbiased.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from worker.accumulate import LUMINANCE, PixelSums
+
+# The relMSE epsilon of the benchmarks (tev's): dark pixels count by absolute error.
+RELMSE_EPSILON = 0.01
+
+
+@dataclass
+class AdaptiveDecision:
+    guide: np.ndarray            # (regions,) bool: the region keeps its tree for the render iteration
+    error_uniform: np.ndarray    # (regions,) E_uniform(r): relMSE per sample, uniform iteration
+    error_guided: np.ndarray     # (regions,) E_guided(r): relMSE per sample, guided iteration
+
+
+def region_errors(sums: PixelSums, pixel_mean_lum: np.ndarray, pixel_region: np.ndarray,
+                  num_regions: int) -> np.ndarray:
+    """E(r): sum over the region's pixels of per-sample variance / (mean^2 + epsilon)."""
+    relative = sums.sample_variance() / (pixel_mean_lum ** 2 + RELMSE_EPSILON)
+    return np.bincount(pixel_region, weights=relative, minlength=num_regions)
+
+
+def decide(uniform: PixelSums, guided: PixelSums, pixel_region: np.ndarray, num_regions: int,
+           guided_cost: float) -> AdaptiveDecision:
+    """Which regions keep guiding, from one uniform and one guided iteration of the same pixels."""
+    total = uniform.count + guided.count
+    # Both iterations estimate the same pixel: their pooled mean is the best reference at hand.
+    pixel_mean_lum = ((uniform.rgb + guided.rgb) / max(total, 1)) @ LUMINANCE
+    error_uniform = region_errors(uniform, pixel_mean_lum, pixel_region, num_regions)
+    error_guided = region_errors(guided, pixel_mean_lum, pixel_region, num_regions)
+    # A region with no measured variance (black, constant) has nothing to gain.
+    guide = (error_uniform > 0) & (guided_cost * error_guided < error_uniform)
+    return AdaptiveDecision(guide=guide, error_uniform=error_uniform, error_guided=error_guided)
