@@ -10,12 +10,15 @@ R=benchmarks/results
 SH=../shared/scenes
 BEST='guided_best:{"guided_bounces":1,"combine":"all","split_threshold":512}'
 ALL='guided_all:{"combine":"all"}'
+# The farm's default (GuidingSpec.farm_default()): every sample in the image, adaptive guiding.
+AUTO='auto:{"combine":"all","adaptive":true}'
+AUTO1B='auto_1b:{"combine":"all","adaptive":true,"guided_bounces":1,"split_threshold":512}'
 
 $P bench throughput --scene $SH/veach-ajar/scene.xml --res 320x180 --spp 64 --repeats 3 --out $R/throughput-veach-ajar
-$P bench quality --scene $SH/veach-ajar/scene.xml --res 320x180 --seconds 20 --ref-spp 4096 --variant "$ALL" --variant "$BEST" --out $R/quality-veach-ajar
-$P bench quality --scene scenes/door-gap/scene.xml --res 320x180 --seconds 15 --ref-spp 4096 --variant "$BEST" --out $R/quality-door-gap
-$P bench quality --scene scenes/direct/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --out $R/quality-direct
-$P bench quality --scene $SH/cornell-box/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --out $R/quality-cornell-box
-$P bench quality --scene $SH/staircase2/scene.xml --res 320x180 --seconds 15 --ref-spp 4096 --variant "$BEST" --out $R/quality-staircase2
-$P bench quality --scene $SH/veach-bidir/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --out $R/quality-veach-bidir
+$P bench quality --scene $SH/veach-ajar/scene.xml --res 320x180 --seconds 20 --ref-spp 4096 --variant "$ALL" --variant "$BEST" --variant "$AUTO" --variant "$AUTO1B" --out $R/quality-veach-ajar
+$P bench quality --scene scenes/door-gap/scene.xml --res 320x180 --seconds 15 --ref-spp 4096 --variant "$BEST" --variant "$AUTO" --variant "$AUTO1B" --out $R/quality-door-gap
+$P bench quality --scene scenes/direct/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --variant "$AUTO" --variant "$AUTO1B" --out $R/quality-direct
+$P bench quality --scene $SH/cornell-box/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --variant "$AUTO" --variant "$AUTO1B" --out $R/quality-cornell-box
+$P bench quality --scene $SH/staircase2/scene.xml --res 320x180 --seconds 15 --ref-spp 4096 --variant "$BEST" --variant "$AUTO" --variant "$AUTO1B" --out $R/quality-staircase2
+$P bench quality --scene $SH/veach-bidir/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --variant "$AUTO" --variant "$AUTO1B" --out $R/quality-veach-bidir
 $P bench zero-radiance --scene $SH/veach-ajar/scene.xml --res 160x90 --out $R/zero-radiance-veach-ajar

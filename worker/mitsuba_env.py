@@ -60,7 +60,8 @@ _active_variant: str | None = None
 def init_mitsuba(variant: str = "llvm_ad_rgb", threads: int = 0):
     """Set the Mitsuba variant once per process and return the ``mitsuba`` module.
 
-    ``threads`` > 0 limits Dr.Jit's thread pool (one worker thread per core is the default).
+    ``threads`` > 0 limits Dr.Jit's thread pool and numba's (the tree kernels) to that many
+    threads (one per core is the default).
     Calling again with the same variant is free; another variant in the same process is an error,
     because the integrator classes are bound to the first one.
     """
@@ -81,6 +82,10 @@ def init_mitsuba(variant: str = "llvm_ad_rgb", threads: int = 0):
         mi.set_variant(variant)
         if threads > 0:
             dr.set_thread_count(threads)
+            # The tree kernels' thread pool (numba) gets the same limit: a worker given one
+            # core must not spread its tree work over all of them.
+            import numba
+            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
         # Touch the back end now, so a missing driver fails here with our message.
         dr.eval(mi.Float(1.0) + 1.0)
     except Exception as exc:  # noqa: BLE001 - re-raised with what to do about it

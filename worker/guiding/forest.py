@@ -241,8 +241,9 @@ class KDForest:
         out_u = np.empty(u.shape, dtype=np.float32)
         out_pdf = np.empty(u.shape[0], dtype=np.float64)
         if u.shape[0]:
-            bad = kern.sample_trees(ids, u, from_tree, self._s_roots, self._s_right,
-                                    self._s_pleft, out_u, out_pdf)
+            # Above one chunk, the multi-threaded driver (same bits, see kdtree_kernels).
+            sample = kern.sample_trees_parallel if u.shape[0] > kern.PARALLEL_CHUNK else kern.sample_trees
+            bad = sample(ids, u, from_tree, self._s_roots, self._s_right, self._s_pleft, out_u, out_pdf)
             if bad:
                 raise ValueError(
                     f"u must lie in [0, 1): {bad} coordinates are outside "
@@ -258,8 +259,8 @@ class KDForest:
         ids = self._tree_ids(tree_ids, u.shape[0])
         out = np.empty(u.shape[0], dtype=np.float64)
         if u.shape[0]:
-            kern.pdf_trees(ids, u, self._s_roots, self._s_right,
-                           self._s_pleft, out)
+            pdf = kern.pdf_trees_parallel if u.shape[0] > kern.PARALLEL_CHUNK else kern.pdf_trees
+            pdf(ids, u, self._s_roots, self._s_right, self._s_pleft, out)
         return out
 
     # ------------------------------------------------------------------

@@ -56,7 +56,7 @@ next record goes), so it walks one record at a time.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 #: Marker stored in ``right`` (sampling tree) and ``child`` (collection tree)
 #: for a leaf.
@@ -392,6 +392,38 @@ def pdf_trees(tree_ids, u, roots, right, pleft, out_pdf):
                 shift -= 1
         for k in range(lanes):
             out_pdf[first + k] = density[k]
+
+
+# --------------------------------------------------------------------------
+# Multi-threaded drivers: samples are independent, so chunks of them run on
+# numba's thread pool with bit-identical results (the tree arrays are only read).
+# --------------------------------------------------------------------------
+PARALLEL_CHUNK = 1 << 15   # samples per task: large enough to amortise the scheduling
+
+
+@njit(parallel=True, cache=True)
+def sample_trees_parallel(tree_ids, u, from_tree, roots, right, pleft, out_u, out_pdf):
+    """``sample_trees`` over chunks of the samples on all of numba's threads."""
+    n = u.shape[0]
+    chunks = (n + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK
+    bad = 0
+    for c in prange(chunks):
+        s = c * PARALLEL_CHUNK
+        e = min(n, s + PARALLEL_CHUNK)
+        bad += sample_trees(tree_ids[s:e], u[s:e], from_tree[s:e], roots, right, pleft,
+                            out_u[s:e], out_pdf[s:e])
+    return bad
+
+
+@njit(parallel=True, cache=True)
+def pdf_trees_parallel(tree_ids, u, roots, right, pleft, out_pdf):
+    """``pdf_trees`` over chunks of the points on all of numba's threads."""
+    n = u.shape[0]
+    chunks = (n + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK
+    for c in prange(chunks):
+        s = c * PARALLEL_CHUNK
+        e = min(n, s + PARALLEL_CHUNK)
+        pdf_trees(tree_ids[s:e], u[s:e], roots, right, pleft, out_pdf[s:e])
 
 
 @njit(cache=True)

@@ -484,3 +484,29 @@ def test_zero_records_can_be_kept_out_of_the_split_counts():
     dark.collect(0, u, np.zeros(len(u)))
     dark.update()
     assert dark.stats(0)["leaves"] == 1
+
+
+def test_multithreaded_sampling_gives_the_same_bits_as_one_thread():
+    # Above PARALLEL_CHUNK samples the forest uses the prange drivers; chunks of independent
+    # samples must come back exactly as the single-threaded kernels give them.
+    from worker.guiding import kdtree_kernels as kern
+
+    rng = np.random.default_rng(11)
+    n = 3 * kern.PARALLEL_CHUNK + 17
+    forest = KDForest(num_trees=8, dims=4, split_threshold=16)
+    ids = rng.integers(0, 8, n)
+    u = rng.random((n, 4))
+    forest.collect(ids, u, np.exp(-30 * ((u - 0.3) ** 2).sum(axis=1)))
+    forest.update()
+    from_tree = rng.random(n) < 0.5
+    u2, pdf = forest.sample(ids, u, from_tree)
+    pdf2 = forest.pdf(ids, u2)
+
+    s = forest._s_roots, forest._s_right, forest._s_pleft
+    ids64 = ids.astype(np.int64)
+    ref_u, ref_pdf = np.empty_like(u2), np.empty(n)
+    assert kern.sample_trees(ids64, np.ascontiguousarray(u), from_tree, *s, ref_u, ref_pdf) == 0
+    ref_pdf2 = np.empty(n)
+    kern.pdf_trees(ids64, u2, *s, ref_pdf2)
+    assert np.array_equal(u2, ref_u) and np.array_equal(pdf, ref_pdf)
+    assert np.array_equal(pdf2, ref_pdf2) and np.array_equal(pdf, pdf2)
