@@ -16,6 +16,10 @@ from typing import Annotated, Optional
 import typer
 
 from services.cli_parsing import parse_params, parse_resolution
+from services.render_spec import GuidingSpec
+
+# The options' defaults are GuidingSpec's own, so the CLI and the API render the same by default.
+_G = {name: field.default for name, field in GuidingSpec.model_fields.items()}
 
 
 def render(
@@ -28,13 +32,18 @@ def render(
     no_guiding: Annotated[bool, typer.Option("--no-guiding", help="pss_guided without trees")] = False,
     max_depth: Annotated[Optional[int], typer.Option(help="longest path; default: the scene's")] = None,
     tile_size: Annotated[int, typer.Option(help="queued tile edge, pixels")] = 64,
-    guide_prob: Annotated[float, typer.Option(help="probability of drawing from the tree")] = 0.5,
-    guided_bounces: Annotated[int, typer.Option(help="n: guided bounces")] = 2,
-    combine: Annotated[str, typer.Option(help="iterations in the image: last (paper), all, inverse_variance")] = "last",
-    split_threshold: Annotated[int, typer.Option(help="records in a tree leaf before it splits")] = 64,
-    split_on: Annotated[str, typer.Option(help="records (paper) or light: what counts toward a split")] = "records",
-    collect_fraction: Annotated[float, typer.Option(help="share of the spp spent on collection")] = 0.125,
-    region_size: Annotated[int, typer.Option(help="guiding region (one tree) edge, pixels")] = 16,
+    guide_prob: Annotated[float, typer.Option(help="probability of drawing from the tree")] = _G["guide_prob"],
+    guided_bounces: Annotated[int, typer.Option(help="n: guided bounces")] = _G["guided_bounces"],
+    combine: Annotated[str, typer.Option(help="iterations in the image: last (paper), all, inverse_variance")] = _G["combine"],
+    adaptive: Annotated[bool, typer.Option("--adaptive/--no-adaptive",
+                                           help="guide a region only where a guided iteration measured a gain "
+                                                "(else uniform, or Mitsuba's path for a whole tile)")] = _G["adaptive"],
+    adaptive_cost: Annotated[float, typer.Option(help="cost of a guided sample relative to path's, for --adaptive")] = _G["adaptive_cost"],
+    split_threshold: Annotated[int, typer.Option(help="records in a tree leaf before it splits")] = _G["split_threshold"],
+    split_on: Annotated[str, typer.Option(help="records (paper) or light: what counts toward a split")] = _G["split_on"],
+    collect_fraction: Annotated[float, typer.Option(help="share of the spp spent on collection")] = _G["collect_fraction"],
+    region_size: Annotated[int, typer.Option(help="guiding region (one tree) edge, pixels")] = _G["region_size"],
+    paper: Annotated[bool, typer.Option("--paper", help="the paper's method exactly: --combine last --no-adaptive")] = False,
     no_nee_first_bounce: Annotated[bool, typer.Option("--no-nee-first-bounce",
                                                       help="the paper's protocol: no NEE at the first vertex")] = False,
     param: Annotated[list[str], typer.Option("--param", "-p", help="scene <default> KEY=VALUE")] = [],  # noqa: B006
@@ -48,13 +57,15 @@ def render(
 
     from services.compositor import assemble_frame, summarize, write_frame
     from services.jobs import parse_frames
-    from services.render_spec import GuidingSpec, RenderSpec, split_tiles
+    from services.render_spec import RenderSpec, split_tiles
     from services.settings import get_settings
 
     if integrator not in ("pss_guided", "path"):
         raise typer.BadParameter(f"--integrator {integrator!r}: use pss_guided or path")
     if not scene.is_file():
         raise typer.BadParameter(f"scene {scene} does not exist")
+    if paper:
+        combine, adaptive = "last", False
     try:
         frame_list = parse_frames(frames) if frames else [None]
         spec = RenderSpec(
@@ -62,6 +73,7 @@ def render(
             tile_size=tile_size,
             guiding=GuidingSpec(enabled=not no_guiding, guide_prob=guide_prob, guided_bounces=guided_bounces,
                                 nee_first_bounce=not no_nee_first_bounce, combine=combine,
+                                adaptive=adaptive, adaptive_cost=adaptive_cost,
                                 split_threshold=split_threshold, split_on=split_on,
                                 collect_fraction=collect_fraction, region_size=region_size))
     except (ValidationError, ValueError) as exc:

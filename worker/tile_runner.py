@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from services.render_spec import RenderSpec, Tile
-from worker.accumulate import PixelSums, combine
-from worker.adaptive import decide
+from worker.accumulate import LUMINANCE, PixelSums, combine
+from worker.adaptive import decide, region_errors
 from worker.guided_samples import draw_guided
 from worker.schedule import plan_iterations
 from worker.tile_result import TileResult
@@ -225,8 +225,10 @@ class FrameRenderer:
                     forest.collect(tree_ids, u, out.record)
                     records += per_region(out.record, pass_spp)
                     t_tree += time.perf_counter() - t0
-                if iteration.final or guiding.combine != "last" or adaptive:
-                    pixel_sums[it_index].add(out.rgb, pass_spp)
+                # Every iteration's pixels are summed, whether or not they reach the image:
+                # the per-sample error of each iteration is reported (and adaptive guiding
+                # compares them).
+                pixel_sums[it_index].add(out.rgb, pass_spp)
             if iteration.collect:
                 t0 = time.perf_counter()
                 forest.update()
@@ -247,6 +249,13 @@ class FrameRenderer:
                                             pixel_region, num_regions)
         h, w_ = tile.height, tile.width
         rgb_img = mean.reshape(h, w_, 3).astype(np.float32)
+        # Each iteration's relMSE per sample in each region (mean over its pixels, against the
+        # tile's image): what one sample of that iteration's sampler costs in error. Uniform
+        # first iteration / guided render iteration = what guiding bought per sample.
+        mean_lum = mean @ LUMINANCE
+        safe_pixels = np.maximum(region_pixels, 1)
+        error_per_sample = [region_errors(sums, mean_lum, pixel_region, num_regions) / safe_pixels
+                            if sums.count >= 2 else None for sums in pixel_sums]
 
         # ----------------- Statistics per guiding region -----------------
         native = spec.integrator == "path"
@@ -254,7 +263,7 @@ class FrameRenderer:
         for r in range(num_regions):
             ry, rx = divmod(r, regions_x)
             per_iteration = []
-            for iteration, counts, records, samplers in iteration_stats:
+            for (iteration, counts, records, samplers), errors in zip(iteration_stats, error_per_sample):
                 samples = int(counts["samples"][r])
                 nee, zero, nee_zero = int(counts["nee"][r]), int(counts["zero"][r]), int(counts["nee_zero"][r])
                 # Mitsuba's path reports no path statistics.
@@ -266,6 +275,7 @@ class FrameRenderer:
                     # NEE sub-paths, over all full paths and NEE sub-paths. None: not measured.
                     "zero_radiance_ratio": None if unmeasured else (zero + nee_zero) / (samples + nee),
                     "zero_path_ratio": None if unmeasured else zero / samples,
+                    "relmse_per_sample": None if errors is None else float(errors[r]),
                     "record_sum": float(records[r]),
                 })
             region = {

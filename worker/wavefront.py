@@ -36,6 +36,10 @@ class WavefrontOutput:
     kernels_compiled: int    # kernels new to this process (compiled or loaded from the disk cache)
 
 
+# Frozen recordings kept per tracer (least recently used dropped first).
+RECORDINGS = 64
+
+
 def _opaque_u32(value: int):
     return dr.opaque(mi.UInt32, int(value))
 
@@ -106,7 +110,11 @@ class WavefrontTracer:
         self.scene, self.sensor, self.integrator, self.sampler = scene, sensor, integrator, sampler
         self.frame_size = frame_size
         self.guided_capable = hasattr(integrator, "sample_guided")
-        self._body = dr.freeze(_trace_body) if freeze else _trace_body
+        # Each wavefront size (tile size x spp of an iteration) is its own recording, by design:
+        # a frame has a handful, a long-lived worker sees more. An LRU of RECORDINGS bounds the
+        # memory, and Dr.Jit's "recorded N times" warning (meant for accidental re-traces)
+        # would only fill worker logs.
+        self._body = dr.freeze(_trace_body, limit=RECORDINGS, warn_after=RECORDINGS) if freeze else _trace_body
 
     def trace(self, x0: int, y0: int, width: int, height: int, spp: int, seed: int,
               guided_u: np.ndarray | None = None, guided_w: np.ndarray | None = None) -> WavefrontOutput:

@@ -1,11 +1,14 @@
 """``pssfarm bench quality``: equal-time error of each method against a cached reference.
 
 There is no progressive renderer, so "equal time" is built from an spp ladder.
-For each method:
+Every method keeps its own loaded renderer, and the ladders advance together, rung
+by rung (method A's 8 spp, B's 8 spp, ..., A's 16 spp, ...), so that a slow spell
+of a shared machine hits every method's rung alike. For each method:
 
-1. a warm-up frame at the first rung's spp (own seed) compiles the kernels and
-   JITs the tree code; its time and kernel count are reported apart
-   (``warmup_s``, ``kernels_compiled_warmup``) and do not count;
+1. a warm-up frame at 64 spp (or the first rung's, if more; own seed) compiles the
+   kernels (guided and, for adaptive guiding, the path fallback) and JITs the
+   tree code; its time and kernel count are reported apart (``warmup_s``,
+   ``kernels_compiled_warmup``) and do not count;
 2. rungs at ``start_spp``, 2x, 4x, ... spp: each rung is a complete, independent
    frame with its own seed key, timed wall-clock over everything it does
    (collection iterations, tree work, any compile after the warm-up, assembly);
@@ -34,59 +37,67 @@ from services.imageio import write_exr
 
 SCHEMA = "pssfarm.bench.quality/1"
 GROWTH = 2  # spp factor between rungs
+WARMUP_SPP = 64  # the warm-up frame's spp (at least --start-spp)
 
 
 def seed_key(method: str, spp: int) -> tuple[str, int]:
     return (f"bench-quality/{method}/{spp}", 0)
 
 
-def run_ladder(renderer, method: Method, reference: Reference, seconds: float, start_spp: int,
-               max_rungs: int, progress=None) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
-    """One method's ladder. Returns (its result entry, last rung's rgb, spp image, variance)."""
-    name = method.name
-    warm = render_frame(renderer, start_spp, (f"bench-quality/{name}/warmup", 0), progress, f"{name}: warm-up")
-    overall = progress.add_task(f"{name}: {seconds:g} s budget", total=seconds) if progress is not None else None
+class Ladder:
+    """One method's spp ladder, advanced one rung at a time (see the module docstring)."""
 
-    rungs: list[dict] = []
-    last = None
-    spp = start_spp
-    while True:
-        frame = render_frame(renderer, spp, seed_key(name, spp), progress, f"{name}: {spp} spp")
-        err = metrics.errors(frame.rgb, reference.rgb)
-        rungs.append({
+    def __init__(self, renderer, method: Method, reference: Reference, seconds: float, start_spp: int,
+                 max_rungs: int, progress=None):
+        self.renderer, self.method, self.reference = renderer, method, reference
+        self.seconds, self.max_rungs, self.progress = seconds, max_rungs, progress
+        self.spp = start_spp
+        self.rungs: list[dict] = []
+        self.last = None
+        self.done = False
+        self.warm = None
+
+    def warm_up(self, spp: int) -> None:
+        name = self.method.name
+        self.warm = render_frame(self.renderer, spp, (f"bench-quality/{name}/warmup", 0), self.progress,
+                                 f"{name}: warm-up")
+
+    def step(self) -> None:
+        """Render the next rung; mark the ladder done when the one after would not fit."""
+        name, spp = self.method.name, self.spp
+        frame = render_frame(self.renderer, spp, seed_key(name, spp), self.progress, f"{name}: {spp} spp")
+        err = metrics.errors(frame.rgb, self.reference.rgb)
+        self.rungs.append({
             "spp": spp, "time_s": frame.wall_s, **err,
             "zero_radiance_ratio": metrics.region_ratio(frame.results),
             "zero_path_ratio": metrics.region_ratio(frame.results, "zero_path_ratio"),
             "tree_s": frame.timings.get("tree_s", 0.0), "compile_s": frame.timings.get("compile_s", 0.0),
             "kernels_compiled": int(frame.timings.get("kernels_compiled", 0)),
         })
-        last = frame
-        if overall is not None:
-            progress.update(overall, completed=min(frame.wall_s, seconds))
+        self.last = frame
         # The next rung has GROWTH x the samples: expect about GROWTH x the time.
-        if len(rungs) >= max_rungs or frame.wall_s * GROWTH > seconds:
-            break
-        spp *= GROWTH
-    if overall is not None:
-        progress.remove_task(overall)
+        if len(self.rungs) >= self.max_rungs or frame.wall_s * GROWTH > self.seconds:
+            self.done = True
+        self.spp *= GROWTH
 
-    final = rungs[-1]
-    curve = sorted([[r["time_s"], r["relmse"]] for r in rungs])
-    at_budget, slope = metrics.loglog_at([[r["time_s"], r["relmse"]] for r in rungs], seconds)
-    entry = {
-        "description": method.description,
-        "spec": method.spec.model_dump(mode="json", exclude={"spp"}),
-        "relmse": final["relmse"], "mse": final["mse"], "mape": final["mape"],
-        "spp": final["spp"], "time_s": final["time_s"],
-        "zero_radiance_ratio": final["zero_radiance_ratio"], "zero_path_ratio": final["zero_path_ratio"],
-        "relmse_at_budget": at_budget, "slope": slope,
-        "efficiency": metrics.efficiency(final["relmse"], final["time_s"]),
-        "over_budget": final["time_s"] > seconds,
-        "warmup_s": warm.wall_s, "kernels_compiled_warmup": int(warm.timings.get("kernels_compiled", 0)),
-        "kernels_compiled": sum(r["kernels_compiled"] for r in rungs),
-        "curve": curve, "rungs": rungs,
-    }
-    return entry, last.rgb, last.spp, last.variance
+    def entry(self) -> dict:
+        rungs, warm = self.rungs, self.warm
+        final = rungs[-1]
+        curve = sorted([[r["time_s"], r["relmse"]] for r in rungs])
+        at_budget, slope = metrics.loglog_at([[r["time_s"], r["relmse"]] for r in rungs], self.seconds)
+        return {
+            "description": self.method.description,
+            "spec": self.method.spec.model_dump(mode="json", exclude={"spp"}),
+            "relmse": final["relmse"], "mse": final["mse"], "mape": final["mape"],
+            "spp": final["spp"], "time_s": final["time_s"],
+            "zero_radiance_ratio": final["zero_radiance_ratio"], "zero_path_ratio": final["zero_path_ratio"],
+            "relmse_at_budget": at_budget, "slope": slope,
+            "efficiency": metrics.efficiency(final["relmse"], final["time_s"]),
+            "over_budget": final["time_s"] > self.seconds,
+            "warmup_s": warm.wall_s, "kernels_compiled_warmup": int(warm.timings.get("kernels_compiled", 0)),
+            "kernels_compiled": sum(r["kernels_compiled"] for r in rungs),
+            "curve": curve, "rungs": rungs,
+        }
 
 
 def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], reference: Reference,
@@ -112,7 +123,7 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "methods": {},
     }
-    images = {}
+    ladders = []
     for method in methods:
         renderer = open_renderer(scene, method.spec.model_copy(update={"spp": start_spp}), params, variant, threads)
         if (renderer.width, renderer.height) != tuple(reference.resolution):
@@ -121,14 +132,26 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
         if renderer.max_depth != reference.max_depth:
             raise BenchError(f"{method.name} uses max_depth {renderer.max_depth}, the reference "
                              f"{reference.max_depth}: pass the same --max-depth")
-        entry, rgb, spp_img, variance = run_ladder(renderer, method, reference, seconds, start_spp, max_rungs,
-                                                   progress)
-        write_exr(out_dir / f"{method.name}.exr", rgb, variance, spp_img,
-                  attributes={"pssfarm_method": method.name, "pssfarm_spp": entry["spp"],
+        ladders.append(Ladder(renderer, method, reference, seconds, start_spp, max_rungs, progress))
+    for ladder in ladders:
+        # WARMUP_SPP and up: enough samples to collect, so every kernel a rung can use
+        # (adaptive guiding's path fallback too) is compiled before the clock runs.
+        ladder.warm_up(max(start_spp, WARMUP_SPP))
+    # Rung by rung, every method in turn: a slow spell of a shared machine then lands on all
+    # methods' rungs of that size alike, instead of on one method's whole ladder.
+    while not all(ladder.done for ladder in ladders):
+        for ladder in ladders:
+            if not ladder.done:
+                ladder.step()
+    images = {}
+    for ladder in ladders:
+        name, entry, last = ladder.method.name, ladder.entry(), ladder.last
+        write_exr(out_dir / f"{name}.exr", last.rgb, last.variance, last.spp,
+                  attributes={"pssfarm_method": name, "pssfarm_spp": entry["spp"],
                               "pssfarm_render_time_s": entry["time_s"]})
-        entry["image"] = f"{method.name}.exr"
-        result["methods"][method.name] = entry
-        images[method.name] = rgb
+        entry["image"] = f"{name}.exr"
+        result["methods"][name] = entry
+        images[name] = last.rgb
 
     path_error = result["methods"].get("path", {}).get("relmse_at_budget")
     for entry in result["methods"].values():

@@ -1,0 +1,94 @@
+"""What guiding buys per sample, scene by scene: relMSE per sample, uniform against guided.
+
+Equal-time ratios mix two things, the error per sample and the cost per sample, and at a
+few hundred spp they are noisy (a few bright pixels dominate a frame's relMSE). This
+separates the first: one frame per scene and configuration through the tile runner, and
+from its per-region statistics (``relmse_per_sample`` of every iteration, see
+worker/tile_runner.py) the mean relMSE per sample of the first, uniform, collection
+iteration and of the guided render iteration. Their ratio is the per-sample gain of the
+trees; guiding pays at equal time only where it exceeds the cost of a guided sample
+relative to Mitsuba's path (about 1.25x here, see the throughput table).
+
+    .venv/bin/python benchmarks/guiding_gain.py [--spp 512] [--out benchmarks/results/guiding-gain]
+
+Every number is a variance estimate from the samples themselves, so it needs no reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from services.compositor import assemble_frame, summarize  # noqa: E402
+from services.render_spec import GuidingSpec, RenderSpec, split_tiles  # noqa: E402
+from worker.tile_runner import FrameRenderer  # noqa: E402
+
+SHARED = REPO.parent / "shared" / "scenes"
+SCENES = {  # name: (scene file, resolution, parameters)
+    "veach-ajar": (SHARED / "veach-ajar" / "scene.xml", (320, 180), {}),
+    "door-gap": (REPO / "scenes" / "door-gap" / "scene.xml", (320, 180), {"frame": "5"}),
+    "direct": (REPO / "scenes" / "direct" / "scene.xml", (128, 128), {}),
+    "cornell-box": (SHARED / "cornell-box" / "scene.xml", (128, 128), {}),
+    "staircase2": (SHARED / "staircase2" / "scene.xml", (320, 180), {}),
+    "veach-bidir": (SHARED / "veach-bidir" / "scene.xml", (128, 128), {}),
+}
+CONFIGS = {  # name: GuidingSpec (all keep the last iteration only, so "last" is purely guided)
+    "paper (n=2, 4D)": GuidingSpec(),
+    "first bounce (2D)": GuidingSpec(guided_bounces=1),
+    "first bounce, threshold 512": GuidingSpec(guided_bounces=1, split_threshold=512),
+    "paper, 1/4 collecting": GuidingSpec(collect_fraction=0.25),
+}
+
+
+def measure(scene: Path, res, params, spp: int, guiding: GuidingSpec) -> dict:
+    spec = RenderSpec(spp=spp, resolution=res, guiding=guiding)
+    renderer = FrameRenderer(scene, spec, params)
+    tiles = split_tiles(renderer.width, renderer.height, spec.tile_size)
+    start = time.perf_counter()
+    results = [renderer.render_tile(t, ("guiding-gain", 0)) for t in tiles]
+    seconds = time.perf_counter() - start
+    _, _, _, rows = assemble_frame(renderer.width, renderer.height, results)
+    summary = summarize(rows)
+    first, last = summary["relmse_per_sample_first_iteration"], summary["relmse_per_sample_last_iteration"]
+    return {"relmse_per_sample_uniform": first, "relmse_per_sample_guided": last,
+            "gain_per_sample": first / last if last > 0 else None,
+            "zero_radiance_first": summary.get("zero_radiance_ratio_first_iteration"),
+            "zero_radiance_last": summary.get("zero_radiance_ratio_last_iteration"),
+            "seconds": seconds}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--spp", type=int, default=512)
+    parser.add_argument("--scenes", default=",".join(SCENES))
+    parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "guiding-gain")
+    args = parser.parse_args()
+    table = {}
+    for name in args.scenes.split(","):
+        scene, res, params = SCENES[name]
+        if not scene.exists():
+            print(f"{name}: {scene} is absent, skipped")
+            continue
+        table[name] = {}
+        for config, guiding in CONFIGS.items():
+            row = measure(scene, res, params, args.spp, guiding)
+            table[name][config] = row
+            print(f"{name:12s} {config:30s} gain per sample {row['gain_per_sample']:.3f} "
+                  f"(uniform {row['relmse_per_sample_uniform']:.4g}, guided {row['relmse_per_sample_guided']:.4g}) "
+                  f"{row['seconds']:.1f} s", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    document = {"spp": args.spp, "configs": {k: v.model_dump() for k, v in CONFIGS.items()},
+                "scenes": {k: {"scene": str(SCENES[k][0]), "resolution": SCENES[k][1], "params": SCENES[k][2]}
+                           for k in table}, "results": table}
+    (args.out / "guiding_gain.json").write_text(json.dumps(document, indent=1))
+    print(f"wrote {args.out / 'guiding_gain.json'}")
+
+
+if __name__ == "__main__":
+    main()
