@@ -1,13 +1,14 @@
-"""What guiding buys per sample, scene by scene: relMSE per sample, uniform against guided.
+"""What guiding buys per sample, scene by scene: relative variance per sample, uniform against guided.
 
 Equal-time ratios mix two things, the error per sample and the cost per sample, and at a
 few hundred spp they are noisy (a few bright pixels dominate a frame's relMSE). This
 separates the first: one frame per scene and configuration through the tile runner, and
-from its per-region statistics (``relmse_per_sample`` of every iteration, see
-worker/tile_runner.py) the mean relMSE per sample of the first, uniform, collection
-iteration and of the guided render iteration. Their ratio is the per-sample gain of the
-trees; guiding pays at equal time only where it exceeds the cost of a guided sample
-relative to Mitsuba's path (about 1.25x here, see the throughput table).
+from its per-region statistics (``relvar_per_sample`` of every iteration: per-sample
+variance over the region's squared mean luminance, see worker/tile_runner.py) the mean
+over regions for a whole unguided frame and for the guided render iteration of each
+configuration. Their ratio is the per-sample gain of the trees; guiding pays at equal
+time only where it exceeds the cost of a guided sample relative to Mitsuba's path
+(about 1.25x here, see the throughput table).
 
     .venv/bin/python benchmarks/guiding_gain.py [--spp 512] [--out benchmarks/results/guiding-gain]
 
@@ -47,6 +48,8 @@ CONFIGS = {  # name: GuidingSpec (all keep the last iteration only, so "last" is
 
 
 def measure(scene: Path, res, params, spp: int, guiding: GuidingSpec) -> dict:
+    """One frame; the pixel-weighted mean over regions of the relative variance per sample of
+    its first and its last iteration (the same one when unguided)."""
     spec = RenderSpec(spp=spp, resolution=res, guiding=guiding)
     renderer = FrameRenderer(scene, spec, params)
     tiles = split_tiles(renderer.width, renderer.height, spec.tile_size)
@@ -55,9 +58,8 @@ def measure(scene: Path, res, params, spp: int, guiding: GuidingSpec) -> dict:
     seconds = time.perf_counter() - start
     _, _, _, rows = assemble_frame(renderer.width, renderer.height, results)
     summary = summarize(rows)
-    first, last = summary["relmse_per_sample_first_iteration"], summary["relmse_per_sample_last_iteration"]
-    return {"relmse_per_sample_uniform": first, "relmse_per_sample_guided": last,
-            "gain_per_sample": first / last if last > 0 else None,
+    return {"relvar_first": summary["relvar_per_sample_first_iteration"],
+            "relvar_last": summary["relvar_per_sample_last_iteration"],
             "zero_radiance_first": summary.get("zero_radiance_ratio_first_iteration"),
             "zero_radiance_last": summary.get("zero_radiance_ratio_last_iteration"),
             "seconds": seconds}
@@ -75,13 +77,19 @@ def main() -> None:
         if not scene.exists():
             print(f"{name}: {scene} is absent, skipped")
             continue
-        table[name] = {}
+        # The uniform baseline: a whole unguided frame (every sample uniform), not just the
+        # guided frames' short first iteration, whose variance estimate is noisy.
+        base = measure(scene, res, params, args.spp, GuidingSpec(enabled=False))
+        table[name] = {"unguided": base}
+        print(f"{name:12s} unguided relvar per sample {base['relvar_last']:.4g} {base['seconds']:.1f} s", flush=True)
         for config, guiding in CONFIGS.items():
             row = measure(scene, res, params, args.spp, guiding)
+            row["gain_per_sample"] = base["relvar_last"] / row["relvar_last"] if row["relvar_last"] > 0 else None
+            row["seconds_vs_unguided"] = row["seconds"] / base["seconds"]
             table[name][config] = row
             print(f"{name:12s} {config:30s} gain per sample {row['gain_per_sample']:.3f} "
-                  f"(uniform {row['relmse_per_sample_uniform']:.4g}, guided {row['relmse_per_sample_guided']:.4g}) "
-                  f"{row['seconds']:.1f} s", flush=True)
+                  f"(guided {row['relvar_last']:.4g}; its own first iteration {row['relvar_first']:.4g}) "
+                  f"time {row['seconds_vs_unguided']:.2f}x unguided", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     document = {"spp": args.spp, "configs": {k: v.model_dump() for k, v in CONFIGS.items()},
                 "scenes": {k: {"scene": str(SCENES[k][0]), "resolution": SCENES[k][1], "params": SCENES[k][2]}

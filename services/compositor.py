@@ -100,15 +100,15 @@ def summarize(rows: list[dict]) -> dict:
     if ratios:
         summary["zero_radiance_ratio_first_iteration"] = float(np.mean([r[0] for r in ratios]))
         summary["zero_radiance_ratio_last_iteration"] = float(np.mean([r[-1] for r in ratios]))
-    # relMSE per sample of the first (uniform) and the render iteration, mean over regions
-    # weighted by pixels: their ratio is what guiding bought per sample.
-    pairs = [(r["iterations"][0].get("relmse_per_sample"), r["iterations"][-1].get("relmse_per_sample"),
+    # Relative variance per sample of the first (uniform) and the render iteration, mean over
+    # regions weighted by pixels: their ratio is what guiding bought per sample.
+    pairs = [(r["iterations"][0].get("relvar_per_sample"), r["iterations"][-1].get("relvar_per_sample"),
               r.get("width", 1) * r.get("height", 1)) for r in rows if r.get("iterations")]
     pairs = [p for p in pairs if p[0] is not None and p[1] is not None]
     if pairs:
         pixels = sum(p[2] for p in pairs)
-        summary["relmse_per_sample_first_iteration"] = sum(p[0] * p[2] for p in pairs) / pixels
-        summary["relmse_per_sample_last_iteration"] = sum(p[1] * p[2] for p in pairs) / pixels
+        summary["relvar_per_sample_first_iteration"] = sum(p[0] * p[2] for p in pairs) / pixels
+        summary["relvar_per_sample_last_iteration"] = sum(p[1] * p[2] for p in pairs) / pixels
     # What drew the render iteration, in how many regions: guided, uniform or Mitsuba's path
     # (adaptive guiding chooses per region; see worker/adaptive.py).
     samplers = [r["iterations"][-1].get("sampler") for r in rows if r.get("iterations")]

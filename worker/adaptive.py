@@ -11,11 +11,16 @@ the two samplers on fresh samples (the tree did not see the second iteration's
 samples, so the comparison is not flattered by overfitting).
 
 For guiding region r, with V_k(p) the per-sample variance of pixel p's
-luminance in iteration k and m(p) the pixel's mean luminance,
+luminance in iteration k and M(r) the region's mean luminance (over its pixels
+and both iterations),
 
-    E_k(r) = sum over pixels p of r of  V_k(p) / (m(p)^2 + 0.01)
+    E_k(r) = sum over pixels p of r of  V_k(p) / (M(r)^2 + 0.01)
 
-is the region's relMSE per sample (epsilon 0.01, as in the benchmarks). At
+is the region's relative variance per sample (epsilon 0.01, as the benchmarks'
+relMSE). The denominator is the region's mean, not each pixel's own: a pixel's
+mean is made of the same samples as its variance, so dividing by it damps
+exactly the bright outliers that dominate the error (on veach-ajar that made a
+uniform iteration look 4x worse than a guided one whose true gain was 7%). At
 equal time a guided sample is worth it when ``c * E_guided < E_uniform``; the
 region then keeps its tree for the render iteration, otherwise it is rendered
 with uniform numbers. A tile whose regions all say no renders the render
@@ -47,11 +52,17 @@ class AdaptiveDecision:
     error_guided: np.ndarray     # (regions,) E_guided(r): relMSE per sample, guided iteration
 
 
-def region_errors(sums: PixelSums, pixel_mean_lum: np.ndarray, pixel_region: np.ndarray,
+def region_errors(sums: PixelSums, region_mean_lum: np.ndarray, pixel_region: np.ndarray,
                   num_regions: int) -> np.ndarray:
-    """E(r): sum over the region's pixels of per-sample variance / (mean^2 + epsilon)."""
-    relative = sums.sample_variance() / (pixel_mean_lum ** 2 + RELMSE_EPSILON)
-    return np.bincount(pixel_region, weights=relative, minlength=num_regions)
+    """E(r): sum over the region's pixels of per-sample variance / (region mean^2 + epsilon)."""
+    variance_sum = np.bincount(pixel_region, weights=sums.sample_variance(), minlength=num_regions)
+    return variance_sum / (region_mean_lum ** 2 + RELMSE_EPSILON)
+
+
+def region_mean_luminance(pixel_mean_lum: np.ndarray, pixel_region: np.ndarray, num_regions: int) -> np.ndarray:
+    """Mean over each region's pixels of their mean luminance."""
+    pixels = np.maximum(np.bincount(pixel_region, minlength=num_regions), 1)
+    return np.bincount(pixel_region, weights=pixel_mean_lum, minlength=num_regions) / pixels
 
 
 def decide(uniform: PixelSums, guided: PixelSums, pixel_region: np.ndarray, num_regions: int,
@@ -60,8 +71,9 @@ def decide(uniform: PixelSums, guided: PixelSums, pixel_region: np.ndarray, num_
     total = uniform.count + guided.count
     # Both iterations estimate the same pixel: their pooled mean is the best reference at hand.
     pixel_mean_lum = ((uniform.rgb + guided.rgb) / max(total, 1)) @ LUMINANCE
-    error_uniform = region_errors(uniform, pixel_mean_lum, pixel_region, num_regions)
-    error_guided = region_errors(guided, pixel_mean_lum, pixel_region, num_regions)
+    region_mean = region_mean_luminance(pixel_mean_lum, pixel_region, num_regions)
+    error_uniform = region_errors(uniform, region_mean, pixel_region, num_regions)
+    error_guided = region_errors(guided, region_mean, pixel_region, num_regions)
     # A region with no measured variance (black, constant) has nothing to gain.
     guide = (error_uniform > 0) & (guided_cost * error_guided < error_uniform)
     return AdaptiveDecision(guide=guide, error_uniform=error_uniform, error_guided=error_guided)

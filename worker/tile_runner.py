@@ -30,7 +30,7 @@ import numpy as np
 
 from services.render_spec import RenderSpec, Tile
 from worker.accumulate import LUMINANCE, PixelSums, combine
-from worker.adaptive import decide, region_errors
+from worker.adaptive import decide, region_errors, region_mean_luminance
 from worker.guided_samples import draw_guided
 from worker.schedule import plan_iterations
 from worker.tile_result import TileResult
@@ -249,12 +249,14 @@ class FrameRenderer:
                                             pixel_region, num_regions)
         h, w_ = tile.height, tile.width
         rgb_img = mean.reshape(h, w_, 3).astype(np.float32)
-        # Each iteration's relMSE per sample in each region (mean over its pixels, against the
-        # tile's image): what one sample of that iteration's sampler costs in error. Uniform
-        # first iteration / guided render iteration = what guiding bought per sample.
-        mean_lum = mean @ LUMINANCE
+        # Each iteration's relative variance per sample in each region (mean over its pixels of
+        # the per-sample variance, over the region's squared mean luminance in the image; see
+        # worker/adaptive.py for why the region's mean): what one sample of that iteration's
+        # sampler costs. Uniform first iteration / guided render iteration = what guiding
+        # bought per sample.
+        region_mean = region_mean_luminance(mean @ LUMINANCE, pixel_region, num_regions)
         safe_pixels = np.maximum(region_pixels, 1)
-        error_per_sample = [region_errors(sums, mean_lum, pixel_region, num_regions) / safe_pixels
+        error_per_sample = [region_errors(sums, region_mean, pixel_region, num_regions) / safe_pixels
                             if sums.count >= 2 else None for sums in pixel_sums]
 
         # ----------------- Statistics per guiding region -----------------
@@ -275,7 +277,7 @@ class FrameRenderer:
                     # NEE sub-paths, over all full paths and NEE sub-paths. None: not measured.
                     "zero_radiance_ratio": None if unmeasured else (zero + nee_zero) / (samples + nee),
                     "zero_path_ratio": None if unmeasured else zero / samples,
-                    "relmse_per_sample": None if errors is None else float(errors[r]),
+                    "relvar_per_sample": None if errors is None else float(errors[r]),
                     "record_sum": float(records[r]),
                 })
             region = {
