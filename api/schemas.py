@@ -25,7 +25,7 @@ class JobCreate(RenderSpec):
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"frames": "1-24", "spp": 64, "resolution": [320, 180], "tile_size": 64,
-         "guiding": {"enabled": True, "guided_bounces": 2}, "params": {"max_depth": "8"}}]})
+         "guiding": {"preset": "farm", "guided_bounces": 2}, "params": {"max_depth": "8"}}]})
 
     frames: str | int | list[int] = Field("1", description='"1-24", "1-24:2", "1,3,5", 7 or [1, 2, 5]')
     params: dict[str, ParamValue] = Field(default_factory=dict, description="scene <default> values")

@@ -27,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from services.client import FarmClient  # noqa: E402
-from services.render_spec import RenderSpec, split_tiles  # noqa: E402
+from services.render_spec import GuidingSpec, RenderSpec, split_tiles  # noqa: E402
 
 
 def free_port() -> int:
@@ -95,7 +95,7 @@ def main() -> None:
     args = parser.parse_args()
     scene = Path(args.scene).resolve()
     width, height = (int(v) for v in args.res.split("x"))
-    spec = RenderSpec(spp=args.spp, resolution=(width, height))
+    spec = RenderSpec(spp=args.spp, resolution=(width, height), guiding=GuidingSpec.paper())  # as measured
     job_spec = {"frames": "12", "spp": args.spp, "resolution": [width, height]}
     tiles = len(split_tiles(width, height, spec.tile_size))
 

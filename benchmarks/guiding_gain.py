@@ -40,10 +40,10 @@ SCENES = {  # name: (scene file, resolution, parameters)
     "veach-bidir": (SHARED / "veach-bidir" / "scene.xml", (128, 128), {}),
 }
 CONFIGS = {  # name: GuidingSpec (all keep the last iteration only, so "last" is purely guided)
-    "paper (n=2, 4D)": GuidingSpec(),
-    "first bounce (2D)": GuidingSpec(guided_bounces=1),
-    "first bounce, threshold 512": GuidingSpec(guided_bounces=1, split_threshold=512),
-    "paper, 1/4 collecting": GuidingSpec(collect_fraction=0.25),
+    "paper (n=2, 4D)": GuidingSpec.paper(),
+    "first bounce (2D)": GuidingSpec.paper(guided_bounces=1),
+    "first bounce, threshold 512": GuidingSpec.paper(guided_bounces=1, split_threshold=512),
+    "paper, 1/4 collecting": GuidingSpec.paper(collect_fraction=0.25),
 }
 
 

@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/levers.py SCENE WxH SPP REF_SPP '{"frame": "5"}' \
         '{"unguided": {"enabled": false}, "paper": {}, "1b-all": {"guided_bounces": 1, "combine": "all"}}'
 
-Each configuration is a JSON object of GuidingSpec fields (plus "integrator"). Two frames with
+Each configuration is a JSON object of GuidingSpec fields (plus "integrator"), on top of the
+paper's method (add "preset": "farm" for the farm's default). Two frames with
 different seeds per configuration; prints mean relMSE +- std, wall time, tree time and the
 zero-radiance ratio per iteration averaged over the guiding regions. The reference (native
 `path` through the same tile runner) is cached in /tmp.
@@ -48,7 +49,7 @@ def main():
         print(f"reference {time.time() - t:.1f} s", flush=True)
     for name, cfg in configs.items():
         integrator = cfg.pop("integrator", "pss_guided")
-        spec = RenderSpec(spp=spp, resolution=res, integrator=integrator, guiding=GuidingSpec(**cfg))
+        spec = RenderSpec(spp=spp, resolution=res, integrator=integrator, guiding=GuidingSpec(**{"preset": "paper", **cfg}))
         renderer = FrameRenderer(scene, spec, params)
         errors, t, tree = [], time.time(), 0.0
         for seed in range(2):

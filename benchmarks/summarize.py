@@ -25,6 +25,19 @@ def quality_table(path: Path) -> str:
     return "\n".join(lines)
 
 
+def gain_table(path: Path) -> str:
+    doc = json.loads(path.read_text())
+    configs = list(doc["configs"])
+    lines = [f"**per-sample gain** at {doc['spp']} spp (unguided relative variance per sample / guided "
+             "render iteration's; in brackets: the guided frame's time / the unguided frame's)", "",
+             "| scene | unguided relvar | " + " | ".join(configs) + " |",
+             "|---|---:|" + "---:|" * len(configs)]
+    for scene, rows in doc["results"].items():
+        cells = [f"{rows[c]['gain_per_sample']:.2f} ({rows[c]['seconds_vs_unguided']:.2f}x)" for c in configs]
+        lines.append(f"| {scene} | {rows['unguided']['relvar_last']:.4g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     for path in sorted(RESULTS.glob("quality-*/result.json")):
         print(quality_table(path), end="\n\n")
@@ -38,6 +51,8 @@ def main() -> None:
             print(f"| {name} | {m['samples_per_s'] / 1e6:.3f} | {m['vs_path']:.3f} | {100 * m['tree_share']:.1f}% "
                   f"| {100 * m['kernel_share']:.1f}% | {m['kernels_compiled_first']} / {m['kernels_compiled_warm']} |")
         print()
+    for path in sorted(RESULTS.glob("guiding-gain/guiding_gain.json")):
+        print(gain_table(path), end="\n\n")
 
 
 if __name__ == "__main__":

@@ -18,9 +18,6 @@ import typer
 from services.cli_parsing import parse_params, parse_resolution
 from services.render_spec import GuidingSpec
 
-# The options' defaults are GuidingSpec's own, so the CLI and the API render the same by default.
-_G = {name: field.default for name, field in GuidingSpec.model_fields.items()}
-
 
 def render(
     scene: Annotated[Path, typer.Argument(help="Mitsuba 3 scene XML")],
@@ -32,18 +29,19 @@ def render(
     no_guiding: Annotated[bool, typer.Option("--no-guiding", help="pss_guided without trees")] = False,
     max_depth: Annotated[Optional[int], typer.Option(help="longest path; default: the scene's")] = None,
     tile_size: Annotated[int, typer.Option(help="queued tile edge, pixels")] = 64,
-    guide_prob: Annotated[float, typer.Option(help="probability of drawing from the tree")] = _G["guide_prob"],
-    guided_bounces: Annotated[int, typer.Option(help="n: guided bounces")] = _G["guided_bounces"],
-    combine: Annotated[str, typer.Option(help="iterations in the image: last (paper), all, inverse_variance")] = _G["combine"],
-    adaptive: Annotated[bool, typer.Option("--adaptive/--no-adaptive",
-                                           help="guide a region only where a guided iteration measured a gain "
-                                                "(else uniform, or Mitsuba's path for a whole tile)")] = _G["adaptive"],
-    adaptive_cost: Annotated[float, typer.Option(help="cost of a guided sample relative to path's, for --adaptive")] = _G["adaptive_cost"],
-    split_threshold: Annotated[int, typer.Option(help="records in a tree leaf before it splits")] = _G["split_threshold"],
-    split_on: Annotated[str, typer.Option(help="records (paper) or light: what counts toward a split")] = _G["split_on"],
-    collect_fraction: Annotated[float, typer.Option(help="share of the spp spent on collection")] = _G["collect_fraction"],
-    region_size: Annotated[int, typer.Option(help="guiding region (one tree) edge, pixels")] = _G["region_size"],
-    paper: Annotated[bool, typer.Option("--paper", help="the paper's method exactly: --combine last --no-adaptive")] = False,
+    preset: Annotated[str, typer.Option(help="guiding defaults: farm (measured best: first bounce, all samples, "
+                                              "adaptive) or paper (Guo et al. as published)")] = "farm",
+    guide_prob: Annotated[Optional[float], typer.Option(help="probability of drawing from the tree")] = None,
+    guided_bounces: Annotated[Optional[int], typer.Option(help="n: guided bounces")] = None,
+    combine: Annotated[Optional[str], typer.Option(help="iterations in the image: last (paper), all, inverse_variance")] = None,
+    adaptive: Annotated[Optional[bool], typer.Option("--adaptive/--no-adaptive",
+                                                     help="guide a region only where a guided iteration measured a gain "
+                                                          "(else uniform, or Mitsuba's path for a whole tile)")] = None,
+    adaptive_cost: Annotated[Optional[float], typer.Option(help="cost of a guided sample relative to path's")] = None,
+    split_threshold: Annotated[Optional[int], typer.Option(help="records in a tree leaf before it splits")] = None,
+    split_on: Annotated[Optional[str], typer.Option(help="records (paper) or light: what counts toward a split")] = None,
+    collect_fraction: Annotated[Optional[float], typer.Option(help="share of the spp spent on collection")] = None,
+    region_size: Annotated[Optional[int], typer.Option(help="guiding region (one tree) edge, pixels")] = None,
     no_nee_first_bounce: Annotated[bool, typer.Option("--no-nee-first-bounce",
                                                       help="the paper's protocol: no NEE at the first vertex")] = False,
     param: Annotated[list[str], typer.Option("--param", "-p", help="scene <default> KEY=VALUE")] = [],  # noqa: B006
@@ -64,18 +62,18 @@ def render(
         raise typer.BadParameter(f"--integrator {integrator!r}: use pss_guided or path")
     if not scene.is_file():
         raise typer.BadParameter(f"scene {scene} does not exist")
-    if paper:
-        combine, adaptive = "last", False
+    # Only the options given override the preset's values, as a partial spec does in the API.
+    given = {"guide_prob": guide_prob, "guided_bounces": guided_bounces, "combine": combine, "adaptive": adaptive,
+             "adaptive_cost": adaptive_cost, "split_threshold": split_threshold, "split_on": split_on,
+             "collect_fraction": collect_fraction, "region_size": region_size}
+    guiding_fields = {k: v for k, v in given.items() if v is not None}
     try:
         frame_list = parse_frames(frames) if frames else [None]
         spec = RenderSpec(
             spp=spp, resolution=parse_resolution(res), integrator=integrator, max_depth=max_depth,
             tile_size=tile_size,
-            guiding=GuidingSpec(enabled=not no_guiding, guide_prob=guide_prob, guided_bounces=guided_bounces,
-                                nee_first_bounce=not no_nee_first_bounce, combine=combine,
-                                adaptive=adaptive, adaptive_cost=adaptive_cost,
-                                split_threshold=split_threshold, split_on=split_on,
-                                collect_fraction=collect_fraction, region_size=region_size))
+            guiding=GuidingSpec(preset=preset, enabled=not no_guiding, nee_first_bounce=not no_nee_first_bounce,
+                                **guiding_fields))
     except (ValidationError, ValueError) as exc:
         raise typer.BadParameter(str(exc)) from None
     params = parse_params(param)

@@ -7,16 +7,37 @@ will run, and so that a spec travels through Redis as JSON unchanged.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+# What a preset changes from the field defaults below (which are the paper's). A field the
+# caller gives always wins over its preset.
+GUIDING_PRESETS: dict[str, dict[str, Any]] = {
+    # Guo et al. 2018 as published: n = m = 2, guide probability 0.5, 1/8 collecting, the last
+    # iteration only in the image.
+    "paper": {},
+    # The farm's default, from the measurements in BENCHMARKS.md: guiding the first bounce (a
+    # 2D tree) gains more per sample than n = 2 on every scene measured, counting the
+    # collection samples in the image is free variance reduction, and adaptive guiding keeps a
+    # region's tree only where it measured a gain (Mitsuba's path renders tiles with none).
+    "farm": {"guided_bounces": 1, "combine": "all", "adaptive": True},
+}
+
 
 class GuidingSpec(BaseModel):
-    """Primary sample space guiding knobs (Guo et al. 2018); defaults are the paper's."""
+    """Primary sample space guiding knobs (Guo et al. 2018).
+
+    ``preset`` fills the fields a caller leaves out: ``"farm"`` (the default, the best
+    configuration measured) or ``"paper"`` (the published method; the field defaults below
+    are the paper's). ``GuidingSpec(preset="paper", combine="all")`` is the paper's method
+    with one lever changed.
+    """
 
     model_config = ConfigDict(extra="forbid")
 
+    preset: Literal["farm", "paper"] = Field(
+        "farm", description="defaults for the fields not given: farm (measured best) or paper (Guo et al.)")
     enabled: bool = True
     guided_bounces: int = Field(2, ge=1, le=4, description="n: bounces whose BSDF samples come from the tree")
     dims_per_bounce: Literal[2, 3] = Field(2, description="m: 2 = BSDF direction sample, 3 adds the lobe choice")
@@ -43,19 +64,27 @@ class GuidingSpec(BaseModel):
         1.25, ge=1.0, le=10.0, description="cost of a guided sample relative to one of Mitsuba's path "
                                            "(measured: guided runs at 0.80x path's samples per second)")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _fill_from_preset(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            preset = data.get("preset", "farm")
+            if preset in GUIDING_PRESETS:  # an unknown name fails the field's own validation
+                data = {**GUIDING_PRESETS[preset], **data}
+        return data
+
     @model_validator(mode="after")
     def _check_adaptive(self) -> "GuidingSpec":
         if self.adaptive and self.collect_iterations is not None and self.collect_iterations < 2:
-            raise ValueError("adaptive guiding needs collect_iterations >= 2 (a uniform and a guided "
-                             "iteration to compare): leave it unset or raise it")
+            raise ValueError("adaptive guiding (on in the farm preset) needs collect_iterations >= 2, a "
+                             "uniform and a guided iteration to compare: leave collect_iterations unset, "
+                             "raise it, or set adaptive to false")
         return self
 
     @classmethod
-    def farm_default(cls) -> "GuidingSpec":
-        """What the farm renders when a job asks for nothing else: the paper's method with the
-        measured levers of BENCHMARKS.md (every sample in the image, a guided region only
-        where it pays, Mitsuba's path elsewhere)."""
-        return cls(combine="all", adaptive=True)
+    def paper(cls, **fields) -> "GuidingSpec":
+        """The paper's method, with ``fields`` changed."""
+        return cls(preset="paper", **fields)
 
     @property
     def dims(self) -> int:

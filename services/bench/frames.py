@@ -12,7 +12,7 @@ unguided            pss_guided    off      yes                 our kernel, unifo
 guided              pss_guided    on       yes                 the paper's defaults (GuidingSpec)
 unguided_nonee1     pss_guided    off      no                  the paper's protocol, unguided
 guided_nonee1       pss_guided    on       no                  the paper's protocol, guided
-NAME (--variant)    pss_guided    on       as given            guided with GuidingSpec overrides
+NAME (--variant)    pss_guided    on       as given            the paper's, with GuidingSpec overrides
 ==================  ============  =======  ==================  ===================================
 """
 
@@ -44,8 +44,10 @@ class Method:
 
 
 def base_spec(resolution: tuple[int, int] | None, max_depth: int | None, tile_size: int = 64) -> RenderSpec:
-    """The settings every method shares; ``spp`` is set per render."""
-    return RenderSpec(spp=1, resolution=resolution, max_depth=max_depth, tile_size=tile_size)
+    """The settings every method shares; ``spp`` is set per render. Its guiding is the paper's
+    method (the benchmarks' "guided"), not the farm preset."""
+    return RenderSpec(spp=1, resolution=resolution, max_depth=max_depth, tile_size=tile_size,
+                      guiding=GuidingSpec.paper())
 
 
 def standard_method(name: str, base: RenderSpec) -> Method:
@@ -63,7 +65,7 @@ def standard_method(name: str, base: RenderSpec) -> Method:
         raise BenchError(f"unknown method {name!r}; choose from {', '.join(STANDARD_METHODS)} "
                          "or add one with --variant NAME:JSON")
     enabled, nee1, text = table[name]
-    guiding = GuidingSpec(enabled=enabled, nee_first_bounce=nee1)
+    guiding = GuidingSpec.paper(enabled=enabled, nee_first_bounce=nee1)
     return Method(name, base.model_copy(update={"integrator": "pss_guided", "guiding": guiding}), text)
 
 
@@ -87,7 +89,9 @@ def parse_variant(text: str, base: RenderSpec) -> Method:
     if not isinstance(overrides, dict):
         raise BenchError(f"--variant {name}: the JSON must be an object of GuidingSpec fields")
     try:
-        guiding = GuidingSpec(**{"enabled": True, **overrides})
+        # Variants change the paper's method (the benchmark's "guided"), unless they name
+        # another preset: {"preset": "farm"} is the farm's default.
+        guiding = GuidingSpec(**{"preset": "paper", "enabled": True, **overrides})
     except ValueError as exc:  # pydantic's ValidationError is a ValueError
         fields = ", ".join(GuidingSpec.model_fields)
         raise BenchError(f"--variant {name}: {exc}\nGuidingSpec fields: {fields}") from None

@@ -40,23 +40,29 @@ def test_native_integrator_through_the_same_tiles(tmp_path):
     assert header["pssfarm_integrator"] == "path" and (channels["spp"] == 8).all()
 
 
-def test_guiding_options_reach_the_frame(tmp_path):
-    # The EXR header records the guiding the frame was rendered with: --paper is the paper's
-    # method, --adaptive the measured switch; the stats say what drew the render iteration.
-    for flag, combine, adaptive in (["--paper", "last", False], ["--adaptive", "all", True]):
-        out = tmp_path / flag.strip("-")
-        args = ["render", DOOR, "--res", "32x18", "--spp", "32", "--tile-size", "32", "--out", str(out), flag]
-        if adaptive:
-            args += ["--combine", "all"]
-        result = runner.invoke(app, args)
+def test_guiding_presets_reach_the_frame(tmp_path):
+    # The EXR header records the guiding the frame was rendered with: by default the farm
+    # preset (adaptive, every sample in the image), --preset paper the paper's method; the
+    # stats say what drew each region's render iteration.
+    for name, flags, combine, adaptive in (("paper", ["--preset", "paper"], "last", False),
+                                           ("farm", [], "all", True)):
+        out = tmp_path / name
+        result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "32", "--tile-size", "32",
+                                     "--out", str(out), *flags])
         assert result.exit_code == 0, result.output
         channels, header = read_exr(out / "frame_0000.exr")
         guiding = json.loads(header["pssfarm_guiding"])  # non-scalar attributes are stored as JSON
-        assert guiding["combine"] == combine and guiding["adaptive"] is adaptive
+        assert (guiding["preset"], guiding["combine"], guiding["adaptive"]) == (name, combine, adaptive)
         assert (channels["spp"] == (32 if combine == "all" else 28)).all()
         samplers = json.loads((out / "stats.json").read_text())["frames"][0]["render_iteration_samplers"]
         assert sum(samplers.values()) == 2 * 2  # 16 px regions over 32x18
         assert set(samplers) <= ({"guided", "uniform", "path"} if adaptive else {"guided"})
+    # An option given wins over the preset.
+    out = tmp_path / "override"
+    result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "32", "--out", str(out),
+                                 "--preset", "paper", "--combine", "all"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(read_exr(out / "frame_0000.exr")[1]["pssfarm_guiding"])["combine"] == "all"
 
 
 def test_bad_input_exits_2_with_a_message(tmp_path):
@@ -67,7 +73,8 @@ def test_bad_input_exits_2_with_a_message(tmp_path):
         (["render", DOOR, "--frames", "5-1"], "frames"),
         (["render", DOOR, "--guide-prob", "1.5"], "guide_prob"),
         (["render", DOOR, "--combine", "median"], "combine"),
-        (["render", DOOR, "--adaptive", "--adaptive-cost", "0.5"], "adaptive_cost"),
+        (["render", DOOR, "--adaptive-cost", "0.5"], "adaptive_cost"),
+        (["render", DOOR, "--preset", "fast"], "'farm' or 'paper'"),
     ]
     for args, message in cases:
         result = runner.invoke(app, args + ["--out", str(tmp_path)])

@@ -79,7 +79,7 @@ def test_tile_without_gain_renders_with_native_path():
     # A guided sample that must be 10x better to pay: nothing in the direct-light scene is,
     # so the render iteration of every region is Mitsuba's path (no path statistics).
     spec = RenderSpec(spp=64, resolution=(32, 32), tile_size=32,
-                      guiding=GuidingSpec(combine="all", adaptive=True, adaptive_cost=10.0))
+                      guiding=GuidingSpec.paper(combine="all", adaptive=True, adaptive_cost=10.0))
     renderer = FrameRenderer(DIRECT, spec)
     result = renderer.render_tile(Tile(0, 0, 0, 32, 32), ("adaptive", 0))
     for region in result.regions:
@@ -98,7 +98,7 @@ def test_regions_where_guiding_pays_keep_their_trees():
     # iteration measures less error than its uniform one, keeps its tree, and the others go
     # uniform in the same guided kernel.
     spec = RenderSpec(spp=256, resolution=(64, 36), tile_size=64,
-                      guiding=GuidingSpec(combine="all", adaptive=True, adaptive_cost=1.0))
+                      guiding=GuidingSpec.paper(combine="all", adaptive=True, adaptive_cost=1.0))
     result = FrameRenderer(DOOR, spec, {"frame": "5"}).render_tile(Tile(0, 0, 0, 64, 36), ("adaptive", 1))
     kept = [r["adaptive"]["guided"] for r in result.regions]
     assert any(kept)

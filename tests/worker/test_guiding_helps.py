@@ -35,7 +35,7 @@ def _render(guiding, seed):
 
 
 def test_guided_beats_unguided_at_equal_spp(reference):
-    guided = GuidingSpec(guided_bounces=1, combine="all", split_threshold=512, region_size=12)
+    guided = GuidingSpec.paper(guided_bounces=1, combine="all", split_threshold=512, region_size=12)
     unguided = GuidingSpec(enabled=False)
     err_guided = np.mean([relmse(_render(guided, s)[0], reference) for s in range(2)])
     err_unguided = np.mean([relmse(_render(unguided, s)[0], reference) for s in range(2)])
@@ -44,7 +44,7 @@ def test_guided_beats_unguided_at_equal_spp(reference):
 
 def test_zero_radiance_ratio_falls_with_iterations():
     # The paper's defaults, with two collection iterations before the render iteration.
-    guiding = GuidingSpec(collect_iterations=2, collect_fraction=0.25, region_size=12)
+    guiding = GuidingSpec.paper(collect_iterations=2, collect_fraction=0.25, region_size=12)
     _, _, results = _render(guiding, 7)
     per_iteration = np.array([reg["zero_radiance_ratio_per_iteration"] for r in results for reg in r.regions])
     samples = np.array([[it["samples"] for it in reg["iterations"]] for r in results for reg in r.regions])

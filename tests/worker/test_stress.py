@@ -45,7 +45,7 @@ def _write(tmp_path, name, body):
 @pytest.mark.parametrize("name", list(SCENES))
 @pytest.mark.parametrize("max_depth", [1, 8])
 def test_hostile_scenes_stay_finite(tmp_path, name, max_depth):
-    guiding = GuidingSpec(guide_prob=0.5, collect_iterations=2, collect_fraction=0.25, split_threshold=8)
+    guiding = GuidingSpec.paper(guide_prob=0.5, collect_iterations=2, collect_fraction=0.25, split_threshold=8)
     spec = RenderSpec(spp=64, max_depth=max_depth, tile_size=32, guiding=guiding)
     rgb, var, results = render_frame(_write(tmp_path, name, SCENES[name]), spec)
     assert np.isfinite(rgb).all() and np.isfinite(var).all()
@@ -65,7 +65,7 @@ def test_hostile_scenes_stay_finite(tmp_path, name, max_depth):
 
 
 def test_guide_prob_close_to_one_bounds_weights(tmp_path):
-    guiding = GuidingSpec(guide_prob=0.95, collect_iterations=3, collect_fraction=0.5, split_threshold=4)
+    guiding = GuidingSpec.paper(guide_prob=0.95, collect_iterations=3, collect_fraction=0.5, split_threshold=4)
     spec = RenderSpec(spp=64, tile_size=32, guiding=guiding)
     rgb, var, results = render_frame(_write(tmp_path, "bright", SCENES["tiny-bright-light"]), spec)
     assert np.isfinite(rgb).all()

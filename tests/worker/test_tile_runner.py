@@ -13,13 +13,13 @@ DOOR = SCENES / "door-gap" / "scene.xml"
 
 def test_schedule_follows_the_paper():
     # 1/8 of the budget collects, in one iteration up to 1024 spp and two above.
-    plan = plan_iterations(512, GuidingSpec())
+    plan = plan_iterations(512, GuidingSpec.paper())
     assert [(it.spp, it.collect, it.final) for it in plan] == [(64, True, False), (448, False, True)]
-    plan = plan_iterations(4096, GuidingSpec())
+    plan = plan_iterations(4096, GuidingSpec.paper())
     assert [(it.spp, it.collect) for it in plan] == [(256, True), (256, True), (3584, False)]
     assert sum(it.spp for it in plan) == 4096
     # Too small a budget to collect anything: everything renders, unguided.
-    assert [(it.spp, it.collect) for it in plan_iterations(4, GuidingSpec())] == [(4, False)]
+    assert [(it.spp, it.collect) for it in plan_iterations(4, GuidingSpec.paper())] == [(4, False)]
     assert [(it.spp, it.final) for it in plan_iterations(64, GuidingSpec(enabled=False))] == [(64, True)]
 
 
@@ -41,7 +41,7 @@ def test_same_tile_gives_identical_bytes():
 def test_kernels_do_not_grow_with_tiles(integrator, enabled):
     # 16 px tiles at odd offsets, and ragged edge tiles: every one must reuse the kernels of the first.
     spec = RenderSpec(spp=16, resolution=(96, 54), tile_size=16, integrator=integrator,
-                      guiding=GuidingSpec(enabled=enabled, collect_iterations=2, collect_fraction=0.25))
+                      guiding=GuidingSpec.paper(enabled=enabled, collect_iterations=2, collect_fraction=0.25))
     renderer = FrameRenderer(DOOR, spec)
     tiles = split_tiles(renderer.width, renderer.height, spec.tile_size)
     assert len(tiles) == 24
@@ -53,9 +53,20 @@ def test_kernels_do_not_grow_with_tiles(integrator, enabled):
     assert again.timings["kernels_compiled"] == 0
 
 
+def test_farm_preset_compiles_its_kernels_once():
+    # Adaptive guiding may switch a later tile to Mitsuba's path (one more kernel, once);
+    # a second pass over the same tiles with another seed compiles nothing.
+    spec = RenderSpec(spp=64, resolution=(96, 54), tile_size=16, guiding=GuidingSpec())
+    renderer = FrameRenderer(DOOR, spec, {"frame": "5"})
+    tiles = split_tiles(renderer.width, renderer.height, spec.tile_size)
+    first = sum(renderer.render_tile(t, ("kernels", 0)).timings["kernels_compiled"] for t in tiles)
+    second = [renderer.render_tile(t, ("kernels", 1)).timings["kernels_compiled"] for t in tiles]
+    assert first <= 4 and sum(second) == 0, (first, second)
+
+
 def test_stats_per_region_and_iteration():
     spec = RenderSpec(spp=64, resolution=(64, 36), tile_size=64,
-                      guiding=GuidingSpec(collect_iterations=2, collect_fraction=0.25))
+                      guiding=GuidingSpec.paper(collect_iterations=2, collect_fraction=0.25))
     result = FrameRenderer(DOOR, spec, {"frame": "6"}).render_tile(Tile(0, 0, 0, 64, 36), ("stats", 0))
     assert len(result.regions) == 4 * 3  # 16 px regions over a 64x36 tile
     for region in result.regions:
@@ -84,7 +95,7 @@ def test_frozen_kernel_launches_give_the_same_bits(integrator, enabled):
     # dr.freeze replays recorded launches; it must not change a single pixel, on tiles of
     # several sizes (a new size records anew) and across iterations.
     spec = RenderSpec(spp=16, resolution=(96, 54), tile_size=32, integrator=integrator,
-                      guiding=GuidingSpec(enabled=enabled, collect_fraction=0.25))
+                      guiding=GuidingSpec.paper(enabled=enabled, collect_fraction=0.25))
     frozen = FrameRenderer(DOOR, spec, freeze=True)
     plain = FrameRenderer(DOOR, spec, freeze=False)
     for tile in split_tiles(96, 54, 32):
@@ -110,7 +121,7 @@ def test_separate_loads_of_a_many_mesh_scene_give_identical_bytes():
 
 
 def test_spp_argument_overrides_the_spec_budget():
-    spec = RenderSpec(spp=64, resolution=(64, 36), tile_size=32, guiding=GuidingSpec(collect_fraction=0.25))
+    spec = RenderSpec(spp=64, resolution=(64, 36), tile_size=32, guiding=GuidingSpec.paper(collect_fraction=0.25))
     renderer = FrameRenderer(DOOR, spec)
     tile = Tile(0, 0, 0, 32, 32)
     result = renderer.render_tile(tile, ("budget", 0), spp=16)

@@ -30,12 +30,15 @@ def _native(scene, res, params, spp):
 
 @pytest.mark.parametrize("scene, res, params", OWN_SCENES)
 @pytest.mark.parametrize("guiding", [
-    pytest.param(GuidingSpec(), id="guided"),
+    pytest.param(GuidingSpec.paper(), id="paper"),
+    pytest.param(GuidingSpec(), id="farm"),
     pytest.param(GuidingSpec(enabled=False), id="unguided"),
-    pytest.param(GuidingSpec(nee_first_bounce=False, dims_per_bounce=3, collect_iterations=2), id="guided-m3-nonee1"),
-    pytest.param(GuidingSpec(combine="all", guided_bounces=1, guide_prob=0.8, collect_fraction=0.25), id="guided-1b-all"),
+    pytest.param(GuidingSpec.paper(nee_first_bounce=False, dims_per_bounce=3, collect_iterations=2),
+                 id="paper-m3-nonee1"),
+    pytest.param(GuidingSpec.paper(combine="all", guided_bounces=1, guide_prob=0.8, collect_fraction=0.25),
+                 id="paper-1b-all"),
     # Some regions keep their trees, others go uniform or (whole tiles) to Mitsuba's path.
-    pytest.param(GuidingSpec(combine="all", adaptive=True, adaptive_cost=1.0), id="adaptive"),
+    pytest.param(GuidingSpec.paper(combine="all", adaptive=True, adaptive_cost=1.0), id="paper-adaptive"),
 ])
 def test_agrees_with_native_path(scene, res, params, guiding):
     if not scene.exists():
