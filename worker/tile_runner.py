@@ -197,8 +197,7 @@ class FrameRenderer:
                 u = w = None
                 if use_trees:
                     t0 = time.perf_counter()
-                    rng = np.random.Generator(np.random.PCG64(seed))
-                    u, w = draw_guided(forest, tree_ids, guiding.dims, guiding.guide_prob, rng, guided_trees)
+                    u, w = draw_guided(forest, tree_ids, guiding.dims, guiding.guide_prob, seed, guided_trees)
                     np.maximum.at(max_weight, pixel_region, w.reshape(pixels, pass_spp).max(axis=1))
                     t_tree += time.perf_counter() - t0
 

@@ -58,8 +58,8 @@ def test_switched_off_trees_draw_uniform_numbers_with_weight_one():
     u = rng.random((4000, 2))
     forest.collect(ids, u, np.where(u[:, 0] < 0.1, 50.0, 0.0))  # a peak both trees learn
     forest.update()
-    u_g, w_g = draw_guided(forest, ids, 2, 0.5, np.random.default_rng(7), np.array([True, False]))
-    u_a, w_a = draw_guided(forest, ids, 2, 0.5, np.random.default_rng(7))
+    u_g, w_g = draw_guided(forest, ids, 2, 0.5, 7, np.array([True, False]))
+    u_a, w_a = draw_guided(forest, ids, 2, 0.5, 7)
     off, on = ids == 1, ids == 0
     assert (w_g[off] == 1.0).all()
     # The same random streams: the switched-on tree draws exactly what it draws without the mask,
