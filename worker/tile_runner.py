@@ -202,7 +202,7 @@ class FrameRenderer:
                     t_tree += time.perf_counter() - t0
 
                 out = tracer.trace(tile.x0, tile.y0, tile.width, tile.height, pass_spp,
-                                        seed & 0xFFFFFFFF, u, w)
+                                   seed & 0xFFFFFFFF, u, w)
                 t_compile += out.compile_s
                 t_render += out.kernel_s - out.compile_s
                 kernels += out.kernels_compiled
@@ -288,8 +288,9 @@ class FrameRenderer:
                 "nonfinite": int(nonfinite[r]),
                 "max_guided_weight": float(max_weight[r]) if guided else None,
                 "tree": forest.stats(r) if forest is not None else None,
-                # Adaptive guiding: the measured relMSE per sample of the uniform and the guided
-                # collection iteration, and whether the region kept its tree (worker/adaptive.py).
+                # Adaptive guiding: the measured relative variance per sample (summed over the
+                # region's pixels) of the uniform and the guided collection iteration, and
+                # whether the region kept its tree (worker/adaptive.py).
                 "adaptive": None if decision is None else {
                     "guided": bool(decision.guide[r]),
                     "error_uniform": float(decision.error_uniform[r]),
