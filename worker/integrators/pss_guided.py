@@ -188,7 +188,15 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), True, active_em)
             active_em &= ds.pdf != 0.0
             wo = si.to_local(ds.d)
-            bsdf_value_em, bsdf_pdf_em = bsdf.eval_pdf(bsdf_ctx, si, wo, active_em)
+
+            # ------ BSDF: evaluated towards the emitter sample, and sampled, in one call ------
+            # One dispatch over the scene's BSDFs instead of two (eval_pdf, then sample), as
+            # Mitsuba's own path does. (Measured on cornell-box: within the noise, at most a
+            # few percent; the kernel stays 11-15% slower than the C++ path there.)
+            sample1, sample2 = self._guided_numbers(guided_u, depth, sampler, active_next)
+            bsdf_value_em, bsdf_pdf_em, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
+                bsdf_ctx, si, wo, sample1, sample2, active_next)
+
             mis_em = dr.select(ds.delta, 1, mis_weight(ds.pdf, bsdf_pdf_em))
             Lr_dir = dr.select(active_em, β * mis_em * bsdf_value_em * em_weight, 0)
             nee_count += dr.select(active_em, 1, 0)
@@ -198,9 +206,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             L_fixed += dr.select(depth == 0, Le + Lr_dir, 0)
             L += Le + Lr_dir
 
-            # ---------------------- BSDF sampling ----------------------
-            sample1, sample2 = self._guided_numbers(guided_u, depth, sampler, active_next)
-            bsdf_sample, bsdf_weight = bsdf.sample(bsdf_ctx, si, sample1, sample2, active_next)
+            # ---------------------- Next vertex ----------------------
             ray = si.spawn_ray(si.to_world(bsdf_sample.wo))
             η *= bsdf_sample.eta
             β *= bsdf_weight
