@@ -1,9 +1,17 @@
 """Markdown tables from benchmarks/results/*: what BENCHMARKS.md quotes.
 
     .venv/bin/python benchmarks/summarize.py
+    .venv/bin/python benchmarks/summarize.py --runs REV   # equal-time ratios of two runs side by side
+
+``--runs REV`` reads the results committed at git revision REV as a first run and the
+working tree's as a second, and prints each method's "vs path" in both and their geometric
+mean: one ladder's ratio is noisy (+-10-15% here), two independent runs halve the doubt.
 """
 
+import argparse
 import json
+import math
+import subprocess
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -38,7 +46,32 @@ def gain_table(path: Path) -> str:
     return "\n".join(lines)
 
 
+def runs_table(rev: str) -> str:
+    lines = [f"| scene | method | vs path, run 1 (`{rev}`) | vs path, run 2 | geometric mean |",
+             "|---|---|---:|---:|---:|"]
+    for path in sorted(RESULTS.glob("quality-*/result.json")):
+        relative = path.relative_to(RESULTS.parents[1]).as_posix()
+        old = subprocess.run(["git", "show", f"{rev}:{relative}"], capture_output=True, text=True,
+                             cwd=RESULTS.parents[1])
+        if old.returncode != 0:
+            continue
+        first, second = json.loads(old.stdout)["methods"], json.loads(path.read_text())["methods"]
+        for name in second:
+            if name not in first or not first[name]["vs_path"] or not second[name]["vs_path"]:
+                continue
+            a, b = first[name]["vs_path"], second[name]["vs_path"]
+            lines.append(f"| {path.parent.name.removeprefix('quality-')} | {name} | {a:.2f} | {b:.2f} "
+                         f"| {math.sqrt(a * b):.2f} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description="Markdown tables of benchmarks/results")
+    parser.add_argument("--runs", metavar="REV", help="also compare with the results committed at REV")
+    args = parser.parse_args()
+    if args.runs:
+        print(runs_table(args.runs))
+        return
     for path in sorted(RESULTS.glob("quality-*/result.json")):
         print(quality_table(path), end="\n\n")
     for path in sorted(RESULTS.glob("throughput-*/throughput.json")):
