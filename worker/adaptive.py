@@ -48,8 +48,8 @@ RELMSE_EPSILON = 0.01
 @dataclass
 class AdaptiveDecision:
     guide: np.ndarray            # (regions,) bool: the region keeps its tree for the render iteration
-    error_uniform: np.ndarray    # (regions,) E_uniform(r): relMSE per sample, uniform iteration
-    error_guided: np.ndarray     # (regions,) E_guided(r): relMSE per sample, guided iteration
+    error_uniform: np.ndarray    # (regions,) E_uniform(r): relative variance per sample, uniform iteration
+    error_guided: np.ndarray     # (regions,) E_guided(r): relative variance per sample, guided iteration
 
 
 def region_errors(sums: PixelSums, region_mean_lum: np.ndarray, pixel_region: np.ndarray,

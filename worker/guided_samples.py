@@ -23,10 +23,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from worker.guiding.kdtree_kernels import PARALLEL_CHUNK as _CHUNK  # the tree kernels' task size
+
 _GAMMA = np.uint64(0x9E3779B97F4A7C15)   # SplitMix64's increment (the golden ratio)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 _MIX2 = np.uint64(0x94D049BB133111EB)
-_CHUNK = 1 << 15
 
 
 @njit(inline="always")
