@@ -13,7 +13,9 @@ Validation happens before anything is stored, and every problem is a
   a zip whose files all sit in one folder is read as if that folder were the top;
 * no absolute paths, ``..`` or links in the zip;
 * the XML must parse, have a ``<scene>`` root and no DOCTYPE (no entity tricks);
-* every file the XML names (``<string name="filename" value="...">``) must be in the upload.
+* every file the scene reads, in any form and with the job's parameters applied, must be in
+  the upload (:func:`check_scene_files`, built on ``services.scene_paths``); the API checks it
+  for every frame at submit, and workers again before they load.
 """
 
 from __future__ import annotations
@@ -35,12 +37,15 @@ import redis
 
 from services import keys
 from services.jobs import SceneRef
+from services.scene_paths import MemoryFiles, ScenePathError, resolve_scene
 
 #: Largest upload accepted (Redis strings hold at most 512 MiB).
 MAX_UPLOAD_BYTES = 256 * 1024 * 1024
 #: Largest unpacked size of a zip (a zip bomb guard).
 MAX_UNPACKED_BYTES = 2 * 1024 * 1024 * 1024
 MAX_ZIP_ENTRIES = 20_000
+#: Largest scene XML (or included XML) read while checking a scene.
+MAX_XML_BYTES = 64 * 1024 * 1024
 #: Mitsuba's hdrfilm default size, used when the scene's film sets none.
 DEFAULT_FILM = (768, 576)
 
@@ -149,14 +154,6 @@ def _inspect_zip(filename: str, data: bytes) -> SceneInfo:
                 f"{filename} must hold exactly one scene XML at its top level, or one named scene.xml; "
                 f"found at the top level: {found}. Rename the scene to scene.xml or remove the other XML files")
         info = _parse_scene_xml(filename, archive.read(entry), "zip", entry)
-        present = set(files)
-        here = posixpath.dirname(entry)
-        for ref in sorted(_referenced_files(info.root)):
-            if not _safe_name(ref):
-                raise SceneError(f"{entry} refers to {ref!r}, outside the scene folder; "
-                                 "use a path relative to the XML, inside the zip")
-            if posixpath.normpath(posixpath.join(here, ref)) not in present:
-                raise SceneError(f"{entry} refers to {ref!r}, which is not in {filename}; add it to the zip")
         return info
 
 
@@ -180,10 +177,53 @@ def _parse_scene_xml(filename: str, data: bytes, kind: str, entry: str) -> Scene
 
 
 def _referenced_files(root: ET.Element) -> set[str]:
-    """Files named by the scene (meshes, textures, includes), except names built from parameters."""
+    """Files named literally by the scene (for the single-XML message; check_scene_files is the rule)."""
     refs = {e.get("value", "") for e in root.iter("string") if e.get("name") == "filename"}
-    refs |= {e.get("filename", "") for e in root.iter("include")}
+    refs |= {e.get("filename", "") for e in root.iter() if e.tag in ("include", "spectrum")}
     return {r for r in refs if r and "$" not in r}
+
+
+class _ZipFiles:
+    """A zip's members as upload files (services.scene_paths.UploadFiles), read only when asked."""
+
+    def __init__(self, archive: zipfile.ZipFile):
+        self.archive = archive
+        self.index = MemoryFiles({info.filename: b"" for info in archive.infolist() if not info.is_dir()})
+
+    def is_file(self, path: str) -> bool:
+        return self.index.is_file(path)
+
+    def is_dir(self, path: str) -> bool:
+        return self.index.is_dir(path)
+
+    def read(self, path: str) -> bytes:
+        info = self.archive.getinfo(path)
+        if info.file_size > MAX_XML_BYTES:
+            raise SceneError(f"{path} unpacks to {info.file_size >> 20} MiB; a scene XML may be at most "
+                             f"{MAX_XML_BYTES >> 20} MiB: move large data into PLY or OBJ files")
+        return self.archive.read(path)
+
+
+def check_scene_files(filename: str, data: bytes, info: SceneInfo,
+                      param_sets: list[dict[str, str]]) -> None:
+    """Refuse (SceneError) an upload that, with any of ``param_sets`` applied, would read a file
+    outside itself or one it does not hold: meshes, textures, spectra, includes, <path> folders,
+    whether written literally, through <default> values or through the job's params."""
+    unique = {tuple(sorted(p.items())) for p in param_sets} or {()}
+    try:
+        if info.kind == "zip":
+            with zipfile.ZipFile(io.BytesIO(data)) as archive:
+                files = _ZipFiles(archive)
+                for params in sorted(unique):
+                    resolve_scene(files, info.entry, dict(params))
+        else:
+            files = MemoryFiles({info.entry: data})
+            for params in sorted(unique):
+                resolve_scene(files, info.entry, dict(params))
+    except ScenePathError as exc:
+        hint = ("" if info.kind == "zip" else
+                " (a single .xml upload carries no other file: upload a .zip of the scene folder)")
+        raise SceneError(f"{filename}: {exc}{hint}") from None
 
 
 # ---------------------------------------------------------------- store ---
@@ -205,6 +245,10 @@ class SceneStore:
         key = keys.scene(ref.sha256)
         if not self.r.exists(key):
             self.r.hset(key, mapping={"data": data, "kind": ref.kind, "entry": ref.entry, "name": ref.name})
+
+    def upload_folder(self, ref: SceneRef) -> Path:
+        """The folder on this machine that holds the upload's files (and nothing else)."""
+        return self.cache_dir / ref.sha256
 
     def local_path(self, ref: SceneRef) -> Path:
         """The scene XML on this machine: fetched from Redis and unpacked once, then reused."""

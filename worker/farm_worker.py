@@ -174,8 +174,9 @@ class FarmWorker:
 
         try:
             path = self.farm.scenes.local_path(record.scene)
+            # confine_to: the worker loads only the upload's own files (services.scene_paths).
             renderer = FrameRenderer(str(path), spec, params, variant=self.farm.settings.variant,
-                                     threads=self.threads)
+                                     threads=self.threads, confine_to=self.farm.scenes.upload_folder(record.scene))
         except redis.RedisError:
             raise
         except SceneError:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
+import threading
 import time
 from pathlib import Path
 
@@ -58,6 +59,37 @@ def _scene_max_depth(scene) -> int | None:
     return -1 if value >= 2 ** 31 else value  # Mitsuba prints "infinite" (-1) as an unsigned int
 
 
+_RESOLVER_LOCK = threading.Lock()
+
+
+def _load_confined(mi, upload_root: Path, scene_path: Path, params: dict[str, str]):
+    """Load an uploaded scene so that it reads only its upload's files (services.scene_paths).
+
+    The scene is resolved (parameters, includes, search paths) and checked here, then loaded from
+    that resolved text with a file resolver that holds only the scene's folder and Mitsuba's own
+    plugins: no value can reach the worker's working directory or any other file of its host.
+    """
+    from services.scene_paths import FolderFiles, resolve_scene
+
+    root = upload_root.resolve()
+    try:
+        entry = scene_path.resolve().relative_to(root).as_posix()
+        resolved = resolve_scene(FolderFiles(root), entry, params)
+    except ValueError as exc:  # ScenePathError, or a scene file outside its upload folder
+        raise SceneError(f"cannot load scene {scene_path.name}: {exc}") from None
+    confined = mi.FileResolver()
+    confined.clear()
+    confined.append(str(scene_path.resolve().parent))
+    confined.append(str(Path(mi.__file__).resolve().parent))  # Mitsuba finds its plugins through it
+    with _RESOLVER_LOCK:
+        previous = mi.file_resolver()
+        mi.set_file_resolver(confined)
+        try:
+            return mi.load_string(resolved.xml, optimize=False)
+        finally:
+            mi.set_file_resolver(previous)
+
+
 class FrameRenderer:
     """One loaded scene (with its parameters), ready to render tiles of one frame size.
 
@@ -67,7 +99,8 @@ class FrameRenderer:
     """
 
     def __init__(self, scene_path: str | Path, spec: RenderSpec, params: dict[str, str] | None = None,
-                 variant: str = "llvm_ad_rgb", threads: int = 0, freeze: bool = True):
+                 variant: str = "llvm_ad_rgb", threads: int = 0, freeze: bool = True,
+                 confine_to: str | Path | None = None):
         from worker.mitsuba_env import init_mitsuba
         mi = init_mitsuba(variant, threads)
         import drjit as dr
@@ -83,7 +116,12 @@ class FrameRenderer:
             # optimize=False: Mitsuba's shape merging orders the merged shapes (and so the
             # emitters NEE picks from) differently from one load to the next, so two workers
             # loading the same scene would trace different samples from the same seeds.
-            self.scene = mi.load_file(str(scene_path), optimize=False, **self.params)
+            if confine_to is None:
+                self.scene = mi.load_file(str(scene_path), optimize=False, **self.params)
+            else:
+                self.scene = _load_confined(mi, Path(confine_to), scene_path, self.params)
+        except SceneError:
+            raise
         except Exception as exc:  # noqa: BLE001 - Mitsuba raises RuntimeError with the parser's text
             raise SceneError(f"cannot load scene {scene_path.name}: {exc}") from exc
         if not self.scene.sensors():

@@ -16,7 +16,7 @@ from api.schemas import JobCreate, JobPublic
 from services.compositor import frame_paths
 from services.farm import Farm, job_dir
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
-from services.scene_store import MAX_UPLOAD_BYTES, SceneError, inspect_upload, scene_ref
+from services.scene_store import MAX_UPLOAD_BYTES, SceneError, check_scene_files, inspect_upload, scene_ref
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Depends(require_token)])
 
@@ -85,6 +85,11 @@ def create_job(
             raise HTTPException(422, f"the frame size cannot be read from {info.entry} (no <sensor> with a "
                                      "<film>, or its size comes from elsewhere); set resolution, e.g. [320, 180]")
         record.sizes[frame] = tuple(size)
+    # Every file each frame's scene would read must be in the upload (services.scene_paths).
+    try:
+        check_scene_files(filename, data, info, [record.frame_params(f) for f in record.frames])
+    except SceneError as exc:
+        raise HTTPException(status.HTTP_400_BAD_REQUEST, str(exc)) from None
     tiles = record.tiles_total
     if tiles > MAX_TILES_PER_JOB:
         raise HTTPException(422, f"the job has {tiles} tiles; at most {MAX_TILES_PER_JOB} are allowed: "

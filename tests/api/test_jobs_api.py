@@ -115,3 +115,39 @@ def test_cancel_then_cancel_again(api):
 
 def test_workers_is_empty_without_workers(api):
     assert api.get("/workers").json() == []
+
+
+def _zip(files: dict[str, bytes]) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for name, data in files.items():
+            archive.writestr(name, data)
+    return buffer.getvalue()
+
+
+def test_scenes_that_read_host_files_are_refused_at_submit(api):
+    # Every form a job could use to make a worker read /etc/passwd: a literal, a <default>, the
+    # job's own params, the spectrum attribute, an included file; the 400 names element and value.
+    door = DOOR_GAP.read_text()
+    texture = '<shape type="ply"><string name="filename" value="{}"/></shape></scene>'
+    cases = [
+        ({"scene.xml": door.replace("</scene>", texture.format("/etc/passwd"))}, {}, "/etc/passwd"),
+        ({"scene.xml": door.replace("</scene>", '<default name="m" value="/etc/passwd"/>'
+                                    + texture.format("$m"))}, {}, "/etc/passwd"),
+        ({"scene.xml": door.replace("</scene>", '<default name="m" value="x.ply"/>' + texture.format("$m")),
+          "x.ply": b"ply"}, {"m": "/etc/passwd"}, "/etc/passwd"),
+        ({"scene.xml": door.replace("</scene>", '<bsdf type="diffuse"><spectrum name="reflectance" '
+                                    'filename="/etc/passwd"/></bsdf></scene>')}, {}, "<spectrum"),
+        ({"scene.xml": door.replace("</scene>", '<include filename="part.xml"/></scene>'),
+          "part.xml": '<scene version="3.0.0"><shape type="ply"><string name="filename" '
+                      'value="../../etc/passwd"/></shape></scene>'}, {}, "part.xml"),
+    ]
+    for files, params, words in cases:
+        data = _zip({k: v.encode() if isinstance(v, str) else v for k, v in files.items()})
+        response = submit(api, {**SPEC, "params": params}, ("scene.zip", data))
+        assert response.status_code == 400, response.text
+        detail = response.json()["detail"]
+        assert words in detail, detail
+        assert "not in the upload" in detail or "absolute path" in detail, detail
+        assert "root:" not in detail  # never a line of the file itself
+    assert api.get("/jobs").json() == []  # nothing queued

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from services.scene_store import SceneError, SceneStore, inspect_upload, scene_ref
+from services.scene_store import SceneError, SceneStore, check_scene_files, inspect_upload, scene_ref
 
 DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
 MESH_SCENE = b"""<scene version="3.0.0"><default name="spp" value="4"/>
@@ -43,7 +43,6 @@ def test_zip_of_a_folder_with_its_mesh():
     ({"../evil.xml": b"<scene/>"}, "absolute path or '..'"),
     ({"/etc/scene.xml": b"<scene/>"}, "absolute path or '..'"),
     ({"a.xml": b"<scene/>", "b.xml": b"<scene/>"}, "exactly one scene XML"),
-    ({"scene.xml": MESH_SCENE}, "meshes/box.obj', which is not in"),
     ({"scene.xml": b"<scene><shape"}, "not well-formed XML"),
     ({"scene.xml": b"<html/>"}, "root element <html>"),
     ({"scene.xml": b'<!DOCTYPE x [<!ENTITY a "b">]><scene/>'}, "DOCTYPE"),
@@ -51,6 +50,20 @@ def test_zip_of_a_folder_with_its_mesh():
 def test_bad_zips_say_what_to_fix(files, message):
     with pytest.raises(SceneError, match=message.replace("(", r"\(").replace(".", r"\.")):
         inspect_upload("s.zip", make_zip(files))
+
+
+def test_every_frame_is_checked_for_the_files_it_reads():
+    data = make_zip({"scene.xml": MESH_SCENE.replace(b"meshes/box.obj", b"meshes/$part.obj"),
+                     "meshes/box.obj": b"v 0 0 0"})
+    info = inspect_upload("s.zip", data)
+    check_scene_files("s.zip", data, info, [{"w": "8", "part": "box"}])
+    with pytest.raises(SceneError, match=r"s\.zip: .*'meshes/lid\.obj' is not in the upload"):
+        check_scene_files("s.zip", data, info, [{"w": "8", "part": "box"}, {"w": "8", "part": "lid"}])
+    with pytest.raises(SceneError, match=r"meshes/\.\./\.\./etc/passwd\.obj' is not in the upload"):
+        check_scene_files("s.zip", data, info, [{"w": "8", "part": "../../etc/passwd"}])
+    missing = make_zip({"scene.xml": MESH_SCENE})
+    with pytest.raises(SceneError, match="'meshes/box.obj' is not in the upload"):
+        check_scene_files("s.zip", missing, inspect_upload("s.zip", missing), [{"w": "8"}])
 
 
 def test_scene_xml_wins_over_other_top_level_xml():

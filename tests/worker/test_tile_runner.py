@@ -130,3 +130,29 @@ def test_spp_argument_overrides_the_spec_budget():
     assert renderer.render_tile(tile, ("budget", 0)).timings["samples"] == 64 * 32 * 32
     with pytest.raises(ValueError, match="spp must be >= 1"):
         renderer.render_tile(tile, ("budget", 0), spp=0)
+
+
+def test_a_confined_load_renders_the_same_bytes_as_a_plain_one():
+    spec = RenderSpec(spp=8, resolution=(64, 36), tile_size=32)
+    tile = Tile(0, 0, 0, 32, 32)
+    plain = FrameRenderer(DOOR, spec, {"frame": "4"}).render_tile(tile, ("confined", 0))
+    confined = FrameRenderer(DOOR, spec, {"frame": "4"}, confine_to=DOOR.parent).render_tile(tile, ("confined", 0))
+    assert plain.rgb.tobytes() == confined.rgb.tobytes()
+
+
+def test_a_confined_load_refuses_files_outside_the_upload(tmp_path):
+    # Defence in depth: a scene that reached a worker's cache without the API's check (or with a
+    # link planted beside it) still cannot read the worker's files.
+    (tmp_path / "host.ply").write_bytes(b"ply\nsecret\n")
+    upload = tmp_path / "upload"
+    upload.mkdir()
+    text = DOOR.read_text()
+    (upload / "scene.xml").write_text(text.replace(
+        "</scene>", '<shape type="ply"><string name="filename" value="$mesh"/></shape></scene>'))
+    for mesh in (str(tmp_path / "host.ply"), "../host.ply", "pyproject.toml"):
+        with pytest.raises(SceneError, match="is not in the upload|absolute path") as caught:
+            FrameRenderer(upload / "scene.xml", RenderSpec(), {"mesh": mesh}, confine_to=upload)
+        assert "secret" not in str(caught.value)
+    (upload / "mesh.ply").symlink_to(tmp_path / "host.ply")
+    with pytest.raises(SceneError, match="'mesh.ply' is not in the upload"):
+        FrameRenderer(upload / "scene.xml", RenderSpec(), {"mesh": "mesh.ply"}, confine_to=upload)
