@@ -136,6 +136,8 @@ def quality(
     param: ParamOpt = None,
     max_depth: MaxDepthOpt = None,
     tile_size: TileOpt = 64,
+    seeds: Annotated[int, typer.Option("--seeds", help="independent ladders per method; reports the median "
+                                                       "and range of each ratio to path")] = 1,
 ) -> None:
     """Equal-time error (relMSE, MSE, MAPE) of each method against a reference; writes result.json and figures."""
     from rich.table import Table
@@ -147,8 +149,8 @@ def quality(
     scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     if seconds <= 0:
         raise typer.BadParameter(f"{seconds}: give a positive budget, e.g. --seconds 30", param_hint="--seconds")
-    if ref_spp < 1 or start_spp < 1 or max_rungs < 1:
-        raise typer.BadParameter("--ref-spp, --start-spp and --max-rungs must be at least 1")
+    if ref_spp < 1 or start_spp < 1 or max_rungs < 1 or seeds < 1:
+        raise typer.BadParameter("--ref-spp, --start-spp, --max-rungs and --seeds must be at least 1")
     names = [n.strip() for n in methods.split(",") if n.strip()]
     settings = _settings()
     base = _run(lambda: base_spec(resolution, max_depth, tile_size))
@@ -160,16 +162,26 @@ def quality(
         bar.console.print(f"reference: {'cache hit' if ref.cached else 'rendered'} ({ref.render_s:.1f} s) {ref.path}")
         result = _run(lambda: run_quality(scene, seconds=seconds, methods=chosen, reference=ref, params=params,
                                           out_dir=out, variant=settings.variant, threads=settings.worker_threads,
-                                          start_spp=start_spp, max_rungs=max_rungs, progress=bar))
+                                          start_spp=start_spp, max_rungs=max_rungs, progress=bar,
+                                          seeds=seeds))
     w, h = result["resolution"]
     table = Table(title=f"equal time {seconds:g} s, {Path(scene).name} {w}x{h}, reference {ref.spp} spp")
-    for column in ("method", "spp", "time s", "relMSE", "relMSE@T", "MSE", "MAPE", "zero-rad.", "efficiency",
-                   "vs path"):
+    columns = ["method", "spp", "time s", "relMSE", "relMSE@T", "MSE", "MAPE", "zero-rad.", "efficiency", "vs path"]
+    if seeds > 1:
+        columns += [f"vs path median of {seeds}", "range"]
+    for column in columns:
         table.add_column(column, justify="left" if column == "method" else "right")
     for name, e in result["methods"].items():
-        table.add_row(name, str(e["spp"]), f"{e['time_s']:.2f}", _fmt(e["relmse"]), _fmt(e["relmse_at_budget"]),
-                      _fmt(e["mse"]), _fmt(e["mape"]), _fmt(e["zero_radiance_ratio"], ".2%"),
-                      _fmt(e["efficiency"], ".3g"), _fmt(e["vs_path"], ".3f"))
+        row = [name, str(e["spp"]), f"{e['time_s']:.2f}", _fmt(e["relmse"]), _fmt(e["relmse_at_budget"]),
+               _fmt(e["mse"]), _fmt(e["mape"]), _fmt(e["zero_radiance_ratio"], ".2%"),
+               _fmt(e["efficiency"], ".3g"), _fmt(e["vs_path"], ".3f")]
+        if seeds > 1:
+            row += [_fmt(e["vs_path_median"], ".3f"),
+                    f"{_fmt(e['vs_path_min'], '.3f')}-{_fmt(e['vs_path_max'], '.3f')}"]
+        table.add_row(*row)
+    noise = result["reference"]["noise_relmse"]
+    if noise is not None:
+        typer.echo(f"reference noise (relMSE of the reference itself): {noise:.4g}; relMSE above includes it")
     _console().print(table)
     typer.echo(f"wrote {out / 'result.json'}, convergence.png, compare.png in {result['total_s']:.1f} s")
 

@@ -22,6 +22,9 @@ GUIDING_PRESETS: dict[str, dict[str, Any]] = {
     # collection samples in the image is free variance reduction, and adaptive guiding keeps a
     # region's tree only where it measured a gain (Mitsuba's path renders tiles with none).
     "farm": {"guided_bounces": 1, "combine": "all", "adaptive": True},
+    # The paper's future work, the relay race: the farm preset's first-bounce trees, and a
+    # world-space guide (worker/guiding/world_guide.py) for every later bounce.
+    "relay": {"guided_bounces": 1, "combine": "all", "adaptive": True, "world_guide": True},
 }
 
 
@@ -36,9 +39,11 @@ class GuidingSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    preset: Literal["farm", "paper"] = Field(
-        "farm", description="defaults for the fields not given: farm (measured best) or paper (Guo et al.)")
+    preset: Literal["farm", "paper", "relay"] = Field(
+        "farm", description="defaults for the fields not given: farm (measured best), paper (Guo et al.) "
+                            "or relay (farm + a world-space guide after the first bounce)")
     enabled: bool = True
+    pss_trees: bool = Field(True, description="guide the first guided_bounces in primary sample space (k-d trees)")
     guided_bounces: int = Field(2, ge=1, le=4, description="n: bounces whose BSDF samples come from the tree")
     dims_per_bounce: Literal[2, 3] = Field(2, description="m: 2 = BSDF direction sample, 3 adds the lobe choice")
     guide_prob: float = Field(0.5, ge=0.0, lt=1.0, description="probability of drawing u from the tree (else uniform)")
@@ -64,6 +69,25 @@ class GuidingSpec(BaseModel):
         1.25, ge=1.0, le=10.0, description="cost of a guided sample relative to one of Mitsuba's path "
                                            "(measured: guided runs at 0.80x path's samples per second)")
 
+    world_guide: bool = Field(
+        False, description="the relay race: a world-space directional guide per tile for the bounces after "
+                           "the PSS trees (worker/guiding/world_guide.py)")
+    world_from_bounce: int | None = Field(
+        None, ge=0, le=64, description="first bounce the world guide serves; default: the one after the PSS "
+                                       "trees' bounces (0 when pss_trees is false)")
+    world_bounces: int = Field(
+        3, ge=1, le=64, description="world guide: how many bounces it serves, from world_from_bounce on (each "
+                                    "guided vertex can double a path's weight: deep paths stay with the BSDF)")
+    world_rr: float = Field(
+        4.0, ge=0.0, le=1000.0, description="world guide: guide-driven Russian roulette window (0 = Mitsuba's "
+                                            "throughput rule only); a path survives with at least this times "
+                                            "its expected contribution over the pixel's value")
+    world_cells: int = Field(512, ge=1, le=1 << 14, description="world guide: grid cells over the scene's box (each holds 6 distributions, one per normal orientation)")
+    world_resolution: int = Field(16, ge=2, le=64, description="world guide: R x R direction bins per cell")
+    world_alpha: float = Field(0.5, ge=0.0, lt=1.0, description="world guide: probability of sampling the guide "
+                                                                "(else the BSDF) where a cell learnt one")
+    world_min_records: int = Field(32, ge=1, description="world guide: lit records a cell needs before it guides")
+
     @model_validator(mode="before")
     @classmethod
     def _fill_from_preset(cls, data: Any) -> Any:
@@ -80,6 +104,25 @@ class GuidingSpec(BaseModel):
                              "uniform and a guided iteration to compare: leave collect_iterations unset, "
                              "raise it, or set adaptive to false")
         return self
+
+    @model_validator(mode="after")
+    def _check_world(self) -> "GuidingSpec":
+        if (self.world_guide and self.pss_trees and self.world_from_bounce is not None
+                and self.world_from_bounce < self.guided_bounces):
+            raise ValueError(f"world_from_bounce {self.world_from_bounce} is one of the {self.guided_bounces} "
+                             "bounces the PSS trees guide; a bounce takes one guide: raise world_from_bounce "
+                             "or set pss_trees to false")
+        if not self.pss_trees and not self.world_guide and self.enabled:
+            raise ValueError("pss_trees and world_guide are both off: nothing guides; set enabled to false "
+                             "to render unguided")
+        return self
+
+    @property
+    def world_first_bounce(self) -> int:
+        """The first bounce the world guide serves."""
+        if self.world_from_bounce is not None:
+            return self.world_from_bounce
+        return self.guided_bounces if self.pss_trees else 0
 
     @classmethod
     def paper(cls, **fields) -> "GuidingSpec":

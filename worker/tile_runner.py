@@ -38,6 +38,8 @@ from worker.tile_result import TileResult
 
 # Largest wavefront traced at once (samples); bigger tiles * spp go in passes.
 MAX_WAVEFRONT = 1 << 22
+# ... and at once in a collection iteration with the world guide (K records of 12 bytes a sample).
+MAX_RECORD_WAVEFRONT = 1 << 20
 
 
 class SceneError(ValueError):
@@ -144,7 +146,16 @@ class FrameRenderer:
             self.integrator = mi.load_dict({
                 "type": "pss_guided", "max_depth": self.max_depth, "rr_depth": spec.rr_depth,
                 "guided_bounces": guiding.guided_bounces, "dims_per_bounce": guiding.dims_per_bounce,
-                "nee_first_bounce": guiding.nee_first_bounce})
+                "nee_first_bounce": guiding.nee_first_bounce,
+                "world_from_bounce": guiding.world_first_bounce, "world_bounces": guiding.world_bounces,
+                "world_rr": guiding.world_rr,
+                "world_resolution": guiding.world_resolution})
+        # The world guide's grid spans the scene's bounding box (one layout for every tile).
+        self.world_layout = None
+        if spec.guided and guiding.world_guide:
+            from worker.guiding.world_guide import GridLayout
+            box = self.scene.bbox()
+            self.world_layout = GridLayout.for_box(list(box.min), list(box.max), guiding.world_cells)
         self.sampler = mi.load_dict({"type": "independent"})
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         from worker.wavefront import WavefrontTracer
@@ -193,8 +204,13 @@ class FrameRenderer:
             per_pixel = values.reshape(pixels, spp).sum(axis=1, dtype=np.float64)
             return np.bincount(pixel_region, weights=per_pixel, minlength=num_regions)
 
-        forest = None
-        if guided:
+        forest = world = None
+        use_trees_spec = guided and guiding.pss_trees
+        if self.world_layout is not None:
+            from worker.guiding.world_guide import ORIENTATIONS, WorldGuide
+            world = WorldGuide(self.world_layout, capacity=guiding.world_cells * ORIENTATIONS, resolution=guiding.world_resolution,
+                               alpha=guiding.world_alpha, min_records=guiding.world_min_records)
+        if use_trees_spec:
             from worker.guiding import KDForest
             forest = KDForest(num_trees=num_regions, dims=guiding.dims, max_depth=guiding.max_tree_depth,
                               split_threshold=guiding.split_threshold,
@@ -207,10 +223,10 @@ class FrameRenderer:
         nonfinite = np.zeros(num_regions, dtype=np.int64)
         max_weight = np.zeros(num_regions)  # largest 1/q(u) drawn: bounded by 1 / (1 - guide_prob)
         iteration_stats = []
-        t_compile = t_render = t_tree = kernels = 0.0
+        t_compile = t_render = t_tree = t_world = kernels = 0.0
 
         for it_index, iteration in enumerate(plan):
-            tracer, use_trees = self.tracer, guided
+            tracer, use_trees, use_world = self.tracer, use_trees_spec, world is not None
             if adaptive and iteration.final:
                 # Compare the uniform first iteration with the last (guided) collection iteration.
                 last_collect = max(i for i, it in enumerate(plan) if it.collect)
@@ -218,10 +234,13 @@ class FrameRenderer:
                                   guiding.adaptive_cost)
                 guided_trees = decision.guide
                 if not guided_trees.any():
-                    tracer, use_trees = self.path_tracer(), False
+                    tracer, use_trees, use_world = self.path_tracer(), False, False
             counts = {k: np.zeros(num_regions, dtype=np.int64) for k in ("samples", "zero", "nee", "nee_zero")}
             records = np.zeros(num_regions)
-            passes = max(1, math.ceil(pixels * iteration.spp / MAX_WAVEFRONT))
+            # World-guide records take K slots a sample: collection wavefronts are smaller.
+            collect_world = use_world and iteration.collect
+            limit = MAX_RECORD_WAVEFRONT if collect_world else MAX_WAVEFRONT
+            passes = max(1, math.ceil(pixels * iteration.spp / limit))
             for pass_index in range(passes):
                 # Spread the iteration's spp over the passes as evenly as possible.
                 pass_spp = iteration.spp // passes + (1 if pass_index < iteration.spp % passes else 0)
@@ -239,8 +258,15 @@ class FrameRenderer:
                     np.maximum.at(max_weight, pixel_region, w.reshape(pixels, pass_spp).max(axis=1))
                     t_tree += time.perf_counter() - t0
 
+                lane_alpha = None
+                if use_world and guided_trees is not None:  # adaptive: regions that did not gain
+                    lane_alpha = np.repeat(guided_trees[pixel_region].astype(np.float32), pass_spp)
+                lane_pixel = None
+                if use_world and it_index > 0:  # guide-driven Russian roulette: the region's mean so far
+                    lane_pixel = np.repeat(region_so_far[pixel_region].astype(np.float32), pass_spp)
                 out = tracer.trace(tile.x0, tile.y0, tile.width, tile.height, pass_spp,
-                                   seed & 0xFFFFFFFF, u, w)
+                                   seed & 0xFFFFFFFF, u, w, world.arrays if use_world else None,
+                                   lane_alpha, collect_world, lane_pixel)
                 t_compile += out.compile_s
                 t_render += out.kernel_s - out.compile_s
                 kernels += out.kernels_compiled
@@ -257,19 +283,33 @@ class FrameRenderer:
                 counts["nee"] += per_region(out.nee_count, pass_spp).astype(np.int64)
                 counts["nee_zero"] += per_region(out.nee_zero, pass_spp).astype(np.int64)
 
-                if iteration.collect:
+                if iteration.collect and forest is not None:
                     t0 = time.perf_counter()
                     forest.collect(tree_ids, u, out.record)
                     records += per_region(out.record, pass_spp)
                     t_tree += time.perf_counter() - t0
+                if collect_world:
+                    t0 = time.perf_counter()
+                    world.add(*out.world_records)
+                    t_world += time.perf_counter() - t0
                 # Every iteration's pixels are summed, whether or not they reach the image:
                 # the per-sample error of each iteration is reported (and adaptive guiding
                 # compares them).
                 pixel_sums[it_index].add(out.rgb, pass_spp)
-            if iteration.collect:
+            if iteration.collect and forest is not None:
                 t0 = time.perf_counter()
                 forest.update()
                 t_tree += time.perf_counter() - t0
+            if iteration.collect and world is not None:
+                t0 = time.perf_counter()
+                world.build()
+                # Each region's mean luminance over the iterations so far (the pixel value the
+                # guide-driven Russian roulette compares a path's expected contribution with).
+                done = pixel_sums[:it_index + 1]
+                per_pixel = sum(ps.rgb for ps in done) @ LUMINANCE / max(sum(ps.count for ps in done), 1)
+                region_so_far = np.bincount(pixel_region, weights=per_pixel, minlength=num_regions) / \
+                    np.maximum(region_pixels, 1)
+                t_world += time.perf_counter() - t0
             # What drew this iteration's samples, per region: the first guided iteration has
             # empty trees (uniform); adaptive guiding may switch trees off or use Mitsuba's path.
             if tracer is not self.tracer:
@@ -336,8 +376,10 @@ class FrameRenderer:
             }
             regions.append(region)
 
-        timings = {"compile_s": t_compile, "render_s": t_render, "tree_s": t_tree,
+        timings = {"compile_s": t_compile, "render_s": t_render, "tree_s": t_tree, "world_guide_s": t_world,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
                    "samples": int(sum(it.spp for it in plan) * pixels)}
+        if world is not None:  # counts, in the same flat dict (the compositor sums what it knows)
+            timings.update(world_records=int(world.records), world_learnt_cells=world.learnt_cells)
         return TileResult(tile=tile, rgb=rgb_img, spp=np.full((h, w_), spp_image, dtype=np.uint32),
                           variance=variance.reshape(h, w_).astype(np.float32), regions=regions, timings=timings)

@@ -34,6 +34,7 @@ class WavefrontOutput:
     kernel_s: float          # wall time of tracing + launch + readback
     compile_s: float         # of which: kernel compilation (codegen + back end)
     kernels_compiled: int    # kernels new to this process (compiled or loaded from the disk cache)
+    world_records: tuple | None = None  # (index, value, vertices): world-guide records (WorldGuide.add)
 
 
 # Frozen recordings kept per tracer (least recently used dropped first).
@@ -61,8 +62,19 @@ def _jit_float(values: np.ndarray, keep_alive: list) -> mi.Float:
     return mi.Float(aligned)
 
 
+def _jit_uint(values: np.ndarray, keep_alive: list) -> mi.UInt32:
+    """As :func:`_jit_float`, for uint32 arrays."""
+    values = np.asarray(values, dtype=np.uint32)
+    buffer = np.empty(values.nbytes + 64, dtype=np.uint8)
+    offset = (-buffer.ctypes.data) % 64
+    aligned = buffer[offset:offset + values.nbytes].view(np.uint32)
+    aligned[:] = values
+    keep_alive.append(buffer)
+    return mi.UInt32(aligned)
+
+
 def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0, y0, inv_width, inv_height,
-                guided_u, guided_w):
+                guided_u, guided_w, world=None, collect_world: bool = False):
     """The traced part of a wavefront: camera rays, then the integrator; returns its outputs.
 
     Everything that changes from tile to tile is a Dr.Jit value (opaque), except ``n``,
@@ -85,9 +97,13 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
 
     # ----------------- The integrator -----------------
     if hasattr(integrator, "sample_guided"):
-        out = integrator.sample_guided(scene, sampler, ray, guided_u, guided_w, True)
+        out = integrator.sample_guided(scene, sampler, ray, guided_u, guided_w, world, collect_world, True)
         L = out["L"] * ray_weight
-        return L[0], L[1], L[2], out["record"], out["zero_path"], out["nee_count"], out["nee_zero"]
+        base = (L[0], L[1], L[2], out["record"], out["zero_path"], out["nee_count"], out["nee_zero"])
+        if world is not None and collect_world:
+            return base + (out["world_index"], out["world_L"], out["world_denom"], out["L_lum"],
+                           out["world_nee_index"], out["world_nee_value"])
+        return base
     spec, _, _ = integrator.sample(scene, sampler, ray, None, True)
     L = spec * ray_weight
     return L[0], L[1], L[2]
@@ -117,12 +133,16 @@ class WavefrontTracer:
         self._body = dr.freeze(_trace_body, limit=RECORDINGS, warn_after=RECORDINGS) if freeze else _trace_body
 
     def trace(self, x0: int, y0: int, width: int, height: int, spp: int, seed: int,
-              guided_u: np.ndarray | None = None, guided_w: np.ndarray | None = None) -> WavefrontOutput:
+              guided_u: np.ndarray | None = None, guided_w: np.ndarray | None = None,
+              world=None, lane_alpha: np.ndarray | None = None, collect_world: bool = False,
+              lane_pixel: np.ndarray | None = None) -> WavefrontOutput:
         """Trace ``width * height * spp`` samples of the tile at (x0, y0).
 
         Guided when ``guided_u`` (N, D) and ``guided_w`` (N,) are given (the integrator
         must be a ``PSSGuidedIntegrator``); a native Mitsuba integrator such as ``path``
-        has its ``sample()`` called on the same rays.
+        has its ``sample()`` called on the same rays. ``world`` (``GuideArrays``) adds the
+        world-space guide, at ``lane_alpha`` (N,) times each cell's guide probability;
+        ``collect_world`` returns its records (``world_records``).
         """
         start = time.perf_counter()
         dr.kernel_history()  # drop older entries: what follows is this wavefront's
@@ -132,17 +152,36 @@ class WavefrontTracer:
         if guided_u is not None:
             u_arrays = [_jit_float(guided_u[:, k], host_buffers) for k in range(guided_u.shape[1])]
             w_array = _jit_float(guided_w, host_buffers)
+        world_inputs = None
+        if world is not None:
+            from worker.integrators.world_guide_kernel import kernel_inputs
+            alpha = np.ones(n, np.float32) if lane_alpha is None else lane_alpha
+            pixel = np.zeros(n, np.float32) if lane_pixel is None else lane_pixel
+            world_inputs = kernel_inputs(world, alpha, pixel, host_buffers, _jit_float, _jit_uint)
+        collect_world = bool(collect_world and world is not None)
         outputs = self._body(
             self.scene, self.sensor, self.integrator, self.sampler, n, _opaque_u32(seed), _opaque_u32(spp),
             _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),
             dr.opaque(mi.Float, 1.0 / self.frame_size[0]), dr.opaque(mi.Float, 1.0 / self.frame_size[1]),
-            u_arrays, w_array)
+            u_arrays, w_array, world_inputs, collect_world)
         dr.eval(*outputs)
         # Component by component: np.array() of a whole Color3f launches a packing kernel
         # whose IR depends on the wavefront size, i.e. one more compile per tile size.
         rgb = np.stack([np.array(outputs[c]) for c in range(3)], axis=1)
+        world_records = None
+        if collect_world:
+            index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[7:13])
+            # A record: the radiance that arrived along the vertex's next direction, over the
+            # density it was drawn with: (L_final - L_vertex) / (lum(beta_next) p(w)); and the
+            # vertex's emitter sample, already a value.
+            keep = index != 0xFFFFFFFF
+            lanes = np.flatnonzero(keep) // (len(index) // n)
+            value = np.maximum(final[lanes] - at_vertex[keep], 0.0) / denom[keep]
+            keep_nee = nee_index != 0xFFFFFFFF
+            world_records = (np.concatenate([index[keep], nee_index[keep_nee]]).astype(np.int64),
+                             np.concatenate([value, nee_value[keep_nee]]), int(keep.sum()))
         if self.guided_capable:
-            record, zero_path, nee_count, nee_zero = (np.array(v) for v in outputs[3:])
+            record, zero_path, nee_count, nee_zero = (np.array(v) for v in outputs[3:7])
         else:
             # The native integrator reports no statistics: zero counts (the runner reports None).
             record, zero_path = np.zeros(n, np.float32), np.zeros(n, bool)
@@ -155,4 +194,5 @@ class WavefrontTracer:
         compile_ms = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in misses)
         return WavefrontOutput(rgb=rgb, record=record, zero_path=zero_path, nee_count=nee_count,
                                nee_zero=nee_zero, kernel_s=time.perf_counter() - start,
-                               compile_s=compile_ms / 1000.0, kernels_compiled=len(misses))
+                               compile_s=compile_ms / 1000.0, kernels_compiled=len(misses),
+                               world_records=world_records)

@@ -12,6 +12,8 @@ unguided            pss_guided    off      yes                 our kernel, unifo
 guided              pss_guided    on       yes                 the paper's defaults (GuidingSpec)
 unguided_nonee1     pss_guided    off      no                  the paper's protocol, unguided
 guided_nonee1       pss_guided    on       no                  the paper's protocol, guided
+farm                pss_guided    on       yes                 the farm preset (first-bounce trees, adaptive)
+relay               pss_guided    on       yes                 the relay preset (farm + world-space guide)
 NAME (--variant)    pss_guided    on       as given            the paper's, with GuidingSpec overrides
 ==================  ============  =======  ==================  ===================================
 """
@@ -28,7 +30,7 @@ import numpy as np
 
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 
-STANDARD_METHODS = ("path", "unguided", "guided", "unguided_nonee1", "guided_nonee1")
+STANDARD_METHODS = ("path", "unguided", "guided", "unguided_nonee1", "guided_nonee1", "farm", "relay")
 THROUGHPUT_METHODS = ("path", "unguided", "guided")
 
 
@@ -61,6 +63,9 @@ def standard_method(name: str, base: RenderSpec) -> Method:
         "unguided_nonee1": (False, False, "pss_guided unguided, no NEE at the first vertex (paper protocol)"),
         "guided_nonee1": (True, False, "pss_guided guided, no NEE at the first vertex (paper protocol)"),
     }
+    if name in ("farm", "relay"):
+        return Method(name, base.model_copy(update={"integrator": "pss_guided", "guiding": GuidingSpec(preset=name)}),
+                      f"pss_guided, the {name} preset")
     if name not in table:
         raise BenchError(f"unknown method {name!r}; choose from {', '.join(STANDARD_METHODS)} "
                          "or add one with --variant NAME:JSON")

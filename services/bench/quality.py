@@ -40,16 +40,17 @@ GROWTH = 2  # spp factor between rungs
 WARMUP_SPP = 64  # the warm-up frame's spp (at least --start-spp)
 
 
-def seed_key(method: str, spp: int) -> tuple[str, int]:
-    return (f"bench-quality/{method}/{spp}", 0)
+def seed_key(method: str, spp: int, seed: int = 0) -> tuple[str, int]:
+    return (f"bench-quality/{method}/{spp}", seed)
 
 
 class Ladder:
     """One method's spp ladder, advanced one rung at a time (see the module docstring)."""
 
     def __init__(self, renderer, method: Method, reference: Reference, seconds: float, start_spp: int,
-                 max_rungs: int, progress=None):
+                 max_rungs: int, progress=None, seed: int = 0):
         self.renderer, self.method, self.reference = renderer, method, reference
+        self.seed = seed  # independent ladders differ only in this
         self.seconds, self.max_rungs, self.progress = seconds, max_rungs, progress
         self.spp = start_spp
         self.rungs: list[dict] = []
@@ -65,7 +66,8 @@ class Ladder:
     def step(self) -> None:
         """Render the next rung; mark the ladder done when the one after would not fit."""
         name, spp = self.method.name, self.spp
-        frame = render_frame(self.renderer, spp, seed_key(name, spp), self.progress, f"{name}: {spp} spp")
+        frame = render_frame(self.renderer, spp, seed_key(name, spp, self.seed), self.progress,
+                             f"{name}: {spp} spp" + (f" (seed {self.seed})" if self.seed else ""))
         err = metrics.errors(frame.rgb, self.reference.rgb)
         self.rungs.append({
             "spp": spp, "time_s": frame.wall_s, **err,
@@ -102,14 +104,23 @@ class Ladder:
 
 def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], reference: Reference,
                 params: dict[str, str], out_dir: str | Path, variant: str = "llvm_ad_rgb", threads: int = 0,
-                start_spp: int = 8, max_rungs: int = 12, progress=None, plots: bool = True) -> dict:
-    """Every method's ladder, ``result.json`` and the figures in ``out_dir``; returns the result."""
+                start_spp: int = 8, max_rungs: int = 12, progress=None, plots: bool = True,
+                seeds: int = 1) -> dict:
+    """Every method's ladder, ``result.json`` and the figures in ``out_dir``; returns the result.
+
+    With ``seeds`` K > 1 every method runs K independent ladders (own seeds); each seed's ratio
+    to path's ladder of the same seed is reported, and their median and range
+    (``vs_path_median``, ``vs_path_min``, ``vs_path_max``): one ladder's ratio moves by 10-25%
+    on a shared 2-core machine, the median of K moves much less.
+    """
     from services.bench import plots as figures
 
     if seconds <= 0:
         raise BenchError(f"--seconds {seconds}: give a positive budget, e.g. --seconds 30")
     if start_spp < 1 or max_rungs < 1:
         raise BenchError("--start-spp and --max-rungs must be at least 1")
+    if seeds < 1:
+        raise BenchError(f"--seeds {seeds}: give at least 1")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -123,7 +134,7 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "methods": {},
     }
-    ladders = []
+    renderers = []
     for method in methods:
         renderer = open_renderer(scene, method.spec.model_copy(update={"spp": start_spp}), params, variant, threads)
         if (renderer.width, renderer.height) != tuple(reference.resolution):
@@ -132,20 +143,29 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
         if renderer.max_depth != reference.max_depth:
             raise BenchError(f"{method.name} uses max_depth {renderer.max_depth}, the reference "
                              f"{reference.max_depth}: pass the same --max-depth")
-        ladders.append(Ladder(renderer, method, reference, seconds, start_spp, max_rungs, progress))
-    for ladder in ladders:
-        # WARMUP_SPP and up: enough samples to collect, so every kernel a rung can use
-        # (adaptive guiding's path fallback too) is compiled before the clock runs.
-        ladder.warm_up(max(start_spp, WARMUP_SPP))
-    # Rung by rung, every method in turn: a slow spell of a shared machine then lands on all
-    # methods' rungs of that size alike, instead of on one method's whole ladder.
-    while not all(ladder.done for ladder in ladders):
+        renderers.append(renderer)
+    per_seed: list[dict[str, dict]] = []
+    last_ladders = []
+    for seed in range(seeds):
+        ladders = [Ladder(r, m, reference, seconds, start_spp, max_rungs, progress, seed)
+                   for r, m in zip(renderers, methods)]
         for ladder in ladders:
-            if not ladder.done:
-                ladder.step()
+            # WARMUP_SPP and up: enough samples to collect, so every kernel a rung can use
+            # (adaptive guiding's path fallback too) is compiled before the clock runs.
+            ladder.warm_up(max(start_spp, WARMUP_SPP))
+        # Rung by rung, every method in turn: a slow spell of a shared machine then lands on all
+        # methods' rungs of that size alike, instead of on one method's whole ladder.
+        while not all(ladder.done for ladder in ladders):
+            for ladder in ladders:
+                if not ladder.done:
+                    ladder.step()
+        per_seed.append({ladder.method.name: ladder.entry() for ladder in ladders})
+        last_ladders = ladders
+
     images = {}
-    for ladder in ladders:
-        name, entry, last = ladder.method.name, ladder.entry(), ladder.last
+    for ladder in last_ladders:
+        name, last = ladder.method.name, ladder.last
+        entry = per_seed[0][name] if seeds == 1 else per_seed[-1][name]
         write_exr(out_dir / f"{name}.exr", last.rgb, last.variance, last.spp,
                   attributes={"pssfarm_method": name, "pssfarm_spp": entry["spp"],
                               "pssfarm_render_time_s": entry["time_s"]})
@@ -153,10 +173,27 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
         result["methods"][name] = entry
         images[name] = last.rgb
 
-    path_error = result["methods"].get("path", {}).get("relmse_at_budget")
-    for entry in result["methods"].values():
-        # > 1: lower equal-time error than Mitsuba's native path (the ratio of relMSE at T).
-        entry["vs_path"] = path_error / entry["relmse_at_budget"] if path_error and entry["relmse_at_budget"] else None
+    noise = result["reference"]["noise_relmse"]
+    for name, entry in result["methods"].items():
+        ratios = []
+        for seed_entries in per_seed:
+            path_error = seed_entries.get("path", {}).get("relmse_at_budget")
+            own = seed_entries[name]["relmse_at_budget"]
+            # > 1: lower equal-time error than Mitsuba's native path (the ratio of relMSE at T).
+            ratios.append(path_error / own if path_error and own else None)
+        entry["vs_path"] = ratios[-1]
+        entry["relmse_minus_reference_noise"] = (entry["relmse"] - noise) if noise is not None else None
+        if seeds > 1:
+            valid = [r for r in ratios if r is not None]
+            entry["seeds"] = [{"seed": k, "relmse_at_budget": per_seed[k][name]["relmse_at_budget"],
+                               "spp": per_seed[k][name]["spp"], "time_s": per_seed[k][name]["time_s"],
+                               "vs_path": ratios[k]} for k in range(seeds)]
+            entry["relmse_at_budget_median"] = float(np.median([per_seed[k][name]["relmse_at_budget"]
+                                                                for k in range(seeds)]))
+            entry["vs_path_median"] = float(np.median(valid)) if valid else None
+            entry["vs_path_min"] = min(valid) if valid else None
+            entry["vs_path_max"] = max(valid) if valid else None
+    result["seeds"] = seeds
     result["total_s"] = time.perf_counter() - started
     write_json(out_dir / "result.json", result)
     if plots:

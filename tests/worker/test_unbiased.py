@@ -39,6 +39,14 @@ def _native(scene, res, params, spp):
                  id="paper-1b-all"),
     # Some regions keep their trees, others go uniform or (whole tiles) to Mitsuba's path.
     pytest.param(GuidingSpec.paper(combine="all", adaptive=True, adaptive_cost=1.0), id="paper-adaptive"),
+    # The relay: PSS trees at the first bounce, the world-space guide after it (a dense guide:
+    # few cells, so that it learns from these small frames and is really sampled).
+    pytest.param(GuidingSpec(preset="relay", adaptive=False, world_cells=8, world_min_records=4,
+                             collect_fraction=0.25), id="relay"),
+    pytest.param(GuidingSpec(preset="relay", pss_trees=False, adaptive=False, world_cells=8, world_min_records=4,
+                             world_alpha=0.8, collect_fraction=0.25), id="world-from-bounce-0"),
+    pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, adaptive_cost=1.0),
+                 id="relay-adaptive"),
 ])
 def test_agrees_with_native_path(scene, res, params, guiding):
     if not scene.exists():
@@ -50,6 +58,9 @@ def test_agrees_with_native_path(scene, res, params, guiding):
     assert np.isfinite(rgb).all()
     z = block_z_scores(rgb, var, native_rgb, native_var, block=16)
     assert np.abs(z).max() < Z_MAX, f"block z-scores {np.round(z, 2)}"
-    if guiding.enabled:
+    if guiding.enabled and guiding.pss_trees:
         # The trees really did something: some region left the uniform density.
         assert any(reg["tree"]["leaves"] > 1 for res in results for reg in res.regions)
+    if guiding.world_guide:
+        # ... and so did the world guide: cells learnt a distribution.
+        assert sum(res.timings["world_learnt_cells"] for res in results) > 0

@@ -25,6 +25,23 @@ Primary sample space guided path tracer (``pss_guided``)
  * - rr_depth
    - |int|
    - Depth at which Russian roulette starts (Default: 5)
+ * - world_from_bounce
+   - |int|
+   - First bounce whose direction may come from the world-space guide, when one is passed to
+     ``sample_guided`` (Default: the first bounce after the ``guided_bounces``)
+ * - world_bounces
+   - |int|
+   - How many bounces, from ``world_from_bounce`` on, the world guide serves (Default: 3)
+ * - world_rr
+   - |float|
+   - Guide-driven Russian roulette window (0: Mitsuba's rule only): a path survives with at least
+     ``world_rr`` times its expected contribution over the pixel's value (Default: 4)
+ * - world_resolution
+   - |int|
+   - R: the world guide's directional bins per side (R x R over the sphere) (Default: 16)
+ * - world_record_depths
+   - |int|
+   - K: world-guide records are kept for the first K vertices of a path (Default: 4)
 
 A unidirectional path tracer with BSDF sampling, next-event estimation (NEE)
 combined by multiple importance sampling (power heuristic), and Russian
@@ -76,14 +93,43 @@ true when the camera path gathered no emission through BSDF sampling (its own
 "full path" brought back nothing), ``nee_count`` counts emitter samples taken and
 ``nee_zero`` those that contributed nothing (occluded, or facing away).
 
-With ``guided_u=None`` (``sample()``, what ``mi.render`` calls) every number comes
-from the sampler and the weight is 1: the plain, unguided path tracer.
+**The relay: a world-space guide after the PSS bounces.** With ``world`` (the arrays of a
+``worker.guiding.world_guide.WorldGuide``) the direction at a vertex of bounce
+``>= world_from_bounce`` whose BSDF has a diffuse lobe and no delta lobe is drawn from the
+one-sample mixture
+
+    p_mix(w) = alpha * p_guide(w | cell(x)) + (1 - alpha) * p_bsdf(w)
+
+(alpha = the cell's guide probability times the lane's; 0 where the cell learnt nothing,
+which is then plain BSDF sampling). A coin ``u_sel < alpha`` chooses the guide; whichever
+way ``w`` was drawn, the path weight is ``f(w) cos / p_mix(w)`` with both densities
+evaluated at ``w``, so the estimator is unbiased wherever ``p_mix > 0`` for ``f > 0`` (the
+BSDF's own sampling covers its support). NEE at such a vertex weighs its emitter sample
+against ``p_mix`` at the emitter direction, and emission found by the next vertex weighs
+``p_mix`` against the emitter density: MIS stays a partition of unity. The coin and the
+guide's two numbers are taken from the sampler at every bounce, guided or not, so the
+other dimensions never shift. The guided bounce numbers of the PSS trees (bounce 0 with
+``guided_bounces = 1``) and the world guide never serve the same bounce.
+
+**World records** (``collect_world``): at each of the first K vertices with a smooth,
+non-delta BSDF the kernel writes the vertex's cell and direction bin, the luminance of L
+after the vertex's own emission and NEE, and ``lum(beta_next) * p(w)``; with the path's
+final luminance the host gets the record ``(L_final - L_vertex) / (lum(beta_next) p(w))``:
+the incident radiance along ``w`` over the density it was drawn with. The vertex's emitter
+sample is a second record, in its direction: ``lum(L_e V / p_em) * w_mis``; the two are the
+one-sample MIS estimate of the light arriving at the vertex, so the guide learns where direct
+light comes from even where NEE (not the BSDF) finds it.
+
+With ``guided_u=None`` and ``world=None`` (``sample()``, what ``mi.render`` calls) every
+number comes from the sampler and the weight is 1: the plain, unguided path tracer.
 """
 
 from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+
+from worker.integrators import world_guide_kernel as wg
 
 LUMINANCE = (0.2126, 0.7152, 0.0722)
 
@@ -107,6 +153,11 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         self.guided_bounces = props.get("guided_bounces", 2)
         self.dims_per_bounce = props.get("dims_per_bounce", 2)
         self.nee_first_bounce = props.get("nee_first_bounce", True)
+        self.world_from_bounce = props.get("world_from_bounce", self.guided_bounces)
+        self.world_bounces = props.get("world_bounces", 3)
+        self.world_rr = props.get("world_rr", 4.0)
+        self.world_resolution = props.get("world_resolution", 16)
+        self.world_record_depths = props.get("world_record_depths", 8)
         if self.max_depth < 0 and self.max_depth != -1:
             raise ValueError("max_depth must be -1 (infinite) or >= 0")
         if self.dims_per_bounce not in (2, 3):
@@ -120,7 +171,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
 
     # mi.render() and the unguided tile renders come through here.
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        result = self.sample_guided(scene, sampler, ray, None, None, active)
+        result = self.sample_guided(scene, sampler, ray, None, None, active=active)
         return result["L"], result["valid"], []
 
     def _guided_numbers(self, guided_u, depth, sampler, active):
@@ -141,7 +192,8 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
 
     @dr.syntax
     def sample_guided(self, scene: mi.Scene, sampler: mi.Sampler, ray: mi.Ray3f,
-                      guided_u: list | None, guided_w: mi.Float | None, active=True) -> dict:
+                      guided_u: list | None, guided_w: mi.Float | None, world: dict | None = None,
+                      collect_world: bool = False, active=True) -> dict:
         """Trace one path per lane; see the module docstring for inputs and outputs."""
         bsdf_ctx = mi.BSDFContext()
         ray = mi.Ray3f(ray)
@@ -164,6 +216,21 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         prev_bsdf_pdf = mi.Float(1.0)
         prev_bsdf_delta = mi.Bool(True)
         prev_nee = mi.Bool(False)            # NEE was taken at the previous vertex (for MIS)
+
+        # The world guide (Python-level switches: each combination is its own kernel).
+        use_world = world is not None
+        record_world = use_world and collect_world
+        R, K = self.world_resolution, self.world_record_depths
+        world_from = self.world_from_bounce
+        world_until = self.world_from_bounce + self.world_bounces  # bounces [from, until) are guided
+        if dr.hint(record_world, mode="scalar"):
+            n = dr.width(ray)
+            lane = dr.arange(mi.UInt32, n)
+            rec_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)   # cell * R^2 + bin, or none
+            rec_L = dr.zeros(mi.Float, n * K)                   # luminance of L after the vertex
+            rec_denom = dr.zeros(mi.Float, n * K)               # lum(beta_next) * p(w)
+            nee_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)   # the vertex's emitter sample: cell * R^2 + bin
+            nee_value = dr.zeros(mi.Float, n * K)               # ... its MIS-weighted L_e V / p
 
         while dr.hint(active, max_iterations=self.max_depth, label="pss_guided"):
             si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(depth == 0))
@@ -196,6 +263,45 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             sample1, sample2 = self._guided_numbers(guided_u, depth, sampler, active_next)
             bsdf_value_em, bsdf_pdf_em, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
                 bsdf_ctx, si, wo, sample1, sample2, active_next)
+            wo_world = si.to_world(bsdf_sample.wo)   # Next direction (world space)
+            dir_pdf = bsdf_sample.pdf                # ... the density it was drawn with
+            dir_weight = bsdf_weight                 # ... f cos / density
+            dir_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
+            dir_eta = bsdf_sample.eta
+
+            # ------ The world guide: a one-sample mixture with the BSDF (module docstring) ------
+            if dr.hint(use_world, mode="scalar"):
+                u_sel = sampler.next_1d(active_next)
+                u_dir = sampler.next_2d(active_next)
+                flags = bsdf.flags()
+                smooth = (active_next & mi.has_flag(flags, mi.BSDFFlags.Smooth)
+                          & ~mi.has_flag(flags, mi.BSDFFlags.Delta))
+                # Only BSDFs with a diffuse lobe are guided: a glossy lobe samples itself better
+                # than a world-space histogram can, and the mixture would halve its useful samples.
+                # (Records are kept at every smooth vertex: the light arriving there is the same.)
+                guidable = smooth & mi.has_flag(flags, mi.BSDFFlags.Diffuse)
+                # The side of the surface the path arrived on: cells keep front and back apart.
+                n_facing = dr.select(dr.dot(si.n, ray.d) > 0.0, -si.n, si.n)
+                cell = wg.cell_index(world, si.p, n_facing)
+                served = guidable & (depth >= world_from) & (depth < world_until)
+                alpha = dr.select(served, wg.alpha(world, cell, served), 0.0)
+                mixed = alpha > 0.0
+                pick_guide = mixed & (u_sel < alpha)
+                d_guide = wg.sample(world, cell, u_dir, R, pick_guide)
+                f_guide, pdf_bsdf_guide = bsdf.eval_pdf(bsdf_ctx, si, si.to_local(d_guide), pick_guide)
+
+                # NEE is weighed against the mixture's density at the emitter direction.
+                bsdf_pdf_em = dr.select(mixed, alpha * wg.pdf(world, cell, ds.d, R, mixed & active_em)
+                                        + (1.0 - alpha) * bsdf_pdf_em, bsdf_pdf_em)
+
+                wo_world = dr.select(pick_guide, d_guide, wo_world)
+                f_cos = dr.select(pick_guide, f_guide, bsdf_weight * bsdf_sample.pdf)
+                pdf_bsdf = dr.select(pick_guide, pdf_bsdf_guide, bsdf_sample.pdf)
+                pdf_mix = alpha * wg.pdf(world, cell, wo_world, R, mixed) + (1.0 - alpha) * pdf_bsdf
+                dir_pdf = dr.select(mixed, pdf_mix, dir_pdf)
+                dir_weight = dr.select(mixed, dr.select(pdf_mix > 0.0, f_cos / pdf_mix, 0.0), dir_weight)
+                dir_delta &= ~mixed
+                dir_eta = dr.select(pick_guide, 1.0, dir_eta)  # only Russian roulette reads it
 
             mis_em = dr.select(ds.delta, 1, mis_weight(ds.pdf, bsdf_pdf_em))
             Lr_dir = dr.select(active_em, β * mis_em * bsdf_value_em * em_weight, 0)
@@ -207,20 +313,44 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             L += Le + Lr_dir
 
             # ---------------------- Next vertex ----------------------
-            ray = si.spawn_ray(si.to_world(bsdf_sample.wo))
-            η *= bsdf_sample.eta
-            β *= bsdf_weight
+            ray = si.spawn_ray(wo_world)
+            η *= dir_eta
+            β *= dir_weight
             β *= dr.select(depth == 0, w, 1.0)   # 1/q(u): the whole guided vector's density
 
+            # ---------------------- World-guide record ----------------------
+            if dr.hint(record_world, mode="scalar"):
+                # Diffuse vertices gain most from a guide proportional to L_i |cos|: the cosine
+                # of the record's direction with the vertex's facing normal goes into the record.
+                cos_dir = dr.abs(dr.dot(n_facing, wo_world))
+                denom = luminance(β) * dir_pdf / dr.maximum(cos_dir, 1e-4)
+                keep = smooth & (depth < K) & (denom > 0.0) & dr.isfinite(denom)
+                slot = lane * K + depth
+                dr.scatter(rec_index, cell * (R * R) + wg.direction_bin(wo_world, R), slot, keep)
+                dr.scatter(rec_L, luminance(L), slot, keep)
+                dr.scatter(rec_denom, denom, slot, keep)
+                # The emitter sample is a record too, in its own direction, with its MIS weight: the
+                # two records together are the one-sample MIS estimate of the light arriving at the
+                # vertex. Without it, where NEE carries the direct light (MIS weights the BSDF's
+                # emitter hits down), the guide would never learn where the light is.
+                keep_nee = smooth & (depth < K) & active_em & ~ds.delta
+                dr.scatter(nee_index, cell * (R * R) + wg.direction_bin(ds.d, R), slot, keep_nee)
+                dr.scatter(nee_value, luminance(em_weight) * mis_em * dr.abs(dr.dot(n_facing, ds.d)), slot, keep_nee)
+
             prev_si = mi.Interaction3f(si)
-            prev_bsdf_pdf = bsdf_sample.pdf
-            prev_bsdf_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
+            prev_bsdf_pdf = dir_pdf
+            prev_bsdf_delta = dir_delta
             prev_nee = nee_here
 
             # ---------------------- Russian roulette ----------------------
             β_max = dr.max(β)
             active_next &= β_max != 0
             rr_prob = dr.minimum(β_max * dr.square(η), 0.95)
+            if dr.hint(use_world and self.world_rr > 0, mode="scalar"):
+                # A path the guide expects to matter survives at least as the guide says: throughput
+                # alone kills the dim paths that are about to reach a bright cell (veach-ajar).
+                rr_prob = dr.maximum(rr_prob, dr.minimum(
+                    wg.survival(world, cell, luminance(β), self.world_rr, active_next), 0.95))
             rr_active = depth >= self.rr_depth
             β[rr_active] *= dr.rcp(rr_prob)
             rr_continue = sampler.next_1d() < rr_prob
@@ -229,7 +359,12 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             depth[si.is_valid()] += 1
             active = active_next
 
+        out = {}
+        if dr.hint(record_world, mode="scalar"):
+            out.update(world_index=rec_index, world_L=rec_L, world_denom=rec_denom, L_lum=luminance(L),
+                       world_nee_index=nee_index, world_nee_value=nee_value)
         return {
+            **out,
             "L": L,
             "valid": valid,
             "record": luminance(L - L_fixed),

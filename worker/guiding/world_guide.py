@@ -1,0 +1,344 @@
+"""A world-space directional guide for the bounces after the primary-sample-space trees ("relay race").
+
+Guo et al. (2018) guide the first bounces in primary sample space and name the way on in
+their future work: hand the rest of the path to a spatial-directional guide, as practical
+path guiding does (Mueller et al. 2017; Intel's Open PGL). This is that guide, kept per
+queued tile in worker memory and learnt from the tile's own collection paths, so tiles stay
+independent and bit-identical on any worker.
+
+**Structure.** A regular grid of cells over the scene's bounding box (about ``cells``
+cells, split in proportion to the box's sides), and in each cell a piecewise-constant
+distribution over directions: ``R x R`` bins of the cylindrical equal-area map of the
+sphere, ``(u, v) = ((z + 1) / 2, phi / 2 pi)``, where every bin covers the same solid
+angle ``4 pi / R^2``. A bin's probability P[c, b] gives the density
+
+    p_guide(w | c) = P[c, bin(w)] * R^2 / (4 pi)     (per steradian; integrates to 1)
+
+Sampling is one alias-table lookup (Walker/Vose): bin k = floor(x * B), keep k when the
+fraction of x is under the threshold, else take its alias; the fraction, rescaled, and a
+second number place the direction uniformly inside the bin. Everything the kernel reads is
+flat arrays of a fixed capacity (``capacity`` cells x B bins), so one frozen kernel serves
+every tile (worker/integrators/pss_guided.py reads them with gathers).
+
+**Learning.** A record at a path vertex x with next direction w drawn with density p(w)
+carries the luminance of the radiance that arrived along w, L_i(x, w), divided by p(w):
+summed over a bin, records estimate N times the integral of L_i over the bin (not the raw
+L_i, which would compound the sampling density into the next guide). Records of all
+collection iterations are summed (each is an unbiased estimate of the same integrals).
+A cell keeps a guide only with at least ``min_records`` records that carried light; the
+others have guide probability 0 and sample the BSDF alone, so a thin cell costs nothing in
+variance. Each learnt distribution is mixed with ``uniform_mix`` of the uniform one, which
+bounds how small p_guide can get in a bin the records missed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+FOUR_PI = 4.0 * math.pi
+#: Distributions per grid cell: one per orientation of the surface normal (+x, -x, +y, -y, +z, -z).
+ORIENTATIONS = 6
+
+
+@dataclass(frozen=True)
+class GridLayout:
+    """The guide's cell grid over a bounding box: cell (i, j, k) covers an equal part of each side."""
+
+    bbox_min: tuple[float, float, float]
+    bbox_max: tuple[float, float, float]
+    dims: tuple[int, int, int]
+
+    @classmethod
+    def for_box(cls, bbox_min, bbox_max, cells: int) -> "GridLayout":
+        """About ``cells`` grid cells (never more), split in proportion to the box's sides."""
+        lo = np.asarray(bbox_min, dtype=np.float64)
+        hi = np.asarray(bbox_max, dtype=np.float64)
+        extent = np.maximum(hi - lo, 1e-6 * max(float(np.max(hi - lo)), 1e-6))
+        # A margin so that points on the box's faces fall inside the outer cells.
+        lo, hi = lo - 1e-4 * extent, hi + 1e-4 * extent
+        extent = hi - lo
+        scale = (cells / np.prod(extent)) ** (1.0 / 3.0)
+        dims = np.maximum(1, np.floor(extent * scale)).astype(int)
+        while np.prod(dims) > cells:  # flat boxes: the floor of 1 can overshoot
+            dims[np.argmax(dims)] -= 1
+        while True:  # then refine the coarsest axis while the count allows
+            axis = int(np.argmax(extent / dims))
+            if np.prod(dims) // dims[axis] * (dims[axis] + 1) > cells:
+                break
+            dims[axis] += 1
+        return cls(tuple(float(v) for v in lo), tuple(float(v) for v in hi), tuple(int(v) for v in dims))
+
+    @property
+    def num_cells(self) -> int:
+        """Guide cells: every grid cell holds one distribution per normal orientation (6)."""
+        return int(np.prod(self.dims)) * ORIENTATIONS
+
+    @property
+    def cells_per_unit(self) -> tuple[float, float, float]:
+        """dims / extent per axis: position * this is the cell coordinate (after subtracting bbox_min)."""
+        return tuple(d / (h - l) for d, l, h in zip(self.dims, self.bbox_min, self.bbox_max))
+
+    def cell_of(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """Guide cell of each vertex (N, 3) with its facing normal; points outside the box clamp."""
+        coords = (np.asarray(points, dtype=np.float64) - np.asarray(self.bbox_min)) * np.asarray(self.cells_per_unit)
+        ijk = np.clip(np.floor(coords).astype(np.int64), 0, np.asarray(self.dims) - 1)
+        grid = (ijk[:, 2] * self.dims[1] + ijk[:, 1]) * self.dims[0] + ijk[:, 0]
+        n = np.asarray(normals, dtype=np.float64)
+        axis = np.argmax(np.abs(n), axis=1)  # ties go to the lower axis, as in the kernel
+        negative = n[np.arange(len(n)), axis] < 0
+        return grid * ORIENTATIONS + axis * 2 + negative
+
+
+# ------------------------------------------------------ equal-area directions ---
+def direction_to_bin(directions: np.ndarray, resolution: int) -> np.ndarray:
+    """Bin of each unit direction (N, 3) in the R x R cylindrical equal-area map (row = z, column = phi)."""
+    d = np.asarray(directions, dtype=np.float64)
+    u = np.clip((d[:, 2] + 1.0) * 0.5, 0.0, 1.0)
+    v = np.arctan2(d[:, 1], d[:, 0]) / (2.0 * math.pi)
+    v = np.where(v < 0.0, v + 1.0, v)
+    row = np.minimum((u * resolution).astype(np.int64), resolution - 1)
+    col = np.minimum((v * resolution).astype(np.int64), resolution - 1)
+    return row * resolution + col
+
+
+def square_to_direction(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The equal-area map: (u, v) in [0, 1)^2 -> unit direction with z = 2u - 1, phi = 2 pi v."""
+    z = 2.0 * np.asarray(u, dtype=np.float64) - 1.0
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = 2.0 * math.pi * np.asarray(v, dtype=np.float64)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+# ----------------------------------------------------------------- building ---
+@njit(cache=True)
+def _build_alias(prob, threshold, alias):
+    """Vose's alias method for each row of ``prob`` (cells, B), rows summing to 1."""
+    cells, bins = prob.shape
+    small = np.empty(bins, dtype=np.int64)
+    large = np.empty(bins, dtype=np.int64)
+    scaled = np.empty(bins, dtype=np.float64)
+    for c in range(cells):
+        ns = 0
+        nl = 0
+        for b in range(bins):
+            scaled[b] = prob[c, b] * bins
+            alias[c, b] = b
+            if scaled[b] < 1.0:
+                small[ns] = b
+                ns += 1
+            else:
+                large[nl] = b
+                nl += 1
+        while ns > 0 and nl > 0:
+            ns -= 1
+            s = small[ns]
+            l = large[nl - 1]
+            threshold[c, s] = scaled[s]
+            alias[c, s] = l
+            scaled[l] = (scaled[l] + scaled[s]) - 1.0
+            if scaled[l] < 1.0:
+                nl -= 1
+                small[ns] = l
+                ns += 1
+        for i in range(nl):
+            threshold[c, large[i]] = 1.0
+        for i in range(ns):  # round-off leftovers
+            threshold[c, small[i]] = 1.0
+
+
+@dataclass
+class GuideArrays:
+    """What the kernel reads (fixed sizes: ``capacity`` cells x ``bins``), all float32/uint32."""
+
+    prob: np.ndarray        # (capacity * bins,) float32: P[c, b], the bin's probability
+    threshold: np.ndarray   # (capacity * bins,) float32: alias threshold of the bin
+    alias: np.ndarray       # (capacity * bins,) uint32: the bin taken above the threshold
+    cell_alpha: np.ndarray  # (capacity,) float32: guide probability of the cell (0: BSDF only)
+    cell_radiance: np.ndarray  # (capacity,) float32: mean incident radiance estimate (0: unknown)
+    layout: GridLayout
+    resolution: int
+
+
+class WorldGuide:
+    """One tile's world-space guide: records in, alias tables out (see the module docstring)."""
+
+    def __init__(self, layout: GridLayout, capacity: int, resolution: int = 16, alpha: float = 0.5,
+                 min_records: int = 32, uniform_mix: float = 0.1, shrinkage: float = 64.0,
+                 clamp_quantile: float = 0.9, coarse_resolution: int = 8, directional_shrinkage: float = 16.0):
+        if layout.num_cells > capacity:
+            raise ValueError(f"the grid has {layout.num_cells} cells, more than the capacity {capacity}")
+        self.layout, self.capacity, self.resolution = layout, capacity, resolution
+        self.bins = resolution * resolution
+        self.alpha, self.min_records, self.uniform_mix = alpha, min_records, uniform_mix
+        self.shrinkage = shrinkage  # lit records that weigh as much as the coarser level's estimate
+        self.clamp_quantile = clamp_quantile
+        if resolution % min(resolution, coarse_resolution) or (resolution // min(resolution, coarse_resolution)) & (
+                resolution // min(resolution, coarse_resolution) - 1):
+            raise ValueError(f"resolution {resolution} must be the coarse resolution {coarse_resolution} "
+                             "times a power of 2")
+        self.coarse_resolution = coarse_resolution  # the spatially shrunk level, refined below it
+        self.directional_shrinkage = directional_shrinkage
+        self.energy = np.zeros((layout.num_cells, self.bins))        # sum of record values per bin
+        self.lit_bins = np.zeros((layout.num_cells, self.bins), dtype=np.int64)  # records that carried light
+        self.irradiance_sum = np.zeros(layout.num_cells)              # sum of record values per cell
+        self.vertices = np.zeros(layout.num_cells, dtype=np.int64)     # path vertices recorded per cell
+        self.min_vertices_for_radiance = 64
+        self.records = 0
+        self.arrays = self._empty_arrays()
+
+    def _empty_arrays(self) -> GuideArrays:
+        size = self.capacity * self.bins
+        return GuideArrays(prob=np.full(size, 1.0 / self.bins, np.float32), threshold=np.ones(size, np.float32),
+                           alias=np.tile(np.arange(self.bins, dtype=np.uint32), self.capacity),
+                           cell_alpha=np.zeros(self.capacity, np.float32),
+                           cell_radiance=np.zeros(self.capacity, np.float32), layout=self.layout,
+                           resolution=self.resolution)
+
+    def add(self, index: np.ndarray, value: np.ndarray, vertices: int | None = None) -> None:
+        """Records: ``index`` = cell * bins + bin, ``value`` = L_i |cos| luminance / p(w) (>= 0).
+
+        The first ``vertices`` records (default: all) are one per path vertex; the rest (the
+        vertices' emitter samples) add to the same estimates without counting a vertex.
+        """
+        index = np.asarray(index, dtype=np.int64)
+        value = np.asarray(value, dtype=np.float64)
+        keep = np.isfinite(value) & (value >= 0) & (index >= 0) & (index < self.energy.size)
+        is_vertex = np.arange(len(index)) < (len(index) if vertices is None else vertices)
+        index, value, is_vertex = index[keep], value[keep], is_vertex[keep]
+        cells = index // self.bins
+        # Unclamped sums: the mean irradiance of a cell (Russian roulette reads it).
+        self.irradiance_sum += np.bincount(cells, weights=value, minlength=len(self.irradiance_sum))
+        self.vertices += np.bincount(cells[is_vertex], minlength=len(self.vertices))
+        lit = value > 0
+        if lit.sum() > 100:
+            # A few lucky paths (light found through a low-density direction) carry most of the
+            # energy and would make the guide a handful of spikes: for learning only (the image
+            # is not affected), records are clamped at a high quantile of the lit ones.
+            value = np.minimum(value, np.quantile(value[lit], self.clamp_quantile))
+        self.records += len(index)
+        self.energy += np.bincount(index, weights=value, minlength=self.energy.size).reshape(self.energy.shape)
+        self.lit_bins += np.bincount(index[value > 0], minlength=self.lit_bins.size).reshape(self.lit_bins.shape)
+
+    @property
+    def lit_records(self) -> np.ndarray:
+        """(cells,) records that carried light."""
+        return self.lit_bins.sum(axis=1)
+
+    def _coarse(self, a: np.ndarray, res: int) -> np.ndarray:
+        """(cells, R*R) bins summed into (cells, res*res) (R a multiple of res)."""
+        f = self.resolution // res
+        return a.reshape(len(a), res, f, res, f).sum(axis=(2, 4)).reshape(len(a), res * res)
+
+    def _refined(self, coarse: np.ndarray, coarse_res: int) -> np.ndarray:
+        """The fine distribution: each coarse bin's mass split over its 4 children, level by level,
+        by the children's share of the energy, shrunk toward an even split by ``directional_shrinkage``
+        lit records (an adaptive quadtree in effect: bins refine where records say, else split evenly)."""
+        p, res, cells = coarse.reshape(-1, coarse_res, coarse_res), coarse_res, len(coarse)
+        k = self.directional_shrinkage
+        while res < self.resolution:
+            res *= 2
+            e = self._coarse(self.energy, res).reshape(cells, res // 2, 2, res // 2, 2)
+            n = self._coarse(self.lit_bins.astype(np.float64), res).reshape(cells, res // 2, 2, res // 2, 2)
+            e_parent = e.sum(axis=(2, 4), keepdims=True)
+            n_parent = n.sum(axis=(2, 4), keepdims=True)
+            share = np.where(e_parent > 0, e / np.where(e_parent > 0, e_parent, 1.0), 0.25)
+            share = (n_parent * share + k * 0.25) / (n_parent + k)
+            p = (p[:, :, None, :, None] * share).reshape(cells, res, res)
+        return p.reshape(cells, -1)
+
+    def _shrunk_distributions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each cell's distribution, shrunk toward its neighbourhood's: (prob (cells, B), lit support).
+
+        A cell's own histogram from n lit records is noisy when n is small, and a guide that
+        samples noise does worse than the BSDF. So, as a Bayesian estimate with the coarser
+        level as prior, ``p = (n * p_own + k * p_parent) / (n + k)`` (k = ``shrinkage``), where
+        the parent of a cell is the block of 2 x 2 x 2 grid cells around it (same normal
+        orientation), and the block's parent the whole grid. The support (own plus block lit
+        records) decides whether a cell guides at all.
+        """
+        dx, dy, dz = self.layout.dims
+        coarse_res = min(self.resolution, self.coarse_resolution)
+        o, b = ORIENTATIONS, coarse_res * coarse_res
+        energy = self._coarse(self.energy, coarse_res).reshape(dz, dy, dx, o, b)
+        lit = self.lit_records.reshape(dz, dy, dx, o).astype(np.float64)
+
+        def normalise(e):
+            total = e.sum(axis=-1, keepdims=True)
+            return np.where(total > 0, e / np.where(total > 0, total, 1.0), 1.0 / b)
+
+        def blocks(a):  # sum over 2 x 2 x 2 blocks of the first three axes (odd sizes padded)
+            pad = [(0, s % 2) for s in a.shape[:3]] + [(0, 0)] * (a.ndim - 3)
+            a = np.pad(a, pad)
+            z, y, x = (s // 2 for s in a.shape[:3])
+            return a.reshape(z, 2, y, 2, x, 2, *a.shape[3:]).sum(axis=(1, 3, 5))
+
+        def up(a):  # a block value back at each of its cells
+            a = a.repeat(2, axis=0).repeat(2, axis=1).repeat(2, axis=2)
+            return a[:dz, :dy, :dx]
+
+        k = self.shrinkage
+        e1, n1 = blocks(energy), blocks(lit)
+        p2 = normalise(energy.sum(axis=(0, 1, 2)))                           # (o, b): whole grid
+        p1 = (n1[..., None] * normalise(e1) + k * p2) / (n1[..., None] + k)   # blocks
+        p0 = (lit[..., None] * normalise(energy) + k * up(p1)) / (lit[..., None] + k)
+        support = lit + up(n1)
+        return self._refined(p0.reshape(-1, b), coarse_res), support.reshape(-1)
+
+    def build(self) -> GuideArrays:
+        """Alias tables from all records so far; cells whose neighbourhood has too few lit
+        records get alpha 0 (BSDF sampling only)."""
+        shrunk, support = self._shrunk_distributions()
+        learnt = support >= self.min_records
+        prob = np.full(self.energy.shape, 1.0 / self.bins)
+        rows = np.flatnonzero(learnt)
+        if len(rows):
+            prob[rows] = (1.0 - self.uniform_mix) * shrunk[rows] + self.uniform_mix / self.bins
+        threshold = np.ones(prob.shape)
+        alias = np.tile(np.arange(self.bins, dtype=np.int64), (len(prob), 1))
+        if len(rows):
+            sub_t, sub_a = threshold[rows], alias[rows]
+            _build_alias(np.ascontiguousarray(prob[rows]), sub_t, sub_a)
+            threshold[rows], alias[rows] = sub_t, sub_a
+        arrays = self._empty_arrays()
+        n = self.layout.num_cells * self.bins
+        arrays.prob[:n] = prob.ravel()
+        arrays.threshold[:n] = threshold.ravel()
+        arrays.alias[:n] = alias.ravel()
+        arrays.cell_alpha[:self.layout.num_cells] = np.where(learnt, self.alpha, 0.0)
+        # Mean incident radiance: records estimate the irradiance E = integral of L_i |cos| per
+        # vertex, and a diffuse surface's mean radiance is E / pi.
+        known = self.vertices >= self.min_vertices_for_radiance
+        arrays.cell_radiance[:self.layout.num_cells] = np.where(
+            known, self.irradiance_sum / np.maximum(self.vertices, 1) / math.pi, 0.0)
+        self.arrays = arrays
+        return arrays
+
+    @property
+    def learnt_cells(self) -> int:
+        return int((self.arrays.cell_alpha > 0).sum())
+
+    # ------------------------------------------- reference implementations (tests) ---
+    def pdf(self, cell: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """p_guide(w | cell) per steradian, as the kernel computes it."""
+        b = direction_to_bin(directions, self.resolution)
+        return self.arrays.prob[np.asarray(cell) * self.bins + b].astype(np.float64) * self.bins / FOUR_PI
+
+    def sample(self, cell: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+        """Directions drawn from cell's distribution with uniform numbers u1, u2 (as the kernel does)."""
+        cell = np.asarray(cell, dtype=np.int64)
+        x = np.asarray(u1, dtype=np.float64) * self.bins
+        k = np.minimum(x.astype(np.int64), self.bins - 1)
+        frac = x - k
+        at = cell * self.bins + k
+        thr = self.arrays.threshold[at].astype(np.float64)
+        keep = frac < thr
+        b = np.where(keep, k, self.arrays.alias[at].astype(np.int64))
+        within = np.where(keep, frac / np.maximum(thr, 1e-30), (frac - thr) / np.maximum(1.0 - thr, 1e-30))
+        within = np.clip(within, 0.0, np.nextafter(1.0, 0.0))
+        row, col = np.divmod(b, self.resolution)
+        return square_to_direction((row + within) / self.resolution,
+                                   (col + np.asarray(u2, dtype=np.float64)) / self.resolution)
