@@ -168,7 +168,7 @@ def quality(
     table = Table(title=f"equal time {seconds:g} s, {Path(scene).name} {w}x{h}, reference {ref.spp} spp")
     columns = ["method", "spp", "time s", "relMSE", "relMSE@T", "MSE", "MAPE", "zero-rad.", "efficiency", "vs path"]
     if seeds > 1:
-        columns += [f"vs path median of {seeds}", "range"]
+        columns += [f"vs path median of {seeds}", "range", "median, ref. noise out"]
     for column in columns:
         table.add_column(column, justify="left" if column == "method" else "right")
     for name, e in result["methods"].items():
@@ -177,7 +177,8 @@ def quality(
                _fmt(e["efficiency"], ".3g"), _fmt(e["vs_path"], ".3f")]
         if seeds > 1:
             row += [_fmt(e["vs_path_median"], ".3f"),
-                    f"{_fmt(e['vs_path_min'], '.3f')}-{_fmt(e['vs_path_max'], '.3f')}"]
+                    f"{_fmt(e['vs_path_min'], '.3f')}-{_fmt(e['vs_path_max'], '.3f')}",
+                    _fmt(e["vs_path_noise_subtracted_median"], ".3f")]
         table.add_row(*row)
     noise = result["reference"]["noise_relmse"]
     if noise is not None:
@@ -231,7 +232,7 @@ def throughput(
                            "guided frame end to end; without it the farm overhead is 'not measured'")] = None,
     farm_token: Annotated[Optional[str], typer.Option("--farm-token", help="API token [PSSFARM_API_TOKEN]")] = None,
 ) -> None:
-    """Samples per second of path, unguided and guided; tree-work share; kernels compiled; farm overhead."""
+    """Samples per second of path, unguided, guided and relay; tree and guide shares; kernels compiled; farm overhead."""
     from rich.table import Table
 
     from services.bench.frames import base_spec, standard_method, write_json
@@ -274,12 +275,13 @@ def throughput(
     write_json(out / "throughput.json", result)
     w, h = result["resolution"]
     table = Table(title=f"throughput {Path(scene).name} {w}x{h}, {spp} spp, median of {repeats} warm frame(s)")
-    for column in ("method", "Msamples/s", "vs path", "wall s", "tree share", "kernel share", "first frame s",
-                   "kernels 1st", "kernels warm"):
+    for column in ("method", "Msamples/s", "vs path", "wall s", "tree share", "guide share", "kernel share",
+                   "first frame s", "kernels 1st", "kernels warm"):
         table.add_column(column, justify="left" if column == "method" else "right")
     for name, e in result["methods"].items():
         table.add_row(name, f"{e['samples_per_s'] / 1e6:.3f}", _fmt(e["vs_path"], ".3f"), f"{e['wall_s']:.3f}",
-                      f"{e['tree_share']:.1%}", f"{e['kernel_share']:.1%}", f"{e['first_frame_s']:.3f}",
+                      f"{e['tree_share']:.1%}", f"{e['world_guide_share']:.1%}", f"{e['kernel_share']:.1%}",
+                      f"{e['first_frame_s']:.3f}",
                       str(e["kernels_compiled_first"]), str(e["kernels_compiled_warm"]))
     console = _console()
     console.print(table)

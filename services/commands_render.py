@@ -29,8 +29,9 @@ def render(
     no_guiding: Annotated[bool, typer.Option("--no-guiding", help="pss_guided without trees")] = False,
     max_depth: Annotated[Optional[int], typer.Option(help="longest path; default: the scene's")] = None,
     tile_size: Annotated[int, typer.Option(help="queued tile edge, pixels")] = 64,
-    preset: Annotated[str, typer.Option(help="guiding defaults: farm (measured best: first bounce, all samples, "
-                                              "adaptive) or paper (Guo et al. as published)")] = "farm",
+    preset: Annotated[str, typer.Option(help="guiding defaults: farm (first bounce, all samples, adaptive), "
+                                              "relay (farm + a world-space guide after the first bounce) "
+                                              "or paper (Guo et al. as published)")] = "farm",
     guide_prob: Annotated[Optional[float], typer.Option(help="probability of drawing from the tree")] = None,
     guided_bounces: Annotated[Optional[int], typer.Option(help="n: guided bounces")] = None,
     combine: Annotated[Optional[str], typer.Option(help="iterations in the image: last (paper), all, inverse_variance")] = None,
@@ -42,6 +43,8 @@ def render(
     split_on: Annotated[Optional[str], typer.Option(help="records (paper) or light: what counts toward a split")] = None,
     collect_fraction: Annotated[Optional[float], typer.Option(help="share of the spp spent on collection")] = None,
     region_size: Annotated[Optional[int], typer.Option(help="guiding region (one tree) edge, pixels")] = None,
+    world_guide: Annotated[Optional[bool], typer.Option("--world-guide/--no-world-guide",
+                                                        help="the relay's world-space guide after the PSS bounces")] = None,
     no_nee_first_bounce: Annotated[bool, typer.Option("--no-nee-first-bounce",
                                                       help="the paper's protocol: no NEE at the first vertex")] = False,
     param: Annotated[list[str], typer.Option("--param", "-p", help="scene <default> KEY=VALUE")] = [],  # noqa: B006
@@ -65,7 +68,7 @@ def render(
     # Only the options given override the preset's values, as a partial spec does in the API.
     given = {"guide_prob": guide_prob, "guided_bounces": guided_bounces, "combine": combine, "adaptive": adaptive,
              "adaptive_cost": adaptive_cost, "split_threshold": split_threshold, "split_on": split_on,
-             "collect_fraction": collect_fraction, "region_size": region_size}
+             "collect_fraction": collect_fraction, "region_size": region_size, "world_guide": world_guide}
     guiding_fields = {k: v for k, v in given.items() if v is not None}
     try:
         frame_list = parse_frames(frames) if frames else [None]

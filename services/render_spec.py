@@ -83,7 +83,8 @@ class GuidingSpec(BaseModel):
                                             "throughput rule only); a path survives with at least this times "
                                             "its expected contribution over the pixel's value")
     world_cells: int = Field(512, ge=1, le=1 << 14, description="world guide: grid cells over the scene's box (each holds 6 distributions, one per normal orientation)")
-    world_resolution: int = Field(16, ge=2, le=64, description="world guide: R x R direction bins per cell")
+    world_resolution: Literal[4, 8, 16, 32] = Field(
+        16, description="world guide: R x R direction bins per cell (refined from 8 x 8 where records say)")
     world_alpha: float = Field(0.5, ge=0.0, lt=1.0, description="world guide: probability of sampling the guide "
                                                                 "(else the BSDF) where a cell learnt one")
     world_min_records: int = Field(32, ge=1, description="world guide: lit records a cell needs before it guides")

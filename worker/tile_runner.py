@@ -38,8 +38,9 @@ from worker.tile_result import TileResult
 
 # Largest wavefront traced at once (samples); bigger tiles * spp go in passes.
 MAX_WAVEFRONT = 1 << 22
-# ... and at once in a collection iteration with the world guide (K records of 12 bytes a sample).
-MAX_RECORD_WAVEFRONT = 1 << 20
+# ... and at once in a collection iteration with the world guide (K = 4 vertices of 20 bytes of
+# records a sample: 40 MB a pass).
+MAX_RECORD_WAVEFRONT = 1 << 19
 
 
 class SceneError(ValueError):

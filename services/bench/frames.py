@@ -31,7 +31,7 @@ import numpy as np
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 
 STANDARD_METHODS = ("path", "unguided", "guided", "unguided_nonee1", "guided_nonee1", "farm", "relay")
-THROUGHPUT_METHODS = ("path", "unguided", "guided")
+THROUGHPUT_METHODS = ("path", "unguided", "guided", "relay")
 
 
 class BenchError(ValueError):

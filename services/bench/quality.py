@@ -183,6 +183,15 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
             ratios.append(path_error / own if path_error and own else None)
         entry["vs_path"] = ratios[-1]
         entry["relmse_minus_reference_noise"] = (entry["relmse"] - noise) if noise is not None else None
+        # The same ratios with the reference's own noise taken out of both errors (it inflates
+        # every relMSE alike and so pulls every ratio toward 1); None where an error is within it.
+        denoised = []
+        for seed_entries in per_seed:
+            path_error = seed_entries.get("path", {}).get("relmse_at_budget")
+            own = seed_entries[name]["relmse_at_budget"]
+            ok = noise is not None and path_error and own and path_error > noise and own > noise
+            denoised.append((path_error - noise) / (own - noise) if ok else None)
+        entry["vs_path_noise_subtracted"] = denoised[-1]
         if seeds > 1:
             valid = [r for r in ratios if r is not None]
             entry["seeds"] = [{"seed": k, "relmse_at_budget": per_seed[k][name]["relmse_at_budget"],
@@ -193,6 +202,9 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
             entry["vs_path_median"] = float(np.median(valid)) if valid else None
             entry["vs_path_min"] = min(valid) if valid else None
             entry["vs_path_max"] = max(valid) if valid else None
+            clean = [r for r in denoised if r is not None]
+            entry["vs_path_noise_subtracted_median"] = float(np.median(clean)) if clean else None
+            entry["seeds_noise_subtracted"] = denoised
     result["seeds"] = seeds
     result["total_s"] = time.perf_counter() - started
     write_json(out_dir / "result.json", result)

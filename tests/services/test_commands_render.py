@@ -74,7 +74,7 @@ def test_bad_input_exits_2_with_a_message(tmp_path):
         (["render", DOOR, "--guide-prob", "1.5"], "guide_prob"),
         (["render", DOOR, "--combine", "median"], "combine"),
         (["render", DOOR, "--adaptive-cost", "0.5"], "adaptive_cost"),
-        (["render", DOOR, "--preset", "fast"], "'farm' or 'paper'"),
+        (["render", DOOR, "--preset", "fast"], "'farm', 'paper' or 'relay'"),
     ]
     for args, message in cases:
         result = runner.invoke(app, args + ["--out", str(tmp_path)])

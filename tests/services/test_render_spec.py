@@ -30,8 +30,24 @@ def test_job_specs_default_to_the_farm_preset_and_round_trip():
 
 
 def test_bad_guiding_input_says_what_is_wrong():
-    with pytest.raises(ValidationError, match="'farm' or 'paper'"):
+    with pytest.raises(ValidationError, match="'farm', 'paper' or 'relay'"):
         GuidingSpec(preset="fast")
     with pytest.raises(ValidationError, match="collect_iterations >= 2"):
         GuidingSpec(collect_iterations=1)  # the farm preset is adaptive
     assert GuidingSpec(collect_iterations=1, adaptive=False).collect_iterations == 1
+
+
+def test_the_relay_preset_and_its_world_guide_rules():
+    relay = GuidingSpec(preset="relay")
+    assert relay.world_guide and relay.pss_trees and relay.guided_bounces == 1
+    assert relay.world_first_bounce == 1          # the bounce after the PSS trees'
+    assert GuidingSpec(preset="relay", pss_trees=False).world_first_bounce == 0
+    assert GuidingSpec(preset="relay", world_from_bounce=3).world_first_bounce == 3
+    assert not GuidingSpec.paper().world_guide
+    # A bounce takes one guide; and something must guide.
+    with pytest.raises(ValidationError, match="a bounce takes one guide"):
+        GuidingSpec(preset="relay", world_from_bounce=0)
+    with pytest.raises(ValidationError, match="nothing guides"):
+        GuidingSpec(pss_trees=False)
+    with pytest.raises(ValidationError, match="world_resolution"):
+        GuidingSpec(preset="relay", world_resolution=12)

@@ -72,3 +72,20 @@ def test_guide_prob_close_to_one_bounds_weights(tmp_path):
     weights = [reg["max_guided_weight"] for res in results for reg in res.regions]
     assert max(weights) <= 1 / 0.05 + 1e-4
     assert max(weights) > 2.0  # the trees really peaked
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_hostile_scenes_stay_finite_with_the_world_guide(tmp_path, name):
+    # The relay with a dense guide (few cells, few records needed) and a wide Russian roulette
+    # window: the guide really samples, its records meet zero and huge radiance alike.
+    guiding = GuidingSpec(preset="relay", adaptive=False, collect_iterations=2, collect_fraction=0.25,
+                          world_cells=8, world_min_records=2, world_alpha=0.9, world_rr=100.0)
+    spec = RenderSpec(spp=64, max_depth=8, tile_size=32, guiding=guiding)
+    rgb, var, results = render_frame(_write(tmp_path, name, SCENES[name]), spec)
+    assert np.isfinite(rgb).all() and np.isfinite(var).all()
+    assert (rgb >= 0).all() and (var >= 0).all()
+    assert all(region["nonfinite"] == 0 for res in results for region in res.regions)
+    if name == "tiny-bright-light":
+        assert sum(res.timings["world_learnt_cells"] for res in results) > 0
+    if name == "all-black":
+        assert (rgb == 0).all()

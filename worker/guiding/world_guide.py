@@ -6,11 +6,14 @@ path guiding does (Mueller et al. 2017; Intel's Open PGL). This is that guide, k
 queued tile in worker memory and learnt from the tile's own collection paths, so tiles stay
 independent and bit-identical on any worker.
 
-**Structure.** A regular grid of cells over the scene's bounding box (about ``cells``
-cells, split in proportion to the box's sides), and in each cell a piecewise-constant
-distribution over directions: ``R x R`` bins of the cylindrical equal-area map of the
-sphere, ``(u, v) = ((z + 1) / 2, phi / 2 pi)``, where every bin covers the same solid
-angle ``4 pi / R^2``. A bin's probability P[c, b] gives the density
+**Structure.** A regular grid over the scene's bounding box (about ``cells`` grid cells,
+split in proportion to the box's sides); each grid cell holds one distribution per
+orientation of the surface normal (+x, -x, +y, -y, +z, -z of the normal facing the incoming
+ray), so a floor and the wall beside it, or the two sides of a door, never share a
+distribution (without that, a guide sends half its samples below the surface). A
+distribution is piecewise constant over directions: ``R x R`` bins of the cylindrical
+equal-area map of the sphere, ``(u, v) = ((z + 1) / 2, phi / 2 pi)``, every bin covering the
+same solid angle ``4 pi / R^2``. A bin's probability P[c, b] gives the density
 
     p_guide(w | c) = P[c, bin(w)] * R^2 / (4 pi)     (per steradian; integrates to 1)
 
@@ -21,14 +24,26 @@ flat arrays of a fixed capacity (``capacity`` cells x B bins), so one frozen ker
 every tile (worker/integrators/pss_guided.py reads them with gathers).
 
 **Learning.** A record at a path vertex x with next direction w drawn with density p(w)
-carries the luminance of the radiance that arrived along w, L_i(x, w), divided by p(w):
-summed over a bin, records estimate N times the integral of L_i over the bin (not the raw
-L_i, which would compound the sampling density into the next guide). Records of all
-collection iterations are summed (each is an unbiased estimate of the same integrals).
-A cell keeps a guide only with at least ``min_records`` records that carried light; the
-others have guide probability 0 and sample the BSDF alone, so a thin cell costs nothing in
-variance. Each learnt distribution is mixed with ``uniform_mix`` of the uniform one, which
-bounds how small p_guide can get in a bin the records missed.
+carries the luminance of the radiance that arrived along w times |cos| at x, over p(w);
+the vertex's emitter sample is a second record in its own direction (both MIS-weighted, so
+together they estimate the light arriving at x). Summed over a bin, records estimate N times
+the integral of L_i |cos| over the bin: the distribution a diffuse vertex wants. (The raw
+L_i, not over p, would compound the sampling density into the next guide.) Records of all
+collection iterations are summed. Per-tile records are few, and a guide that samples noise
+does worse than the BSDF, so the estimate is regularised three ways (each measured on
+door-gap, see BENCHMARKS.md): records are clamped at the ``clamp_quantile`` of the lit ones
+(learning only: a lucky path does not become a spike); an 8 x 8 level is shrunk toward the
+2 x 2 x 2 block of grid cells around it and that toward the whole grid (``shrinkage``
+records weigh as much as the coarser estimate); finer levels split a bin's mass over its
+four children by their share of the energy, shrunk toward an even split
+(``directional_shrinkage``): an adaptive quadtree in effect. A cell guides only with
+``min_records`` lit records in its block; the others have guide probability 0 and sample
+the BSDF alone. Each distribution keeps ``uniform_mix`` of the uniform one.
+
+**Russian roulette.** The records also give each cell's mean incident radiance (irradiance
+per vertex / pi), which the kernel's guide-driven Russian roulette reads
+(``world_guide_kernel.survival``): a dim path that is about to reach a bright cell is not
+killed for its low throughput, the main source of variance on veach-ajar (measured).
 """
 
 from __future__ import annotations

@@ -157,7 +157,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         self.world_bounces = props.get("world_bounces", 3)
         self.world_rr = props.get("world_rr", 4.0)
         self.world_resolution = props.get("world_resolution", 16)
-        self.world_record_depths = props.get("world_record_depths", 8)
+        self.world_record_depths = props.get("world_record_depths", 4)
         if self.max_depth < 0 and self.max_depth != -1:
             raise ValueError("max_depth must be -1 (infinite) or >= 0")
         if self.dims_per_bounce not in (2, 3):

@@ -85,6 +85,24 @@ def test_quality_result_json_follows_the_schema(quality_run):
     assert doc["reference"]["spp"] == 256 and Path(doc["reference"]["path"]).is_file()
 
 
+def test_quality_with_seeds_reports_median_and_range(data_dir, tmp_path):
+    out = tmp_path / "q"
+    result = invoke("quality", "--scene", str(SCENE), "--res", "32x32", "--seconds", "0.5", "--ref-spp", "64",
+                    "--max-rungs", "2", "--methods", "path,relay", "--seeds", "2", "--out", str(out))
+    assert result.exit_code == 0, result.output
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["seeds"] == 2
+    relay = doc["methods"]["relay"]
+    assert [s["seed"] for s in relay["seeds"]] == [0, 1]
+    ratios = [s["vs_path"] for s in relay["seeds"]]
+    assert relay["vs_path_median"] == pytest.approx(sorted(ratios)[0] / 2 + sorted(ratios)[1] / 2)
+    assert relay["vs_path_min"] == min(ratios) and relay["vs_path_max"] == max(ratios)
+    # Two seeds really are two ladders: different images, different errors.
+    assert relay["seeds"][0]["relmse_at_budget"] != relay["seeds"][1]["relmse_at_budget"]
+    assert finite(doc["reference"]["noise_relmse"]) and "relmse_minus_reference_noise" in relay
+    assert "median of 2" in result.output
+
+
 def test_quality_writes_valid_pngs(quality_run):
     out, result = quality_run
     for name in ("convergence.png", "compare.png"):
@@ -145,11 +163,12 @@ def test_throughput(data_dir, tmp_path):
                     "--out", str(out))
     assert result.exit_code == 0, result.output
     doc = json.loads((out / "throughput.json").read_text())
-    assert set(doc["methods"]) == {"path", "unguided", "guided"}
+    assert set(doc["methods"]) == {"path", "unguided", "guided", "relay"}
     for name, entry in doc["methods"].items():
         assert entry["samples"] == 32 * 32 * 16
         assert finite(entry["samples_per_s"]) and entry["samples_per_s"] > 0
-        assert 0.0 <= entry["tree_share"] <= 1.0
+        assert 0.0 <= entry["tree_share"] <= 1.0 and 0.0 <= entry["world_guide_share"] <= 1.0
+        assert (entry["world_guide_s"] > 0) == (name == "relay")
         assert entry["kernels_compiled_warm"] == 0, f"{name} compiled kernels in a warm frame"
     assert doc["methods"]["path"]["tree_share"] == 0.0 and doc["methods"]["path"]["vs_path"] == 1.0
     assert doc["farm"]["status"] == "not measured"
