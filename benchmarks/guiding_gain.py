@@ -44,6 +44,8 @@ CONFIGS = {  # name: GuidingSpec (all keep the last iteration only, so "last" is
     "first bounce (2D)": GuidingSpec.paper(guided_bounces=1),
     "first bounce, threshold 512": GuidingSpec.paper(guided_bounces=1, split_threshold=512),
     "paper, 1/4 collecting": GuidingSpec.paper(collect_fraction=0.25),
+    # The relay (first-bounce trees + the world guide after them), in the same protocol.
+    "relay": GuidingSpec(preset="relay", adaptive=False, combine="last", collect_iterations=2),
 }
 
 
