@@ -45,32 +45,29 @@ def _opaque_u32(value: int):
     return dr.opaque(mi.UInt32, int(value))
 
 
-def _jit_float(values: np.ndarray, keep_alive: list) -> mi.Float:
-    """A Dr.Jit Float holding ``values``, from a 64-byte aligned float32 buffer.
+def _jit_array(values: np.ndarray, dtype, jit_type, keep_alive: list):
+    """A Dr.Jit array of ``jit_type`` holding ``values``, from a 64-byte aligned ``dtype`` buffer.
 
     Dr.Jit wraps NumPy memory as it is and specialises the kernel on the
     pointer's alignment: arrays of random alignment gave a new kernel hash (a
     compile) on many calls. Aligned inputs always hit the cache. The buffer goes
     into ``keep_alive`` so that it outlives the kernel that reads it.
     """
-    values = np.asarray(values, dtype=np.float32)
+    values = np.asarray(values, dtype=dtype)
     buffer = np.empty(values.nbytes + 64, dtype=np.uint8)
     offset = (-buffer.ctypes.data) % 64
-    aligned = buffer[offset:offset + values.nbytes].view(np.float32)
+    aligned = buffer[offset:offset + values.nbytes].view(dtype)
     aligned[:] = values
     keep_alive.append(buffer)
-    return mi.Float(aligned)
+    return jit_type(aligned)
+
+
+def _jit_float(values: np.ndarray, keep_alive: list) -> mi.Float:
+    return _jit_array(values, np.float32, mi.Float, keep_alive)
 
 
 def _jit_uint(values: np.ndarray, keep_alive: list) -> mi.UInt32:
-    """As :func:`_jit_float`, for uint32 arrays."""
-    values = np.asarray(values, dtype=np.uint32)
-    buffer = np.empty(values.nbytes + 64, dtype=np.uint8)
-    offset = (-buffer.ctypes.data) % 64
-    aligned = buffer[offset:offset + values.nbytes].view(np.uint32)
-    aligned[:] = values
-    keep_alive.append(buffer)
-    return mi.UInt32(aligned)
+    return _jit_array(values, np.uint32, mi.UInt32, keep_alive)
 
 
 def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0, y0, inv_width, inv_height,

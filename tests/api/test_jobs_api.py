@@ -11,6 +11,7 @@ import httpx
 import pytest
 
 from tests.conftest import ApiServer
+from tests.services.test_scene_store import make_zip
 
 DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
 TOKEN = {"Authorization": "Bearer test-token"}
@@ -117,14 +118,6 @@ def test_workers_is_empty_without_workers(api):
     assert api.get("/workers").json() == []
 
 
-def _zip(files: dict[str, bytes]) -> bytes:
-    buffer = io.BytesIO()
-    with zipfile.ZipFile(buffer, "w") as archive:
-        for name, data in files.items():
-            archive.writestr(name, data)
-    return buffer.getvalue()
-
-
 def test_scenes_that_read_host_files_are_refused_at_submit(api):
     # Every form a job could use to make a worker read /etc/passwd: a literal, a <default>, the
     # job's own params, the spectrum attribute, an included file; the 400 names element and value.
@@ -143,7 +136,7 @@ def test_scenes_that_read_host_files_are_refused_at_submit(api):
                       'value="../../etc/passwd"/></shape></scene>'}, {}, "part.xml"),
     ]
     for files, params, words in cases:
-        data = _zip({k: v.encode() if isinstance(v, str) else v for k, v in files.items()})
+        data = make_zip({k: v.encode() if isinstance(v, str) else v for k, v in files.items()})
         response = submit(api, {**SPEC, "params": params}, ("scene.zip", data))
         assert response.status_code == 400, response.text
         detail = response.json()["detail"]

@@ -94,9 +94,9 @@ true when the camera path gathered no emission through BSDF sampling (its own
 ``nee_zero`` those that contributed nothing (occluded, or facing away).
 
 **The relay: a world-space guide after the PSS bounces.** With ``world`` (the arrays of a
-``worker.guiding.world_guide.WorldGuide``) the direction at a vertex of bounce
-``>= world_from_bounce`` whose BSDF has a diffuse lobe and no delta lobe is drawn from the
-one-sample mixture
+``worker.guiding.world_guide.WorldGuide``) the direction at a vertex of bounces
+``world_from_bounce`` to ``world_from_bounce + world_bounces - 1`` whose BSDF has a diffuse
+lobe and no delta lobe is drawn from the one-sample mixture
 
     p_mix(w) = alpha * p_guide(w | cell(x)) + (1 - alpha) * p_bsdf(w)
 
@@ -113,12 +113,20 @@ other dimensions never shift. The guided bounce numbers of the PSS trees (bounce
 
 **World records** (``collect_world``): at each of the first K vertices with a smooth,
 non-delta BSDF the kernel writes the vertex's cell and direction bin, the luminance of L
-after the vertex's own emission and NEE, and ``lum(beta_next) * p(w)``; with the path's
-final luminance the host gets the record ``(L_final - L_vertex) / (lum(beta_next) p(w))``:
-the incident radiance along ``w`` over the density it was drawn with. The vertex's emitter
-sample is a second record, in its direction: ``lum(L_e V / p_em) * w_mis``; the two are the
-one-sample MIS estimate of the light arriving at the vertex, so the guide learns where direct
-light comes from even where NEE (not the BSDF) finds it.
+after the vertex's own emission and NEE, and ``lum(beta_next) * p(w) / |cos|``; with the
+path's final luminance the host gets the record ``(L_final - L_vertex) |cos| / (lum(beta_next)
+p(w))``: the incident radiance along ``w`` times the cosine at the vertex, over the density it
+was drawn with. The vertex's emitter sample is a second record, in its direction:
+``lum(L_e V / p_em) * w_mis * |cos|``; the two are the one-sample MIS estimate of the light
+arriving at the vertex, so the guide learns where direct light comes from even where NEE (not
+the BSDF) finds it. Records only teach the guide; they never enter the image.
+
+**Guide-driven Russian roulette** (``world_rr`` > 0): Mitsuba's rule continues a path with
+probability ``min(max(beta) eta^2, 0.95)``; with the guide the probability is at least
+``min(world_rr * lum(beta) * L_cell / pixel, 0.95)``, ``L_cell`` the cell's mean incident
+radiance and ``pixel`` the region's mean luminance from the earlier iterations (Vorba and
+Krivanek 2016, without splitting). Any probability > 0 with the 1/p weight keeps the
+estimator unbiased; this one stops killing dim paths that are about to reach a bright cell.
 
 With ``guided_u=None`` and ``world=None`` (``sample()``, what ``mi.render`` calls) every
 number comes from the sampler and the weight is 1: the plain, unguided path tracer.
