@@ -24,7 +24,10 @@ GUIDING_PRESETS: dict[str, dict[str, Any]] = {
     "farm": {"guided_bounces": 1, "combine": "all", "adaptive": True},
     # The paper's future work, the relay race: the farm preset's first-bounce trees, and a
     # world-space guide (worker/guiding/world_guide.py) for every later bounce.
-    "relay": {"guided_bounces": 1, "combine": "all", "adaptive": True, "world_guide": True},
+    # Its adaptive cost factor is the relay's own: a relay sample costs about 1.7x one of
+    # Mitsuba's path (bench throughput on veach-ajar: 0.60x path's samples per second).
+    "relay": {"guided_bounces": 1, "combine": "all", "adaptive": True, "world_guide": True,
+              "adaptive_cost": 1.7},
 }
 
 
