@@ -129,7 +129,8 @@ class _Parameters:
         at = next((i for i, (k, _) in enumerate(self.items) if len(key) > len(k)), len(self.items))
         self.items.insert(at, (key, value))
 
-    def substitute(self, value: str, where: str) -> str:
+    def substitute(self, value: str, where) -> str:
+        """``value`` with the parameters in; ``where()`` describes it for an error message."""
         if "$" not in value:
             return value
         for key, replacement in self.items:
@@ -144,7 +145,7 @@ class _Parameters:
             # Escaped dollars (\$) would reach Mitsuba as literal text; no real scene needs one, and
             # refusing them keeps what is checked here identical to what Mitsuba reads.
             name = re.search(r"\$([A-Za-z0-9_]*)", value).group(1)
-            raise ScenePathError(f"{where}: the parameter ${name} is not defined (in {value!r}); "
+            raise ScenePathError(f"{where()}: the parameter ${name} is not defined (in {value!r}); "
                                  "add <default name=\"...\" value=\"...\"/> or set it in the job's params")
         return value
 
@@ -172,18 +173,21 @@ class _Resolver:
         self.scene_dir = posixpath.dirname(entry)
         self.params = _Parameters(params)
         self.top_paths: list[str] = []      # <path> folders of the top file: Mitsuba prepends each
-        self.strings: list[tuple[ET.Element, str, str]] = []  # (element, value, where): resolved at the end
+        self.strings: list[tuple[ET.Element, str, str]] = []  # (element, value, file): resolved at the end
         self.read: set[str] = {entry}
         self._top_version: str | None = None
 
-    # The search path Mitsuba's file resolver holds while a file is parsed: the including file's
-    # folders (innermost first), the <path> folders, then the scene's folder.
-    def _find(self, value: str, search: list[str], want_dir: bool, where: str) -> str:
+    def _search(self, include_dirs: list[str]) -> list[str]:
+        """The search path Mitsuba's file resolver holds while a file is parsed: the including
+        files' folders (innermost first), the <path> folders (the last one first), the scene's."""
+        return [*include_dirs, *reversed(self.top_paths), self.scene_dir]
+
+    def _find(self, value: str, search: list[str], want_dir: bool, element: ET.Element, file: str) -> str:
         if value.startswith(("/", "\\")) or re.match(r"^[A-Za-z]:", value) or value.startswith("~"):
-            raise ScenePathError(f"{where}: {value!r} is an absolute path; scenes may read only the files "
+            raise ScenePathError(f"{_describe(element, file)}: {value!r} is an absolute path; scenes may read only the files "
                                  "of their upload: use a path relative to the scene XML, inside the upload")
         if "\\" in value:
-            raise ScenePathError(f"{where}: {value!r} uses backslashes; write the path with '/'")
+            raise ScenePathError(f"{_describe(element, file)}: {value!r} uses backslashes; write the path with '/'")
         for folder in search:
             candidate = _lexical_join(folder, value)
             if candidate is None:
@@ -191,7 +195,7 @@ class _Resolver:
             if (self.files.is_dir(candidate) if want_dir else self.files.is_file(candidate)):
                 return candidate
         kind = "folder" if want_dir else "file"
-        raise ScenePathError(f"{where}: the {kind} {value!r} is not in the upload; scenes may read only "
+        raise ScenePathError(f"{_describe(element, file)}: the {kind} {value!r} is not in the upload; scenes may read only "
                              "the files of their upload: add it to the archive, with a path relative to the scene XML")
 
     def _relative_to_scene(self, path: str) -> str:
@@ -207,16 +211,16 @@ class _Resolver:
         self._children(root, self.entry, [], depth=0, top=True)
         # Strings (meshes, bitmaps, ...) are opened when the plugins are made, after parsing: by then
         # every top-level <path> has been prepended, the last one first.
-        search = [*reversed(self.top_paths), self.scene_dir]
-        for element, value, where in self.strings:
-            found = self._find(value, search, want_dir=False, where=where)
+        search = self._search([])
+        for element, value, file in self.strings:
+            found = self._find(value, search, want_dir=False, element=element, file=file)
             element.set("value", self._relative_to_scene(found))
             self.read.add(found)
         return ResolvedScene(xml=ET.tostring(root, encoding="unicode"), files=self.read)
 
     def _substitute_attributes(self, element: ET.Element, file: str) -> None:
         for key, value in element.attrib.items():
-            element.set(key, self.params.substitute(value, f"<{element.tag}> in {file}"))
+            element.set(key, self.params.substitute(value, lambda: f"<{element.tag}> in {file}"))
 
     def _children(self, parent: ET.Element, file: str, include_dirs: list[str], depth: int, top: bool) -> None:
         """Process parent's children in document order, replacing each one by what Mitsuba would see."""
@@ -230,9 +234,7 @@ class _Resolver:
     def _element(self, element: ET.Element, file: str, include_dirs: list[str], depth: int,
                  at_top: bool) -> list[ET.Element]:
         self._substitute_attributes(element, file)
-        where = _describe(element, file)
         tag = element.tag
-        parse_search = [*include_dirs, *reversed(self.top_paths), self.scene_dir]
 
         if tag == "default":
             name = element.get("name", "")
@@ -241,34 +243,37 @@ class _Resolver:
             return []
         if tag == "path":
             if not at_top:
-                raise ScenePathError(f"{where}: <path> may appear only at the top of the scene XML")
+                raise ScenePathError(f"{_describe(element, file)}: <path> may appear only at the top of the scene XML")
             value = element.get("value", "")
-            found = self._find(value, [posixpath.dirname(file), *parse_search], want_dir=True, where=where)
+            found = self._find(value, [posixpath.dirname(file), *self._search(include_dirs)], want_dir=True,
+                               element=element, file=file)
             self.top_paths.append(found)
             return []
         if tag == "include":
-            return self._include(element, file, include_dirs, depth, where)
+            return self._include(element, file, include_dirs, depth)
         if "filename" in element.attrib:
             if tag != "spectrum":
-                raise ScenePathError(f"{where}: only <spectrum> and <include> take a filename attribute")
-            found = self._find(element.get("filename"), parse_search, want_dir=False, where=where)
+                raise ScenePathError(f"{_describe(element, file)}: only <spectrum> and <include> take a "
+                                     "filename attribute")
+            found = self._find(element.get("filename"), self._search(include_dirs), want_dir=False,
+                               element=element, file=file)
             element.set("filename", self._relative_to_scene(found))
             self.read.add(found)
         if tag == "string":
             name, value = element.get("name", ""), element.get("value", "")
             if value and (_FILE_NAME.fullmatch(name) or _PATH_VALUE.search(value)):
-                self.strings.append((element, value, where))
+                self.strings.append((element, value, file))
         self._children(element, file, include_dirs, depth, top=False)
         return [element]
 
-    def _include(self, element: ET.Element, file: str, include_dirs: list[str], depth: int,
-                 where: str) -> list[ET.Element]:
+    def _include(self, element: ET.Element, file: str, include_dirs: list[str], depth: int) -> list[ET.Element]:
+        where = _describe(element, file)
         if depth + 1 >= MAX_INCLUDE_DEPTH:
             raise ScenePathError(f"{where}: more than {MAX_INCLUDE_DEPTH} nested <include> files")
         # Mitsuba prepends the including file's folder while it parses the included one.
         inner_dirs = [posixpath.dirname(file), *include_dirs]
-        search = [*inner_dirs, *reversed(self.top_paths), self.scene_dir]
-        found = self._find(element.get("filename", ""), search, want_dir=False, where=where)
+        found = self._find(element.get("filename", ""), self._search(inner_dirs), want_dir=False,
+                           element=element, file=file)
         self.read.add(found)
         included = _parse(self.files.read(found), found)
         if _before_v2(included.get("version")) != _before_v2(self._top_version):
@@ -276,9 +281,8 @@ class _Resolver:
                                  f"{self._top_version!r}; convert both to one format version")
         if included.tag == "scene":
             self._substitute_attributes(included, found)
-            holder = included
-            self._children(holder, found, inner_dirs, depth + 1, top=False)
-            return list(holder)
+            self._children(included, found, inner_dirs, depth + 1, top=False)
+            return list(included)
         included.attrib.pop("version", None)
         if element.get("name"):  # <include name="..."> names the included object as a property
             included.set("name", element.get("name"))

@@ -20,6 +20,7 @@ Validation happens before anything is stored, and every problem is a
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import os
@@ -211,13 +212,11 @@ def check_scene_files(filename: str, data: bytes, info: SceneInfo,
     whether written literally, through <default> values or through the job's params."""
     unique = {tuple(sorted(p.items())) for p in param_sets} or {()}
     try:
-        if info.kind == "zip":
-            with zipfile.ZipFile(io.BytesIO(data)) as archive:
-                files = _ZipFiles(archive)
-                for params in sorted(unique):
-                    resolve_scene(files, info.entry, dict(params))
-        else:
-            files = MemoryFiles({info.entry: data})
+        with contextlib.ExitStack() as stack:
+            if info.kind == "zip":
+                files = _ZipFiles(stack.enter_context(zipfile.ZipFile(io.BytesIO(data))))
+            else:
+                files = MemoryFiles({info.entry: data})
             for params in sorted(unique):
                 resolve_scene(files, info.entry, dict(params))
     except ScenePathError as exc:

@@ -304,13 +304,12 @@ class FrameRenderer:
             if iteration.collect and world is not None:
                 t0 = time.perf_counter()
                 world.build()
+                t_world += time.perf_counter() - t0
                 # Each region's mean luminance over the iterations so far (the pixel value the
                 # guide-driven Russian roulette compares a path's expected contribution with).
                 done = pixel_sums[:it_index + 1]
-                per_pixel = sum(ps.rgb for ps in done) @ LUMINANCE / max(sum(ps.count for ps in done), 1)
-                region_so_far = np.bincount(pixel_region, weights=per_pixel, minlength=num_regions) / \
-                    np.maximum(region_pixels, 1)
-                t_world += time.perf_counter() - t0
+                pixel_lum = sum(ps.rgb for ps in done) @ LUMINANCE / max(sum(ps.count for ps in done), 1)
+                region_so_far = region_mean_luminance(pixel_lum, pixel_region, num_regions)
             # What drew this iteration's samples, per region: the first guided iteration has
             # empty trees (uniform); adaptive guiding may switch trees off or use Mitsuba's path.
             if tracer is not self.tracer:

@@ -165,7 +165,7 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
     images = {}
     for ladder in last_ladders:
         name, last = ladder.method.name, ladder.last
-        entry = per_seed[0][name] if seeds == 1 else per_seed[-1][name]
+        entry = per_seed[-1][name]
         write_exr(out_dir / f"{name}.exr", last.rgb, last.variance, last.spp,
                   attributes={"pssfarm_method": name, "pssfarm_spp": entry["spp"],
                               "pssfarm_render_time_s": entry["time_s"]})
@@ -175,22 +175,18 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
 
     noise = result["reference"]["noise_relmse"]
     for name, entry in result["methods"].items():
-        ratios = []
+        # > 1: lower equal-time error than Mitsuba's native path (the ratio of relMSE at T). The
+        # same ratios with the reference's own noise taken out of both errors (it inflates every
+        # relMSE alike and so pulls every ratio toward 1); None where an error is within it.
+        ratios, denoised = [], []
         for seed_entries in per_seed:
             path_error = seed_entries.get("path", {}).get("relmse_at_budget")
             own = seed_entries[name]["relmse_at_budget"]
-            # > 1: lower equal-time error than Mitsuba's native path (the ratio of relMSE at T).
             ratios.append(path_error / own if path_error and own else None)
-        entry["vs_path"] = ratios[-1]
-        entry["relmse_minus_reference_noise"] = (entry["relmse"] - noise) if noise is not None else None
-        # The same ratios with the reference's own noise taken out of both errors (it inflates
-        # every relMSE alike and so pulls every ratio toward 1); None where an error is within it.
-        denoised = []
-        for seed_entries in per_seed:
-            path_error = seed_entries.get("path", {}).get("relmse_at_budget")
-            own = seed_entries[name]["relmse_at_budget"]
             ok = noise is not None and path_error and own and path_error > noise and own > noise
             denoised.append((path_error - noise) / (own - noise) if ok else None)
+        entry["vs_path"] = ratios[-1]
+        entry["relmse_minus_reference_noise"] = (entry["relmse"] - noise) if noise is not None else None
         entry["vs_path_noise_subtracted"] = denoised[-1]
         if seeds > 1:
             valid = [r for r in ratios if r is not None]

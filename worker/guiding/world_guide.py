@@ -191,8 +191,8 @@ class WorldGuide:
         self.alpha, self.min_records, self.uniform_mix = alpha, min_records, uniform_mix
         self.shrinkage = shrinkage  # lit records that weigh as much as the coarser level's estimate
         self.clamp_quantile = clamp_quantile
-        if resolution % min(resolution, coarse_resolution) or (resolution // min(resolution, coarse_resolution)) & (
-                resolution // min(resolution, coarse_resolution) - 1):
+        factor, rest = divmod(resolution, min(resolution, coarse_resolution))
+        if rest or factor & (factor - 1):
             raise ValueError(f"resolution {resolution} must be the coarse resolution {coarse_resolution} "
                              "times a power of 2")
         self.coarse_resolution = coarse_resolution  # the spatially shrunk level, refined below it
@@ -309,12 +309,11 @@ class WorldGuide:
         shrunk, support = self._shrunk_distributions()
         learnt = support >= self.min_records
         prob = np.full(self.energy.shape, 1.0 / self.bins)
+        threshold = np.ones(prob.shape)
+        alias = np.tile(np.arange(self.bins, dtype=np.int64), (len(prob), 1))
         rows = np.flatnonzero(learnt)
         if len(rows):
             prob[rows] = (1.0 - self.uniform_mix) * shrunk[rows] + self.uniform_mix / self.bins
-        threshold = np.ones(prob.shape)
-        alias = np.tile(np.arange(self.bins, dtype=np.int64), (len(prob), 1))
-        if len(rows):
             sub_t, sub_a = threshold[rows], alias[rows]
             _build_alias(np.ascontiguousarray(prob[rows]), sub_t, sub_a)
             threshold[rows], alias[rows] = sub_t, sub_a
