@@ -190,7 +190,8 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
         entry["vs_path_noise_subtracted"] = denoised[-1]
         if seeds > 1:
             valid = [r for r in ratios if r is not None]
-            entry["seeds"] = [{"seed": k, "relmse_at_budget": per_seed[k][name]["relmse_at_budget"],
+            entry["seeds"] = [{"seed": k, "relmse": per_seed[k][name]["relmse"],
+                               "relmse_at_budget": per_seed[k][name]["relmse_at_budget"],
                                "spp": per_seed[k][name]["spp"], "time_s": per_seed[k][name]["time_s"],
                                "vs_path": ratios[k]} for k in range(seeds)]
             entry["relmse_at_budget_median"] = float(np.median([per_seed[k][name]["relmse_at_budget"]

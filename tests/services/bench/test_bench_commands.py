@@ -97,8 +97,10 @@ def test_quality_with_seeds_reports_median_and_range(data_dir, tmp_path):
     ratios = [s["vs_path"] for s in relay["seeds"]]
     assert relay["vs_path_median"] == pytest.approx(sorted(ratios)[0] / 2 + sorted(ratios)[1] / 2)
     assert relay["vs_path_min"] == min(ratios) and relay["vs_path_max"] == max(ratios)
-    # Two seeds really are two ladders: different images, different errors.
-    assert relay["seeds"][0]["relmse_at_budget"] != relay["seeds"][1]["relmse_at_budget"]
+    # Two seeds really are two ladders: different images, so different errors at the same spp
+    # (the errors at T alone could differ through the timings).
+    first, second = relay["seeds"]
+    assert first["spp"] == second["spp"] and first["relmse"] != second["relmse"]
     assert finite(doc["reference"]["noise_relmse"]) and "relmse_minus_reference_noise" in relay
     assert "median of 2" in result.output
 
