@@ -291,7 +291,7 @@ class JobStore:
         """Delete the per-tile keys (states, results) of frames that will not be composited."""
         with self.r.pipeline(transaction=False) as pipe:
             for frame in record.frames if frames is None else frames:
-                pipe.delete(keys.frame_done(record.id, frame))
+                pipe.delete(keys.frame_done(record.id, frame), keys.frame_guide(record.id, frame))
                 for tile in record.tiles(frame):
                     pipe.delete(keys.tile_state(record.id, frame, tile.index),
                                 keys.tile_result(record.id, frame, tile.index))

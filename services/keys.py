@@ -56,6 +56,17 @@ def tile_result(job_id: str, frame: int, tile: int) -> str:
     return f"{PREFIX}:job:{job_id}:frame:{frame}:tile:{tile}:result"
 
 
+def frame_guide(job_id: str, frame: int) -> str:
+    """String: a frame's world guide (``WorldGuide.to_bytes``), learnt once by one worker and
+    read by the others (``world_scope`` frame; worker/shared_frame_guide.py)."""
+    return f"{PREFIX}:job:{job_id}:frame:{frame}:world-guide"
+
+
+def frame_guide_lock(job_id: str, frame: int) -> str:
+    """String: the name of the worker learning the frame's world guide; expires unless renewed."""
+    return f"{PREFIX}:job:{job_id}:frame:{frame}:world-guide:lock"
+
+
 # ---------------------------------------------------------------- scenes ---
 def scene(sha256: str) -> str:
     """Hash: an uploaded scene, content-addressed: ``data`` (bytes), ``kind`` (zip|xml), ``entry``, ``name``."""

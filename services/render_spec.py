@@ -91,6 +91,14 @@ class GuidingSpec(BaseModel):
     world_alpha: float = Field(0.5, ge=0.0, lt=1.0, description="world guide: probability of sampling the guide "
                                                                 "(else the BSDF) where a cell learnt one")
     world_min_records: int = Field(32, ge=1, description="world guide: lit records a cell needs before it guides")
+    world_scope: Literal["tile", "frame"] = Field(
+        "tile", description="world guide: learnt by each tile from its own paths (tile), or once per frame "
+                            "from a learning pass over the whole frame that every tile starts from (frame; "
+                            "worker/frame_guide.py)")
+    world_learn_fraction: float = Field(
+        0.125, gt=0.0, le=1.0, description="world_scope frame: the learning pass's samples per pixel, as a "
+                                           "share of spp (traced on top of the frame's spp; they do not "
+                                           "reach the image)")
 
     @model_validator(mode="before")
     @classmethod

@@ -70,6 +70,9 @@ class FarmWorker:
         self._tiles_done = 0
         self._started_at = time.time()
         self._stop_signals = 0
+        from worker.shared_frame_guide import SharedFrameGuides
+        # The learning lock outlives a few missed heartbeats, as a tile's claim does.
+        self.frame_guides = SharedFrameGuides(farm.redis_bin, self.name, lock_ttl_s=farm.settings.task_idle_timeout_s)
 
     # ---------------------------------------------------------------- run ---
     def run(self) -> None:
@@ -161,7 +164,11 @@ class FarmWorker:
             raise PermanentTaskError(
                 f"the scene renders {renderer.width}x{renderer.height} pixels but the job was tiled for "
                 f"{task.frame_width}x{task.frame_height}; set spec.resolution explicitly")
-        return renderer.render_tile(task.tile, seed_key=(record.seed, task.frame))
+        seed_key = (record.seed, task.frame)
+        frame_guide = None
+        if renderer.frame_scoped_world:  # every tile of the frame starts from the frame's guide
+            frame_guide = self.frame_guides.get(task.job_id, task.frame, renderer, seed_key)
+        return renderer.render_tile(task.tile, seed_key=seed_key, frame_guide=frame_guide)
 
     def _renderer(self, record: JobRecord, spec, params: dict[str, str]):
         """The FrameRenderer of (scene, params, spec), loaded once and kept in a small LRU cache."""
@@ -194,6 +201,7 @@ class FarmWorker:
             try:
                 with self._lock:
                     current = self._current
+                self.frame_guides.renew()
                 if current is not None:
                     task, token = current
                     outcome = self.queue.heartbeat(task, token, self.name)

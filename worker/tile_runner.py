@@ -164,6 +164,7 @@ class FrameRenderer:
                                       (self.width, self.height), freeze=freeze)
         self._freeze = freeze
         self._path_tracer = None  # adaptive guiding's fallback, built on first use
+        self._frame_guides: dict = {}  # (seed key, spp) -> the frame's WorldGuide (world_scope frame)
 
     def path_tracer(self):
         """A tracer with Mitsuba's ``path`` (same max_depth and rr_depth): where adaptive guiding
@@ -178,9 +179,41 @@ class FrameRenderer:
         return self._path_tracer
 
     # ------------------------------------------------------------------
-    def render_tile(self, tile: Tile, seed_key: tuple = ("local", 0), spp: int | None = None) -> TileResult:
+    def new_world_guide(self):
+        """An empty world guide over this scene's grid, with the spec's settings."""
+        from worker.guiding.world_guide import ORIENTATIONS, WorldGuide
+
+        guiding = self.spec.guiding
+        return WorldGuide(self.world_layout, capacity=guiding.world_cells * ORIENTATIONS,
+                          resolution=guiding.world_resolution, alpha=guiding.world_alpha,
+                          min_records=guiding.world_min_records)
+
+    @property
+    def frame_scoped_world(self) -> bool:
+        """True when every tile starts from its frame's world guide (``world_scope`` frame)."""
+        return self.world_layout is not None and self.spec.guiding.world_scope == "frame"
+
+    def frame_guide(self, seed_key: tuple, spp: int | None = None):
+        """The frame's world guide (worker/frame_guide.py), learnt on first use and kept for the
+        frames of the last few seed keys (the tiles of a frame come one after another)."""
+        from worker.frame_guide import learn_frame_guide
+
+        budget = self.spec.spp if spp is None else int(spp)
+        key = (tuple(seed_key), budget)
+        guide = self._frame_guides.get(key)
+        if guide is None:
+            guide = self._frame_guides[key] = learn_frame_guide(self, seed_key, budget)
+            while len(self._frame_guides) > 2:
+                self._frame_guides.pop(next(iter(self._frame_guides)))
+        return guide
+
+    def render_tile(self, tile: Tile, seed_key: tuple = ("local", 0), spp: int | None = None,
+                    frame_guide=None) -> TileResult:
         """Render ``tile`` from seeds derived from ``seed_key``; ``spp`` overrides the spec's
-        budget for this tile (the benchmarks' spp ladder reuses one loaded scene)."""
+        budget for this tile (the benchmarks' spp ladder reuses one loaded scene).
+
+        With ``world_scope`` frame the tile starts from ``frame_guide`` (a built ``WorldGuide``,
+        e.g. from the farm's cache), or else from the one :meth:`frame_guide` learns."""
         start = time.perf_counter()
         spec, guiding = self.spec, self.spec.guiding
         budget = spec.spp if spp is None else int(spp)
@@ -207,10 +240,13 @@ class FrameRenderer:
 
         forest = world = None
         use_trees_spec = guided and guiding.pss_trees
-        if self.world_layout is not None:
-            from worker.guiding.world_guide import ORIENTATIONS, WorldGuide
-            world = WorldGuide(self.world_layout, capacity=guiding.world_cells * ORIENTATIONS, resolution=guiding.world_resolution,
-                               alpha=guiding.world_alpha, min_records=guiding.world_min_records)
+        t_frame_guide = 0.0
+        if self.frame_scoped_world:
+            t0 = time.perf_counter()
+            world = (frame_guide if frame_guide is not None else self.frame_guide(seed_key, budget)).copy()
+            t_frame_guide = time.perf_counter() - t0  # learning, when this tile was the frame's first
+        elif self.world_layout is not None:
+            world = self.new_world_guide()
         if use_trees_spec:
             from worker.guiding import KDForest
             forest = KDForest(num_trees=num_regions, dims=guiding.dims, max_depth=guiding.max_tree_depth,
@@ -262,6 +298,10 @@ class FrameRenderer:
                 lane_alpha = None
                 if use_world and guided_trees is not None:  # adaptive: regions that did not gain
                     lane_alpha = np.repeat(guided_trees[pixel_region].astype(np.float32), pass_spp)
+                elif use_world and adaptive and it_index == 0:
+                    # Adaptive guiding measures the uniform first iteration against a guided one:
+                    # a guide learnt before the tile (world_scope frame) sits this one out.
+                    lane_alpha = np.zeros(pixels * pass_spp, np.float32)
                 lane_pixel = None
                 if use_world and it_index > 0:  # guide-driven Russian roulette: the region's mean so far
                     lane_pixel = np.repeat(region_so_far[pixel_region].astype(np.float32), pass_spp)
@@ -377,6 +417,7 @@ class FrameRenderer:
             regions.append(region)
 
         timings = {"compile_s": t_compile, "render_s": t_render, "tree_s": t_tree, "world_guide_s": t_world,
+                   "frame_guide_s": t_frame_guide,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
                    "samples": int(sum(it.spp for it in plan) * pixels)}
         if world is not None:  # counts, in the same flat dict (the compositor sums what it knows)

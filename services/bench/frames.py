@@ -153,15 +153,22 @@ def render_frame(renderer, spp: int, seed_key: tuple, progress=None, description
     task = progress.add_task(description or f"{spp} spp", total=len(tiles)) if progress is not None else None
     start = time.perf_counter()
     results = []
+    frame_guide = None
+    if renderer.frame_scoped_world:
+        # Learnt here, inside the frame's time, for every render (never a kept one from an
+        # earlier render of the same seeds: a warm timing would leave the learning out).
+        from worker.frame_guide import learn_frame_guide
+        frame_guide = learn_frame_guide(renderer, seed_key, spp)
+    learn_s = time.perf_counter() - start
     for tile in tiles:
-        results.append(renderer.render_tile(tile, seed_key, spp=spp))
+        results.append(renderer.render_tile(tile, seed_key, spp=spp, frame_guide=frame_guide))
         if task is not None:
             progress.advance(task)
     rgb, spp_img, variance, _rows = assemble_frame(renderer.width, renderer.height, results)
     wall = time.perf_counter() - start
     if task is not None:
         progress.remove_task(task)
-    timings: dict = {}
+    timings: dict = {"frame_guide_s": learn_s} if frame_guide is not None else {}
     for r in results:
         for key, value in r.timings.items():
             timings[key] = timings.get(key, 0) + value

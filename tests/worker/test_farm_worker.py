@@ -173,6 +173,32 @@ def test_one_or_two_workers_give_identical_pixels(farm, tmp_path):
                                   frame_pixels(farm, two, 5, tmp_path)[0]["RGB"])
 
 
+def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_render(farm, tmp_path):
+    # world_scope frame: every tile starts from the frame's world guide, which one of the two
+    # workers learns and both use (through Redis); the compositor deletes it with the tiles.
+    guiding = {"preset": "relay", "world_scope": "frame", "world_cells": 8, "world_min_records": 4}
+    spec = {"frames": [5], "spp": 16, "resolution": [64, 36], "tile_size": 16, "seed": "shared-guide",
+            "guiding": guiding}
+    farm.start_worker()
+    farm.start_worker()
+    wait_until(lambda: len(farm.live_workers()) == 2, 30, farm, "two workers")
+    job = finish(farm, farm.client.submit(DOOR_GAP, spec))
+    assert job["status"] == "done", (job, farm.log_tail())
+    learnt = f"job {job['id']} frame 5: learnt the frame's world guide"
+    assert sum(log.read_text().count(learnt) for log in set(farm.logs) if log.exists()) == 1, farm.log_tail()
+    r = redis.Redis.from_url(farm.redis_url)
+    assert r.exists(keys.frame_guide(job["id"], 5)) == 0
+
+    from worker.tile_runner import FrameRenderer
+
+    record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
+    renderer = FrameRenderer(DOOR_GAP, record.frame_spec(5), record.frame_params(5))
+    local = [renderer.render_tile(tile, seed_key=(record.seed, 5)) for tile in record.tiles(5)]
+    assert sum(res.timings["world_learnt_cells"] for res in local) > 0
+    rgb, _, _, _ = assemble_frame(64, 36, local)
+    np.testing.assert_array_equal(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"], rgb)
+
+
 def test_cancel_mid_job(farm):
     farm.start_worker()
     job = farm.client.submit(DOOR_GAP, {"frames": "1-6", "spp": 64, "resolution": [64, 36], "tile_size": 16})

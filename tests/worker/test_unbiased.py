@@ -47,6 +47,9 @@ def _native(scene, res, params, spp):
                              world_alpha=0.8, collect_fraction=0.25), id="world-from-bounce-0"),
     pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, adaptive_cost=1.0),
                  id="relay-adaptive"),
+    # Every tile starts from the frame's guide, learnt before them (worker/frame_guide.py).
+    pytest.param(GuidingSpec(preset="relay", world_scope="frame", world_cells=8, world_min_records=4,
+                             adaptive_cost=1.0), id="relay-frame-guide"),
 ])
 def test_agrees_with_native_path(scene, res, params, guiding):
     if not scene.exists():

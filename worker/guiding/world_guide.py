@@ -205,6 +205,44 @@ class WorldGuide:
         self.records = 0
         self.arrays = self._empty_arrays()
 
+    # ------------------------------------------------ sharing a frame's guide ---
+    #: The statistics a guide is built from: everything :meth:`add` accumulates.
+    STATE_FIELDS = ("energy", "lit_bins", "irradiance_sum", "vertices")
+
+    def copy(self) -> "WorldGuide":
+        """An independent guide with the same records and built arrays (a tile starts from the
+        frame's guide and adds its own records to its copy)."""
+        other = object.__new__(WorldGuide)
+        other.__dict__.update(self.__dict__)
+        for name in self.STATE_FIELDS:
+            setattr(other, name, getattr(self, name).copy())
+        return other  # the arrays are never changed in place (build makes new ones): shared
+
+    def to_bytes(self) -> bytes:
+        """The accumulated records, compressed (most cells of a frame's grid stay empty)."""
+        import io
+
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, records=np.int64(self.records),
+                            **{name: getattr(self, name) for name in self.STATE_FIELDS})
+        return buffer.getvalue()
+
+    def load_bytes(self, data: bytes) -> "WorldGuide":
+        """Replace this guide's records with those of :meth:`to_bytes` and build; same layout and
+        resolution required (the blob of another spec or scene is refused)."""
+        import io
+
+        with np.load(io.BytesIO(data)) as blob:
+            for name in self.STATE_FIELDS:
+                value = blob[name]
+                if value.shape != getattr(self, name).shape:
+                    raise ValueError(f"world guide state {name} has shape {value.shape}, this guide "
+                                     f"{getattr(self, name).shape}: it was built for another scene or spec")
+                setattr(self, name, value.astype(getattr(self, name).dtype))
+            self.records = int(blob["records"])
+        self.build()
+        return self
+
     def _empty_arrays(self) -> GuideArrays:
         size = self.capacity * self.bins
         return GuideArrays(prob=np.full(size, 1.0 / self.bins, np.float32), threshold=np.ones(size, np.float32),

@@ -1,0 +1,90 @@
+"""A frame's world guide (worker/frame_guide.py, worker/shared_frame_guide.py): its schedule, its
+determinism, and one learning per frame across workers sharing a real Redis."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import redis
+
+from services import keys
+from services.render_spec import GuidingSpec, RenderSpec, split_tiles
+from worker.frame_guide import learn_frame_guide, learn_schedule, learn_spp
+from worker.shared_frame_guide import SharedFrameGuides
+from worker.tile_runner import FrameRenderer
+from tests.worker.render_helpers import SCENES
+
+DOOR_GAP = SCENES / "door-gap" / "scene.xml"
+# A dense guide (few cells, few records needed) so that these tiny frames learn one.
+FRAME_GUIDING = GuidingSpec(preset="relay", world_scope="frame", world_cells=8, world_min_records=4)
+
+
+def test_learning_iterations_double_and_sum_to_the_budget():
+    assert learn_schedule(1) == [1]
+    assert learn_schedule(2) == [2]
+    assert learn_schedule(3) == [1, 2]
+    assert learn_schedule(8) == [1, 2, 5]
+    assert learn_schedule(15) == [1, 2, 4, 8]
+    assert learn_schedule(0) == []
+    for total in range(1, 300):
+        schedule = learn_schedule(total)
+        assert sum(schedule) == total and all(b >= a for a, b in zip(schedule, schedule[1:]))
+    assert learn_spp(64, 0.125) == 8 and learn_spp(2, 0.125) == 1
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    return FrameRenderer(DOOR_GAP, RenderSpec(spp=16, resolution=(32, 18), tile_size=16, guiding=FRAME_GUIDING),
+                         {"frame": "5"})
+
+
+def test_every_tile_starts_from_the_same_frame_guide_and_gets_the_same_bits_from_its_bytes(renderer):
+    guide = learn_frame_guide(renderer, ("seed", 5), 16)
+    assert guide.learnt_cells > 0
+    again = learn_frame_guide(renderer, ("seed", 5), 16)
+    np.testing.assert_array_equal(again.arrays.prob, guide.arrays.prob)   # deterministic
+    other_seed = learn_frame_guide(renderer, ("seed", 6), 16)
+    assert not np.array_equal(other_seed.arrays.prob, guide.arrays.prob)  # ... from its seeds
+    shipped = renderer.new_world_guide().load_bytes(guide.to_bytes())
+    for tile in split_tiles(32, 18, 16):
+        a = renderer.render_tile(tile, ("seed", 5), frame_guide=guide)
+        b = renderer.render_tile(tile, ("seed", 5), frame_guide=shipped)
+        c = renderer.render_tile(tile, ("seed", 5))  # learnt by the renderer itself
+        for other in (b, c):
+            np.testing.assert_array_equal(other.rgb, a.rgb)
+            np.testing.assert_array_equal(other.variance, a.variance)
+            assert other.regions == a.regions
+        assert a.timings["world_learnt_cells"] >= guide.learnt_cells
+    # The tiles added to copies: the frame's guide is what it was.
+    np.testing.assert_array_equal(guide.arrays.prob, again.arrays.prob)
+
+
+def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redis_url, renderer):
+    client = redis.Redis.from_url(redis_url)
+    first = SharedFrameGuides(client, "worker-a", lock_ttl_s=2.0)
+    second = SharedFrameGuides(client, "worker-b", lock_ttl_s=2.0)
+    # Two workers ask at once: one learns, the other waits for it and loads the bytes.
+    got = {}
+    threads = [threading.Thread(target=lambda s=s: got.setdefault(s.name, s.get("job1", 5, renderer, ("seed", 5))))
+               for s in (first, second)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert first.learnt + second.learnt == 1 and first.loaded + second.loaded == 1
+    np.testing.assert_array_equal(got["worker-a"].arrays.prob, got["worker-b"].arrays.prob)
+    assert client.get(keys.frame_guide("job1", 5)) is not None
+    assert client.get(keys.frame_guide_lock("job1", 5)) is None  # released
+    # Asked again, a worker uses the guide it holds.
+    assert first.get("job1", 5, renderer, ("seed", 5)) is got["worker-a"]
+
+    # A worker died while learning frame 6: its lock expires, and the next worker learns it.
+    client.set(keys.frame_guide_lock("job1", 6), "dead-worker", px=600)
+    learnt_before, start = second.learnt, time.monotonic()
+    guide = second.get("job1", 6, renderer, ("seed", 6))
+    assert time.monotonic() - start >= 0.5  # it waited for the dead worker's lock
+    assert second.learnt == learnt_before + 1
+    assert guide.learnt_cells > 0 and client.get(keys.frame_guide("job1", 6)) is not None
