@@ -45,6 +45,8 @@ def render(
     region_size: Annotated[Optional[int], typer.Option(help="guiding region (one tree) edge, pixels")] = None,
     world_guide: Annotated[Optional[bool], typer.Option("--world-guide/--no-world-guide",
                                                         help="the relay's world-space guide after the PSS bounces")] = None,
+    world_scope: Annotated[Optional[str], typer.Option(help="world guide learnt per tile, or per frame (one "
+                                                            "learning pass over the frame, shared by its tiles)")] = None,
     no_nee_first_bounce: Annotated[bool, typer.Option("--no-nee-first-bounce",
                                                       help="the paper's protocol: no NEE at the first vertex")] = False,
     param: Annotated[list[str], typer.Option("--param", "-p", help="scene <default> KEY=VALUE")] = [],  # noqa: B006
@@ -68,7 +70,8 @@ def render(
     # Only the options given override the preset's values, as a partial spec does in the API.
     given = {"guide_prob": guide_prob, "guided_bounces": guided_bounces, "combine": combine, "adaptive": adaptive,
              "adaptive_cost": adaptive_cost, "split_threshold": split_threshold, "split_on": split_on,
-             "collect_fraction": collect_fraction, "region_size": region_size, "world_guide": world_guide}
+             "collect_fraction": collect_fraction, "region_size": region_size, "world_guide": world_guide,
+             "world_scope": world_scope}
     guiding_fields = {k: v for k, v in given.items() if v is not None}
     try:
         frame_list = parse_frames(frames) if frames else [None]

@@ -10,9 +10,11 @@ whole frame first, with no PSS trees:
     ``world_learn_fraction * spp``), each over every tile of the frame, with the guide
     built from all records so far (Mueller et al. 2017's doubling iterations)
 
-and every tile then starts from a copy of that guide and adds its own collection records to
-it. The learning samples do not reach the image (they are extra cost, counted in every
-equal-time benchmark). Everything is seeded from (job seed, frame), so the frame's guide is
+and every tile then samples that guide as it is: its own collection paths still train its PSS
+trees, but their world records would change little (on veach-ajar the per-sample gain was
+2.978 with them and 2.977 without, for 10% more time). The learning samples do not reach the
+image (they are extra cost, counted in every equal-time benchmark): its first iterations are
+unguided, and mixing them in with count weights would raise the variance of the guided ones. Everything is seeded from (job seed, frame), so the frame's guide is
 the same on every worker, and so are the tiles rendered from it: a worker may compute it
 itself or take it from the farm's cache (``worker.farm_worker``) and get the same bits.
 
@@ -26,7 +28,6 @@ import math
 
 import numpy as np
 
-from services.render_spec import split_tiles
 from worker.accumulate import LUMINANCE
 from worker.adaptive import region_mean_luminance
 
@@ -51,43 +52,44 @@ def learn_spp(spec_spp: int, fraction: float) -> int:
 
 def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     """The frame's world guide, learnt by ``renderer`` (a ``FrameRenderer``) from seeds of
-    ``seed_key``, at the learning share of ``spp``; returns the built ``WorldGuide``."""
+    ``seed_key``, at the learning share of ``spp``; returns the built ``WorldGuide``.
+
+    Each iteration traces the frame in bands of whole rows, as few wavefronts as the record
+    buffers allow (a wavefront has a fixed cost of a few ms: per tile, it was a quarter of the
+    learning time at 320x180).
+    """
     from worker.tile_runner import MAX_RECORD_WAVEFRONT, derive_seed
 
     guiding = renderer.spec.guiding
     world = renderer.new_world_guide()
-    tiles = split_tiles(renderer.width, renderer.height, renderer.spec.tile_size)
-    R = guiding.region_size
-    # Per tile: which guiding region each pixel is in, and the luminance summed so far (the
-    # guide-driven Russian roulette compares a path with its region's mean, as in a tile).
-    layouts = []
-    for tile in tiles:
-        regions_x = math.ceil(tile.width / R)
-        pix_y, pix_x = np.divmod(np.arange(tile.width * tile.height), tile.width)
-        pixel_region = (pix_y // R) * regions_x + pix_x // R
-        layouts.append((pixel_region, regions_x * math.ceil(tile.height / R)))
-    lum_sums = [np.zeros(t.width * t.height) for t in tiles]
+    width, height, R = renderer.width, renderer.height, guiding.region_size
+    # Guiding regions of the whole frame (R x R pixels): the guide-driven Russian roulette
+    # compares a path with its region's mean so far, as in a tile.
+    pix_y, pix_x = np.divmod(np.arange(width * height), width)
+    pixel_region = (pix_y // R) * math.ceil(width / R) + pix_x // R
+    num_regions = int(pixel_region.max()) + 1
+    lum_sum = np.zeros(width * height)
     samples_so_far = 0
 
     for it_index, iteration_spp in enumerate(learn_schedule(learn_spp(spp, guiding.world_learn_fraction))):
-        for tile, (pixel_region, num_regions), lum_sum in zip(tiles, layouts, lum_sums):
-            pixels = tile.width * tile.height
-            lane_pixel = None
-            if samples_so_far:
-                region_mean = region_mean_luminance(lum_sum / samples_so_far, pixel_region, num_regions)
-                lane_pixel = region_mean[pixel_region].astype(np.float32)
-            passes = max(1, math.ceil(pixels * iteration_spp / MAX_RECORD_WAVEFRONT))
-            for pass_index in range(passes):
-                pass_spp = iteration_spp // passes + (1 if pass_index < iteration_spp % passes else 0)
-                if pass_spp == 0:
-                    continue
-                seed = derive_seed(*seed_key, "world-learn", tile.index, it_index, pass_index)
+        lane_pixel = None
+        if samples_so_far:
+            region_mean = region_mean_luminance(lum_sum / samples_so_far, pixel_region, num_regions)
+            lane_pixel = region_mean[pixel_region].astype(np.float32)
+        # Bands of rows x spp passes, each at most MAX_RECORD_WAVEFRONT samples.
+        spp_passes = max(1, math.ceil(width * iteration_spp / MAX_RECORD_WAVEFRONT))
+        for pass_index in range(spp_passes):
+            pass_spp = iteration_spp // spp_passes + (1 if pass_index < iteration_spp % spp_passes else 0)
+            rows = max(1, MAX_RECORD_WAVEFRONT // (width * pass_spp))
+            for y0 in range(0, height, rows):
+                band = slice(y0 * width, min(y0 + rows, height) * width)
+                band_height = min(rows, height - y0)
+                seed = derive_seed(*seed_key, "world-learn", it_index, pass_index, y0)
                 out = renderer.tracer.trace(
-                    tile.x0, tile.y0, tile.width, tile.height, pass_spp, seed & 0xFFFFFFFF,
-                    world=world.arrays, collect_world=True,
-                    lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel, pass_spp))
+                    0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=world.arrays, collect_world=True,
+                    lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp))
                 rgb = np.where(np.isfinite(out.rgb), out.rgb, 0.0)
-                lum_sum += (rgb @ LUMINANCE).reshape(pixels, pass_spp).sum(axis=1)
+                lum_sum[band] += (rgb @ LUMINANCE).reshape(-1, pass_spp).sum(axis=1)
                 world.add(*out.world_records)
         samples_so_far += iteration_spp
         world.build()

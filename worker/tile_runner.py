@@ -212,8 +212,8 @@ class FrameRenderer:
         """Render ``tile`` from seeds derived from ``seed_key``; ``spp`` overrides the spec's
         budget for this tile (the benchmarks' spp ladder reuses one loaded scene).
 
-        With ``world_scope`` frame the tile starts from ``frame_guide`` (a built ``WorldGuide``,
-        e.g. from the farm's cache), or else from the one :meth:`frame_guide` learns."""
+        With ``world_scope`` frame the tile samples ``frame_guide`` (a built ``WorldGuide``, e.g.
+        from the farm's cache), or else the one :meth:`frame_guide` learns, and adds nothing to it."""
         start = time.perf_counter()
         spec, guiding = self.spec, self.spec.guiding
         budget = spec.spp if spp is None else int(spp)
@@ -243,7 +243,7 @@ class FrameRenderer:
         t_frame_guide = 0.0
         if self.frame_scoped_world:
             t0 = time.perf_counter()
-            world = (frame_guide if frame_guide is not None else self.frame_guide(seed_key, budget)).copy()
+            world = frame_guide if frame_guide is not None else self.frame_guide(seed_key, budget)
             t_frame_guide = time.perf_counter() - t0  # learning, when this tile was the frame's first
         elif self.world_layout is not None:
             world = self.new_world_guide()
@@ -275,7 +275,10 @@ class FrameRenderer:
             counts = {k: np.zeros(num_regions, dtype=np.int64) for k in ("samples", "zero", "nee", "nee_zero")}
             records = np.zeros(num_regions)
             # World-guide records take K slots a sample: collection wavefronts are smaller.
-            collect_world = use_world and iteration.collect
+            # A frame's guide is used as it is: it learnt from every pixel of the frame, and the
+            # tile's own records changed the per-sample gain by 0.001 on veach-ajar (2.978 vs
+            # 2.977) for 10% of the time (BENCHMARKS.md).
+            collect_world = use_world and iteration.collect and not self.frame_scoped_world
             limit = MAX_RECORD_WAVEFRONT if collect_world else MAX_WAVEFRONT
             passes = max(1, math.ceil(pixels * iteration.spp / limit))
             for pass_index in range(passes):
@@ -343,7 +346,8 @@ class FrameRenderer:
                 t_tree += time.perf_counter() - t0
             if iteration.collect and world is not None:
                 t0 = time.perf_counter()
-                world.build()
+                if collect_world:
+                    world.build()
                 t_world += time.perf_counter() - t0
                 # Each region's mean luminance over the iterations so far (the pixel value the
                 # guide-driven Russian roulette compares a path's expected contribution with).
@@ -421,6 +425,8 @@ class FrameRenderer:
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
                    "samples": int(sum(it.spp for it in plan) * pixels)}
         if world is not None:  # counts, in the same flat dict (the compositor sums what it knows)
-            timings.update(world_records=int(world.records), world_learnt_cells=world.learnt_cells)
+            # (A frame's guide counts its records once, in the frame's own timings, not per tile.)
+            timings.update(world_records=0 if self.frame_scoped_world else int(world.records),
+                           world_learnt_cells=world.learnt_cells)
         return TileResult(tile=tile, rgb=rgb_img, spp=np.full((h, w_), spp_image, dtype=np.uint32),
                           variance=variance.reshape(h, w_).astype(np.float32), regions=regions, timings=timings)

@@ -58,7 +58,7 @@ def test_every_tile_starts_from_the_same_frame_guide_and_gets_the_same_bits_from
             np.testing.assert_array_equal(other.variance, a.variance)
             assert other.regions == a.regions
         assert a.timings["world_learnt_cells"] >= guide.learnt_cells
-    # The tiles added to copies: the frame's guide is what it was.
+    # The tiles only read it: the frame's guide is what it was.
     np.testing.assert_array_equal(guide.arrays.prob, again.arrays.prob)
 
 

@@ -286,16 +286,18 @@ class WorldGuide:
         f = self.resolution // res
         return a.reshape(len(a), res, f, res, f).sum(axis=(2, 4)).reshape(len(a), res * res)
 
-    def _refined(self, coarse: np.ndarray, coarse_res: int) -> np.ndarray:
-        """The fine distribution: each coarse bin's mass split over its 4 children, level by level,
-        by the children's share of the energy, shrunk toward an even split by ``directional_shrinkage``
-        lit records (an adaptive quadtree in effect: bins refine where records say, else split evenly)."""
+    def _refined(self, coarse: np.ndarray, coarse_res: int, rows: np.ndarray) -> np.ndarray:
+        """The fine distribution of cells ``rows`` (their coarse distributions ``coarse``): each
+        coarse bin's mass split over its 4 children, level by level, by the children's share of
+        the energy, shrunk toward an even split by ``directional_shrinkage`` lit records (an
+        adaptive quadtree in effect: bins refine where records say, else split evenly)."""
         p, res, cells = coarse.reshape(-1, coarse_res, coarse_res), coarse_res, len(coarse)
         k = self.directional_shrinkage
+        energy, lit_bins = self.energy[rows], self.lit_bins[rows].astype(np.float64)
         while res < self.resolution:
             res *= 2
-            e = self._coarse(self.energy, res).reshape(cells, res // 2, 2, res // 2, 2)
-            n = self._coarse(self.lit_bins.astype(np.float64), res).reshape(cells, res // 2, 2, res // 2, 2)
+            e = self._coarse(energy, res).reshape(cells, res // 2, 2, res // 2, 2)
+            n = self._coarse(lit_bins, res).reshape(cells, res // 2, 2, res // 2, 2)
             e_parent = e.sum(axis=(2, 4), keepdims=True)
             n_parent = n.sum(axis=(2, 4), keepdims=True)
             share = np.where(e_parent > 0, e / np.where(e_parent > 0, e_parent, 1.0), 0.25)
@@ -304,7 +306,8 @@ class WorldGuide:
         return p.reshape(cells, -1)
 
     def _shrunk_distributions(self) -> tuple[np.ndarray, np.ndarray]:
-        """Each cell's distribution, shrunk toward its neighbourhood's: (prob (cells, B), lit support).
+        """Each cell's coarse distribution, shrunk toward its neighbourhood's: (prob (cells, b) at
+        the coarse resolution, lit support (cells,)).
 
         A cell's own histogram from n lit records is noisy when n is small, and a guide that
         samples noise does worse than the BSDF. So, as a Bayesian estimate with the coarser
@@ -339,19 +342,21 @@ class WorldGuide:
         p1 = (n1[..., None] * normalise(e1) + k * p2) / (n1[..., None] + k)   # blocks
         p0 = (lit[..., None] * normalise(energy) + k * up(p1)) / (lit[..., None] + k)
         support = lit + up(n1)
-        return self._refined(p0.reshape(-1, b), coarse_res), support.reshape(-1)
+        return p0.reshape(-1, b), support.reshape(-1)
 
     def build(self) -> GuideArrays:
         """Alias tables from all records so far; cells whose neighbourhood has too few lit
-        records get alpha 0 (BSDF sampling only)."""
-        shrunk, support = self._shrunk_distributions()
+        records get alpha 0 (BSDF sampling only). Only those cells are refined to the full
+        resolution (most of a scene's grid is empty space)."""
+        coarse, support = self._shrunk_distributions()
         learnt = support >= self.min_records
         prob = np.full(self.energy.shape, 1.0 / self.bins)
         threshold = np.ones(prob.shape)
         alias = np.tile(np.arange(self.bins, dtype=np.int64), (len(prob), 1))
         rows = np.flatnonzero(learnt)
         if len(rows):
-            prob[rows] = (1.0 - self.uniform_mix) * shrunk[rows] + self.uniform_mix / self.bins
+            shrunk = self._refined(coarse[rows], min(self.resolution, self.coarse_resolution), rows)
+            prob[rows] = (1.0 - self.uniform_mix) * shrunk + self.uniform_mix / self.bins
             sub_t, sub_a = threshold[rows], alias[rows]
             _build_alias(np.ascontiguousarray(prob[rows]), sub_t, sub_a)
             threshold[rows], alias[rows] = sub_t, sub_a
