@@ -85,6 +85,8 @@ class SceneInfoPublic(BaseModel):
     sha256: str
     name: str
     entry: str
+    loaded: dict | None = Field(None, description="what Mitsuba reported loading the scene at submit (first "
+                                                  "frame): film_size, sensor, sensors, emitters, shapes")
 
 
 class JobPublic(BaseModel):
@@ -128,7 +130,8 @@ class JobPublic(BaseModel):
             progress=state.tiles_done / state.tiles_total if state.tiles_total else 0.0,
             frames=frames, errors=state.errors, spec=record.spec, params=record.params,
             per_frame=record.per_frame, half=record.half, priority=record.priority, seed=record.seed,
-            scene=SceneInfoPublic(sha256=record.scene.sha256, name=record.scene.name, entry=record.scene.entry),
+            scene=SceneInfoPublic(sha256=record.scene.sha256, name=record.scene.name, entry=record.scene.entry,
+                                  loaded=record.scene_report),
         )
 
 

@@ -28,6 +28,8 @@ from services import keys
 from services.render_spec import RenderSpec, Tile, split_tiles
 
 MAX_FRAMES = 10_000
+#: The largest frame number: frames go into the EXR header as a 32-bit signed int.
+MAX_FRAME_NUMBER = 2**31 - 1
 #: Only the newest tile errors are kept per job (the first failure's text is kept in ``error``).
 MAX_ERRORS_KEPT = 50
 
@@ -109,6 +111,9 @@ def parse_frames(value: str | int | list[int]) -> list[int]:
         raise ValueError("frames is empty: give at least one frame, e.g. \"1\"")
     if any(f < 0 for f in frames):
         raise ValueError(f"frames {value!r}: frame numbers must be >= 0")
+    if any(f > MAX_FRAME_NUMBER for f in frames):
+        raise ValueError(f"frames {value!r}: frame numbers must be <= {MAX_FRAME_NUMBER} (the EXR header "
+                         "stores the frame number as a 32-bit integer)")
     if len(set(frames)) != len(frames):
         raise ValueError(f"frames {value!r}: a frame appears twice")
     if len(frames) > MAX_FRAMES:
@@ -142,6 +147,7 @@ class JobRecord(BaseModel):
     priority: Priority = Priority.normal
     seed: str                                          # seed_key = (seed, frame); the job id unless given
     scene: SceneRef
+    scene_report: dict | None = None                   # what loading the scene at submit told (scene_probe)
 
     def frame_params(self, frame: int) -> dict[str, str]:
         """Scene ``<default>`` values for one frame: params, the frame's overrides, then ``frame``."""

@@ -23,11 +23,13 @@ GUIDING_PRESETS: dict[str, dict[str, Any]] = {
     # region's tree only where it measured a gain (Mitsuba's path renders tiles with none).
     "farm": {"guided_bounces": 1, "combine": "all", "adaptive": True},
     # The paper's future work, the relay race: the farm preset's first-bounce trees, and a
-    # world-space guide (worker/guiding/world_guide.py) for every later bounce.
-    # Its adaptive cost factor is the relay's own: a relay sample costs about 1.7x one of
-    # Mitsuba's path (bench throughput on veach-ajar: 0.60x path's samples per second).
-    "relay": {"guided_bounces": 1, "combine": "all", "adaptive": True, "world_guide": True,
-              "adaptive_cost": 1.7},
+    # world-space guide (worker/guiding/world_guide.py) for every later bounce, learnt once per
+    # frame (worker/frame_guide.py: per tile, records were too few; BENCHMARKS.md).
+    # Not adaptive: with the frame's guide, adaptive guiding lost on every scene measured
+    # (its uniform iteration, and regions it switched off that did gain; BENCHMARKS.md). Its
+    # cost factor, when asked for, is the relay's own (0.60x path's samples per second).
+    "relay": {"guided_bounces": 1, "combine": "all", "adaptive": False, "world_guide": True,
+              "world_scope": "frame", "adaptive_cost": 1.7},
 }
 
 

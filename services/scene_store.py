@@ -226,6 +226,18 @@ def check_scene_files(filename: str, data: bytes, info: SceneInfo,
 
 
 # ---------------------------------------------------------------- store ---
+def unpack_upload(kind: str, entry: str, data: bytes, folder: Path) -> None:
+    """Write an upload's files into ``folder`` (an existing, empty folder)."""
+    if kind == "zip":
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            for info in archive.infolist():
+                if not _safe_name(info.filename):  # validated at upload; checked again here
+                    raise SceneError(f"unsafe entry {info.filename!r} in the scene upload")
+            archive.extractall(folder)
+    else:
+        (folder / entry).write_bytes(data)
+
+
 def scene_ref(filename: str, data: bytes, info: SceneInfo) -> SceneRef:
     """The content address (sha256) and description of a validated upload."""
     return SceneRef(sha256=hashlib.sha256(data).hexdigest(), kind=info.kind, entry=info.entry,
@@ -262,14 +274,7 @@ class SceneStore:
             # Unpack beside the final folder, then rename: a concurrent worker never sees half a scene.
             tmp = Path(tempfile.mkdtemp(prefix=f".{ref.sha256[:12]}-", dir=self.cache_dir))
             try:
-                if ref.kind == "zip":
-                    with zipfile.ZipFile(io.BytesIO(data)) as archive:
-                        for info in archive.infolist():
-                            if not _safe_name(info.filename):  # validated at upload; checked again here
-                                raise SceneError(f"unsafe entry {info.filename!r} in scene {ref.sha256}")
-                        archive.extractall(tmp)
-                else:
-                    (tmp / ref.entry).write_bytes(data)
+                unpack_upload(ref.kind, ref.entry, data, tmp)
                 os.replace(tmp, folder)
             except OSError:
                 if not folder.is_dir():

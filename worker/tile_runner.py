@@ -23,7 +23,6 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-import threading
 import time
 from pathlib import Path
 
@@ -62,35 +61,16 @@ def _scene_max_depth(scene) -> int | None:
     return -1 if value >= 2 ** 31 else value  # Mitsuba prints "infinite" (-1) as an unsigned int
 
 
-_RESOLVER_LOCK = threading.Lock()
-
-
 def _load_confined(mi, upload_root: Path, scene_path: Path, params: dict[str, str]):
-    """Load an uploaded scene so that it reads only its upload's files (services.scene_paths).
+    """Load an uploaded scene so that it reads only its upload's files (``services.scene_probe``:
+    resolved and checked by services.scene_paths, loaded with a resolver of the scene's folder)."""
+    from services.scene_paths import ScenePathError
+    from services.scene_probe import load_confined
 
-    The scene is resolved (parameters, includes, search paths) and checked here, then loaded from
-    that resolved text with a file resolver that holds only the scene's folder and Mitsuba's own
-    plugins: no value can reach the worker's working directory or any other file of its host.
-    """
-    from services.scene_paths import FolderFiles, resolve_scene
-
-    root = upload_root.resolve()
     try:
-        entry = scene_path.resolve().relative_to(root).as_posix()
-        resolved = resolve_scene(FolderFiles(root), entry, params)
-    except ValueError as exc:  # ScenePathError, or a scene file outside its upload folder
+        return load_confined(mi, upload_root, scene_path, params)
+    except ScenePathError as exc:
         raise SceneError(f"cannot load scene {scene_path.name}: {exc}") from None
-    confined = mi.FileResolver()
-    confined.clear()
-    confined.append(str(scene_path.resolve().parent))
-    confined.append(str(Path(mi.__file__).resolve().parent))  # Mitsuba finds its plugins through it
-    with _RESOLVER_LOCK:
-        previous = mi.file_resolver()
-        mi.set_file_resolver(confined)
-        try:
-            return mi.load_string(resolved.xml, optimize=False)
-        finally:
-            mi.set_file_resolver(previous)
 
 
 class FrameRenderer:

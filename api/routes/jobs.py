@@ -16,6 +16,7 @@ from api.schemas import JobCreate, JobPublic
 from services.compositor import frame_paths
 from services.farm import Farm, job_dir
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
+from services.scene_probe import ProbeError, probe_upload
 from services.scene_store import MAX_UPLOAD_BYTES, SceneError, check_scene_files, inspect_upload, scene_ref
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Depends(require_token)])
@@ -32,6 +33,17 @@ def _validation_message(exc: ValidationError) -> str:
         got = f" (got {error['input']!r})" if "input" in error and not isinstance(error["input"], dict) else ""
         lines.append(f"{where}: {error['msg']}{got}")
     return "; ".join(lines)
+
+
+def _check_aspect(resolution: tuple[int, int], film: tuple[int, int], frame: int) -> None:
+    """The renderer keeps the film's aspect ratio (the camera's field of view follows the film):
+    refuse, naming the field, a resolution it would refuse in the worker (worker.tile_runner)."""
+    width, height = resolution
+    film_w, film_h = film
+    if abs(width / height - film_w / film_h) > 0.01 * film_w / film_h:
+        raise HTTPException(422, f"spec.resolution {width}x{height} does not keep the aspect ratio of the film "
+                                 f"({film_w}x{film_h}, frame {frame}); choose e.g. "
+                                 f"[{width}, {max(1, round(width * film_h / film_w))}] or leave resolution out")
 
 
 def _read_upload(scene: UploadFile) -> bytes:
@@ -79,17 +91,28 @@ def create_job(
         half=job_in.half, priority=job_in.priority, seed=job_in.seed or job_id,
         scene=scene_ref(filename, data, info),
     )
-    for frame in record.frames:
-        size = job_in.resolution or info.film_size(record.frame_params(frame))
-        if size is None:
-            raise HTTPException(422, f"the frame size cannot be read from {info.entry} (no <sensor> with a "
-                                     "<film>, or its size comes from elsewhere); set resolution, e.g. [320, 180]")
-        record.sizes[frame] = tuple(size)
     # Every file each frame's scene would read must be in the upload (services.scene_paths).
+    param_sets = [record.frame_params(f) for f in record.frames]
     try:
-        check_scene_files(filename, data, info, [record.frame_params(f) for f in record.frames])
+        check_scene_files(filename, data, info, param_sets)
     except SceneError as exc:
         raise HTTPException(status.HTTP_400_BAD_REQUEST, str(exc)) from None
+    # ... and Mitsuba must load it, in a child process (services.scene_probe): unknown plugins,
+    # parameters of the wrong type, no sensor are refused here, not by a worker later.
+    try:
+        reports = probe_upload(record.scene.sha256, info.kind, info.entry, data, param_sets, filename)
+    except ProbeError as exc:
+        raise HTTPException(status.HTTP_400_BAD_REQUEST, str(exc)) from None
+    for frame, params in zip(record.frames, param_sets):
+        report = reports.get(tuple(sorted(params.items())))
+        film = report.film_size if report is not None else info.film_size(params)
+        if film is None:
+            raise HTTPException(422, f"the frame size cannot be read from {info.entry} (no <sensor> with a "
+                                     "<film>, or its size comes from elsewhere); set resolution, e.g. [320, 180]")
+        if job_in.resolution is not None:
+            _check_aspect(job_in.resolution, film, frame)
+        record.sizes[frame] = tuple(job_in.resolution or film)
+    record.scene_report = next(iter(reports.values())).to_dict()
     tiles = record.tiles_total
     if tiles > MAX_TILES_PER_JOB:
         raise HTTPException(422, f"the job has {tiles} tiles; at most {MAX_TILES_PER_JOB} are allowed: "

@@ -9,7 +9,8 @@ Reported per method, from the median warm frame:
 samples_per_s               width x height x spp / wall time (guided: collection included)
 vs_path                     samples_per_s / native path's
 tree_share                  sum over tiles of tree_s / wall time (drawing u, records, updates)
-world_guide_share           sum over tiles of world_guide_s / wall time (the relay's guide: records, builds)
+world_guide_share           the relay's guide / wall time: its records and builds in the tiles (world_guide_s),
+                            and the frame's learning pass (frame_guide_s, kernel time included)
 kernel_share                sum over tiles of render_s (kernel time) / wall time
 kernels_compiled_first      kernels compiled by the cold frame (sum over its tiles)
 kernels_compiled_warm       kernels compiled by a warm frame: should be 0
@@ -64,8 +65,8 @@ def run_throughput(scene: str | Path, *, spp: int, resolution: tuple[int, int] |
             "wall_s": median, "wall_s_all": walls,
             "first_frame_s": cold.wall_s, "load_s": load_s,
             "tree_s": t.get("tree_s", 0.0), "tree_share": t.get("tree_s", 0.0) / warm.wall_s,
-            "world_guide_s": t.get("world_guide_s", 0.0),
-            "world_guide_share": t.get("world_guide_s", 0.0) / warm.wall_s,
+            "world_guide_s": t.get("world_guide_s", 0.0) + t.get("frame_guide_s", 0.0),
+            "world_guide_share": (t.get("world_guide_s", 0.0) + t.get("frame_guide_s", 0.0)) / warm.wall_s,
             "kernel_s": t.get("render_s", 0.0), "kernel_share": t.get("render_s", 0.0) / warm.wall_s,
             "compile_s": t.get("compile_s", 0.0),
             "compile_s_first": cold.timings.get("compile_s", 0.0),

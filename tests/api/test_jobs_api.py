@@ -78,6 +78,8 @@ def test_film_size_comes_from_the_scene_and_its_params(api):
     ({**SPEC, "per_frame": {"7": {"spp": "2"}}}, 422, "per_frame has frames [7]"),
     ({**SPEC, "resolution": [0, 10]}, 422, "resolution (0, 10) is out of range"),
     ({**SPEC, "priority": "urgent"}, 422, "spec.priority: Input should be 'high', 'normal' or 'low'"),
+    ({**SPEC, "frames": [2 ** 31]}, 422, "frame numbers must be <= 2147483647"),
+    ({**SPEC, "resolution": [32, 32]}, 422, "spec.resolution 32x32 does not keep the aspect ratio of the film"),
 ])
 def test_bad_specs_say_what_is_wrong(api, spec, status, message):
     if isinstance(spec, dict):
@@ -144,3 +146,28 @@ def test_scenes_that_read_host_files_are_refused_at_submit(api):
         assert "not in the upload" in detail or "absolute path" in detail, detail
         assert "root:" not in detail  # never a line of the file itself
     assert api.get("/jobs").json() == []  # nothing queued
+
+
+def test_scenes_mitsuba_cannot_load_are_refused_at_submit_with_its_message(api):
+    # Loaded at submit in a child process (services.scene_probe), with every frame's params:
+    # what a worker would fail on is a 400 now, with Mitsuba's own words, and nothing is queued.
+    import re
+
+    door = DOOR_GAP.read_text()
+    no_sensor = re.sub(r"<sensor.*?</sensor>", "", door, flags=re.S)
+    cases = [
+        (door.replace("</scene>", '<shape type="sphere"><bsdf type="no_such_bsdf"/></shape></scene>'), {},
+         "no_such_bsdf"),
+        (door, {"resx": "wide"}, "wide"),                  # an integer parameter given a word
+        (no_sensor, {}, "no sensor"),
+    ]
+    for text, params, words in cases:
+        response = submit(api, {**SPEC, "resolution": None, "params": params}, ("scene.xml", text.encode()))
+        assert response.status_code == 400, response.text
+        detail = response.json()["detail"]
+        assert words in detail and "pssfarm-probe-" not in detail, detail
+    assert api.get("/jobs").json() == []
+    # A scene that loads: what Mitsuba reported is kept with the job.
+    job = submit(api, {**SPEC, "resolution": None, "params": {"resx": "48", "resy": "27"}}).json()
+    loaded = job["scene"]["loaded"]
+    assert loaded["film_size"] == [48, 27] and loaded["emitters"] >= 1 and loaded["sensors"] == 1, loaded

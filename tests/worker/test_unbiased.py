@@ -41,15 +41,17 @@ def _native(scene, res, params, spp):
     pytest.param(GuidingSpec.paper(combine="all", adaptive=True, adaptive_cost=1.0), id="paper-adaptive"),
     # The relay: PSS trees at the first bounce, the world-space guide after it (a dense guide:
     # few cells, so that it learns from these small frames and is really sampled).
-    pytest.param(GuidingSpec(preset="relay", adaptive=False, world_cells=8, world_min_records=4,
-                             collect_fraction=0.25), id="relay"),
-    pytest.param(GuidingSpec(preset="relay", pss_trees=False, adaptive=False, world_cells=8, world_min_records=4,
-                             world_alpha=0.8, collect_fraction=0.25), id="world-from-bounce-0"),
-    pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, adaptive_cost=1.0),
-                 id="relay-adaptive"),
+    pytest.param(GuidingSpec(preset="relay", world_scope="tile", adaptive=False, world_cells=8,
+                             world_min_records=4, collect_fraction=0.25), id="relay-tile-guide"),
+    pytest.param(GuidingSpec(preset="relay", world_scope="tile", pss_trees=False, adaptive=False, world_cells=8,
+                             world_min_records=4, world_alpha=0.8, collect_fraction=0.25), id="world-from-bounce-0"),
+    pytest.param(GuidingSpec(preset="relay", world_scope="tile", world_cells=8, world_min_records=4,
+                             adaptive_cost=1.0), id="relay-tile-adaptive"),
     # Every tile starts from the frame's guide, learnt before them (worker/frame_guide.py).
-    pytest.param(GuidingSpec(preset="relay", world_scope="frame", world_cells=8, world_min_records=4,
-                             adaptive_cost=1.0), id="relay-frame-guide"),
+    pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, adaptive_cost=1.0),
+                 id="relay-frame-guide"),
+    pytest.param(GuidingSpec(preset="relay", pss_trees=False, adaptive=False, world_cells=8, world_min_records=4,
+                             world_alpha=0.8), id="frame-guide-from-bounce-0"),
 ])
 def test_agrees_with_native_path(scene, res, params, guiding):
     if not scene.exists():
