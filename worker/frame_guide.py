@@ -6,9 +6,9 @@ grid cell of the world guide sees the light that reaches it through every pixel,
 through the tile's. With ``GuidingSpec.world_scope = "frame"`` a learning pass traces the
 whole frame first, with no PSS trees:
 
-    learning iterations of 1, 2, 4, ... spp (the last takes the rest of
-    ``world_learn_fraction * spp``), each over every tile of the frame, with the guide
-    built from all records so far (Mueller et al. 2017's doubling iterations)
+    learning iterations that double (a seventh of ``world_learn_fraction * spp`` first, the
+    last takes the rest), each over the whole frame, with the guide built from all records
+    so far (Mueller et al. 2017's doubling iterations)
 
 and every tile then samples that guide as it is: its own collection paths still train its PSS
 trees, but their world records would change little (on veach-ajar the per-sample gain was
@@ -33,11 +33,15 @@ from worker.adaptive import region_mean_luminance
 
 
 def learn_schedule(total_spp: int) -> list[int]:
-    """Doubling iterations summing to ``total_spp``: 1, 2, 4, ...; the last one also takes what
-    a further doubling would not fit (8 -> [1, 2, 5])."""
+    """Doubling iterations summing to ``total_spp``, about three of them: the first takes a
+    seventh, each next one twice as much, the last also what a further doubling would not fit
+    (8 -> [1, 2, 5], 32 -> [4, 8, 20]). Every iteration costs a build of the guide and its own
+    small wavefronts (at 128x128 and 32 spp, five iterations from 1 spp spent half of the
+    learning time on the host), and the guide of a seventh of the samples is already a fair
+    one to draw the next from."""
     if total_spp < 1:
         return []
-    schedule, spp = [], 1
+    schedule, spp = [], max(1, total_spp // 7)
     while sum(schedule) + spp + 2 * spp <= total_spp:
         schedule.append(spp)
         spp *= 2

@@ -27,7 +27,8 @@ def test_learning_iterations_double_and_sum_to_the_budget():
     assert learn_schedule(2) == [2]
     assert learn_schedule(3) == [1, 2]
     assert learn_schedule(8) == [1, 2, 5]
-    assert learn_schedule(15) == [1, 2, 4, 8]
+    assert learn_schedule(15) == [2, 4, 9]
+    assert learn_schedule(32) == [4, 8, 20]
     assert learn_schedule(0) == []
     for total in range(1, 300):
         schedule = learn_schedule(total)
