@@ -19,7 +19,7 @@ import pytest
 import redis
 
 from services import keys
-from services.client import FarmClient
+from services.client import FarmAPIError, FarmClient
 from services.compositor import assemble_frame
 from services.imageio import read_exr
 from services.jobs import JobStore
@@ -212,12 +212,30 @@ def test_cancel_mid_job(farm):
     wait_until(lambda: r.xlen(keys.task_stream("normal")) == 0, 30, farm, "the cancelled tasks to be dropped")
 
 
-def test_a_broken_scene_fails_its_job_with_mitsubas_message(farm):
-    farm.start_worker()
+def test_a_broken_scene_is_refused_at_submit_and_fails_its_job_in_a_worker(farm):
     scene = farm.root / "broken.xml"
     scene.write_bytes(BROKEN_SCENE)
-    job = farm.client.submit(scene, {"frames": "1", "spp": 4, "tile_size": 8})
-    job = finish(farm, job, timeout_s=60)
+    # The API loads the scene at submit (services.scene_probe): a 400 with Mitsuba's message.
+    with pytest.raises(FarmAPIError) as refused:
+        farm.client.submit(scene, {"frames": "1", "spp": 4, "tile_size": 8})
+    assert refused.value.status_code == 400 and "no_such_bsdf" in refused.value.detail
+
+    # A job that reaches the queue anyway (queued past the API, or a scene only the worker's
+    # variant refuses) fails at its first tile, with the same message, and is not retried.
+    from services.farm import Farm
+    from services.jobs import JobRecord, new_job_id
+    from services.render_spec import RenderSpec
+    from services.scene_store import inspect_upload, scene_ref
+
+    farm.start_worker()
+    direct = Farm.from_settings(farm.settings)
+    record = JobRecord(id=new_job_id(), created_at=time.time(), frames=[1], spec=RenderSpec(spp=4, tile_size=8),
+                       sizes={1: (16, 16)}, seed="broken",
+                       scene=scene_ref("broken.xml", BROKEN_SCENE, inspect_upload("broken.xml", BROKEN_SCENE)))
+    direct.scenes.put(record.scene, BROKEN_SCENE)
+    direct.jobs.create(record, direct.queue)
+    direct.close()
+    job = finish(farm, {"id": record.id}, timeout_s=60)
     assert job["status"] == "failed"
     assert "cannot load scene" in job["error"] and "no_such_bsdf" in job["error"], job["error"]
     assert job["frames"][0]["status"] == "failed"
