@@ -2,9 +2,10 @@
 
 Guo et al. (2018) guide the first bounces in primary sample space and name the way on in
 their future work: hand the rest of the path to a spatial-directional guide, as practical
-path guiding does (Mueller et al. 2017; Intel's Open PGL). This is that guide, kept per
-queued tile in worker memory and learnt from the tile's own collection paths, so tiles stay
-independent and bit-identical on any worker.
+path guiding does (Mueller et al. 2017; Intel's Open PGL). This is that guide, learnt once
+per frame by a learning pass over the whole frame (``world_scope`` frame, the relay preset:
+worker/frame_guide.py) or per queued tile from the tile's own collection paths (``tile``);
+either way a pure function of seeded samples, so tiles are bit-identical on any worker.
 
 **Structure.** A regular grid over the scene's bounding box (about ``cells`` grid cells,
 split in proportion to the box's sides); each grid cell holds one distribution per
@@ -208,15 +209,6 @@ class WorldGuide:
     # ------------------------------------------------ sharing a frame's guide ---
     #: The statistics a guide is built from: everything :meth:`add` accumulates.
     STATE_FIELDS = ("energy", "lit_bins", "irradiance_sum", "vertices")
-
-    def copy(self) -> "WorldGuide":
-        """An independent guide with the same records and built arrays (a tile starts from the
-        frame's guide and adds its own records to its copy)."""
-        other = object.__new__(WorldGuide)
-        other.__dict__.update(self.__dict__)
-        for name in self.STATE_FIELDS:
-            setattr(other, name, getattr(self, name).copy())
-        return other  # the arrays are never changed in place (build makes new ones): shared
 
     def to_bytes(self) -> bytes:
         """The accumulated records, compressed (most cells of a frame's grid stay empty)."""

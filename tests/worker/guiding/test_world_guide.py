@@ -165,21 +165,13 @@ def test_kernel_matches_the_reference_implementation():
     assert np.mean(cells_kernel == guide.layout.cell_of(points, normals)) > 0.999
 
 
-def test_a_guide_travels_as_bytes_and_a_copy_is_independent():
-    guide, rng = random_guide(seed=3)
+def test_a_guide_travels_as_bytes():
+    guide, _ = random_guide(seed=3)
     clone = WorldGuide(guide.layout, capacity=guide.capacity, resolution=guide.resolution,
                        min_records=guide.min_records).load_bytes(guide.to_bytes())
     for name in ("prob", "threshold", "alias", "cell_alpha", "cell_radiance"):
         np.testing.assert_array_equal(getattr(clone.arrays, name), getattr(guide.arrays, name))
     assert clone.records == guide.records
-    # A copy takes more records without touching the original (tiles add to their frame's guide).
-    copy = guide.copy()
-    before = guide.energy.copy()
-    copy.add(rng.integers(0, guide.energy.size, 500), rng.exponential(size=500))
-    copy.build()
-    np.testing.assert_array_equal(guide.energy, before)
-    assert copy.records == guide.records + 500
-    assert not np.array_equal(copy.arrays.prob, guide.arrays.prob)
     # The state of another grid is refused, not silently reshaped.
     other = WorldGuide(GridLayout.for_box([0, 0, 0], [1, 1, 1], 27), capacity=27 * ORIENTATIONS, resolution=8)
     with pytest.raises(ValueError, match="another scene or spec"):
