@@ -174,6 +174,18 @@ class RenderSpec(BaseModel):
         return self.integrator == "pss_guided" and self.guiding.enabled
 
 
+def keeps_film_aspect(resolution: tuple[int, int], film: tuple[int, int]) -> bool:
+    """The renderer's rule for ``resolution``: within 1% of the film's aspect ratio (the camera's
+    field of view follows the film, so another aspect would crop or stretch the frame)."""
+    (width, height), (film_w, film_h) = resolution, film
+    return abs(width / height - film_w / film_h) <= 0.01 * film_w / film_h
+
+
+def height_keeping_aspect(width: int, film: tuple[int, int]) -> int:
+    """The height that gives ``width`` the film's aspect ratio (a resolution to suggest)."""
+    return max(1, round(width * film[1] / film[0]))
+
+
 @dataclass(frozen=True)
 class Tile:
     """A rectangle of a frame, in pixels: the unit of work in the queue."""

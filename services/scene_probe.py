@@ -82,19 +82,23 @@ def load_confined(mi, upload_root: Path, scene_path: Path, params: dict[str, str
             mi.set_file_resolver(previous)
 
 
+def param_set_key(params: dict[str, str]) -> tuple:
+    """A parameter set as a hashable key (the same set in any order gives the same key)."""
+    return tuple(sorted(params.items()))
+
+
 def _sample_sets(param_sets: list[dict[str, str]]) -> list[dict[str, str]]:
     """The distinct parameter sets, in order; at most MAX_PROBED_SETS of them, evenly spread."""
-    unique = list({tuple(sorted(p.items())): p for p in param_sets}.values()) or [{}]
+    unique = list({param_set_key(p): p for p in param_sets}.values()) or [{}]
     if len(unique) <= MAX_PROBED_SETS:
         return unique
     step = (len(unique) - 1) / (MAX_PROBED_SETS - 1)
     return [unique[round(i * step)] for i in range(MAX_PROBED_SETS)]
 
 
-def probe_scene(folder: Path, entry: str, param_sets: list[dict[str, str]], display_name: str) -> list[SceneReport]:
-    """Load ``folder/entry`` with each of ``param_sets`` (sampled, see MAX_PROBED_SETS) in a child
-    process; the reports in the order of the sets probed, or ProbeError with Mitsuba's message."""
-    sets = _sample_sets(param_sets)
+def probe_scene(folder: Path, entry: str, sets: list[dict[str, str]], display_name: str) -> list[SceneReport]:
+    """Load ``folder/entry`` with each of ``sets`` in a child process; the reports in the order
+    of the sets, or ProbeError with Mitsuba's message."""
     request = json.dumps({"folder": str(folder), "entry": entry, "param_sets": sets})
     timeout = PROBE_BASE_SECONDS + PROBE_SECONDS_PER_SET * len(sets)
 
@@ -134,12 +138,12 @@ PROBE_CACHE_SIZE = 256
 def probe_upload(sha256: str, kind: str, entry: str, data: bytes, param_sets: list[dict[str, str]],
                  display_name: str) -> dict[tuple, SceneReport]:
     """:func:`probe_scene` for an upload's bytes (a zip or a single XML), unpacked to a temp
-    folder: {sorted params tuple: report} of the sets probed. Answers are kept per (upload,
+    folder: {param_set_key: report} of the sets probed. Answers are kept per (upload,
     parameter sets) in this process, so a scene submitted again is not loaded again."""
     from services.scene_store import unpack_upload
 
-    sets = _sample_sets(param_sets)
-    cache_key = (sha256, entry, tuple(tuple(sorted(p.items())) for p in sets))
+    sets = _sample_sets(param_sets)  # see MAX_PROBED_SETS
+    cache_key = (sha256, entry, tuple(param_set_key(p) for p in sets))
     with _probe_cache_lock:
         if cache_key in _probe_cache:
             return _probe_cache[cache_key]

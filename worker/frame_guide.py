@@ -14,9 +14,10 @@ and every tile then samples that guide as it is: its own collection paths still 
 trees, but their world records would change little (on veach-ajar the per-sample gain was
 2.978 with them and 2.977 without, for 10% more time). The learning samples do not reach the
 image (they are extra cost, counted in every equal-time benchmark): its first iterations are
-unguided, and mixing them in with count weights would raise the variance of the guided ones. Everything is seeded from (job seed, frame), so the frame's guide is
-the same on every worker, and so are the tiles rendered from it: a worker may compute it
-itself or take it from the farm's cache (``worker.farm_worker``) and get the same bits.
+unguided, and mixing them in with count weights would raise the variance of the guided ones.
+Everything is seeded from (job seed, frame), so the frame's guide is the same on every worker,
+and so are the tiles rendered from it: a worker may compute it itself or take it from the
+farm's cache (``worker.shared_frame_guide``) and get the same bits.
 
 Unbiasedness is unchanged: the guide is fixed before any image sample is drawn from it, and
 the kernel weights each sample by the density it was drawn with.
@@ -62,16 +63,14 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     buffers allow (a wavefront has a fixed cost of a few ms: per tile, it was a quarter of the
     learning time at 320x180).
     """
-    from worker.tile_runner import MAX_RECORD_WAVEFRONT, derive_seed
+    from worker.tile_runner import MAX_RECORD_WAVEFRONT, derive_seed, pixel_regions, split_spp
 
     guiding = renderer.spec.guiding
     world = renderer.new_world_guide()
-    width, height, R = renderer.width, renderer.height, guiding.region_size
-    # Guiding regions of the whole frame (R x R pixels): the guide-driven Russian roulette
-    # compares a path with its region's mean so far, as in a tile.
-    pix_y, pix_x = np.divmod(np.arange(width * height), width)
-    pixel_region = (pix_y // R) * math.ceil(width / R) + pix_x // R
-    num_regions = int(pixel_region.max()) + 1
+    width, height = renderer.width, renderer.height
+    # Guiding regions of the whole frame: the guide-driven Russian roulette compares a path
+    # with its region's mean so far, as in a tile.
+    pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
     lum_sum = np.zeros(width * height)
     samples_so_far = 0
 
@@ -82,8 +81,7 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
             lane_pixel = region_mean[pixel_region].astype(np.float32)
         # Bands of rows x spp passes, each at most MAX_RECORD_WAVEFRONT samples.
         spp_passes = max(1, math.ceil(width * iteration_spp / MAX_RECORD_WAVEFRONT))
-        for pass_index in range(spp_passes):
-            pass_spp = iteration_spp // spp_passes + (1 if pass_index < iteration_spp % spp_passes else 0)
+        for pass_index, pass_spp in enumerate(split_spp(iteration_spp, spp_passes)):
             rows = max(1, MAX_RECORD_WAVEFRONT // (width * pass_spp))
             for y0 in range(0, height, rows):
                 band = slice(y0 * width, min(y0 + rows, height) * width)

@@ -5,7 +5,7 @@ With ``world_scope`` frame every tile of a frame starts from the same world guid
 any worker could learn it and would get the same bits; this module only keeps the farm from
 learning it once per worker:
 
-1. a guide this worker already holds (memory, the last few frames) is used;
+1. a guide this worker already holds (its FrameRenderer keeps the last two) is used;
 2. else the one in Redis (``keys.frame_guide``) is read;
 3. else the worker that wins ``SET NX`` on ``keys.frame_guide_lock`` learns it and stores it,
    renewing the lock while it learns (``renew``, from the heartbeat thread); the others wait
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import OrderedDict
 
 import redis
 
@@ -33,36 +32,32 @@ GUIDE_TTL_S = 24 * 3600
 class SharedFrameGuides:
     """One worker's view of the farm's frame guides. ``client`` is a binary Redis client (the
     guides are bytes); ``lock_ttl_s`` how long a learning worker may go silent before another
-    takes over; ``memory_size`` frame guides kept in memory."""
+    takes over."""
 
-    def __init__(self, client: redis.Redis, worker_name: str, lock_ttl_s: float, memory_size: int = 4,
-                 poll_s: float = 0.2):
+    def __init__(self, client: redis.Redis, worker_name: str, lock_ttl_s: float, poll_s: float = 0.2):
         self.r, self.name = client, worker_name
         self.lock_ttl_ms = max(int(lock_ttl_s * 1000), 1000)
-        self.memory_size, self.poll_s = memory_size, poll_s
-        self._memory: OrderedDict[tuple, object] = OrderedDict()
+        self.poll_s = poll_s
         self._held_lock: str | None = None  # the lock this worker renews while it learns
         self.learnt = self.loaded = 0       # counts, for tests and logs
 
     def get(self, job_id: str, frame: int, renderer, seed_key: tuple):
         """The frame's built WorldGuide for ``renderer`` (a FrameRenderer of the job's spec)."""
-        memo = (job_id, frame)
-        guide = self._memory.get(memo)
+        guide = renderer.frame_guide(seed_key, learn=False)
         if guide is not None:
-            self._memory.move_to_end(memo)
             return guide
         guide_key, lock_key = keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame)
         while True:
             blob = self.r.get(guide_key)
             if blob is not None:
-                guide = renderer.new_world_guide().load_bytes(blob)
+                guide = renderer.keep_frame_guide(seed_key, renderer.new_world_guide().load_bytes(blob))
                 self.loaded += 1
-                break
+                return guide
             if self.r.set(lock_key, self.name, nx=True, px=self.lock_ttl_ms):
                 self._held_lock = lock_key
                 try:
                     started = time.perf_counter()
-                    guide = renderer.frame_guide(seed_key)
+                    guide = renderer.frame_guide(seed_key)  # learnt, and kept by the renderer
                     blob = guide.to_bytes()
                     self.r.set(guide_key, blob, ex=GUIDE_TTL_S)
                     self.learnt += 1
@@ -72,14 +67,10 @@ class SharedFrameGuides:
                     self._held_lock = None
                     if self.r.get(lock_key) == self.name.encode():
                         self.r.delete(lock_key)
-                break
+                return guide
             # Another worker learns it: wait for its guide. (A stop request meanwhile hands the
             # tile back after the worker's grace period, as during a render.)
             time.sleep(self.poll_s)
-        self._memory[memo] = guide
-        while len(self._memory) > self.memory_size:
-            self._memory.popitem(last=False)
-        return guide
 
     def renew(self) -> None:
         """Keep this worker's learning lock alive (called from the heartbeat thread)."""

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.render_spec import RenderSpec, Tile
+from services.render_spec import RenderSpec, Tile, height_keeping_aspect, keeps_film_aspect
 from worker.accumulate import LUMINANCE, PixelSums, combine
 from worker.adaptive import decide, region_errors, region_mean_luminance
 from worker.guided_samples import draw_guided
@@ -50,6 +50,20 @@ def derive_seed(*key) -> int:
     """A 64-bit seed from any tuple of ints and strings, stable across processes and machines."""
     digest = hashlib.blake2b(repr(tuple(key)).encode(), digest_size=8).digest()
     return int.from_bytes(digest, "little")
+
+
+def pixel_regions(width: int, height: int, region_size: int) -> tuple[np.ndarray, int]:
+    """(guiding region of each pixel of a width x height rectangle, row-major, in regions of
+    region_size x region_size pixels, also row-major; the number of regions)."""
+    regions_x = math.ceil(width / region_size)
+    pix_y, pix_x = np.divmod(np.arange(width * height), width)
+    return (pix_y // region_size) * regions_x + pix_x // region_size, \
+        regions_x * math.ceil(height / region_size)
+
+
+def split_spp(spp: int, passes: int) -> list[int]:
+    """``spp`` spread over ``passes`` wavefronts as evenly as possible (the first ones get the rest)."""
+    return [spp // passes + (1 if index < spp % passes else 0) for index in range(passes)]
 
 
 def _scene_max_depth(scene) -> int | None:
@@ -115,10 +129,11 @@ class FrameRenderer:
             self.width, self.height = film_w, film_h
         else:
             self.width, self.height = spec.resolution
-            if abs(self.width / self.height - film_w / film_h) > 0.01 * film_w / film_h:
+            if not keeps_film_aspect(spec.resolution, (film_w, film_h)):
                 raise SceneError(
                     f"resolution {self.width}x{self.height} does not keep the film's aspect ratio "
-                    f"{film_w}x{film_h}; choose e.g. {self.width}x{round(self.width * film_h / film_w)}")
+                    f"{film_w}x{film_h}; choose e.g. "
+                    f"{self.width}x{height_keeping_aspect(self.width, (film_w, film_h))}")
         self.max_depth = spec.max_depth if spec.max_depth is not None else (_scene_max_depth(self.scene) or 8)
         guiding = spec.guiding
         if spec.integrator == "path":
@@ -173,18 +188,24 @@ class FrameRenderer:
         """True when every tile starts from its frame's world guide (``world_scope`` frame)."""
         return self.world_layout is not None and self.spec.guiding.world_scope == "frame"
 
-    def frame_guide(self, seed_key: tuple, spp: int | None = None):
-        """The frame's world guide (worker/frame_guide.py), learnt on first use and kept for the
-        frames of the last few seed keys (the tiles of a frame come one after another)."""
+    def frame_guide(self, seed_key: tuple, spp: int | None = None, learn: bool = True):
+        """The frame's world guide (worker/frame_guide.py): the one kept for (seed_key, spp), else
+        learnt now and kept (the tiles of a frame come one after another); with ``learn`` False,
+        None when none is kept."""
         from worker.frame_guide import learn_frame_guide
 
-        budget = self.spec.spp if spp is None else int(spp)
-        key = (tuple(seed_key), budget)
+        key = (tuple(seed_key), self.spec.spp if spp is None else int(spp))
         guide = self._frame_guides.get(key)
-        if guide is None:
-            guide = self._frame_guides[key] = learn_frame_guide(self, seed_key, budget)
-            while len(self._frame_guides) > 2:
-                self._frame_guides.pop(next(iter(self._frame_guides)))
+        if guide is None and learn:
+            guide = self.keep_frame_guide(seed_key, learn_frame_guide(self, seed_key, key[1]), key[1])
+        return guide
+
+    def keep_frame_guide(self, seed_key: tuple, guide, spp: int | None = None):
+        """Keep ``guide`` as the frame guide of (seed_key, spp), e.g. one read from the farm's
+        cache; the last two are kept (each holds about 20 MB)."""
+        self._frame_guides[(tuple(seed_key), self.spec.spp if spp is None else int(spp))] = guide
+        while len(self._frame_guides) > 2:
+            self._frame_guides.pop(next(iter(self._frame_guides)))
         return guide
 
     def render_tile(self, tile: Tile, seed_key: tuple = ("local", 0), spp: int | None = None,
@@ -206,11 +227,9 @@ class FrameRenderer:
 
         # Guiding regions: R x R pixel squares of the tile, row-major; one tree each.
         R = guiding.region_size
-        regions_x, regions_y = math.ceil(tile.width / R), math.ceil(tile.height / R)
-        num_regions = regions_x * regions_y
+        regions_x = math.ceil(tile.width / R)
         pixels = tile.width * tile.height
-        pix_y, pix_x = np.divmod(np.arange(pixels), tile.width)
-        pixel_region = (pix_y // R) * regions_x + pix_x // R
+        pixel_region, num_regions = pixel_regions(tile.width, tile.height, R)
         region_pixels = np.bincount(pixel_region, minlength=num_regions)
 
         def per_region(values: np.ndarray, spp: int) -> np.ndarray:
@@ -261,9 +280,7 @@ class FrameRenderer:
             collect_world = use_world and iteration.collect and not self.frame_scoped_world
             limit = MAX_RECORD_WAVEFRONT if collect_world else MAX_WAVEFRONT
             passes = max(1, math.ceil(pixels * iteration.spp / limit))
-            for pass_index in range(passes):
-                # Spread the iteration's spp over the passes as evenly as possible.
-                pass_spp = iteration.spp // passes + (1 if pass_index < iteration.spp % passes else 0)
+            for pass_index, pass_spp in enumerate(split_spp(iteration.spp, passes)):
                 if pass_spp == 0:
                     continue
                 seed = derive_seed(*seed_key, tile.index, it_index, pass_index)

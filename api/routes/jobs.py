@@ -16,7 +16,8 @@ from api.schemas import JobCreate, JobPublic
 from services.compositor import frame_paths
 from services.farm import Farm, job_dir
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
-from services.scene_probe import ProbeError, probe_upload
+from services.render_spec import height_keeping_aspect, keeps_film_aspect
+from services.scene_probe import ProbeError, param_set_key, probe_upload
 from services.scene_store import MAX_UPLOAD_BYTES, SceneError, check_scene_files, inspect_upload, scene_ref
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Depends(require_token)])
@@ -36,14 +37,12 @@ def _validation_message(exc: ValidationError) -> str:
 
 
 def _check_aspect(resolution: tuple[int, int], film: tuple[int, int], frame: int) -> None:
-    """The renderer keeps the film's aspect ratio (the camera's field of view follows the film):
-    refuse, naming the field, a resolution it would refuse in the worker (worker.tile_runner)."""
-    width, height = resolution
-    film_w, film_h = film
-    if abs(width / height - film_w / film_h) > 0.01 * film_w / film_h:
+    """Refuse, naming the field, a resolution the worker would refuse (render_spec's aspect rule)."""
+    if not keeps_film_aspect(resolution, film):
+        width, height = resolution
         raise HTTPException(422, f"spec.resolution {width}x{height} does not keep the aspect ratio of the film "
-                                 f"({film_w}x{film_h}, frame {frame}); choose e.g. "
-                                 f"[{width}, {max(1, round(width * film_h / film_w))}] or leave resolution out")
+                                 f"({film[0]}x{film[1]}, frame {frame}); choose e.g. "
+                                 f"[{width}, {height_keeping_aspect(width, film)}] or leave resolution out")
 
 
 def _read_upload(scene: UploadFile) -> bytes:
@@ -104,7 +103,7 @@ def create_job(
     except ProbeError as exc:
         raise HTTPException(status.HTTP_400_BAD_REQUEST, str(exc)) from None
     for frame, params in zip(record.frames, param_sets):
-        report = reports.get(tuple(sorted(params.items())))
+        report = reports.get(param_set_key(params))
         film = report.film_size if report is not None else info.film_size(params)
         if film is None:
             raise HTTPException(422, f"the frame size cannot be read from {info.entry} (no <sensor> with a "

@@ -36,10 +36,14 @@ def test_learning_iterations_double_and_sum_to_the_budget():
     assert learn_spp(64, 0.125) == 8 and learn_spp(2, 0.125) == 1
 
 
-@pytest.fixture(scope="module")
-def renderer():
+def new_renderer():
     return FrameRenderer(DOOR_GAP, RenderSpec(spp=16, resolution=(32, 18), tile_size=16, guiding=FRAME_GUIDING),
                          {"frame": "5"})
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    return new_renderer()
 
 
 def test_every_tile_starts_from_the_same_frame_guide_and_gets_the_same_bits_from_its_bytes(renderer):
@@ -63,14 +67,15 @@ def test_every_tile_starts_from_the_same_frame_guide_and_gets_the_same_bits_from
     np.testing.assert_array_equal(guide.arrays.prob, again.arrays.prob)
 
 
-def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redis_url, renderer):
+def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redis_url):
     client = redis.Redis.from_url(redis_url)
     first = SharedFrameGuides(client, "worker-a", lock_ttl_s=2.0)
     second = SharedFrameGuides(client, "worker-b", lock_ttl_s=2.0)
+    renderers = {"worker-a": new_renderer(), "worker-b": new_renderer()}  # each worker loads its own
     # Two workers ask at once: one learns, the other waits for it and loads the bytes.
     got = {}
-    threads = [threading.Thread(target=lambda s=s: got.setdefault(s.name, s.get("job1", 5, renderer, ("seed", 5))))
-               for s in (first, second)]
+    threads = [threading.Thread(target=lambda s=s: got.setdefault(
+        s.name, s.get("job1", 5, renderers[s.name], ("seed", 5)))) for s in (first, second)]
     for t in threads:
         t.start()
     for t in threads:
@@ -79,13 +84,15 @@ def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redi
     np.testing.assert_array_equal(got["worker-a"].arrays.prob, got["worker-b"].arrays.prob)
     assert client.get(keys.frame_guide("job1", 5)) is not None
     assert client.get(keys.frame_guide_lock("job1", 5)) is None  # released
-    # Asked again, a worker uses the guide it holds.
-    assert first.get("job1", 5, renderer, ("seed", 5)) is got["worker-a"]
+    # Asked again, a worker uses the guide its renderer holds: no Redis read, no learning.
+    counts = (first.learnt, first.loaded)
+    assert first.get("job1", 5, renderers["worker-a"], ("seed", 5)) is got["worker-a"]
+    assert (first.learnt, first.loaded) == counts
 
     # A worker died while learning frame 6: its lock expires, and the next worker learns it.
     client.set(keys.frame_guide_lock("job1", 6), "dead-worker", px=600)
     learnt_before, start = second.learnt, time.monotonic()
-    guide = second.get("job1", 6, renderer, ("seed", 6))
+    guide = second.get("job1", 6, renderers["worker-b"], ("seed", 6))
     assert time.monotonic() - start >= 0.5  # it waited for the dead worker's lock
     assert second.learnt == learnt_before + 1
     assert guide.learnt_cells > 0 and client.get(keys.frame_guide("job1", 6)) is not None
