@@ -33,7 +33,7 @@ def main() -> None:
         render_frame(renderer, spp, ("warm", 0))
         for seed in range(2):
             frame = render_frame(renderer, spp, ("timings", seed))
-            parts = {k: round(v, 2) for k, v in frame.timings.items() if isinstance(v, float)}
+            parts = {k: (round(v, 2) if isinstance(v, float) else v) for k, v in frame.timings.items() if isinstance(v, (float, bool))}
             print(f"{method.name:16s} wall {frame.wall_s:6.2f} s  {parts}", flush=True)
 
 

@@ -26,10 +26,11 @@ GUIDING_PRESETS: dict[str, dict[str, Any]] = {
     # world-space guide (worker/guiding/world_guide.py) for every later bounce, learnt once per
     # frame (worker/frame_guide.py: per tile, records were too few; BENCHMARKS.md).
     # Not adaptive: with the frame's guide, adaptive guiding lost on every scene measured
-    # (its uniform iteration, and regions it switched off that did gain; BENCHMARKS.md). Its
-    # cost factor, when asked for, is the relay's own (0.60x path's samples per second).
+    # (its uniform iteration, and regions it switched off that did gain; BENCHMARKS.md).
+    # world_auto: the learning pass measures whether the frame needs the world guide (most
+    # unguided samples find no light); where not, it renders exactly as the farm preset would.
     "relay": {"guided_bounces": 1, "combine": "all", "adaptive": False, "world_guide": True,
-              "world_scope": "frame", "adaptive_cost": 1.7},
+              "world_scope": "frame", "world_auto": True},
 }
 
 
@@ -97,6 +98,16 @@ class GuidingSpec(BaseModel):
         "tile", description="world guide: learnt by each tile from its own paths (tile), or once per frame "
                             "from a learning pass over the whole frame that every tile starts from (frame; "
                             "worker/frame_guide.py)")
+    world_auto: bool = Field(
+        False, description="world_scope frame: keep the world guide only on a frame that needs it, where most "
+                           "unguided paths and emitter samples find no light (the learning pass's first "
+                           "iteration measures it against world_zero_ratio); any other frame stops learning "
+                           "there and renders as the farm preset would (worker/frame_guide.py)")
+    world_zero_ratio: float = Field(
+        0.6, ge=0.0, le=1.0, description="world_auto: the zero-radiance ratio (paths and emitter samples that "
+                                         "brought back nothing, over all) from which a frame keeps its world "
+                                         "guide (shared scenes: 0.71-0.97 where the relay won, 0.16-0.50 "
+                                         "where it lost)")
     world_learn_fraction: float = Field(
         0.125, gt=0.0, le=1.0, description="world_scope frame: the learning pass's samples per pixel, as a "
                                            "share of spp (traced on top of the frame's spp; they do not "
@@ -108,7 +119,10 @@ class GuidingSpec(BaseModel):
         if isinstance(data, dict):
             preset = data.get("preset", "farm")
             if preset in GUIDING_PRESETS:  # an unknown name fails the field's own validation
-                data = {**GUIDING_PRESETS[preset], **data}
+                given = data
+                data = {**GUIDING_PRESETS[preset], **given}
+                if data.get("world_scope") == "tile" and "world_auto" not in given:
+                    data["world_auto"] = False  # a preset's frame-only measurement, for a tile-scoped guide
         return data
 
     @model_validator(mode="after")
@@ -126,6 +140,9 @@ class GuidingSpec(BaseModel):
             raise ValueError(f"world_from_bounce {self.world_from_bounce} is one of the {self.guided_bounces} "
                              "bounces the PSS trees guide; a bounce takes one guide: raise world_from_bounce "
                              "or set pss_trees to false")
+        if self.world_auto and self.world_guide and self.world_scope != "frame":
+            raise ValueError("world_auto measures the frame's learning pass: it needs world_scope frame; "
+                             "set world_scope to frame or world_auto to false")
         if not self.pss_trees and not self.world_guide and self.enabled:
             raise ValueError("pss_trees and world_guide are both off: nothing guides; set enabled to false "
                              "to render unguided")

@@ -21,6 +21,25 @@ farm's cache (``worker.shared_frame_guide``) and get the same bits.
 
 Unbiasedness is unchanged: the guide is fixed before any image sample is drawn from it, and
 the kernel weights each sample by the density it was drawn with.
+
+**Does the frame need the guide?** (``GuidingSpec.world_auto``, on in the relay preset.)
+The world guide exists to find light that BSDF sampling and NEE rarely find: on veach-ajar and
+door-gap most paths and most emitter samples of an unguided path tracer bring back nothing
+(the light comes through a door gap), and there the relay halves the error at equal time. On a
+scene where most of them already find light (cornell-box, matpreview, staircase2) the noise is
+in how much they bring back, the guide buys 1.0-1.2x per sample for 1.1-1.4x the cost, and the
+farm preset does better (BENCHMARKS.md). The learning pass's first iteration is unguided (its
+guide is still empty), so it measures the paper's zero-radiance ratio (Table 1) of the frame
+
+    zero_ratio = (paths that gathered no emission + emitter samples that brought nothing)
+                 / (paths + emitter samples)
+
+and the frame keeps its world guide iff ``zero_ratio >= world_zero_ratio`` (0.6: the shared
+scenes where the relay won measured 0.71-0.97, those where it lost 0.16-0.50). The statistic
+counts samples, never time, so every worker decides the same. A frame that drops the guide
+stops learning after that first (small) iteration, and its tiles render exactly as the farm
+preset would (first-bounce trees, adaptive); the decision travels with the guide
+(``WorldGuide.pays``, in its bytes) and its measurement into the tiles' statistics.
 """
 
 from __future__ import annotations
@@ -57,7 +76,9 @@ def learn_spp(spec_spp: int, fraction: float) -> int:
 
 def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     """The frame's world guide, learnt by ``renderer`` (a ``FrameRenderer``) from seeds of
-    ``seed_key``, at the learning share of ``spp``; returns the built ``WorldGuide``.
+    ``seed_key``, at the learning share of ``spp``; returns the built ``WorldGuide``, with the
+    first iteration's ``zero_ratio``. With ``world_auto`` its ``pays`` says whether the frame
+    uses it (the module docstring); one that does not is returned after that iteration.
 
     Each iteration traces the frame in bands of whole rows, as few wavefronts as the record
     buffers allow (a wavefront has a fixed cost of a few ms: per tile, it was a quarter of the
@@ -73,6 +94,7 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
     lum_sum = np.zeros(width * height)
     samples_so_far = 0
+    zero = np.zeros(3, dtype=np.int64)  # first iteration: zero paths, zero emitter samples, emitter samples
 
     for it_index, iteration_spp in enumerate(learn_schedule(learn_spp(spp, guiding.world_learn_fraction))):
         lane_pixel = None
@@ -93,6 +115,14 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
                 rgb = np.where(np.isfinite(out.rgb), out.rgb, 0.0)
                 lum_sum[band] += (rgb @ LUMINANCE).reshape(-1, pass_spp).sum(axis=1)
                 world.add(*out.world_records)
+                if it_index == 0:
+                    zero += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))
         samples_so_far += iteration_spp
+        if it_index == 0:
+            world.zero_ratio = float(zero[0] + zero[1]) / max(width * height * iteration_spp + int(zero[2]), 1)
+            if guiding.world_auto and world.zero_ratio < guiding.world_zero_ratio:
+                world.pays = False
+                return world  # the frame renders without it: learning further is wasted
         world.build()
     return world
+

@@ -42,6 +42,11 @@ MAX_WAVEFRONT = 1 << 22
 MAX_RECORD_WAVEFRONT = 1 << 19
 
 
+#: Tile timings that describe the frame, not the tile (every tile of a frame has the same):
+#: whoever sums tile timings over a frame takes these from one tile.
+FRAME_DECISION_KEYS = ("world_guide_used", "world_zero_ratio")
+
+
 class SceneError(ValueError):
     """The scene cannot be loaded or rendered as asked; the message says why."""
 
@@ -223,6 +228,23 @@ class FrameRenderer:
         if tile.x0 < 0 or tile.y0 < 0 or tile.x0 + tile.width > self.width or tile.y0 + tile.height > self.height:
             raise SceneError(f"tile {tile} lies outside the {self.width}x{self.height} frame")
         guided = spec.guided
+
+        forest = world = None
+        t_frame_guide = 0.0
+        world_decision = {}
+        if self.frame_scoped_world:
+            t0 = time.perf_counter()
+            world = frame_guide if frame_guide is not None else self.frame_guide(seed_key, budget)
+            t_frame_guide = time.perf_counter() - t0  # learning, when this tile was the frame's first
+            if guiding.world_auto:
+                world_decision = {"world_guide_used": bool(world.pays), "world_zero_ratio": world.zero_ratio}
+            if not world.pays:
+                # Most of the frame's unguided samples already find light (worker/frame_guide.py):
+                # it renders as the farm preset would, with adaptive first-bounce trees.
+                world, guiding = None, guiding.model_copy(update={"world_guide": False, "adaptive": True})
+                guided = guiding.pss_trees
+        elif self.world_layout is not None:
+            world = self.new_world_guide()
         plan = plan_iterations(budget, guiding if guided else None)
 
         # Guiding regions: R x R pixel squares of the tile, row-major; one tree each.
@@ -237,15 +259,7 @@ class FrameRenderer:
             per_pixel = values.reshape(pixels, spp).sum(axis=1, dtype=np.float64)
             return np.bincount(pixel_region, weights=per_pixel, minlength=num_regions)
 
-        forest = world = None
         use_trees_spec = guided and guiding.pss_trees
-        t_frame_guide = 0.0
-        if self.frame_scoped_world:
-            t0 = time.perf_counter()
-            world = frame_guide if frame_guide is not None else self.frame_guide(seed_key, budget)
-            t_frame_guide = time.perf_counter() - t0  # learning, when this tile was the frame's first
-        elif self.world_layout is not None:
-            world = self.new_world_guide()
         if use_trees_spec:
             from worker.guiding import KDForest
             forest = KDForest(num_trees=num_regions, dims=guiding.dims, max_depth=guiding.max_tree_depth,
@@ -421,6 +435,7 @@ class FrameRenderer:
                    "frame_guide_s": t_frame_guide,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
                    "samples": int(sum(it.spp for it in plan) * pixels)}
+        timings.update(world_decision)
         if world is not None:  # counts, in the same flat dict (the compositor sums what it knows)
             # (A frame's guide counts its records once, in the frame's own timings, not per tile.)
             timings.update(world_records=0 if self.frame_scoped_world else int(world.records),

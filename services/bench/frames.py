@@ -148,6 +148,7 @@ def render_frame(renderer, spp: int, seed_key: tuple, progress=None, description
     ``progress`` is a rich Progress (or None): one task advancing per tile.
     """
     from services.compositor import assemble_frame
+    from worker.tile_runner import FRAME_DECISION_KEYS
 
     tiles = split_tiles(renderer.width, renderer.height, renderer.spec.tile_size)
     task = progress.add_task(description or f"{spp} spp", total=len(tiles)) if progress is not None else None
@@ -171,7 +172,10 @@ def render_frame(renderer, spp: int, seed_key: tuple, progress=None, description
     timings: dict = {"frame_guide_s": learn_s} if frame_guide is not None else {}
     for r in results:
         for key, value in r.timings.items():
-            timings[key] = timings.get(key, 0) + value
+            if key in FRAME_DECISION_KEYS:
+                timings[key] = value
+            else:
+                timings[key] = timings.get(key, 0) + value
     expected = renderer.width * renderer.height * int(spp)
     if timings.get("samples", expected) != expected:
         raise RuntimeError(f"the tile runner traced {timings['samples']} samples, expected {expected} "

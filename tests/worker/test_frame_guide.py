@@ -96,3 +96,50 @@ def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redi
     assert time.monotonic() - start >= 0.5  # it waited for the dead worker's lock
     assert second.learnt == learnt_before + 1
     assert guide.learnt_cells > 0 and client.get(keys.frame_guide("job1", 6)) is not None
+
+
+# ------------------------------------------- world_auto: does the frame need the guide? ---
+DIRECT = SCENES / "direct" / "scene.xml"
+
+
+def test_a_frame_whose_samples_find_their_light_drops_the_guide_and_renders_as_the_farm_preset():
+    # direct: one area light seen by every vertex: most paths and emitter samples find light.
+    spec = RenderSpec(spp=64, resolution=(32, 32), tile_size=16,
+                      guiding=GuidingSpec(preset="relay", world_cells=8, world_min_records=4))
+    assert spec.guiding.world_auto  # the relay preset measures
+    relay = FrameRenderer(DIRECT, spec)
+    guide = learn_frame_guide(relay, ("seed", 1), 64)
+    assert guide.zero_ratio < spec.guiding.world_zero_ratio and not guide.pays
+    assert guide.learnt_cells == 0  # learning stopped after the first (unguided) iteration
+    shipped = relay.new_world_guide().load_bytes(guide.to_bytes())
+    assert not shipped.pays and shipped.zero_ratio == guide.zero_ratio
+
+    farm = FrameRenderer(DIRECT, spec.model_copy(update={"guiding": GuidingSpec(preset="farm")}))
+    for tile in split_tiles(32, 32, 16):
+        ours, theirs = relay.render_tile(tile, ("seed", 1), frame_guide=shipped), farm.render_tile(tile, ("seed", 1))
+        np.testing.assert_array_equal(ours.rgb, theirs.rgb)  # the farm preset's samples, bit for bit
+        np.testing.assert_array_equal(ours.variance, theirs.variance)
+        assert ours.timings["world_guide_used"] is False
+        assert ours.timings["world_zero_ratio"] == guide.zero_ratio
+        assert "world_learnt_cells" not in ours.timings
+
+
+def test_a_frame_lit_through_a_door_gap_keeps_its_guide(renderer):
+    guide = learn_frame_guide(renderer, ("seed", 5), 16)
+    assert renderer.spec.guiding.world_auto
+    assert guide.zero_ratio >= renderer.spec.guiding.world_zero_ratio and guide.pays
+    assert guide.learnt_cells > 0
+    tile = split_tiles(32, 18, 16)[0]
+    result = renderer.render_tile(tile, ("seed", 5), frame_guide=guide)
+    assert result.timings["world_guide_used"] is True and result.timings["world_learnt_cells"] > 0
+    # Without the measurement the same frame learns the same guide.
+    plain = FrameRenderer(DOOR_GAP, renderer.spec.model_copy(update={"guiding": FRAME_GUIDING.model_copy(
+        update={"world_auto": False})}), {"frame": "5"})
+    np.testing.assert_array_equal(learn_frame_guide(plain, ("seed", 5), 16).arrays.prob, guide.arrays.prob)
+
+
+def test_the_measurement_is_for_frame_scoped_guides():
+    assert GuidingSpec(preset="relay").world_auto
+    assert not GuidingSpec(preset="relay", world_scope="tile").world_auto  # the preset's, dropped
+    with pytest.raises(ValueError, match="world_auto measures the frame's learning pass"):
+        GuidingSpec(preset="relay", world_scope="tile", world_auto=True)

@@ -48,10 +48,14 @@ def _native(scene, res, params, spp):
     pytest.param(GuidingSpec(preset="relay", world_scope="tile", world_cells=8, world_min_records=4,
                              adaptive_cost=1.0), id="relay-tile-adaptive"),
     # Every tile starts from the frame's guide, learnt before them (worker/frame_guide.py).
-    pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, adaptive_cost=1.0),
-                 id="relay-frame-guide"),
+    # (world_auto off: these must sample the guide even where the frame would not need it.)
+    pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, adaptive_cost=1.0,
+                             world_auto=False), id="relay-frame-guide"),
     pytest.param(GuidingSpec(preset="relay", pss_trees=False, adaptive=False, world_cells=8, world_min_records=4,
-                             world_alpha=0.8), id="frame-guide-from-bounce-0"),
+                             world_alpha=0.8, world_auto=False), id="frame-guide-from-bounce-0"),
+    # The relay preset as it is: door-gap keeps the frame's guide, direct and mitsuba-cbox
+    # render as the farm preset (worker/frame_guide.py).
+    pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4), id="relay-auto"),
 ])
 def test_agrees_with_native_path(scene, res, params, guiding):
     if not scene.exists():
@@ -66,6 +70,6 @@ def test_agrees_with_native_path(scene, res, params, guiding):
     if guiding.enabled and guiding.pss_trees:
         # The trees really did something: some region left the uniform density.
         assert any(reg["tree"]["leaves"] > 1 for res in results for reg in res.regions)
-    if guiding.world_guide:
+    if guiding.world_guide and results[0].timings.get("world_guide_used", True):
         # ... and so did the world guide: cells learnt a distribution.
         assert sum(res.timings["world_learnt_cells"] for res in results) > 0

@@ -205,6 +205,10 @@ class WorldGuide:
         self.min_vertices_for_radiance = 64
         self.records = 0
         self.arrays = self._empty_arrays()
+        # A frame's learning pass sets these (worker/frame_guide.py): whether the frame uses the
+        # guide (world_auto), and the zero-radiance ratio of its unguided first iteration.
+        self.pays = True
+        self.zero_ratio: float | None = None
 
     # ------------------------------------------------ sharing a frame's guide ---
     #: The statistics a guide is built from: everything :meth:`add` accumulates.
@@ -215,7 +219,9 @@ class WorldGuide:
         import io
 
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, records=np.int64(self.records),
+        zero_ratio = math.nan if self.zero_ratio is None else self.zero_ratio
+        np.savez_compressed(buffer, records=np.int64(self.records), pays=np.bool_(self.pays),
+                            zero_ratio=np.float64(zero_ratio),
                             **{name: getattr(self, name) for name in self.STATE_FIELDS})
         return buffer.getvalue()
 
@@ -232,6 +238,9 @@ class WorldGuide:
                                      f"{getattr(self, name).shape}: it was built for another scene or spec")
                 setattr(self, name, value.astype(getattr(self, name).dtype))
             self.records = int(blob["records"])
+            self.pays = bool(blob["pays"])
+            zero_ratio = float(blob["zero_ratio"])
+            self.zero_ratio = None if math.isnan(zero_ratio) else zero_ratio
         self.build()
         return self
 
