@@ -36,9 +36,9 @@ guide is still empty), so it measures the paper's zero-radiance ratio (Table 1) 
 
 and the frame keeps its world guide iff ``zero_ratio >= world_zero_ratio`` (0.6: the shared
 scenes where the relay won measured 0.71-0.97, those where it lost 0.16-0.50). The statistic
-counts samples, never time, so every worker decides the same. A frame that drops the guide
-stops learning after that first (small) iteration, and its tiles render exactly as the farm
-preset would (first-bounce trees, adaptive); the decision travels with the guide
+counts samples, never time, so every worker decides the same. That first iteration is 1 spp
+(:func:`measured_schedule`), so a frame that drops the guide stops learning after one sample
+per pixel, and its tiles render exactly as the farm preset would (first-bounce trees, adaptive); the decision travels with the guide
 (``WorldGuide.pays``, in its bytes) and its measurement into the tiles' statistics.
 """
 
@@ -69,6 +69,15 @@ def learn_schedule(total_spp: int) -> list[int]:
     return schedule
 
 
+def measured_schedule(total_spp: int) -> list[int]:
+    """The schedule when the first iteration decides whether the frame needs the guide
+    (``world_auto``): 1 spp to measure (the frame's zero-radiance ratio needs no more: 1 spp of
+    128x128 pixels puts its standard error under 0.5%), then :func:`learn_schedule` of the rest
+    (128 -> [1, 18, 36, 73] instead of [18, 36, 74]: a frame that drops the guide pays for one
+    sample per pixel, not for 18)."""
+    return [1] + learn_schedule(total_spp - 1) if total_spp >= 2 else learn_schedule(total_spp)
+
+
 def learn_spp(spec_spp: int, fraction: float) -> int:
     """Samples per pixel of the learning pass for a frame of ``spec_spp``."""
     return max(1, round(spec_spp * fraction))
@@ -96,7 +105,9 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     samples_so_far = 0
     zero = np.zeros(3, dtype=np.int64)  # first iteration: zero paths, zero emitter samples, emitter samples
 
-    for it_index, iteration_spp in enumerate(learn_schedule(learn_spp(spp, guiding.world_learn_fraction))):
+    total = learn_spp(spp, guiding.world_learn_fraction)
+    schedule = measured_schedule(total) if guiding.world_auto else learn_schedule(total)
+    for it_index, iteration_spp in enumerate(schedule):
         lane_pixel = None
         if samples_so_far:
             region_mean = region_mean_luminance(lum_sum / samples_so_far, pixel_region, num_regions)

@@ -132,10 +132,6 @@ def test_a_frame_lit_through_a_door_gap_keeps_its_guide(renderer):
     tile = split_tiles(32, 18, 16)[0]
     result = renderer.render_tile(tile, ("seed", 5), frame_guide=guide)
     assert result.timings["world_guide_used"] is True and result.timings["world_learnt_cells"] > 0
-    # Without the measurement the same frame learns the same guide.
-    plain = FrameRenderer(DOOR_GAP, renderer.spec.model_copy(update={"guiding": FRAME_GUIDING.model_copy(
-        update={"world_auto": False})}), {"frame": "5"})
-    np.testing.assert_array_equal(learn_frame_guide(plain, ("seed", 5), 16).arrays.prob, guide.arrays.prob)
 
 
 def test_the_measurement_is_for_frame_scoped_guides():
@@ -143,3 +139,13 @@ def test_the_measurement_is_for_frame_scoped_guides():
     assert not GuidingSpec(preset="relay", world_scope="tile").world_auto  # the preset's, dropped
     with pytest.raises(ValueError, match="world_auto measures the frame's learning pass"):
         GuidingSpec(preset="relay", world_scope="tile", world_auto=True)
+
+
+def test_a_measured_learning_pass_decides_after_one_sample_per_pixel():
+    from worker.frame_guide import measured_schedule
+
+    assert measured_schedule(128) == [1, 18, 36, 73]
+    assert measured_schedule(8) == [1, 1, 2, 4]
+    assert measured_schedule(2) == [1, 1] and measured_schedule(1) == [1]
+    for total in range(1, 300):
+        assert sum(measured_schedule(total)) == total and measured_schedule(total)[0] == 1
