@@ -29,9 +29,9 @@ def render(
     no_guiding: Annotated[bool, typer.Option("--no-guiding", help="pss_guided without trees")] = False,
     max_depth: Annotated[Optional[int], typer.Option(help="longest path; default: the scene's")] = None,
     tile_size: Annotated[int, typer.Option(help="queued tile edge, pixels")] = 64,
-    preset: Annotated[str, typer.Option(help="guiding defaults: farm (first bounce, all samples, adaptive), "
-                                              "relay (farm + a world-space guide after the first bounce) "
-                                              "or paper (Guo et al. as published)")] = "farm",
+    preset: Annotated[str, typer.Option(help="guiding defaults: relay (farm + a world-space guide after the "
+                                              "first bounce where the frame needs one), farm (first bounce, "
+                                              "all samples, adaptive) or paper (Guo et al. as published)")] = "relay",
     guide_prob: Annotated[Optional[float], typer.Option(help="probability of drawing from the tree")] = None,
     guided_bounces: Annotated[Optional[int], typer.Option(help="n: guided bounces")] = None,
     combine: Annotated[Optional[str], typer.Option(help="iterations in the image: last (paper), all, inverse_variance")] = None,

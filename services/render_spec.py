@@ -17,12 +17,12 @@ GUIDING_PRESETS: dict[str, dict[str, Any]] = {
     # Guo et al. 2018 as published: n = m = 2, guide probability 0.5, 1/8 collecting, the last
     # iteration only in the image.
     "paper": {},
-    # The farm's default, from the measurements in BENCHMARKS.md: guiding the first bounce (a
+    # The farm's default until the relay measured better: guiding the first bounce (a
     # 2D tree) gains more per sample than n = 2 on every scene measured, counting the
     # collection samples in the image is free variance reduction, and adaptive guiding keeps a
     # region's tree only where it measured a gain (Mitsuba's path renders tiles with none).
     "farm": {"guided_bounces": 1, "combine": "all", "adaptive": True},
-    # The paper's future work, the relay race: the farm preset's first-bounce trees, and a
+    # The default. The paper's future work, the relay race: the farm preset's first-bounce trees, and a
     # world-space guide (worker/guiding/world_guide.py) for every later bounce, learnt once per
     # frame (worker/frame_guide.py: per tile, records were too few; BENCHMARKS.md).
     # Not adaptive: with the frame's guide, adaptive guiding lost on every scene measured
@@ -37,17 +37,18 @@ GUIDING_PRESETS: dict[str, dict[str, Any]] = {
 class GuidingSpec(BaseModel):
     """Primary sample space guiding knobs (Guo et al. 2018).
 
-    ``preset`` fills the fields a caller leaves out: ``"farm"`` (the default, the best
-    configuration measured) or ``"paper"`` (the published method; the field defaults below
-    are the paper's). ``GuidingSpec(preset="paper", combine="all")`` is the paper's method
+    ``preset`` fills the fields a caller leaves out: ``"relay"`` (the default, the best
+    configuration measured), ``"farm"`` (its first-bounce trees alone) or ``"paper"`` (the
+    published method; the field defaults below are the paper's). ``GuidingSpec(preset="paper", combine="all")`` is the paper's method
     with one lever changed.
     """
 
     model_config = ConfigDict(extra="forbid")
 
     preset: Literal["farm", "paper", "relay"] = Field(
-        "farm", description="defaults for the fields not given: farm (measured best), paper (Guo et al.) "
-                            "or relay (farm + a world-space guide after the first bounce)")
+        "relay", description="defaults for the fields not given: relay (measured best: the farm preset plus a "
+                             "world-space guide after the first bounce on frames that need one), farm "
+                             "(first-bounce trees only) or paper (Guo et al.)")
     enabled: bool = True
     pss_trees: bool = Field(True, description="guide the first guided_bounces in primary sample space (k-d trees)")
     guided_bounces: int = Field(2, ge=1, le=4, description="n: bounces whose BSDF samples come from the tree")
@@ -117,7 +118,7 @@ class GuidingSpec(BaseModel):
     @classmethod
     def _fill_from_preset(cls, data: Any) -> Any:
         if isinstance(data, dict):
-            preset = data.get("preset", "farm")
+            preset = data.get("preset", "relay")
             if preset in GUIDING_PRESETS:  # an unknown name fails the field's own validation
                 given = data
                 data = {**GUIDING_PRESETS[preset], **given}

@@ -13,7 +13,7 @@ guided              pss_guided    on       yes                 the paper's defau
 unguided_nonee1     pss_guided    off      no                  the paper's protocol, unguided
 guided_nonee1       pss_guided    on       no                  the paper's protocol, guided
 farm                pss_guided    on       yes                 the farm preset (first-bounce trees, adaptive)
-relay               pss_guided    on       yes                 the relay preset (farm + world-space guide)
+relay               pss_guided    on       yes                 the relay preset (the default)
 NAME (--variant)    pss_guided    on       as given            the paper's, with GuidingSpec overrides
 ==================  ============  =======  ==================  ===================================
 """

@@ -41,11 +41,12 @@ def test_native_integrator_through_the_same_tiles(tmp_path):
 
 
 def test_guiding_presets_reach_the_frame(tmp_path):
-    # The EXR header records the guiding the frame was rendered with: by default the farm
-    # preset (adaptive, every sample in the image), --preset paper the paper's method; the
-    # stats say what drew each region's render iteration.
+    # The EXR header records the guiding the frame was rendered with: by default the relay
+    # preset, --preset farm the farm's (adaptive, every sample in the image), --preset paper
+    # the paper's method; the stats say what drew each region's render iteration.
     for name, flags, combine, adaptive in (("paper", ["--preset", "paper"], "last", False),
-                                           ("farm", [], "all", True)):
+                                           ("farm", ["--preset", "farm"], "all", True),
+                                           ("relay", [], "all", False)):
         out = tmp_path / name
         result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "32", "--tile-size", "32",
                                      "--out", str(out), *flags])

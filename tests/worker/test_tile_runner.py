@@ -56,7 +56,7 @@ def test_kernels_do_not_grow_with_tiles(integrator, enabled):
 def test_farm_preset_compiles_its_kernels_once():
     # Adaptive guiding may switch a later tile to Mitsuba's path (one more kernel, once);
     # a second pass over the same tiles with another seed compiles nothing.
-    spec = RenderSpec(spp=64, resolution=(96, 54), tile_size=16, guiding=GuidingSpec())
+    spec = RenderSpec(spp=64, resolution=(96, 54), tile_size=16, guiding=GuidingSpec(preset="farm"))
     renderer = FrameRenderer(DOOR, spec, {"frame": "5"})
     tiles = split_tiles(renderer.width, renderer.height, spec.tile_size)
     first = sum(renderer.render_tile(t, ("kernels", 0)).timings["kernels_compiled"] for t in tiles)

@@ -31,7 +31,7 @@ def _native(scene, res, params, spp):
 @pytest.mark.parametrize("scene, res, params", OWN_SCENES)
 @pytest.mark.parametrize("guiding", [
     pytest.param(GuidingSpec.paper(), id="paper"),
-    pytest.param(GuidingSpec(), id="farm"),
+    pytest.param(GuidingSpec(preset="farm"), id="farm"),
     pytest.param(GuidingSpec(enabled=False), id="unguided"),
     pytest.param(GuidingSpec.paper(nee_first_bounce=False, dims_per_bounce=3, collect_iterations=2),
                  id="paper-m3-nonee1"),
