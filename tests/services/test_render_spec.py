@@ -50,6 +50,6 @@ def test_the_relay_preset_and_its_world_guide_rules():
     with pytest.raises(ValidationError, match="a bounce takes one guide"):
         GuidingSpec(preset="relay", world_from_bounce=0)
     with pytest.raises(ValidationError, match="nothing guides"):
-        GuidingSpec(pss_trees=False)
+        GuidingSpec(preset="farm", pss_trees=False)
     with pytest.raises(ValidationError, match="world_resolution"):
         GuidingSpec(preset="relay", world_resolution=12)

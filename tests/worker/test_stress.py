@@ -77,9 +77,10 @@ def test_guide_prob_close_to_one_bounds_weights(tmp_path):
 @pytest.mark.parametrize("name", list(SCENES))
 def test_hostile_scenes_stay_finite_with_the_world_guide(tmp_path, name):
     # The relay with a dense guide (few cells, few records needed) and a wide Russian roulette
-    # window: the guide really samples, its records meet zero and huge radiance alike.
+    # window: the guide really samples (on every frame: world_auto off), its records meet zero
+    # and huge radiance alike.
     guiding = GuidingSpec(preset="relay", adaptive=False, collect_iterations=2, collect_fraction=0.25,
-                          world_cells=8, world_min_records=2, world_alpha=0.9, world_rr=100.0)
+                          world_cells=8, world_min_records=2, world_alpha=0.9, world_rr=100.0, world_auto=False)
     spec = RenderSpec(spp=64, max_depth=8, tile_size=32, guiding=guiding)
     rgb, var, results = render_frame(_write(tmp_path, name, SCENES[name]), spec)
     assert np.isfinite(rgb).all() and np.isfinite(var).all()
