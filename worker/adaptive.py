@@ -23,9 +23,22 @@ exactly the bright outliers that dominate the error (on veach-ajar that made a
 uniform iteration look 4x worse than a guided one whose true gain was 7%). At
 equal time a guided sample is worth it when ``c * E_guided < E_uniform``; the
 region then keeps its tree for the render iteration, otherwise it is rendered
-with uniform numbers. A tile whose regions all say no renders the render
-iteration with Mitsuba's ``path``: the scene does not need guiding there, and
-the native kernel is the fastest way to draw those samples.
+with uniform numbers.
+
+The guided kernel's cost is paid by the whole tile, though, not by the regions
+that gain: its other regions would be rendered with uniform numbers at ``c``
+times the cost of Mitsuba's ``path``, which draws the same unguided samples. So
+the tile keeps guiding only when its error at equal time does drop:
+
+    c * (sum over kept regions of E_guided + sum over the others of E_uniform)
+        <  sum over all regions of E_uniform
+
+(the left side: the guided kernel, the right: ``path`` everywhere, whose samples
+have the uniform iteration's variance). Otherwise (and always when no region
+keeps its tree) the render iteration is Mitsuba's ``path``: the tile does not
+need guiding, and the native kernel is the fastest way to draw those samples.
+Without this rule one lucky region of sixteen put a whole tile on the slower
+kernel (BENCHMARKS.md).
 
 The decision reads samples only (never timings), so a tile gives the same bytes
 on any worker. It depends on the collection samples, not on the render
@@ -48,6 +61,7 @@ RELMSE_EPSILON = 0.01
 @dataclass
 class AdaptiveDecision:
     guide: np.ndarray            # (regions,) bool: the region keeps its tree for the render iteration
+                                 # (all False: the tile renders it with Mitsuba's path)
     error_uniform: np.ndarray    # (regions,) E_uniform(r): relative variance per sample, uniform iteration
     error_guided: np.ndarray     # (regions,) E_guided(r): relative variance per sample, guided iteration
 
@@ -76,4 +90,8 @@ def decide(uniform: PixelSums, guided: PixelSums, pixel_region: np.ndarray, num_
     error_guided = region_errors(guided, region_mean, pixel_region, num_regions)
     # A region with no measured variance (black, constant) has nothing to gain.
     guide = (error_uniform > 0) & (guided_cost * error_guided < error_uniform)
+    # The whole tile pays the guided kernel (module docstring): else Mitsuba's path everywhere.
+    guided_error = np.where(guide, error_guided, error_uniform).sum()
+    if not guided_cost * guided_error < error_uniform.sum():
+        guide = np.zeros_like(guide)
     return AdaptiveDecision(guide=guide, error_uniform=error_uniform, error_guided=error_guided)

@@ -34,6 +34,7 @@ from services.bench import metrics
 from services.bench.frames import BenchError, Method, machine_info, open_renderer, render_frame, write_json
 from services.bench.reference import Reference
 from services.imageio import write_exr
+from worker.tile_runner import FRAME_DECISION_KEYS
 
 SCHEMA = "pssfarm.bench.quality/1"
 GROWTH = 2  # spp factor between rungs
@@ -75,6 +76,8 @@ class Ladder:
             "zero_path_ratio": metrics.region_ratio(frame.results, "zero_path_ratio"),
             "tree_s": frame.timings.get("tree_s", 0.0), "compile_s": frame.timings.get("compile_s", 0.0),
             "kernels_compiled": int(frame.timings.get("kernels_compiled", 0)),
+            # world_auto's decision for this frame (worker/frame_guide.py), where it was made.
+            **{key: frame.timings[key] for key in FRAME_DECISION_KEYS if key in frame.timings},
         })
         self.last = frame
         # The next rung has GROWTH x the samples: expect about GROWTH x the time.
@@ -93,6 +96,7 @@ class Ladder:
             "relmse": final["relmse"], "mse": final["mse"], "mape": final["mape"],
             "spp": final["spp"], "time_s": final["time_s"],
             "zero_radiance_ratio": final["zero_radiance_ratio"], "zero_path_ratio": final["zero_path_ratio"],
+            **{key: final[key] for key in FRAME_DECISION_KEYS if key in final},
             "relmse_at_budget": at_budget, "slope": slope,
             "efficiency": metrics.efficiency(final["relmse"], final["time_s"]),
             "over_budget": final["time_s"] > self.seconds,

@@ -107,3 +107,20 @@ def test_regions_where_guiding_pays_keep_their_trees():
         assert final["sampler"] == ("guided" if keep else "uniform")
         assert keep == (region["adaptive"]["error_guided"] < region["adaptive"]["error_uniform"])
         assert 0.0 <= final["zero_radiance_ratio"] <= 1.0
+
+
+def test_a_tile_keeps_guiding_only_where_its_regions_gains_pay_for_the_whole_tile():
+    # Region 0's guided samples have half its uniform variance (it keeps its tree at cost 1.25);
+    # region 1 gains nothing. With region 1 as noisy as region 0, the tile pays: 1.25 x (0.5 + 1)
+    # < 2. With region 1 ten times noisier, the guided kernel's cost there outweighs region 0's
+    # gain, 1.25 x (0.5 + 10) > 11, and the whole tile goes to Mitsuba's path.
+    rng = np.random.default_rng(3)
+    base = rng.normal(size=(128, 32))
+    base = (base - base.mean(axis=1, keepdims=True)) / base.std(axis=1, ddof=1, keepdims=True)
+    region = np.repeat([0, 1], 64)
+    for noise_1, tile_guided in ((1.0, True), (10.0, False)):
+        scale_u = np.where(region == 0, 1.0, np.sqrt(noise_1))[:, None]
+        scale_g = np.where(region == 0, np.sqrt(0.5), np.sqrt(noise_1))[:, None]
+        d = decide(_sums(10.0 + scale_u * base), _sums(10.0 + scale_g * base), region, 2, guided_cost=1.25)
+        assert d.error_guided[0] == pytest.approx(0.5 * d.error_uniform[0])
+        assert d.guide.tolist() == ([True, False] if tile_guided else [False, False])

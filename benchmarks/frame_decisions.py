@@ -1,0 +1,42 @@
+"""What the relay preset's learning pass decides per frame (world_auto, worker/frame_guide.py).
+
+    .venv/bin/python benchmarks/frame_decisions.py 64 ../shared/scenes/cornell-box/scene.xml:128x128 \\
+        ../shared/scenes/veach-ajar/scene.xml:160x90 scenes/door-gap/scene.xml:320x180:frame=5
+
+Each argument after the spp is SCENE:WIDTHxHEIGHT[:KEY=VALUE,...] (scene parameters). For each
+scene and seeds 0-2 it prints the zero-radiance ratio of the learning pass's first (unguided,
+1-spp) iteration, whether the frame keeps the world guide (ratio >= world_zero_ratio), and the
+learning time (a frame that keeps the guide learns it all).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from services.bench.frames import base_spec, open_renderer, standard_method  # noqa: E402
+from worker.frame_guide import learn_frame_guide  # noqa: E402
+
+
+def main() -> None:
+    if len(sys.argv) < 3:
+        sys.exit(__doc__)
+    spp = int(sys.argv[1])
+    for item in sys.argv[2:]:
+        scene, res, *rest = item.split(":")
+        params = dict(kv.split("=", 1) for kv in rest[0].split(",")) if rest else {}
+        method = standard_method("relay", base_spec(tuple(int(v) for v in res.split("x")), None))
+        renderer = open_renderer(scene, method.spec, params, "llvm_ad_rgb", 0)
+        for seed in range(3):
+            start = time.perf_counter()
+            guide = learn_frame_guide(renderer, ("frame-decisions", seed), spp)
+            print(f"{Path(scene).parent.name:20s} {res:8s} seed {seed}: zero ratio {guide.zero_ratio:.3f} -> "
+                  f"{'keeps the world guide' if guide.pays else 'farm preset'} "
+                  f"(learning {time.perf_counter() - start:.2f} s)", flush=True)
+
+
+if __name__ == "__main__":
+    main()
