@@ -5,8 +5,9 @@
 
 Each argument after the spp is SCENE:WIDTHxHEIGHT[:KEY=VALUE,...] (scene parameters). For each
 scene and seeds 0-2 it prints the zero-radiance ratio of the learning pass's first (unguided,
-1-spp) iteration, whether the frame keeps the world guide (ratio >= world_zero_ratio), and the
-learning time (a frame that keeps the guide learns it all).
+1-spp) iteration, what the frame renders as (the relay where the ratio is at least
+world_zero_ratio, Mitsuba's path below trees_zero_ratio, else the farm preset) and the learning
+time (a frame that keeps the guide learns it all).
 """
 
 from __future__ import annotations
@@ -33,9 +34,11 @@ def main() -> None:
         for seed in range(3):
             start = time.perf_counter()
             guide = learn_frame_guide(renderer, ("frame-decisions", seed), spp)
+            guiding = method.spec.guiding
+            renders_as = ("relay (keeps the world guide)" if guide.pays else
+                          "path" if guide.zero_ratio < guiding.trees_zero_ratio else "farm preset")
             print(f"{Path(scene).parent.name:20s} {res:8s} seed {seed}: zero ratio {guide.zero_ratio:.3f} -> "
-                  f"{'keeps the world guide' if guide.pays else 'farm preset'} "
-                  f"(learning {time.perf_counter() - start:.2f} s)", flush=True)
+                  f"{renders_as} (learning {time.perf_counter() - start:.2f} s)", flush=True)
 
 
 if __name__ == "__main__":

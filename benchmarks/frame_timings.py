@@ -7,13 +7,16 @@ Methods are separated by ';': a standard method name (services.bench.frames.STAN
 a ``NAME:JSON`` variant as ``bench quality --variant`` takes. Each method's scene is loaded
 once, one frame is rendered to warm it (compiles), then two seeded frames are timed; each line
 prints the wall time and the summed tile timings (render_s: kernels, tree_s: PSS trees,
-world_guide_s: tile-level world guide, frame_guide_s: the frame's learning pass). Extra
-arguments KEY=VALUE are scene parameters.
+world_guide_s: tile-level world guide, frame_guide_s: the frame's learning pass; for the relay
+world_auto's decision), and how many guiding regions drew their render iteration with each
+sampler (guided, uniform: the guided kernel; path: Mitsuba's). Extra arguments KEY=VALUE are
+scene parameters.
 """
 
 from __future__ import annotations
 
 import sys
+from collections import Counter
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -34,7 +37,10 @@ def main() -> None:
         for seed in range(2):
             frame = render_frame(renderer, spp, ("timings", seed))
             parts = {k: (round(v, 2) if isinstance(v, float) else v) for k, v in frame.timings.items() if isinstance(v, (float, bool))}
-            print(f"{method.name:16s} wall {frame.wall_s:6.2f} s  {parts}", flush=True)
+            samplers = Counter(region["iterations"][-1]["sampler"] for tile in frame.results
+                               for region in tile.regions)
+            print(f"{method.name:16s} wall {frame.wall_s:6.2f} s  {parts}  render samplers {dict(samplers)}",
+                  flush=True)
 
 
 if __name__ == "__main__":

@@ -44,7 +44,7 @@ MAX_RECORD_WAVEFRONT = 1 << 19
 
 #: Tile timings that describe the frame, not the tile (every tile of a frame has the same):
 #: whoever sums tile timings over a frame takes these from one tile.
-FRAME_DECISION_KEYS = ("world_guide_used", "world_zero_ratio")
+FRAME_DECISION_KEYS = ("renders_as", "world_zero_ratio")
 
 
 class SceneError(ValueError):
@@ -232,17 +232,22 @@ class FrameRenderer:
         forest = world = None
         t_frame_guide = 0.0
         world_decision = {}
+        native_path = False  # world_auto found nothing to guide: Mitsuba's path renders the tile
         if self.frame_scoped_world:
             t0 = time.perf_counter()
             world = frame_guide if frame_guide is not None else self.frame_guide(seed_key, budget)
             t_frame_guide = time.perf_counter() - t0  # learning, when this tile was the frame's first
-            if guiding.world_auto:
-                world_decision = {"world_guide_used": bool(world.pays), "world_zero_ratio": world.zero_ratio}
+            zero_ratio = world.zero_ratio
             if not world.pays:
                 # Most of the frame's unguided samples already find light (worker/frame_guide.py):
-                # it renders as the farm preset would, with adaptive first-bounce trees.
+                # it renders as the farm preset would, with adaptive first-bounce trees, or, where
+                # hardly any sample misses the light, with Mitsuba's path alone.
+                native_path = zero_ratio is not None and zero_ratio < guiding.trees_zero_ratio
                 world, guiding = None, guiding.model_copy(update={"world_guide": False, "adaptive": True})
-                guided = guiding.pss_trees
+                guided = guiding.pss_trees and not native_path
+            if guiding.world_auto:
+                renders_as = "relay" if world is not None else ("path" if native_path else "farm")
+                world_decision = {"renders_as": renders_as, "world_zero_ratio": zero_ratio}
         elif self.world_layout is not None:
             world = self.new_world_guide()
         plan = plan_iterations(budget, guiding if guided else None)
@@ -277,6 +282,8 @@ class FrameRenderer:
 
         for it_index, iteration in enumerate(plan):
             tracer, use_trees, use_world = self.tracer, use_trees_spec, world is not None
+            if native_path:
+                tracer = self.path_tracer()
             if adaptive and iteration.final:
                 # Compare the uniform first iteration with the last (guided) collection iteration.
                 last_collect = max(i for i, it in enumerate(plan) if it.collect)

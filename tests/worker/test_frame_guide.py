@@ -119,7 +119,7 @@ def test_a_frame_whose_samples_find_their_light_drops_the_guide_and_renders_as_t
         ours, theirs = relay.render_tile(tile, ("seed", 1), frame_guide=shipped), farm.render_tile(tile, ("seed", 1))
         np.testing.assert_array_equal(ours.rgb, theirs.rgb)  # the farm preset's samples, bit for bit
         np.testing.assert_array_equal(ours.variance, theirs.variance)
-        assert ours.timings["world_guide_used"] is False
+        assert ours.timings["renders_as"] == "farm"
         assert ours.timings["world_zero_ratio"] == guide.zero_ratio
         assert "world_learnt_cells" not in ours.timings
 
@@ -131,7 +131,7 @@ def test_a_frame_lit_through_a_door_gap_keeps_its_guide(renderer):
     assert guide.learnt_cells > 0
     tile = split_tiles(32, 18, 16)[0]
     result = renderer.render_tile(tile, ("seed", 5), frame_guide=guide)
-    assert result.timings["world_guide_used"] is True and result.timings["world_learnt_cells"] > 0
+    assert result.timings["renders_as"] == "relay" and result.timings["world_learnt_cells"] > 0
 
 
 def test_the_measurement_is_for_frame_scoped_guides():
@@ -149,3 +149,18 @@ def test_a_measured_learning_pass_decides_after_one_sample_per_pixel():
     assert measured_schedule(2) == [1, 1] and measured_schedule(1) == [1]
     for total in range(1, 300):
         assert sum(measured_schedule(total)) == total and measured_schedule(total)[0] == 1
+
+
+def test_a_frame_where_hardly_any_sample_misses_the_light_renders_with_mitsubas_path():
+    # trees_zero_ratio 1: every frame that drops its world guide drops the trees too (the
+    # default, 0.25, sends e.g. mitsuba-matpreview there). Its tiles are then Mitsuba's path,
+    # bit for bit what --integrator path renders from the same seeds.
+    spec = RenderSpec(spp=32, resolution=(32, 32), tile_size=16,
+                      guiding=GuidingSpec(preset="relay", world_cells=8, world_min_records=4, trees_zero_ratio=1.0))
+    relay = FrameRenderer(DIRECT, spec)
+    native = FrameRenderer(DIRECT, spec.model_copy(update={"integrator": "path"}))
+    for tile in split_tiles(32, 32, 16):
+        ours, theirs = relay.render_tile(tile, ("seed", 2)), native.render_tile(tile, ("seed", 2))
+        np.testing.assert_array_equal(ours.rgb, theirs.rgb)
+        assert ours.timings["renders_as"] == "path"
+        assert {it["sampler"] for region in ours.regions for it in region["iterations"]} == {"path"}

@@ -70,6 +70,6 @@ def test_agrees_with_native_path(scene, res, params, guiding):
     if guiding.enabled and guiding.pss_trees:
         # The trees really did something: some region left the uniform density.
         assert any(reg["tree"]["leaves"] > 1 for res in results for reg in res.regions)
-    if guiding.enabled and guiding.world_guide and results[0].timings.get("world_guide_used", True):
+    if guiding.enabled and guiding.world_guide and results[0].timings.get("renders_as", "relay") == "relay":
         # ... and so did the world guide: cells learnt a distribution.
         assert sum(res.timings["world_learnt_cells"] for res in results) > 0
