@@ -38,8 +38,10 @@ and the frame keeps its world guide iff ``zero_ratio >= world_zero_ratio`` (0.6:
 scenes where the relay won measured 0.71-0.97, those where it lost 0.16-0.50). The statistic
 counts samples, never time, so every worker decides the same. That first iteration is 1 spp
 (:func:`measured_schedule`), so a frame that drops the guide stops learning after one sample
-per pixel, and its tiles render exactly as the farm preset would (first-bounce trees, adaptive); the decision travels with the guide
-(``WorldGuide.pays``, in its bytes) and its measurement into the tiles' statistics.
+per pixel, and its tiles render exactly as the farm preset would (first-bounce trees,
+adaptive), or, below ``trees_zero_ratio`` (0.25; matpreview 0.16, where the farm preset lost
+12-15%), with Mitsuba's path alone. The decision travels with the guide (``WorldGuide.pays``
+and ``zero_ratio``, in its bytes) and into the tiles' statistics (``renders_as``).
 """
 
 from __future__ import annotations

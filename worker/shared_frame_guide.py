@@ -61,8 +61,11 @@ class SharedFrameGuides:
                     blob = guide.to_bytes()
                     self.r.set(guide_key, blob, ex=GUIDE_TTL_S)
                     self.learnt += 1
-                    log.info("job %s frame %d: learnt the frame's world guide in %.2f s (%d cells, %d kB)",
-                             job_id, frame, time.perf_counter() - started, guide.learnt_cells, len(blob) // 1024)
+                    log.info("job %s frame %d: learnt the frame's world guide in %.2f s (%d cells, %d kB; "
+                             "zero-radiance ratio %s: %s)", job_id, frame, time.perf_counter() - started,
+                             guide.learnt_cells, len(blob) // 1024,
+                             "?" if guide.zero_ratio is None else f"{guide.zero_ratio:.2f}",
+                             "used" if guide.pays else "not needed")
                 finally:
                     self._held_lock = None
                     if self.r.get(lock_key) == self.name.encode():
