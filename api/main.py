@@ -8,9 +8,12 @@ from __future__ import annotations
 
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI
+import redis
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
 
 from api.routes import health, jobs, metrics, workers
+from api.routes.health import REDIS_RETRY_AFTER_S
 from services.farm import Farm
 from services.settings import Settings, get_settings
 
@@ -36,6 +39,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="pssfarm", version="0.1.0", lifespan=lifespan,
                   description="A render farm for Mitsuba 3 scenes with primary sample space path guiding.")
     app.state.farm = farm
+
+    @app.exception_handler(redis.ConnectionError)
+    @app.exception_handler(redis.TimeoutError)
+    async def redis_unreachable(request: Request, exc: redis.RedisError) -> JSONResponse:
+        # Every route needs Redis: while it is down (restarting, say) a client should retry,
+        # not read a 500. Nothing was accepted: a submit is all-or-nothing in Redis.
+        return JSONResponse(status_code=503, headers={"Retry-After": str(REDIS_RETRY_AFTER_S)},
+                            content={"detail": f"the farm's Redis is unreachable ({exc}); retry in "
+                                               f"{REDIS_RETRY_AFTER_S} s"})
     app.include_router(health.router)
     app.include_router(jobs.router)
     app.include_router(workers.router)

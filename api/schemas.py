@@ -25,9 +25,12 @@ class JobCreate(RenderSpec):
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"frames": "1-24", "spp": 64, "resolution": [320, 180], "tile_size": 64,
-         "guiding": {"preset": "farm", "guided_bounces": 2}, "params": {"max_depth": "8"}}]})
+         "guiding": {"preset": "relay"}, "params": {"max_depth": "8"}}]})
 
-    frames: str | int | list[int] = Field("1", description='"1-24", "1-24:2", "1,3,5", 7 or [1, 2, 5]')
+    # validate_default: the default "1" goes through the parser like a given value (it was left a
+    # string, and a spec without frames failed with a 500 when the job was stored).
+    frames: str | int | list[int] = Field("1", validate_default=True,
+                                          description='"1-24", "1-24:2", "1,3,5", 7 or [1, 2, 5]; default: frame 1')
     params: dict[str, ParamValue] = Field(default_factory=dict, description="scene <default> values")
     per_frame: dict[int, dict[str, ParamValue]] = Field(default_factory=dict,
                                                         description="per-frame overrides of params")

@@ -31,10 +31,18 @@ def free_port() -> int:
 @pytest.fixture(scope="session")
 def redis_server(tmp_path_factory) -> str:
     """URL of a redis-server started for this test session."""
+    url, process = start_redis(tmp_path_factory.mktemp("redis"))
+    yield url
+    process.terminate()
+    process.wait(10)
+
+
+def start_redis(folder) -> tuple[str, subprocess.Popen]:
+    """A redis-server of its own on a free loopback port, answering: (URL, process)."""
     exe = shutil.which("redis-server")
     if exe is None:
         pytest.fail("redis-server is not on PATH: apt-get install redis-server (make setup does it)")
-    folder = tmp_path_factory.mktemp("redis")
+    os.makedirs(folder, exist_ok=True)
     port = free_port()
     process = subprocess.Popen([exe, "--port", str(port), "--bind", "127.0.0.1", "--save", "",
                                 "--appendonly", "no", "--dir", str(folder), "--daemonize", "no"],
@@ -52,9 +60,7 @@ def redis_server(tmp_path_factory) -> str:
     else:
         pytest.fail("redis-server did not answer within 10 s")
     client.close()
-    yield url
-    process.terminate()
-    process.wait(10)
+    return url, process
 
 
 @pytest.fixture

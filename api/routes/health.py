@@ -7,6 +7,9 @@ from fastapi import APIRouter, HTTPException, status
 
 from api.deps import FarmDep
 
+#: What a client is told to wait (Retry-After, seconds) while the farm's Redis is unreachable.
+REDIS_RETRY_AFTER_S = 5
+
 router = APIRouter(tags=["health"])
 
 
@@ -16,5 +19,6 @@ def healthz(farm: FarmDep) -> dict:
     try:
         farm.redis.ping()
     except redis.RedisError as exc:
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"Redis unreachable: {exc}") from None
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"Redis unreachable: {exc}",
+                            headers={"Retry-After": str(REDIS_RETRY_AFTER_S)}) from None
     return {"status": "ok"}

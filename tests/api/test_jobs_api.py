@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.conftest import ApiServer
+from tests.conftest import ApiServer, start_redis
 from tests.services.test_scene_store import make_zip
 
 DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
@@ -171,3 +171,33 @@ def test_scenes_mitsuba_cannot_load_are_refused_at_submit_with_its_message(api):
     job = submit(api, {**SPEC, "resolution": None, "params": {"resx": "48", "resy": "27"}}).json()
     loaded = job["scene"]["loaded"]
     assert loaded["film_size"] == [48, 27] and loaded["emitters"] >= 1 and loaded["sensors"] == 1, loaded
+
+
+def test_a_spec_without_frames_or_no_spec_at_all_renders_frame_1(api):
+    # The documented default (frames "1"), whether the spec leaves frames out or is not sent.
+    for response in (submit(api, {"spp": 4, "resolution": [32, 18], "tile_size": 16}),
+                     api.post("/jobs", files={"scene": ("scene.xml", DOOR_GAP.read_bytes())})):
+        assert response.status_code == 201, response.text
+        job = response.json()
+        assert [f["frame"] for f in job["frames"]] == [1]
+    assert submit(api, {}).status_code == 201
+
+
+def test_with_redis_unreachable_every_endpoint_answers_503_with_retry_after(make_settings, tmp_path):
+    url, process = start_redis(tmp_path / "redis-to-kill")
+    try:
+        with ApiServer(make_settings(url)) as server, \
+                httpx.Client(base_url=server.url, headers=TOKEN, timeout=30) as client:
+            assert submit(client).status_code == 201  # up: accepted
+            process.kill()
+            process.wait(10)
+            responses = [client.get("/healthz"), client.get("/jobs"), client.get("/jobs/some-id"),
+                         client.get("/workers"), client.get("/metrics"), client.post("/jobs/some-id/cancel"),
+                         submit(client)]
+            for response in responses:
+                assert response.status_code == 503, (response.request.url, response.text)
+                assert int(response.headers["Retry-After"]) > 0
+                assert "Redis" in response.json()["detail"]
+    finally:
+        if process.poll() is None:
+            process.kill()
