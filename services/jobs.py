@@ -25,7 +25,7 @@ import redis
 from pydantic import BaseModel, Field
 
 from services import keys
-from services.render_spec import RenderSpec, Tile, split_tiles
+from services.render_spec import RenderSpec, Tile, split_tiles, tile_count
 
 MAX_FRAMES = 10_000
 #: The largest frame number: frames go into the EXR header as a 32-bit signed int.
@@ -167,7 +167,7 @@ class JobRecord(BaseModel):
 
     @property
     def tiles_total(self) -> int:
-        return sum(len(self.tiles(f)) for f in self.frames)
+        return sum(tile_count(*self.sizes[f], self.spec.tile_size) for f in self.frames)
 
 
 def new_job_id() -> str:

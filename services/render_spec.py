@@ -219,6 +219,12 @@ class Tile:
     height: int
 
 
+def tile_count(width: int, height: int, tile_size: int) -> int:
+    """How many tiles :func:`split_tiles` makes, without making them (a job's size is checked
+    from this before anything is built)."""
+    return -(-width // tile_size) * -(-height // tile_size)
+
+
 def split_tiles(width: int, height: int, tile_size: int) -> list[Tile]:
     """Row-major tiles of ``tile_size`` pixels; the last row and column may be smaller."""
     tiles = []

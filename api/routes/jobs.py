@@ -16,7 +16,7 @@ from api.schemas import JobCreate, JobPublic
 from services.compositor import frame_paths
 from services.farm import Farm, job_dir
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
-from services.render_spec import height_keeping_aspect, keeps_film_aspect
+from services.render_spec import height_keeping_aspect, keeps_film_aspect, tile_count
 from services.scene_probe import ProbeError, param_set_key, probe_upload
 from services.scene_store import MAX_UPLOAD_BYTES, SceneError, check_scene_files, inspect_upload, scene_ref
 
@@ -53,6 +53,13 @@ def _read_upload(scene: UploadFile) -> bytes:
     return data
 
 
+def _check_tile_count(tiles: int) -> None:
+    """A job's tile count (from its spec: nothing built yet) within MAX_TILES_PER_JOB, else 422."""
+    if tiles > MAX_TILES_PER_JOB:
+        raise HTTPException(422, f"the job has {tiles} tiles; at most {MAX_TILES_PER_JOB} are allowed: "
+                                 "use a larger tile_size or split the frames into several jobs")
+
+
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=JobPublic)
 def create_job(
     farm: FarmDep,
@@ -67,6 +74,10 @@ def create_job(
             raise HTTPException(422, f"spec is not valid JSON: {exc.errors()[0]['msg']}; send a JSON object "
                                      "such as {\"frames\": \"1-2\", \"spp\": 16}") from None
         raise HTTPException(422, _validation_message(exc)) from None
+
+    spec_in = job_in.render_spec()
+    if spec_in.resolution is not None:  # refused before the upload is read or the scene loaded
+        _check_tile_count(len(job_in.frames) * tile_count(*spec_in.resolution, spec_in.tile_size))
 
     filename = scene.filename or "scene"
     data = _read_upload(scene)
@@ -112,10 +123,7 @@ def create_job(
             _check_aspect(job_in.resolution, film, frame)
         record.sizes[frame] = tuple(job_in.resolution or film)
     record.scene_report = next(iter(reports.values())).to_dict()
-    tiles = record.tiles_total
-    if tiles > MAX_TILES_PER_JOB:
-        raise HTTPException(422, f"the job has {tiles} tiles; at most {MAX_TILES_PER_JOB} are allowed: "
-                                 "use a larger tile_size or split the frames into several jobs")
+    _check_tile_count(record.tiles_total)
 
     farm.scenes.put(record.scene, data)  # content-addressed: stored once, whatever becomes of the job
     return JobPublic.from_state(farm.jobs.create(record, farm.queue))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import time
 import json
 import zipfile
 from pathlib import Path
@@ -201,3 +202,13 @@ def test_with_redis_unreachable_every_endpoint_answers_503_with_retry_after(make
     finally:
         if process.poll() is None:
             process.kill()
+
+
+def test_a_job_of_billions_of_tiles_is_refused_before_anything_is_built(api):
+    # 10,000 frames of 16384x9216 in 8-pixel tiles: 23.6 billion tiles, counted, never built.
+    start = time.monotonic()
+    response = submit(api, {"frames": "1-10000", "resolution": [16384, 9216], "tile_size": 8})
+    assert response.status_code == 422
+    assert "23592960000 tiles; at most 200000" in response.json()["detail"]
+    assert time.monotonic() - start < 2.0
+    assert api.get("/jobs").json() == []  # nothing was accepted

@@ -53,3 +53,10 @@ def test_the_relay_preset_and_its_world_guide_rules():
         GuidingSpec(preset="farm", pss_trees=False)
     with pytest.raises(ValidationError, match="world_resolution"):
         GuidingSpec(preset="relay", world_resolution=12)
+
+
+def test_the_tile_count_is_what_split_tiles_makes():
+    from services.render_spec import split_tiles, tile_count
+
+    for width, height, size in ((64, 36, 16), (65, 36, 16), (1, 1, 8), (320, 180, 64), (100, 7, 8)):
+        assert tile_count(width, height, size) == len(split_tiles(width, height, size))
