@@ -165,9 +165,13 @@ class JobRecord(BaseModel):
         width, height = self.sizes[frame]
         return split_tiles(width, height, self.spec.tile_size)
 
+    def tile_count(self, frame: int) -> int:
+        """len(self.tiles(frame)), without building them (job states read it for every frame)."""
+        return tile_count(*self.sizes[frame], self.spec.tile_size)
+
     @property
     def tiles_total(self) -> int:
-        return sum(tile_count(*self.sizes[f], self.spec.tile_size) for f in self.frames)
+        return sum(self.tile_count(f) for f in self.frames)
 
 
 def new_job_id() -> str:
@@ -298,9 +302,8 @@ class JobStore:
         with self.r.pipeline(transaction=False) as pipe:
             for frame in record.frames if frames is None else frames:
                 pipe.delete(keys.frame_done(record.id, frame), keys.frame_guide(record.id, frame))
-                for tile in record.tiles(frame):
-                    pipe.delete(keys.tile_state(record.id, frame, tile.index),
-                                keys.tile_result(record.id, frame, tile.index))
+                for index in range(record.tile_count(frame)):
+                    pipe.delete(keys.tile_state(record.id, frame, index), keys.tile_result(record.id, frame, index))
             pipe.execute()
 
     @staticmethod
@@ -309,7 +312,7 @@ class JobStore:
         frames = [
             FrameProgress(frame=f, status=FrameStatus(fields.get(f"frame:{f}:status", FrameStatus.queued.value)),
                           tiles_done=int(fields.get(f"frame:{f}:tiles_done", 0)),
-                          tiles_total=len(record.tiles(f)))
+                          tiles_total=record.tile_count(f))
             for f in record.frames
         ]
         return JobState(
