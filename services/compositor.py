@@ -114,6 +114,10 @@ def summarize(rows: list[dict]) -> dict:
     samplers = [r["iterations"][-1].get("sampler") for r in rows if r.get("iterations")]
     if samplers:
         summary["render_iteration_samplers"] = {name: samplers.count(name) for name in sorted(set(samplers))}
+    # The relay preset's decision for the frame (worker/frame_guide.py): every tile carries it.
+    for key in ("renders_as", "world_zero_ratio"):
+        if rows and f"tile_{key}" in rows[0]:
+            summary[key] = rows[0][f"tile_{key}"]
     return summary
 
 

@@ -11,6 +11,7 @@ import pytest
 import redis
 
 from services import keys
+from services.compositor import assemble_frame, summarize
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from worker.frame_guide import learn_frame_guide, learn_schedule, learn_spp
 from worker.shared_frame_guide import SharedFrameGuides
@@ -115,6 +116,7 @@ def test_a_frame_whose_samples_find_their_light_drops_the_guide_and_renders_as_t
     assert not shipped.pays and shipped.zero_ratio == guide.zero_ratio
 
     farm = FrameRenderer(DIRECT, spec.model_copy(update={"guiding": GuidingSpec(preset="farm")}))
+    results = []
     for tile in split_tiles(32, 32, 16):
         ours, theirs = relay.render_tile(tile, ("seed", 1), frame_guide=shipped), farm.render_tile(tile, ("seed", 1))
         np.testing.assert_array_equal(ours.rgb, theirs.rgb)  # the farm preset's samples, bit for bit
@@ -122,6 +124,10 @@ def test_a_frame_whose_samples_find_their_light_drops_the_guide_and_renders_as_t
         assert ours.timings["renders_as"] == "farm"
         assert ours.timings["world_zero_ratio"] == guide.zero_ratio
         assert "world_learnt_cells" not in ours.timings
+        results.append(ours)
+    # ... and the frame's stats say so.
+    summary = summarize(assemble_frame(32, 32, results)[3])
+    assert summary["renders_as"] == "farm" and summary["world_zero_ratio"] == guide.zero_ratio
 
 
 def test_a_frame_lit_through_a_door_gap_keeps_its_guide(renderer):
