@@ -28,7 +28,8 @@ x-redis-healthcheck: &redis-healthcheck
 services:
   redis:
     image: redis:7-bookworm
-    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--save", ""]
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--save", "",
+              "--maxmemory-policy", "noeviction"]
     volumes:
       - redis-data:/data
     restart: unless-stopped

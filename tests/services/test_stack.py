@@ -57,3 +57,18 @@ def test_up_renders_a_job_and_stops_everything_on_ctrl_c(tmp_path):
     # The embedded Redis kept an append-only file in the data folder.
     assert (tmp_path / "data" / "redis" / "appendonlydir").is_dir()
     assert (tmp_path / "data" / "jobs" / job_id / "frame_0001.exr").is_file()
+
+
+def test_the_embedded_redis_never_evicts_the_farms_keys(tmp_path):
+    import redis
+
+    from services.stack import EmbeddedRedis
+
+    server = EmbeddedRedis(tmp_path / "redis", port=free_port())
+    server.start()
+    try:
+        client = redis.Redis.from_url(server.url)
+        assert client.config_get("maxmemory-policy") == {"maxmemory-policy": "noeviction"}
+        assert client.config_get("appendonly") == {"appendonly": "yes"}
+    finally:
+        server.stop()
