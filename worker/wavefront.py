@@ -14,6 +14,7 @@ tile); each sample lands in exactly one pixel (a box reconstruction filter).
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -36,6 +37,8 @@ class WavefrontOutput:
     kernels_compiled: int    # kernels new to this process (compiled or loaded from the disk cache)
     world_records: tuple | None = None  # (index, value, vertices): world-guide records (WorldGuide.add)
 
+
+log = logging.getLogger("pssfarm.worker")
 
 # Frozen recordings kept per tracer (least recently used dropped first).
 RECORDINGS = 64
@@ -156,11 +159,21 @@ class WavefrontTracer:
             pixel = np.zeros(n, np.float32) if lane_pixel is None else lane_pixel
             world_inputs = kernel_inputs(world, alpha, pixel, host_buffers, _jit_float, _jit_uint)
         collect_world = bool(collect_world and world is not None)
-        outputs = self._body(
-            self.scene, self.sensor, self.integrator, self.sampler, n, _opaque_u32(seed), _opaque_u32(spp),
-            _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),
-            dr.opaque(mi.Float, 1.0 / self.frame_size[0]), dr.opaque(mi.Float, 1.0 / self.frame_size[1]),
-            u_arrays, w_array, world_inputs, collect_world)
+        args = (self.scene, self.sensor, self.integrator, self.sampler, n, _opaque_u32(seed), _opaque_u32(spp),
+                _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),
+                dr.opaque(mi.Float, 1.0 / self.frame_size[0]), dr.opaque(mi.Float, 1.0 / self.frame_size[1]),
+                u_arrays, w_array, world_inputs, collect_world)
+        try:
+            outputs = self._body(*args)
+        except RuntimeError as exc:
+            if self._body is _trace_body:
+                raise
+            # Dr.Jit could not record this scene's kernel (e.g. "record(): Variable ... was created
+            # before recording was started"): trace it unfrozen from now on. Same bits, about 10 ms
+            # more per wavefront; the tile is not lost.
+            log.warning("frozen recording failed (%s); tracing this scene without dr.freeze", exc)
+            self._body = _trace_body
+            outputs = self._body(*args)
         dr.eval(*outputs)
         # Component by component: np.array() of a whole Color3f launches a packing kernel
         # whose IR depends on the wavefront size, i.e. one more compile per tile size.
