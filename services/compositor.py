@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from services.imageio import write_exr, write_preview_png
-from worker.tile_result import TileResult
+from worker.tile_result import FRAME_DECISION_KEYS, TileResult
 
 
 class AssemblyError(ValueError):
@@ -115,7 +115,7 @@ def summarize(rows: list[dict]) -> dict:
     if samplers:
         summary["render_iteration_samplers"] = {name: samplers.count(name) for name in sorted(set(samplers))}
     # The relay preset's decision for the frame (worker/frame_guide.py): every tile carries it.
-    for key in ("renders_as", "world_zero_ratio"):
+    for key in FRAME_DECISION_KEYS:
         if rows and f"tile_{key}" in rows[0]:
             summary[key] = rows[0][f"tile_{key}"]
     return summary

@@ -138,4 +138,3 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
                 return world  # the frame renders without it: learning further is wasted
         world.build()
     return world
-

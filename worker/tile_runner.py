@@ -42,11 +42,6 @@ MAX_WAVEFRONT = 1 << 22
 MAX_RECORD_WAVEFRONT = 1 << 19
 
 
-#: Tile timings that describe the frame, not the tile (every tile of a frame has the same):
-#: whoever sums tile timings over a frame takes these from one tile.
-FRAME_DECISION_KEYS = ("renders_as", "world_zero_ratio")
-
-
 class SceneError(ValueError):
     """The scene cannot be loaded or rendered as asked; the message says why."""
 
@@ -280,10 +275,10 @@ class FrameRenderer:
         iteration_stats = []
         t_compile = t_render = t_tree = t_world = kernels = 0.0
 
+        # A frame world_auto sends to Mitsuba's path renders every iteration with it.
+        frame_tracer = self.path_tracer() if native_path else self.tracer
         for it_index, iteration in enumerate(plan):
-            tracer, use_trees, use_world = self.tracer, use_trees_spec, world is not None
-            if native_path:
-                tracer = self.path_tracer()
+            tracer, use_trees, use_world = frame_tracer, use_trees_spec, world is not None
             if adaptive and iteration.final:
                 # Compare the uniform first iteration with the last (guided) collection iteration.
                 last_collect = max(i for i, it in enumerate(plan) if it.collect)

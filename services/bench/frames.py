@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
+from worker.tile_result import FRAME_DECISION_KEYS
 
 STANDARD_METHODS = ("path", "unguided", "guided", "unguided_nonee1", "guided_nonee1", "farm", "relay")
 THROUGHPUT_METHODS = ("path", "unguided", "guided", "relay")
@@ -148,7 +149,6 @@ def render_frame(renderer, spp: int, seed_key: tuple, progress=None, description
     ``progress`` is a rich Progress (or None): one task advancing per tile.
     """
     from services.compositor import assemble_frame
-    from worker.tile_runner import FRAME_DECISION_KEYS
 
     tiles = split_tiles(renderer.width, renderer.height, renderer.spec.tile_size)
     task = progress.add_task(description or f"{spp} spp", total=len(tiles)) if progress is not None else None

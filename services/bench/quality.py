@@ -34,7 +34,7 @@ from services.bench import metrics
 from services.bench.frames import BenchError, Method, machine_info, open_renderer, render_frame, write_json
 from services.bench.reference import Reference
 from services.imageio import write_exr
-from worker.tile_runner import FRAME_DECISION_KEYS
+from worker.tile_result import FRAME_DECISION_KEYS
 
 SCHEMA = "pssfarm.bench.quality/1"
 GROWTH = 2  # spp factor between rungs
