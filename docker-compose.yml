@@ -29,7 +29,7 @@ services:
   redis:
     image: redis:7-bookworm
     command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec", "--save", "",
-              "--maxmemory-policy", "noeviction"]
+              "--maxmemory-policy", "noeviction"]  # Redis's default, explicit: never evict farm keys
     volumes:
       - redis-data:/data
     restart: unless-stopped

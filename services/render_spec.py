@@ -112,7 +112,8 @@ class GuidingSpec(BaseModel):
     trees_zero_ratio: float = Field(
         0.25, ge=0.0, le=1.0, description="world_auto: below this zero-radiance ratio a frame that drops its "
                                           "world guide drops the PSS trees too and renders with Mitsuba's path "
-                                          "(mitsuba-matpreview, 0.16, lost 12-15% with the farm preset)")
+                                          "(mitsuba-matpreview, 0.16, lost 12-15% with the farm preset in two "
+                                          "of three runs)")
     world_learn_fraction: float = Field(
         0.125, gt=0.0, le=1.0, description="world_scope frame: the learning pass's samples per pixel, as a "
                                            "share of spp (traced on top of the frame's spp; they do not "

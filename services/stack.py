@@ -69,7 +69,8 @@ class EmbeddedRedis:
         command = [find_redis_server(), "--port", str(self.port), "--bind", "127.0.0.1",
                    "--dir", str(self.data_dir.resolve()), "--save", "",
                    "--appendonly", "yes" if self.appendonly else "no", "--daemonize", "no",
-                   # Full is an error, never an eviction: queue, job and tile keys are the farm's state.
+                   # Redis's own default, made explicit: full is an error, never an eviction (queue,
+                   # job and tile keys are the farm's state).
                    "--maxmemory-policy", "noeviction",
                    "--logfile", "redis.log"]
         self.process = subprocess.Popen(command, stdout=subprocess.DEVNULL, start_new_session=True)

@@ -40,7 +40,7 @@ counts samples, never time, so every worker decides the same. That first iterati
 (:func:`measured_schedule`), so a frame that drops the guide stops learning after one sample
 per pixel, and its tiles render exactly as the farm preset would (first-bounce trees,
 adaptive), or, below ``trees_zero_ratio`` (0.25; matpreview 0.16, where the farm preset lost
-12-15%), with Mitsuba's path alone. The decision travels with the guide (``WorldGuide.pays``
+12-15% in two of three runs), with Mitsuba's path alone. The decision travels with the guide (``WorldGuide.pays``
 and ``zero_ratio``, in its bytes) and into the tiles' statistics (``renders_as``).
 """
 
