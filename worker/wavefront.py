@@ -14,6 +14,7 @@ tile); each sample lands in exactly one pixel (a box reconstruction filter).
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from dataclasses import dataclass
@@ -163,6 +164,12 @@ class WavefrontTracer:
                 _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),
                 dr.opaque(mi.Float, 1.0 / self.frame_size[0]), dr.opaque(mi.Float, 1.0 / self.frame_size[1]),
                 u_arrays, w_array, world_inputs, collect_world)
+        # Python's cyclic collector must not run inside a recording: it can free the Dr.Jit
+        # variables of an earlier scene (a worker's previous job, a benchmark's other methods)
+        # while this kernel is being recorded, and Dr.Jit then aborts the process ("Fatal Python
+        # error: Aborted", with "Garbage-collecting" on top of the trace: seen once in make test).
+        collector_was_on = gc.isenabled()
+        gc.disable()
         try:
             outputs = self._body(*args)
         except RuntimeError as exc:
@@ -174,6 +181,9 @@ class WavefrontTracer:
             log.warning("frozen recording failed (%s); tracing this scene without dr.freeze", exc)
             self._body = _trace_body
             outputs = self._body(*args)
+        finally:
+            if collector_was_on:
+                gc.enable()
         dr.eval(*outputs)
         # Component by component: np.array() of a whole Color3f launches a packing kernel
         # whose IR depends on the wavefront size, i.e. one more compile per tile size.
