@@ -35,7 +35,8 @@ def main() -> None:
             start = time.perf_counter()
             guide = learn_frame_guide(renderer, ("frame-decisions", seed), spp)
             guiding = method.spec.guiding
-            renders_as = ("relay (keeps the world guide)" if guide.pays else
+            renders_as = ("lights (the light guide alone)" if guide.pays and not guide.directions else
+                          "relay (keeps the world guide)" if guide.pays else
                           "path" if guide.zero_ratio < guiding.trees_zero_ratio else "farm preset")
             print(f"{Path(scene).parent.name:20s} {res:8s} seed {seed}: zero ratio {guide.zero_ratio:.3f} -> "
                   f"{renders_as} (learning {time.perf_counter() - start:.2f} s)", flush=True)

@@ -95,6 +95,17 @@ class GuidingSpec(BaseModel):
     world_alpha: float = Field(0.5, ge=0.0, lt=1.0, description="world guide: probability of sampling the guide "
                                                                 "(else the BSDF) where a cell learnt one")
     world_min_records: int = Field(32, ge=1, description="world guide: lit records a cell needs before it guides")
+    light_guide: bool = Field(
+        True, description="world guide: its cells also choose which emitter next-event estimation samples, in "
+                          "proportion to the direct light each brought there (scenes with 2 to 64 emitters; "
+                          "worker/guiding/light_guide.py)")
+    light_mix: float = Field(
+        0.25, gt=0.0, le=1.0, description="light guide: share of the scene's own emitter selection kept in "
+                                          "every cell's (a defensive mixture: no emitter's probability falls "
+                                          "below this times the scene's)")
+    light_learn_fraction: float = Field(
+        0.0625, gt=0.0, le=1.0, description="world_auto: the learning pass's samples per pixel, as a share of "
+                                            "spp, of a frame that keeps the light guide alone")
     world_scope: Literal["tile", "frame"] = Field(
         "tile", description="world guide: learnt by each tile from its own paths (tile), or once per frame "
                             "from a learning pass over the whole frame that every tile starts from (frame; "

@@ -42,6 +42,14 @@ per pixel, and its tiles render exactly as the farm preset would (first-bounce t
 adaptive), or, below ``trees_zero_ratio`` (0.25; matpreview 0.16, where the farm preset lost
 12-15% in two of three runs), with Mitsuba's path alone. The decision travels with the guide (``WorldGuide.pays``
 and ``zero_ratio``, in its bytes) and into the tiles' statistics (``renders_as``).
+
+**Several lights.** Below ``world_zero_ratio`` the noise is in how much light the samples
+bring, and in a scene lit by several emitters much of that is NEE choosing emitters that
+bring little (staircase2: 13 lights, the brightest gives 90% of a pixel's direct light). Such
+a frame (2 to ``MAX_LIGHTS`` emitters, ``light_guide`` on) keeps learning, for the light
+guide alone: ``WorldGuide.directions`` turns False (every direction is the BSDF's), its cells
+still choose NEE's emitters, and its tiles render with the relay's kernel (``renders_as``
+"lights"). A frame of one emitter decides as above.
 """
 
 from __future__ import annotations
@@ -109,7 +117,9 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
 
     total = learn_spp(spp, guiding.world_learn_fraction)
     schedule = measured_schedule(total) if guiding.world_auto else learn_schedule(total)
-    for it_index, iteration_spp in enumerate(schedule):
+    it_index = 0
+    while it_index < len(schedule):  # (a while: the first iteration may shorten the schedule)
+        iteration_spp = schedule[it_index]
         lane_pixel = None
         if samples_so_far:
             region_mean = region_mean_luminance(lum_sum / samples_so_far, pixel_region, num_regions)
@@ -134,7 +144,14 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
         if it_index == 0:
             world.zero_ratio = float(zero[0] + zero[1]) / max(width * height * iteration_spp + int(zero[2]), 1)
             if guiding.world_auto and world.zero_ratio < guiding.world_zero_ratio:
-                world.pays = False
-                return world  # the frame renders without it: learning further is wasted
+                if world.lights is None:
+                    world.pays = False
+                    return world  # the frame renders without it: learning further is wasted
+                # Several emitters: learn on, for the light guide alone, which needs fewer
+                # samples than the directions (staircase2: the same gain per sample from 1/16 of
+                # spp as from 1/8).
+                world.directions = False
+                schedule = schedule[:1] + learn_schedule(learn_spp(spp, guiding.light_learn_fraction) - 1)
         world.build()
+        it_index += 1
     return world

@@ -181,7 +181,20 @@ class FrameRenderer:
         guiding = self.spec.guiding
         return WorldGuide(self.world_layout, capacity=guiding.world_cells * ORIENTATIONS,
                           resolution=guiding.world_resolution, alpha=guiding.world_alpha,
-                          min_records=guiding.world_min_records)
+                          min_records=guiding.world_min_records, light_prob=self.light_prob,
+                          light_mix=guiding.light_mix)
+
+    @property
+    def light_prob(self):
+        """The scene's own emitter selection probabilities where the light guide serves this
+        scene (``light_guide`` on, 2 to ``MAX_LIGHTS`` emitters), else None."""
+        from worker.guiding.light_guide import MAX_LIGHTS
+
+        count = len(self.scene.emitters())
+        if not self.spec.guiding.light_guide or not 2 <= count <= MAX_LIGHTS:
+            return None
+        prob = np.array(self.scene.pdf_emitter(self.dr.arange(self.mi.UInt32, count)), dtype=np.float64)
+        return np.broadcast_to(prob, (count,)).copy()  # a scene of equal weights answers one number
 
     @property
     def frame_scoped_world(self) -> bool:
@@ -241,7 +254,8 @@ class FrameRenderer:
                 world, guiding = None, guiding.model_copy(update={"world_guide": False, "adaptive": True})
                 guided = guiding.pss_trees and not native_path
             if guiding.world_auto:
-                renders_as = "relay" if world is not None else ("path" if native_path else "farm")
+                renders_as = ("path" if native_path else "farm") if world is None else (
+                    "relay" if world.directions else "lights")
                 world_decision = {"renders_as": renders_as, "world_zero_ratio": zero_ratio}
         elif self.world_layout is not None:
             world = self.new_world_guide()

@@ -36,7 +36,7 @@ class WavefrontOutput:
     kernel_s: float          # wall time of tracing + launch + readback
     compile_s: float         # of which: kernel compilation (codegen + back end)
     kernels_compiled: int    # kernels new to this process (compiled or loaded from the disk cache)
-    world_records: tuple | None = None  # (index, value, vertices): world-guide records (WorldGuide.add)
+    world_records: tuple | None = None  # (index, value, vertices, light index, light value): WorldGuide.add
 
 
 log = logging.getLogger("pssfarm.worker")
@@ -102,8 +102,10 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
         L = out["L"] * ray_weight
         base = (L[0], L[1], L[2], out["record"], out["zero_path"], out["nee_count"], out["nee_zero"])
         if world is not None and collect_world:
-            return base + (out["world_index"], out["world_L"], out["world_denom"], out["L_lum"],
-                           out["world_nee_index"], out["world_nee_value"])
+            base += (out["world_index"], out["world_L"], out["world_denom"], out["L_lum"],
+                     out["world_nee_index"], out["world_nee_value"])
+            if "light_index" in out:
+                base += (out["light_index"], out["light_value"])
         return base
     spec, _, _ = integrator.sample(scene, sampler, ray, None, True)
     L = spec * ray_weight
@@ -158,7 +160,7 @@ class WavefrontTracer:
             from worker.integrators.world_guide_kernel import kernel_inputs
             alpha = np.ones(n, np.float32) if lane_alpha is None else lane_alpha
             pixel = np.zeros(n, np.float32) if lane_pixel is None else lane_pixel
-            world_inputs = kernel_inputs(world, alpha, pixel, host_buffers, _jit_float, _jit_uint)
+            world_inputs = kernel_inputs(world, alpha, pixel, host_buffers, _jit_float, _jit_uint, self.scene)
         collect_world = bool(collect_world and world is not None)
         args = (self.scene, self.sensor, self.integrator, self.sampler, n, _opaque_u32(seed), _opaque_u32(spp),
                 _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),
@@ -198,8 +200,13 @@ class WavefrontTracer:
             lanes = np.flatnonzero(keep) // (len(index) // n)
             value = np.maximum(final[lanes] - at_vertex[keep], 0.0) / denom[keep]
             keep_nee = nee_index != 0xFFFFFFFF
+            light_index = light_value = None
+            if len(outputs) > 13:  # the light guide's records: (cell * lights + emitter, value)
+                light_index, light_value = (np.array(v) for v in outputs[13:15])
+                keep_light = light_index != 0xFFFFFFFF
+                light_index, light_value = light_index[keep_light].astype(np.int64), light_value[keep_light]
             world_records = (np.concatenate([index[keep], nee_index[keep_nee]]).astype(np.int64),
-                             np.concatenate([value, nee_value[keep_nee]]), int(keep.sum()))
+                             np.concatenate([value, nee_value[keep_nee]]), int(keep.sum()), light_index, light_value)
         if self.guided_capable:
             record, zero_path, nee_count, nee_zero = (np.array(v) for v in outputs[3:7])
         else:

@@ -177,6 +177,8 @@ class GuideArrays:
     cell_radiance: np.ndarray  # (capacity,) float32: mean incident radiance estimate (0: unknown)
     layout: GridLayout
     resolution: int
+    lights: object = None   # LightArrays of the light guide (worker/guiding/light_guide.py), or None
+    directions: bool = True  # False: the kernel samples no direction from the guide (lights only)
 
 
 class WorldGuide:
@@ -184,7 +186,8 @@ class WorldGuide:
 
     def __init__(self, layout: GridLayout, capacity: int, resolution: int = 16, alpha: float = 0.5,
                  min_records: int = 32, uniform_mix: float = 0.1, shrinkage: float = 64.0,
-                 clamp_quantile: float = 0.9, coarse_resolution: int = 8, directional_shrinkage: float = 16.0):
+                 clamp_quantile: float = 0.9, coarse_resolution: int = 8, directional_shrinkage: float = 16.0,
+                 light_prob: np.ndarray | None = None, light_mix: float = 0.25):
         if layout.num_cells > capacity:
             raise ValueError(f"the grid has {layout.num_cells} cells, more than the capacity {capacity}")
         self.layout, self.capacity, self.resolution = layout, capacity, resolution
@@ -204,6 +207,15 @@ class WorldGuide:
         self.vertices = np.zeros(layout.num_cells, dtype=np.int64)     # path vertices recorded per cell
         self.min_vertices_for_radiance = 64
         self.records = 0
+        # False: the cells choose NEE's emitters only (the light guide), every direction is the
+        # BSDF's (a frame whose samples mostly find light, but lit by several emitters).
+        self.directions = True
+        # The light guide (emitter selection per cell) shares the cells: with the scene's own
+        # selection probabilities of its emitters (two or more), else None.
+        self.lights = None
+        if light_prob is not None:
+            from worker.guiding.light_guide import LightGuide
+            self.lights = LightGuide(layout.dims, ORIENTATIONS, capacity, light_prob, uniform_mix=light_mix)
         self.arrays = self._empty_arrays()
         # A frame's learning pass sets these (worker/frame_guide.py): whether the frame uses the
         # guide (world_auto), and the zero-radiance ratio of its unguided first iteration.
@@ -220,8 +232,11 @@ class WorldGuide:
 
         buffer = io.BytesIO()
         zero_ratio = math.nan if self.zero_ratio is None else self.zero_ratio
+        lights = {} if self.lights is None else {name: getattr(self.lights, name)
+                                                  for name in self.lights.STATE_FIELDS}
         np.savez_compressed(buffer, records=np.int64(self.records), pays=np.bool_(self.pays),
-                            zero_ratio=np.float64(zero_ratio),
+                            directions=np.bool_(self.directions),
+                            zero_ratio=np.float64(zero_ratio), **lights,
                             **{name: getattr(self, name) for name in self.STATE_FIELDS})
         return buffer.getvalue()
 
@@ -231,14 +246,20 @@ class WorldGuide:
         import io
 
         with np.load(io.BytesIO(data)) as blob:
-            for name in self.STATE_FIELDS:
+            owners = [(self, name) for name in self.STATE_FIELDS]
+            if self.lights is not None:
+                owners += [(self.lights, name) for name in self.lights.STATE_FIELDS]
+            for owner, name in owners:
+                if name not in blob:
+                    raise ValueError(f"world guide state has no {name}: it was built for another scene or spec")
                 value = blob[name]
-                if value.shape != getattr(self, name).shape:
+                if value.shape != getattr(owner, name).shape:
                     raise ValueError(f"world guide state {name} has shape {value.shape}, this guide "
-                                     f"{getattr(self, name).shape}: it was built for another scene or spec")
-                setattr(self, name, value.astype(getattr(self, name).dtype))
+                                     f"{getattr(owner, name).shape}: it was built for another scene or spec")
+                setattr(owner, name, value.astype(getattr(owner, name).dtype))
             self.records = int(blob["records"])
             self.pays = bool(blob["pays"])
+            self.directions = bool(blob["directions"])
             zero_ratio = float(blob["zero_ratio"])
             self.zero_ratio = None if math.isnan(zero_ratio) else zero_ratio
         self.build()
@@ -250,14 +271,19 @@ class WorldGuide:
                            alias=np.tile(np.arange(self.bins, dtype=np.uint32), self.capacity),
                            cell_alpha=np.zeros(self.capacity, np.float32),
                            cell_radiance=np.zeros(self.capacity, np.float32), layout=self.layout,
-                           resolution=self.resolution)
+                           resolution=self.resolution, lights=None if self.lights is None else self.lights.arrays,
+                           directions=self.directions)
 
-    def add(self, index: np.ndarray, value: np.ndarray, vertices: int | None = None) -> None:
+    def add(self, index: np.ndarray, value: np.ndarray, vertices: int | None = None,
+            light_index: np.ndarray | None = None, light_value: np.ndarray | None = None) -> None:
         """Records: ``index`` = cell * bins + bin, ``value`` = L_i |cos| luminance / p(w) (>= 0).
 
         The first ``vertices`` records (default: all) are one per path vertex; the rest (the
         vertices' emitter samples) add to the same estimates without counting a vertex.
+        ``light_index``/``light_value`` are the light guide's records (``LightGuide.add``).
         """
+        if self.lights is not None and light_index is not None:
+            self.lights.add(light_index, light_value)
         index = np.asarray(index, dtype=np.int64)
         value = np.asarray(value, dtype=np.float64)
         keep = np.isfinite(value) & (value >= 0) & (index >= 0) & (index < self.energy.size)
@@ -267,13 +293,15 @@ class WorldGuide:
         # Unclamped sums: the mean irradiance of a cell (Russian roulette reads it).
         self.irradiance_sum += np.bincount(cells, weights=value, minlength=len(self.irradiance_sum))
         self.vertices += np.bincount(cells[is_vertex], minlength=len(self.vertices))
+        self.records += len(index)
+        if not self.directions:
+            return  # no directional distribution is built from them (see build)
         lit = value > 0
         if lit.sum() > 100:
             # A few lucky paths (light found through a low-density direction) carry most of the
             # energy and would make the guide a handful of spikes: for learning only (the image
             # is not affected), records are clamped at a high quantile of the lit ones.
             value = np.minimum(value, np.quantile(value[lit], self.clamp_quantile))
-        self.records += len(index)
         self.energy += np.bincount(index, weights=value, minlength=self.energy.size).reshape(self.energy.shape)
         self.lit_bins += np.bincount(index[value > 0], minlength=self.lit_bins.size).reshape(self.lit_bins.shape)
 
@@ -348,9 +376,14 @@ class WorldGuide:
     def build(self) -> GuideArrays:
         """Alias tables from all records so far; cells whose neighbourhood has too few lit
         records get alpha 0 (BSDF sampling only). Only those cells are refined to the full
-        resolution (most of a scene's grid is empty space)."""
-        coarse, support = self._shrunk_distributions()
-        learnt = support >= self.min_records
+        resolution (most of a scene's grid is empty space). Without ``directions`` no cell
+        guides, and the directional distributions are not built (a third of a lights-only
+        learning pass's time on veach-mis)."""
+        if self.directions:
+            coarse, support = self._shrunk_distributions()
+            learnt = support >= self.min_records
+        else:
+            learnt = np.zeros(self.layout.num_cells, dtype=bool)
         prob = np.full(self.energy.shape, 1.0 / self.bins)
         threshold = np.ones(prob.shape)
         alias = np.tile(np.arange(self.bins, dtype=np.int64), (len(prob), 1))
@@ -361,6 +394,8 @@ class WorldGuide:
             sub_t, sub_a = threshold[rows], alias[rows]
             _build_alias(np.ascontiguousarray(prob[rows]), sub_t, sub_a)
             threshold[rows], alias[rows] = sub_t, sub_a
+        if self.lights is not None:
+            self.lights.build()
         arrays = self._empty_arrays()
         n = self.layout.num_cells * self.bins
         arrays.prob[:n] = prob.ravel()

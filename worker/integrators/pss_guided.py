@@ -121,6 +121,19 @@ was drawn with. The vertex's emitter sample is a second record, in its direction
 arriving at the vertex, so the guide learns where direct light comes from even where NEE (not
 the BSDF) finds it. Records only teach the guide; they never enter the image.
 
+**The light guide** (``world`` with ``light_prob``: worker/guiding/light_guide.py). NEE at
+every vertex picks its emitter from the vertex's cell's distribution P(e | cell) instead of
+the scene's fixed weights (``light_guide_kernel.sample_emitter_direction``); the emitter sample
+is weighted by ``L_e V / (P(e | cell) p_e)`` and MIS weighs it with the density
+``P(e | cell) p_e``. Emission found by BSDF sampling is weighed against the same density,
+with the distribution of the vertex the BSDF sample left from (``prev_light_row``), so the two
+strategies' weights still sum to one. Only vertices whose BSDF has a diffuse lobe use their
+cell's distribution (and record); the others use the scene's own selection
+(``light_guide_kernel.light_row``). Every P(e | cell) keeps a share of the scene's own probability, so
+no emitter that can light a vertex is ever left out. With ``collect_world`` each vertex's
+emitter sample is also a light record: (cell, emitter, lum(f L_e V / p)) without the MIS
+weight (the whole direct light of that emitter, whatever strategy carries it in the image).
+
 **Guide-driven Russian roulette** (``world_rr`` > 0): Mitsuba's rule continues a path with
 probability ``min(max(beta) eta^2, 0.95)``; with the guide the probability is at least
 ``min(world_rr * lum(beta) * L_cell / pixel, 0.95)``, ``L_cell`` the cell's mean incident
@@ -137,6 +150,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from worker.integrators import light_guide_kernel as lg
 from worker.integrators import world_guide_kernel as wg
 
 LUMINANCE = (0.2126, 0.7152, 0.0722)
@@ -224,9 +238,12 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         prev_bsdf_pdf = mi.Float(1.0)
         prev_bsdf_delta = mi.Bool(True)
         prev_nee = mi.Bool(False)            # NEE was taken at the previous vertex (for MIS)
+        prev_light_row = mi.UInt32(0)        # Light-selection row NEE used at the previous vertex (MIS)
 
         # The world guide (Python-level switches: each combination is its own kernel).
         use_world = world is not None
+        use_lights = use_world and "light_prob" in world   # the cells also choose NEE's emitter
+        use_directions = use_world and world["directions"]  # ... and directions (else lights only)
         record_world = use_world and collect_world
         R, K = self.world_resolution, self.world_record_depths
         world_from = self.world_from_bounce
@@ -239,6 +256,9 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             rec_denom = dr.zeros(mi.Float, n * K)               # lum(beta_next) * p(w)
             nee_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)   # the vertex's emitter sample: cell * R^2 + bin
             nee_value = dr.zeros(mi.Float, n * K)               # ... its MIS-weighted L_e V / p
+            if dr.hint(use_lights, mode="scalar"):
+                light_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)  # cell * lights + emitter sampled
+                light_value = dr.zeros(mi.Float, n * K)              # ... lum(f L_e V / p), no MIS weight
 
         while dr.hint(active, max_iterations=self.max_depth, label="pss_guided"):
             si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(depth == 0))
@@ -247,7 +267,10 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             # ---------------------- Direct emission ----------------------
             # Weighted against NEE only where NEE could have found this emitter.
             ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
-            em_pdf = scene.pdf_emitter_direction(prev_si, ds, ~prev_bsdf_delta & prev_nee)
+            if dr.hint(use_lights, mode="scalar"):  # NEE chose from prev_light_row's distribution
+                em_pdf = lg.pdf_emitter_direction(world, prev_light_row, prev_si, ds, ~prev_bsdf_delta & prev_nee)
+            else:
+                em_pdf = scene.pdf_emitter_direction(prev_si, ds, ~prev_bsdf_delta & prev_nee)
             mis = mis_weight(prev_bsdf_pdf, em_pdf)
             Le = β * mis * ds.emitter.eval(si)
             emission_found |= dr.any(Le != 0)
@@ -260,7 +283,17 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             if dr.hint(not nee_first, mode="scalar"):
                 nee_here &= depth > 0
             active_em = active_next & nee_here
-            ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), True, active_em)
+            if dr.hint(use_world, mode="scalar"):
+                # The side of the surface the path arrived on: cells keep front and back apart.
+                n_facing = dr.select(dr.dot(si.n, ray.d) > 0.0, -si.n, si.n)
+                cell = wg.cell_index(world, si.p, n_facing)
+            if dr.hint(use_lights, mode="scalar"):
+                row = lg.light_row(world, cell, bsdf.flags())
+                ds, em_weight, light_e = lg.sample_emitter_direction(scene, world, row, si, sampler.next_2d(),
+                                                                     active_em)
+                light_tried = active_em  # a failed emitter sample is a record of no light
+            else:
+                ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), True, active_em)
             active_em &= ds.pdf != 0.0
             wo = si.to_local(ds.d)
 
@@ -287,29 +320,27 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
                 # Only BSDFs with a diffuse lobe are guided: a glossy lobe samples itself better
                 # than a world-space histogram can, and the mixture would halve its useful samples.
                 # (Records are kept at every smooth vertex: the light arriving there is the same.)
-                guidable = smooth & mi.has_flag(flags, mi.BSDFFlags.Diffuse)
-                # The side of the surface the path arrived on: cells keep front and back apart.
-                n_facing = dr.select(dr.dot(si.n, ray.d) > 0.0, -si.n, si.n)
-                cell = wg.cell_index(world, si.p, n_facing)
-                served = guidable & (depth >= world_from) & (depth < world_until)
-                alpha = dr.select(served, wg.alpha(world, cell, served), 0.0)
-                mixed = alpha > 0.0
-                pick_guide = mixed & (u_sel < alpha)
-                d_guide = wg.sample(world, cell, u_dir, R, pick_guide)
-                f_guide, pdf_bsdf_guide = bsdf.eval_pdf(bsdf_ctx, si, si.to_local(d_guide), pick_guide)
+                if dr.hint(use_directions, mode="scalar"):  # else the light guide alone
+                    guidable = smooth & mi.has_flag(flags, mi.BSDFFlags.Diffuse)
+                    served = guidable & (depth >= world_from) & (depth < world_until)
+                    alpha = dr.select(served, wg.alpha(world, cell, served), 0.0)
+                    mixed = alpha > 0.0
+                    pick_guide = mixed & (u_sel < alpha)
+                    d_guide = wg.sample(world, cell, u_dir, R, pick_guide)
+                    f_guide, pdf_bsdf_guide = bsdf.eval_pdf(bsdf_ctx, si, si.to_local(d_guide), pick_guide)
 
-                # NEE is weighed against the mixture's density at the emitter direction.
-                bsdf_pdf_em = dr.select(mixed, alpha * wg.pdf(world, cell, ds.d, R, mixed & active_em)
-                                        + (1.0 - alpha) * bsdf_pdf_em, bsdf_pdf_em)
+                    # NEE is weighed against the mixture's density at the emitter direction.
+                    bsdf_pdf_em = dr.select(mixed, alpha * wg.pdf(world, cell, ds.d, R, mixed & active_em)
+                                            + (1.0 - alpha) * bsdf_pdf_em, bsdf_pdf_em)
 
-                wo_world = dr.select(pick_guide, d_guide, wo_world)
-                f_cos = dr.select(pick_guide, f_guide, bsdf_weight * bsdf_sample.pdf)
-                pdf_bsdf = dr.select(pick_guide, pdf_bsdf_guide, bsdf_sample.pdf)
-                pdf_mix = alpha * wg.pdf(world, cell, wo_world, R, mixed) + (1.0 - alpha) * pdf_bsdf
-                dir_pdf = dr.select(mixed, pdf_mix, dir_pdf)
-                dir_weight = dr.select(mixed, dr.select(pdf_mix > 0.0, f_cos / pdf_mix, 0.0), dir_weight)
-                dir_delta &= ~mixed
-                dir_eta = dr.select(pick_guide, 1.0, dir_eta)  # only Russian roulette reads it
+                    wo_world = dr.select(pick_guide, d_guide, wo_world)
+                    f_cos = dr.select(pick_guide, f_guide, bsdf_weight * bsdf_sample.pdf)
+                    pdf_bsdf = dr.select(pick_guide, pdf_bsdf_guide, bsdf_sample.pdf)
+                    pdf_mix = alpha * wg.pdf(world, cell, wo_world, R, mixed) + (1.0 - alpha) * pdf_bsdf
+                    dir_pdf = dr.select(mixed, pdf_mix, dir_pdf)
+                    dir_weight = dr.select(mixed, dr.select(pdf_mix > 0.0, f_cos / pdf_mix, 0.0), dir_weight)
+                    dir_delta &= ~mixed
+                    dir_eta = dr.select(pick_guide, 1.0, dir_eta)  # only Russian roulette reads it
 
             mis_em = dr.select(ds.delta, 1, mis_weight(ds.pdf, bsdf_pdf_em))
             Lr_dir = dr.select(active_em, β * mis_em * bsdf_value_em * em_weight, 0)
@@ -344,11 +375,20 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
                 keep_nee = smooth & (depth < K) & active_em & ~ds.delta
                 dr.scatter(nee_index, cell * (R * R) + wg.direction_bin(ds.d, R), slot, keep_nee)
                 dr.scatter(nee_value, luminance(em_weight) * mis_em * dr.abs(dr.dot(n_facing, ds.d)), slot, keep_nee)
+                if dr.hint(use_lights, mode="scalar"):
+                    # The light guide's record: which emitter, and the direct light it brought
+                    # (0 when occluded or missed), whichever strategy carries it in the image.
+                    keep_light = light_tried & (depth < K) & (row == cell)
+                    dr.scatter(light_index, cell * world["light_count"] + light_e, slot, keep_light)
+                    dr.scatter(light_value, dr.select(active_em, luminance(bsdf_value_em * em_weight), 0.0),
+                               slot, keep_light)
 
             prev_si = mi.Interaction3f(si)
             prev_bsdf_pdf = dir_pdf
             prev_bsdf_delta = dir_delta
             prev_nee = nee_here
+            if dr.hint(use_lights, mode="scalar"):
+                prev_light_row = row
 
             # ---------------------- Russian roulette ----------------------
             β_max = dr.max(β)
@@ -371,6 +411,8 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         if dr.hint(record_world, mode="scalar"):
             out.update(world_index=rec_index, world_L=rec_L, world_denom=rec_denom, L_lum=luminance(L),
                        world_nee_index=nee_index, world_nee_value=nee_value)
+            if dr.hint(use_lights, mode="scalar"):
+                out.update(light_index=light_index, light_value=light_value)
         return {
             **out,
             "L": L,

@@ -18,10 +18,17 @@ INV_TWO_PI = 1.0 / (2.0 * math.pi)
 
 
 def kernel_inputs(arrays, lane_alpha: np.ndarray, lane_pixel: np.ndarray, keep_alive: list, to_float,
-                  to_uint) -> dict:
-    """The dict ``pss_guided.sample_guided(world=...)`` reads: guide arrays and the grid layout."""
+                  to_uint, scene=None) -> dict:
+    """The dict ``pss_guided.sample_guided(world=...)`` reads: guide arrays and the grid layout,
+    and the light guide's (``worker.integrators.light_guide_kernel``) when the guide has one."""
     layout = arrays.layout
+    lights = {}
+    if arrays.lights is not None:
+        from worker.integrators.light_guide_kernel import kernel_inputs as light_inputs
+        lights = light_inputs(scene, arrays.lights, keep_alive, to_float, to_uint)
     return {
+        **lights,
+        "directions": bool(arrays.directions),
         "prob": to_float(arrays.prob, keep_alive),
         "threshold": to_float(arrays.threshold, keep_alive),
         "alias": to_uint(arrays.alias, keep_alive),

@@ -1,0 +1,173 @@
+"""The light guide (worker/guiding/light_guide.py and its kernel twin): emitter selection per
+cell is a distribution with a defensive floor, alias sampling follows it, it learns which
+light lights a cell, and the kernel's NEE density is the one MIS is given.
+
+Tolerances: chi-square at significance 1e-4 (fixed seeds, so deterministic); densities equal to
+float rounding (1e-5 relative).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from tests.worker.render_helpers import SCENES
+from worker.guiding.light_guide import LightGuide
+from worker.guiding.world_guide import ORIENTATIONS, GridLayout, WorldGuide
+
+MANY_LIGHTS = SCENES / "many-lights" / "scene.xml"
+
+
+def random_lights(seed=0, count=5, dims=(2, 2, 2), records=20_000, mix=0.25):
+    rng = np.random.default_rng(seed)
+    scene_prob = rng.random(count) + 0.1
+    guide = LightGuide(dims, ORIENTATIONS, int(np.prod(dims)) * ORIENTATIONS + 3, scene_prob, uniform_mix=mix)
+    index = rng.integers(0, guide.num_cells * count, records)
+    guide.add(index, rng.exponential(size=records) ** 3 * (rng.random(records) < 0.5))
+    guide.build()
+    return guide, rng
+
+
+def test_selection_is_a_distribution_with_a_defensive_floor():
+    guide, _ = random_lights()
+    prob = guide.arrays.prob.reshape(-1, guide.count).astype(np.float64)
+    assert len(prob) == guide.capacity + 1 and guide.arrays.scene_row == guide.capacity
+    np.testing.assert_allclose(prob.sum(axis=1), 1.0, rtol=1e-5)
+    # Every emitter keeps at least light_mix times the scene's own probability: NEE stays unbiased.
+    assert (prob >= 0.25 * guide.scene_prob * (1 - 1e-5)).all()
+    # Cells past the grid (the fixed capacity) and the scene row select as the scene does.
+    np.testing.assert_allclose(prob[guide.num_cells:], np.tile(guide.scene_prob, (4, 1)), rtol=1e-6)
+
+
+def test_alias_sampling_follows_the_selection_chi_square():
+    guide, rng = random_lights(seed=4, count=9)
+    prob = guide.arrays.prob.reshape(-1, guide.count).astype(np.float64)
+    n = 200_000
+    for cell in (0, 7, guide.num_cells - 1):
+        emitter, within = guide.sample(np.full(n, cell), rng.random(n))
+        observed = np.bincount(emitter, minlength=guide.count)
+        expected = prob[cell] / prob[cell].sum() * n   # float32 probabilities: renormalised
+        assert stats.chisquare(observed, expected).pvalue > 1e-4
+        # What is left of the number is uniform again (it samples the point on the emitter).
+        assert stats.kstest(within, "uniform").pvalue > 1e-4
+
+
+def test_it_learns_the_light_of_a_cell_and_shrinks_cells_without_records():
+    dims, count, o = (4, 1, 1), 3, 2   # four grid cells in a row; orientation 2 (+y) of each
+    guide = LightGuide(dims, ORIENTATIONS, 4 * ORIENTATIONS, np.ones(count), uniform_mix=0.25, shrinkage=16)
+
+    def samples_at(grid_cell, bright, dim):
+        """1000 emitter samples: ``bright`` brings light on half of its draws, ``dim`` once."""
+        cell = grid_cell * ORIENTATIONS + o
+        emitters = np.tile(np.arange(count), 334)[:1000]
+        value = np.zeros(1000)
+        value[np.flatnonzero(emitters == bright)[::2]] = 2.0
+        value[np.flatnonzero(emitters == dim)[0]] = 0.5
+        guide.add(cell * count + emitters, value)
+
+    samples_at(0, bright=1, dim=2)
+    samples_at(3, bright=2, dim=1)
+    sel = guide.selection()
+    c0, c1, c2, c3 = (g * ORIENTATIONS + o for g in range(4))
+    assert sel[c0].argmax() == 1 and sel[c0, 1] > 0.7
+    assert sel[c3].argmax() == 2 and sel[c3, 2] > 0.7
+    assert sel[c0, 0] == pytest.approx(0.25 / 3, rel=0.05)   # emitter 0 never lit: the floor only
+    # Cells without records take their 2 x 2 x 2 block's estimate, itself shrunk toward the whole
+    # grid's (which is even between emitters 1 and 2): grid cell 1 leans toward emitter 1 (its
+    # block holds cell 0), cell 2 toward emitter 2, both less than the lit cells.
+    assert 0.4 < sel[c1, 1] < sel[c0, 1]
+    assert 0.4 < sel[c2, 2] < sel[c3, 2]
+    # Orientations that saw nothing select as the scene does.
+    np.testing.assert_allclose(sel[c0 + 1], 1 / 3)
+
+
+def test_bad_records_are_dropped():
+    guide = LightGuide((1, 1, 1), ORIENTATIONS, ORIENTATIONS, np.ones(2))
+    guide.add(np.array([0, 1, 2, 10 ** 9, -1]), np.array([np.nan, np.inf, -1.0, 1.0, 1.0]))
+    assert guide.light_samples.sum() == 0 and guide.light_sum.sum() == 0
+
+
+def test_a_world_guide_with_lights_travels_as_bytes():
+    layout = GridLayout.for_box([0, 0, 0], [1, 1, 1], 8)
+    guide = WorldGuide(layout, capacity=layout.num_cells, resolution=8, light_prob=np.ones(4))
+    rng = np.random.default_rng(2)
+    guide.add(rng.integers(0, layout.num_cells * 64, 500), rng.random(500),
+              light_index=rng.integers(0, layout.num_cells * 4, 3000), light_value=rng.random(3000))
+    guide.directions = False
+    guide.build()
+    clone = WorldGuide(layout, capacity=layout.num_cells, resolution=8,
+                       light_prob=np.ones(4)).load_bytes(guide.to_bytes())
+    for name in ("prob", "threshold", "alias"):
+        np.testing.assert_array_equal(getattr(clone.arrays.lights, name), getattr(guide.arrays.lights, name))
+    assert not clone.directions and (clone.arrays.cell_alpha == 0).all()
+    # A guide without lights cannot stand in for one with them (another spec or scene).
+    plain = WorldGuide(layout, capacity=layout.num_cells, resolution=8)
+    with pytest.raises(ValueError, match="another scene or spec"):
+        clone.load_bytes(plain.to_bytes())
+
+
+# ------------------------------------------------------------------- the kernel twin ---
+@pytest.fixture(scope="module")
+def many_lights():
+    if not MANY_LIGHTS.exists():
+        pytest.skip("scenes/many-lights is missing")
+    from worker.mitsuba_env import init_mitsuba
+
+    mi = init_mitsuba("llvm_ad_rgb", 0)
+    return mi, mi.load_file(str(MANY_LIGHTS), optimize=False)
+
+
+def _kernel_world(mi, scene, guide):
+    from worker.integrators import light_guide_kernel as lg
+    from worker.wavefront import _jit_float, _jit_uint
+
+    keep: list = []
+    return lg.kernel_inputs(scene, guide.arrays, keep, _jit_float, _jit_uint), keep
+
+
+def test_kernel_selection_matches_the_reference(many_lights):
+    mi, scene = many_lights
+    from worker.integrators import light_guide_kernel as lg
+
+    count = len(scene.emitters())
+    guide, rng = random_lights(seed=5, count=count)
+    world, _ = _kernel_world(mi, scene, guide)
+    n = 50_000
+    cell = rng.integers(0, guide.capacity, n).astype(np.uint32)
+    u = rng.random(n).astype(np.float32)
+    index, within, p_select = lg.select_emitter(world, mi.UInt32(cell), mi.Float(u), True)
+    ref_index, ref_within = guide.sample(cell, u)
+    assert np.mean(np.array(index) == ref_index) > 0.9999   # float32 rounding at a threshold
+    same = np.array(index) == ref_index
+    assert np.abs(np.array(within)[same] - ref_within[same]).max() < 1e-4
+    np.testing.assert_allclose(np.array(p_select)[same], guide.arrays.prob[cell * count + ref_index][same])
+    # Emitter pointers map back to their index in scene.emitters() (and "none" to the count).
+    assert np.array(lg.emitter_index(world, scene.emitters_dr(), True)).tolist() == list(range(count))
+    assert np.array(lg.emitter_index(world, mi.EmitterPtr(None), True)).tolist() == [count]
+
+
+def test_the_nee_density_is_the_one_mis_is_given(many_lights):
+    """pdf_emitter_direction (what the BSDF's emitter hits are weighed with) equals the density
+    sample_emitter_direction drew with, for every area light; the weight is L_e / pdf."""
+    mi, scene = many_lights
+    from worker.integrators import light_guide_kernel as lg
+
+    count = len(scene.emitters())
+    guide, rng = random_lights(seed=6, count=count)
+    world, _ = _kernel_world(mi, scene, guide)
+    n = 20_000
+    # Points just above the floor, facing up: rays cast down onto it from random heights.
+    xz = rng.random((n, 2)) * [4, 3] + [-2, -1.8]
+    origin = mi.Point3f(mi.Float(xz[:, 0].astype(np.float32)), 0.5, mi.Float(xz[:, 1].astype(np.float32)))
+    si = scene.ray_intersect(mi.Ray3f(origin, mi.Vector3f(0, -1, 0)))
+    cell = mi.UInt32(rng.integers(0, guide.num_cells, n).astype(np.uint32))
+    u = mi.Point2f(mi.Float(rng.random(n).astype(np.float32)), mi.Float(rng.random(n).astype(np.float32)))
+    ds, weight, index = lg.sample_emitter_direction(scene, world, cell, si, u, True)
+    pdf = lg.pdf_emitter_direction(world, cell, mi.Interaction3f(si), ds, ~ds.delta)
+    drawn, again = np.array(ds.pdf), np.array(pdf)
+    area = ~np.array(ds.delta) & (drawn > 0)
+    assert area.sum() > n // 4
+    np.testing.assert_allclose(again[area], drawn[area], rtol=1e-4)
+    # Delta lights (point, spot) carry no density for MIS; the weight is finite everywhere.
+    assert np.isfinite(np.array(weight[0])).all()

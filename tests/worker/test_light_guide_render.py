@@ -1,0 +1,81 @@
+"""Frames rendered with the light guide: unbiased against Mitsuba's path, less noisy per sample
+where several lights share a scene, and the same bits from a guide read back from bytes.
+
+Tolerances as in test_unbiased.py: block-mean z-scores under Z_MAX = 4.5 (fixed seeds, so
+deterministic); the variance ratio is measured (many-lights 64x36 at 256 spp: 3.3x) and
+asserted with a wide margin (1.5x).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.render_spec import GuidingSpec, RenderSpec, split_tiles
+from tests.worker.render_helpers import SCENES, SHARED_SCENES, block_z_scores, render_frame
+from worker.accumulate import LUMINANCE
+from worker.tile_runner import FrameRenderer
+
+Z_MAX = 4.5
+MANY_LIGHTS = SCENES / "many-lights" / "scene.xml"
+RES, SPP = (64, 36), 256
+
+
+def _skip_if_absent(scene):
+    if not scene.exists():
+        pytest.skip(f"{scene} is absent (../shared/scenes is not beside the repository)")
+
+
+def _relative_variance(rgb, var):
+    """Mean over pixels of the variance of the pixel mean over its value squared."""
+    return float(np.mean(var / np.maximum(rgb @ LUMINANCE, 1e-3) ** 2))
+
+
+@pytest.mark.parametrize("scene, guiding, renders_as", [
+    # The default preset: many-lights' samples mostly find light, so the frame keeps the light
+    # guide only; staircase2 (13 lights) does the same.
+    pytest.param(MANY_LIGHTS, GuidingSpec(world_cells=64), "lights", id="many-lights-default"),
+    pytest.param(SHARED_SCENES / "staircase2" / "scene.xml", GuidingSpec(world_cells=64), "lights",
+                 id="staircase2-default"),
+    # The relay with both guides sampled (world_auto off): directions and lights.
+    pytest.param(MANY_LIGHTS, GuidingSpec(world_cells=8, world_min_records=4, world_auto=False), None,
+                 id="many-lights-relay"),
+])
+def test_agrees_with_native_path(scene, guiding, renders_as):
+    _skip_if_absent(scene)
+    native_rgb, native_var, _ = render_frame(scene, RenderSpec(spp=SPP, resolution=RES, integrator="path",
+                                                               tile_size=32), seed_key=("native", 1))
+    rgb, var, results = render_frame(scene, RenderSpec(spp=SPP, resolution=RES, tile_size=32, guiding=guiding),
+                                     seed_key=("ours", 2))
+    assert np.isfinite(rgb).all()
+    z = block_z_scores(rgb, var, native_rgb, native_var, block=16)
+    assert np.abs(z).max() < Z_MAX, f"block z-scores {np.round(z, 2)}"
+    if renders_as is not None:
+        assert {res.timings["renders_as"] for res in results} == {renders_as}
+
+
+def test_the_light_guide_cuts_the_variance_on_many_lights():
+    _skip_if_absent(MANY_LIGHTS)
+    variance = {}
+    for light_guide in (False, True):
+        guiding = GuidingSpec(world_cells=64, world_auto=False, world_alpha=0.0, light_guide=light_guide)
+        rgb, var, _ = render_frame(MANY_LIGHTS, RenderSpec(spp=SPP, resolution=RES, tile_size=32, guiding=guiding),
+                                   seed_key=("ours", 3))
+        variance[light_guide] = _relative_variance(rgb, var)
+    assert variance[False] / variance[True] > 1.5, variance
+
+
+def test_a_light_guide_from_bytes_renders_the_same_bits():
+    """What a farm worker does with the frame guide another worker learnt (shared_frame_guide)."""
+    _skip_if_absent(MANY_LIGHTS)
+    spec = RenderSpec(spp=64, resolution=RES, tile_size=32, guiding=GuidingSpec(world_cells=64))
+    first = FrameRenderer(MANY_LIGHTS, spec)
+    guide = first.frame_guide(("bytes", 0))
+    assert guide.lights is not None and not guide.directions
+    second = FrameRenderer(MANY_LIGHTS, spec)
+    copy = second.new_world_guide().load_bytes(guide.to_bytes())
+    tile = split_tiles(*RES, 32)[0]
+    a = first.render_tile(tile, ("bytes", 0))
+    b = second.render_tile(tile, ("bytes", 0), frame_guide=copy)
+    np.testing.assert_array_equal(a.rgb, b.rgb)
+    assert a.timings["renders_as"] == b.timings["renders_as"] == "lights"
