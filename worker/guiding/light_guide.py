@@ -42,6 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from worker.guiding.world_guide import _build_alias, alias_pick
+
 #: At most this many emitters: beyond it the table per cell outgrows what a gather should
 #: read, and Mitsuba's own selection is used (a light hierarchy would be the tool there).
 MAX_LIGHTS = 64
@@ -62,8 +64,6 @@ class LightArrays:
 
 def alias_tables(prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(threshold, alias) of Vose's alias method for each row of ``prob`` (rows sum to 1)."""
-    from worker.guiding.world_guide import _build_alias
-
     threshold = np.ones(prob.shape)
     alias = np.tile(np.arange(prob.shape[1], dtype=np.int64), (len(prob), 1))
     _build_alias(np.ascontiguousarray(prob, dtype=np.float64), threshold, alias)
@@ -146,13 +146,4 @@ class LightGuide:
     # ------------------------------------------- reference implementations (tests) ---
     def sample(self, cell: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(emitter, the rescaled number left for the emitter's own sampling), as the kernel draws them."""
-        cell = np.asarray(cell, dtype=np.int64)
-        x = np.asarray(u, dtype=np.float64) * self.count
-        k = np.minimum(x.astype(np.int64), self.count - 1)
-        frac = x - k
-        at = cell * self.count + k
-        thr = self.arrays.threshold[at].astype(np.float64)
-        keep = frac < thr
-        emitter = np.where(keep, k, self.arrays.alias[at].astype(np.int64))
-        within = np.where(keep, frac / np.maximum(thr, 1e-30), (frac - thr) / np.maximum(1.0 - thr, 1e-30))
-        return emitter, np.clip(within, 0.0, np.nextafter(1.0, 0.0))
+        return alias_pick(self.arrays.threshold, self.arrays.alias, cell, self.count, u)

@@ -166,6 +166,21 @@ def _build_alias(prob, threshold, alias):
             threshold[c, small[i]] = 1.0
 
 
+def alias_pick(threshold: np.ndarray, alias: np.ndarray, row: np.ndarray, count: int,
+               u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One alias-table lookup per number ``u`` in row ``row`` of flat tables of ``count``
+    entries a row, as the kernel does it: (the entry drawn, what is left of ``u``, uniform again)."""
+    x = np.asarray(u, dtype=np.float64) * count
+    k = np.minimum(x.astype(np.int64), count - 1)
+    frac = x - k
+    at = np.asarray(row, dtype=np.int64) * count + k
+    thr = threshold[at].astype(np.float64)
+    keep = frac < thr
+    entry = np.where(keep, k, alias[at].astype(np.int64))
+    within = np.where(keep, frac / np.maximum(thr, 1e-30), (frac - thr) / np.maximum(1.0 - thr, 1e-30))
+    return entry, np.clip(within, 0.0, np.nextafter(1.0, 0.0))
+
+
 @dataclass
 class GuideArrays:
     """What the kernel reads (fixed sizes: ``capacity`` cells x ``bins``), all float32/uint32."""
@@ -422,16 +437,7 @@ class WorldGuide:
 
     def sample(self, cell: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
         """Directions drawn from cell's distribution with uniform numbers u1, u2 (as the kernel does)."""
-        cell = np.asarray(cell, dtype=np.int64)
-        x = np.asarray(u1, dtype=np.float64) * self.bins
-        k = np.minimum(x.astype(np.int64), self.bins - 1)
-        frac = x - k
-        at = cell * self.bins + k
-        thr = self.arrays.threshold[at].astype(np.float64)
-        keep = frac < thr
-        b = np.where(keep, k, self.arrays.alias[at].astype(np.int64))
-        within = np.where(keep, frac / np.maximum(thr, 1e-30), (frac - thr) / np.maximum(1.0 - thr, 1e-30))
-        within = np.clip(within, 0.0, np.nextafter(1.0, 0.0))
+        b, within = alias_pick(self.arrays.threshold, self.arrays.alias, cell, self.bins, u1)
         row, col = np.divmod(b, self.resolution)
         return square_to_direction((row + within) / self.resolution,
                                    (col + np.asarray(u2, dtype=np.float64)) / self.resolution)

@@ -14,6 +14,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from worker.integrators.world_guide_kernel import alias_pick
+
 
 def kernel_inputs(scene, arrays, keep_alive: list, to_float, to_uint) -> dict:
     """The entries ``pss_guided.sample_guided(world=...)`` reads for light selection.
@@ -61,16 +63,7 @@ def select_emitter(world: dict, cell: mi.UInt32, u: mi.Float, active) -> tuple[m
     """(emitter index, u rescaled to [0, 1) for the emitter's own sampling, P(e | cell)): one
     alias-table lookup; the part of ``u`` below or above the threshold is uniform again."""
     count = world["light_count"]
-    x = u * count
-    k = dr.minimum(mi.UInt32(x), count - 1)
-    frac = x - mi.Float(k)
-    at = cell * count + k
-    threshold = dr.gather(mi.Float, world["light_threshold"], at, active)
-    keep = frac < threshold
-    index = dr.select(keep, k, dr.gather(mi.UInt32, world["light_alias"], at, active & ~keep))
-    within = dr.select(keep, frac / dr.maximum(threshold, 1e-30),
-                       (frac - threshold) / dr.maximum(1.0 - threshold, 1e-30))
-    within = dr.clip(within, 0.0, 0.99999994)
+    index, within = alias_pick(world["light_threshold"], world["light_alias"], cell, count, u, active)
     return index, within, dr.gather(mi.Float, world["light_prob"], cell * count + index, active)
 
 

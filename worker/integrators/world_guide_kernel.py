@@ -78,19 +78,25 @@ def pdf(world: dict, cell: mi.UInt32, d: mi.Vector3f, resolution: int, active) -
     return prob * (bins * INV_FOUR_PI)
 
 
-def sample(world: dict, cell: mi.UInt32, u: mi.Point2f, resolution: int, active) -> mi.Vector3f:
-    """A direction from the cell's alias table: u.x picks the bin (and its place in z), u.y phi."""
-    bins = resolution * resolution
-    x = u.x * bins
-    k = dr.minimum(mi.UInt32(x), bins - 1)
+def alias_pick(threshold_table: mi.Float, alias_table: mi.UInt32, row: mi.UInt32, count: int, u: mi.Float,
+               active) -> tuple[mi.UInt32, mi.Float]:
+    """One alias-table lookup (Walker/Vose) in row ``row`` of tables of ``count`` entries a row:
+    (the entry drawn, what is left of ``u``, uniform again in [0, 1))."""
+    x = u * count
+    k = dr.minimum(mi.UInt32(x), count - 1)
     frac = x - mi.Float(k)
-    at = cell * bins + k
-    threshold = dr.gather(mi.Float, world["threshold"], at, active)
+    at = row * count + k
+    threshold = dr.gather(mi.Float, threshold_table, at, active)
     keep = frac < threshold
-    b = dr.select(keep, k, dr.gather(mi.UInt32, world["alias"], at, active & ~keep))
+    entry = dr.select(keep, k, dr.gather(mi.UInt32, alias_table, at, active & ~keep))
     within = dr.select(keep, frac / dr.maximum(threshold, 1e-30),
                        (frac - threshold) / dr.maximum(1.0 - threshold, 1e-30))
-    within = dr.clip(within, 0.0, 0.99999994)
+    return entry, dr.clip(within, 0.0, 0.99999994)
+
+
+def sample(world: dict, cell: mi.UInt32, u: mi.Point2f, resolution: int, active) -> mi.Vector3f:
+    """A direction from the cell's alias table: u.x picks the bin (and its place in z), u.y phi."""
+    b, within = alias_pick(world["threshold"], world["alias"], cell, resolution * resolution, u.x, active)
     row = b // resolution
     col = b - row * resolution
     z = 2.0 * (mi.Float(row) + within) / resolution - 1.0
