@@ -2,7 +2,7 @@
 where several lights share a scene, and the same bits from a guide read back from bytes.
 
 Tolerances as in test_unbiased.py: block-mean z-scores under Z_MAX = 4.5 (fixed seeds, so
-deterministic); the variance ratio is measured (many-lights 64x36 at 256 spp: 3.3x) and
+deterministic); the variance ratio is measured (many-lights 64x36 at 256 spp: 2.45x) and
 asserted with a wide margin (1.5x).
 """
 
@@ -40,6 +40,9 @@ def _relative_variance(rgb, var):
     # The relay with both guides sampled (world_auto off): directions and lights.
     pytest.param(MANY_LIGHTS, GuidingSpec(world_cells=8, world_min_records=4, world_auto=False), None,
                  id="many-lights-relay"),
+    # A guide per tile, learnt from the tile's own collection paths (world_scope tile).
+    pytest.param(MANY_LIGHTS, GuidingSpec(world_cells=8, world_min_records=4, world_scope="tile",
+                                          collect_fraction=0.25), None, id="many-lights-tile-guide"),
 ])
 def test_agrees_with_native_path(scene, guiding, renders_as):
     _skip_if_absent(scene)

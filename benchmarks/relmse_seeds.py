@@ -1,0 +1,44 @@
+"""relMSE and MAPE of whole frames at one spp, per seed, for a few methods against a reference EXR.
+
+    .venv/bin/python benchmarks/relmse_seeds.py ../shared/scenes/veach-mis/scene.xml 160x90 1024 \\
+        /tmp/benchdata/references/<key>.exr path relay 'mix1:{"light_mix":1.0}' farm
+
+Equal spp, not equal time: what each method's samples are worth, seed by seed, with seed keys
+("seeds", 0..2) that the equal-time benchmark does not use (a second opinion on a firefly
+scene, where three seeds decide little). Methods as ``bench quality`` names them, or
+``NAME:JSON`` GuidingSpec fields over the default preset.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from services.bench.frames import base_spec, open_renderer, parse_variant, render_frame, standard_method  # noqa: E402
+from services.bench.metrics import mape, relmse  # noqa: E402
+from services.imageio import read_exr  # noqa: E402
+
+SEEDS = 3
+
+
+def main() -> None:
+    if len(sys.argv) < 6:
+        sys.exit(__doc__)
+    scene, res, spp, reference = sys.argv[1], tuple(int(v) for v in sys.argv[2].split("x")), int(sys.argv[3]), sys.argv[4]
+    channels, _ = read_exr(reference)
+    ref = np.stack([channels["R"], channels["G"], channels["B"]], axis=-1)
+    base = base_spec(res, None)
+    for text in sys.argv[5:]:
+        method = parse_variant(text, base) if ":" in text else standard_method(text, base)
+        renderer = open_renderer(scene, method.spec, {}, "llvm_ad_rgb", 0)
+        frames = [render_frame(renderer, spp, ("seeds", seed)) for seed in range(SEEDS)]
+        print(f"{method.name:10s} relMSE " + " ".join(f"{relmse(f.rgb, ref):.5f}" for f in frames)
+              + "  MAPE " + " ".join(f"{mape(f.rgb, ref):.4f}" for f in frames), flush=True)
+
+
+if __name__ == "__main__":
+    main()
