@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from worker.guiding.world_guide import _build_alias, alias_pick
+from worker.guiding.world_guide import _build_alias, alias_pick, shrink_toward_blocks
 
 #: At most this many emitters: beyond it the table per cell outgrows what a gather should
 #: read, and Mitsuba's own selection is used (a light hierarchy would be the tool there).
@@ -104,32 +104,13 @@ class LightGuide:
     def selection(self) -> np.ndarray:
         """P(e | c), (num_cells, count): the shrunk estimates mixed with the scene's own choice."""
         dx, dy, dz = self.grid_dims
-        o, e = self.orientations, self.count
         mean = self.light_sum / np.maximum(self.light_samples, 1)[:, None]
-        mean = mean.reshape(dz, dy, dx, o, e)
-        lit = self.light_lit.reshape(dz, dy, dx, o).astype(np.float64)
-
-        def normalise(a):
-            total = a.sum(axis=-1, keepdims=True)
-            return np.where(total > 0, a / np.where(total > 0, total, 1.0), self.scene_prob)
-
-        def blocks(a):  # sums over 2 x 2 x 2 blocks of grid cells (odd sizes padded)
-            a = np.pad(a, [(0, s % 2) for s in a.shape[:3]] + [(0, 0)] * (a.ndim - 3))
-            z, y, x = (s // 2 for s in a.shape[:3])
-            return a.reshape(z, 2, y, 2, x, 2, *a.shape[3:]).sum(axis=(1, 3, 5))
-
-        def up(a):  # a block's value at each of its cells
-            return a.repeat(2, axis=0).repeat(2, axis=1).repeat(2, axis=2)[:dz, :dy, :dx]
-
-        k = self.shrinkage
-        # Means weighted by the records that carried light, so that a block is not ruled by
-        # one cell's few samples.
-        weighted = mean * lit[..., None]
-        p_grid = normalise(weighted.sum(axis=(0, 1, 2)))                             # (o, e)
-        lit_block = blocks(lit)
-        p_block = (lit_block[..., None] * normalise(blocks(weighted)) + k * p_grid) / (lit_block[..., None] + k)
-        p_cell = (lit[..., None] * normalise(mean) + k * up(p_block)) / (lit[..., None] + k)
-        p_cell = p_cell.reshape(self.num_cells, e)
+        lit = self.light_lit.reshape(dz, dy, dx, self.orientations).astype(np.float64)
+        # Means weighted by the records that carried light, so that a block is not ruled by one
+        # cell's few samples (a cell's own distribution is the same either way).
+        weighted = mean.reshape(dz, dy, dx, self.orientations, self.count) * lit[..., None]
+        p_cell, _ = shrink_toward_blocks(weighted, lit, self.shrinkage, self.scene_prob)
+        p_cell = p_cell.reshape(self.num_cells, self.count)
         return (1.0 - self.uniform_mix) * p_cell + self.uniform_mix * self.scene_prob
 
     def build(self) -> LightArrays:

@@ -181,6 +181,43 @@ def alias_pick(threshold: np.ndarray, alias: np.ndarray, row: np.ndarray, count:
     return entry, np.clip(within, 0.0, np.nextafter(1.0, 0.0))
 
 
+def shrink_toward_blocks(energy: np.ndarray, lit: np.ndarray, shrinkage: float,
+                         fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each grid cell's distribution, shrunk toward its neighbourhood's.
+
+    ``energy`` (dz, dy, dx, o, b): what the records brought per cell, orientation and entry
+    (direction bin, or emitter); ``lit`` (dz, dy, dx, o): records that carried light. A cell's
+    own estimate from n lit records is noisy when n is small, and a guide that samples noise
+    does worse than not guiding. So, as a Bayesian estimate with the coarser level as prior,
+    ``p = (n * p_own + k * p_parent) / (n + k)`` (k = ``shrinkage``), where the parent of a
+    cell is the block of 2 x 2 x 2 grid cells around it (same orientation), and the block's
+    parent the whole grid; a distribution with no energy is ``fallback`` (b,). Returns (p, the
+    lit records of each cell's block).
+    """
+    dz, dy, dx = lit.shape[:3]
+
+    def normalise(e):
+        total = e.sum(axis=-1, keepdims=True)
+        return np.where(total > 0, e / np.where(total > 0, total, 1.0), fallback)
+
+    def blocks(a):  # sum over 2 x 2 x 2 blocks of the first three axes (odd sizes padded)
+        pad = [(0, s % 2) for s in a.shape[:3]] + [(0, 0)] * (a.ndim - 3)
+        a = np.pad(a, pad)
+        z, y, x = (s // 2 for s in a.shape[:3])
+        return a.reshape(z, 2, y, 2, x, 2, *a.shape[3:]).sum(axis=(1, 3, 5))
+
+    def up(a):  # a block value back at each of its cells
+        a = a.repeat(2, axis=0).repeat(2, axis=1).repeat(2, axis=2)
+        return a[:dz, :dy, :dx]
+
+    k = shrinkage
+    e1, n1 = blocks(energy), blocks(lit)
+    p2 = normalise(energy.sum(axis=(0, 1, 2)))                           # (o, b): whole grid
+    p1 = (n1[..., None] * normalise(e1) + k * p2) / (n1[..., None] + k)   # blocks
+    p0 = (lit[..., None] * normalise(energy) + k * up(p1)) / (lit[..., None] + k)
+    return p0, up(n1)
+
+
 @dataclass
 class GuideArrays:
     """What the kernel reads (fixed sizes: ``capacity`` cells x ``bins``), all float32/uint32."""
@@ -350,43 +387,17 @@ class WorldGuide:
         return p.reshape(cells, -1)
 
     def _shrunk_distributions(self) -> tuple[np.ndarray, np.ndarray]:
-        """Each cell's coarse distribution, shrunk toward its neighbourhood's: (prob (cells, b) at
-        the coarse resolution, lit support (cells,)).
-
-        A cell's own histogram from n lit records is noisy when n is small, and a guide that
-        samples noise does worse than the BSDF. So, as a Bayesian estimate with the coarser
-        level as prior, ``p = (n * p_own + k * p_parent) / (n + k)`` (k = ``shrinkage``), where
-        the parent of a cell is the block of 2 x 2 x 2 grid cells around it (same normal
-        orientation), and the block's parent the whole grid. The support (own plus block lit
-        records) decides whether a cell guides at all.
+        """Each cell's coarse distribution, shrunk toward its neighbourhood's
+        (:func:`shrink_toward_blocks`): (prob (cells, b) at the coarse resolution, lit support
+        (cells,)). The support (own plus block lit records) decides whether a cell guides at all.
         """
         dx, dy, dz = self.layout.dims
         coarse_res = min(self.resolution, self.coarse_resolution)
         o, b = ORIENTATIONS, coarse_res * coarse_res
         energy = self._coarse(self.energy, coarse_res).reshape(dz, dy, dx, o, b)
         lit = self.lit_records.reshape(dz, dy, dx, o).astype(np.float64)
-
-        def normalise(e):
-            total = e.sum(axis=-1, keepdims=True)
-            return np.where(total > 0, e / np.where(total > 0, total, 1.0), 1.0 / b)
-
-        def blocks(a):  # sum over 2 x 2 x 2 blocks of the first three axes (odd sizes padded)
-            pad = [(0, s % 2) for s in a.shape[:3]] + [(0, 0)] * (a.ndim - 3)
-            a = np.pad(a, pad)
-            z, y, x = (s // 2 for s in a.shape[:3])
-            return a.reshape(z, 2, y, 2, x, 2, *a.shape[3:]).sum(axis=(1, 3, 5))
-
-        def up(a):  # a block value back at each of its cells
-            a = a.repeat(2, axis=0).repeat(2, axis=1).repeat(2, axis=2)
-            return a[:dz, :dy, :dx]
-
-        k = self.shrinkage
-        e1, n1 = blocks(energy), blocks(lit)
-        p2 = normalise(energy.sum(axis=(0, 1, 2)))                           # (o, b): whole grid
-        p1 = (n1[..., None] * normalise(e1) + k * p2) / (n1[..., None] + k)   # blocks
-        p0 = (lit[..., None] * normalise(energy) + k * up(p1)) / (lit[..., None] + k)
-        support = lit + up(n1)
-        return p0.reshape(-1, b), support.reshape(-1)
+        p0, block_lit = shrink_toward_blocks(energy, lit, self.shrinkage, np.full(b, 1.0 / b))
+        return p0.reshape(-1, b), (lit + block_lit).reshape(-1)
 
     def build(self) -> GuideArrays:
         """Alias tables from all records so far; cells whose neighbourhood has too few lit
