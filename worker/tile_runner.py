@@ -152,6 +152,7 @@ class FrameRenderer:
             from worker.guiding.world_guide import GridLayout
             box = self.scene.bbox()
             self.world_layout = GridLayout.for_box(list(box.min), list(box.max), guiding.world_cells)
+        self.light_prob = self._light_selection()
         self.sampler = mi.load_dict({"type": "independent"})
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         from worker.wavefront import WavefrontTracer
@@ -173,6 +174,17 @@ class FrameRenderer:
                                                 (self.width, self.height), freeze=self._freeze)
         return self._path_tracer
 
+    def _light_selection(self):
+        """The scene's own emitter selection probabilities where the light guide serves this
+        scene (``light_guide`` on, 2 to ``MAX_LIGHTS`` emitters), else None."""
+        from worker.guiding.light_guide import MAX_LIGHTS
+
+        count = len(self.scene.emitters())
+        if self.world_layout is None or not self.spec.guiding.light_guide or not 2 <= count <= MAX_LIGHTS:
+            return None
+        prob = np.array(self.scene.pdf_emitter(self.dr.arange(self.mi.UInt32, count)), dtype=np.float64)
+        return np.broadcast_to(prob, (count,)).copy()  # a scene of equal weights answers one number
+
     # ------------------------------------------------------------------
     def new_world_guide(self):
         """An empty world guide over this scene's grid, with the spec's settings."""
@@ -183,18 +195,6 @@ class FrameRenderer:
                           resolution=guiding.world_resolution, alpha=guiding.world_alpha,
                           min_records=guiding.world_min_records, light_prob=self.light_prob,
                           light_mix=guiding.light_mix)
-
-    @property
-    def light_prob(self):
-        """The scene's own emitter selection probabilities where the light guide serves this
-        scene (``light_guide`` on, 2 to ``MAX_LIGHTS`` emitters), else None."""
-        from worker.guiding.light_guide import MAX_LIGHTS
-
-        count = len(self.scene.emitters())
-        if not self.spec.guiding.light_guide or not 2 <= count <= MAX_LIGHTS:
-            return None
-        prob = np.array(self.scene.pdf_emitter(self.dr.arange(self.mi.UInt32, count)), dtype=np.float64)
-        return np.broadcast_to(prob, (count,)).copy()  # a scene of equal weights answers one number
 
     @property
     def frame_scoped_world(self) -> bool:

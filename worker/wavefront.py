@@ -134,6 +134,7 @@ class WavefrontTracer:
         # memory, and Dr.Jit's "recorded N times" warning (meant for accidental re-traces)
         # would only fill worker logs.
         self._body = dr.freeze(_trace_body, limit=RECORDINGS, warn_after=RECORDINGS) if freeze else _trace_body
+        self._emitter_table = None  # the light guide's view of the scene's emitters, read on first use
 
     def trace(self, x0: int, y0: int, width: int, height: int, spp: int, seed: int,
               guided_u: np.ndarray | None = None, guided_w: np.ndarray | None = None,
@@ -160,7 +161,11 @@ class WavefrontTracer:
             from worker.integrators.world_guide_kernel import kernel_inputs
             alpha = np.ones(n, np.float32) if lane_alpha is None else lane_alpha
             pixel = np.zeros(n, np.float32) if lane_pixel is None else lane_pixel
-            world_inputs = kernel_inputs(world, alpha, pixel, host_buffers, _jit_float, _jit_uint, self.scene)
+            if world.lights is not None and self._emitter_table is None:
+                from worker.integrators.light_guide_kernel import EmitterTable
+                self._emitter_table = EmitterTable.of(self.scene)
+            world_inputs = kernel_inputs(world, alpha, pixel, host_buffers, _jit_float, _jit_uint,
+                                         self._emitter_table)
         collect_world = bool(collect_world and world is not None)
         args = (self.scene, self.sensor, self.integrator, self.sampler, n, _opaque_u32(seed), _opaque_u32(spp),
                 _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),

@@ -10,6 +10,8 @@ both densities.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -17,26 +19,36 @@ import numpy as np
 from worker.integrators.world_guide_kernel import alias_pick
 
 
-def kernel_inputs(scene, arrays, keep_alive: list, to_float, to_uint) -> dict:
-    """The entries ``pss_guided.sample_guided(world=...)`` reads for light selection.
+@dataclass(frozen=True)
+class EmitterTable:
+    """A scene's emitters as the kernel finds them, read once per scene (a readback from the
+    device): an emitter pointer array holds each emitter's Dr.Jit registry id, and
+    ``light_of_id`` maps an id back to the emitter's index in ``scene.emitters()`` (the count,
+    i.e. "none", for id 0 and for ids of other scenes' emitters)."""
 
-    An emitter pointer array holds each emitter's Dr.Jit registry id; ``light_of_id`` maps an
-    id back to the emitter's index in ``scene.emitters()`` (the count, i.e. "none", for id 0
-    and for ids of other scenes' emitters).
-    """
-    emitters = scene.emitters_dr()
-    ids = np.array(dr.reinterpret_array(mi.UInt32, emitters), dtype=np.int64)
-    light_of_id = np.full(int(ids.max()) + 1, arrays.count, dtype=np.uint32)
-    light_of_id[ids] = np.arange(len(ids), dtype=np.uint32)
+    emitters: object          # mi.EmitterPtr of scene.emitters_dr()
+    light_of_id: np.ndarray   # (largest id + 1,) uint32
+
+    @classmethod
+    def of(cls, scene) -> "EmitterTable":
+        emitters = scene.emitters_dr()
+        ids = np.array(dr.reinterpret_array(mi.UInt32, emitters), dtype=np.int64)
+        light_of_id = np.full(int(ids.max()) + 1, len(ids), dtype=np.uint32)
+        light_of_id[ids] = np.arange(len(ids), dtype=np.uint32)
+        return cls(emitters, light_of_id)
+
+
+def kernel_inputs(table: EmitterTable, arrays, keep_alive: list, to_float, to_uint) -> dict:
+    """The entries ``pss_guided.sample_guided(world=...)`` reads for light selection."""
     return {
         "light_count": arrays.count,
         "light_prob": to_float(arrays.prob, keep_alive),
         "light_threshold": to_float(arrays.threshold, keep_alive),
         "light_alias": to_uint(arrays.alias, keep_alive),
-        "light_of_id": to_uint(light_of_id, keep_alive),
-        "light_ids_max": int(ids.max()),
+        "light_of_id": to_uint(table.light_of_id, keep_alive),
+        "light_ids_max": len(table.light_of_id) - 1,
         "light_scene_row": arrays.scene_row,
-        "emitters": emitters,
+        "emitters": table.emitters,
     }
 
 

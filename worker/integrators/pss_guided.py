@@ -277,9 +277,10 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
 
             active_next = (depth + 1 < depth_limit) & si.is_valid()
             bsdf = si.bsdf(ray)
+            flags = bsdf.flags()   # read once: NEE, the light guide and the world guide ask it
 
             # ---------------------- Emitter sampling ----------------------
-            nee_here = mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+            nee_here = mi.has_flag(flags, mi.BSDFFlags.Smooth)
             if dr.hint(not nee_first, mode="scalar"):
                 nee_here &= depth > 0
             active_em = active_next & nee_here
@@ -288,7 +289,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
                 n_facing = dr.select(dr.dot(si.n, ray.d) > 0.0, -si.n, si.n)
                 cell = wg.cell_index(world, si.p, n_facing)
             if dr.hint(use_lights, mode="scalar"):
-                row = lg.light_row(world, cell, bsdf.flags())
+                row = lg.light_row(world, cell, flags)
                 ds, em_weight, light_e = lg.sample_emitter_direction(scene, world, row, si, sampler.next_2d(),
                                                                      active_em)
                 light_tried = active_em  # a failed emitter sample is a record of no light
@@ -314,7 +315,6 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             if dr.hint(use_world, mode="scalar"):
                 u_sel = sampler.next_1d(active_next)
                 u_dir = sampler.next_2d(active_next)
-                flags = bsdf.flags()
                 smooth = (active_next & mi.has_flag(flags, mi.BSDFFlags.Smooth)
                           & ~mi.has_flag(flags, mi.BSDFFlags.Delta))
                 # Only BSDFs with a diffuse lobe are guided: a glossy lobe samples itself better

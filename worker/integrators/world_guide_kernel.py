@@ -18,14 +18,15 @@ INV_TWO_PI = 1.0 / (2.0 * math.pi)
 
 
 def kernel_inputs(arrays, lane_alpha: np.ndarray, lane_pixel: np.ndarray, keep_alive: list, to_float,
-                  to_uint, scene=None) -> dict:
+                  to_uint, emitters=None) -> dict:
     """The dict ``pss_guided.sample_guided(world=...)`` reads: guide arrays and the grid layout,
-    and the light guide's (``worker.integrators.light_guide_kernel``) when the guide has one."""
+    and the light guide's (``worker.integrators.light_guide_kernel``, with the scene's
+    ``EmitterTable`` ``emitters``) when the guide has one."""
     layout = arrays.layout
     lights = {}
     if arrays.lights is not None:
         from worker.integrators.light_guide_kernel import kernel_inputs as light_inputs
-        lights = light_inputs(scene, arrays.lights, keep_alive, to_float, to_uint)
+        lights = light_inputs(emitters, arrays.lights, keep_alive, to_float, to_uint)
     return {
         **lights,
         "directions": bool(arrays.directions),

@@ -123,7 +123,7 @@ def _kernel_world(mi, scene, guide):
     from worker.wavefront import _jit_float, _jit_uint
 
     keep: list = []
-    return lg.kernel_inputs(scene, guide.arrays, keep, _jit_float, _jit_uint), keep
+    return lg.kernel_inputs(lg.EmitterTable.of(scene), guide.arrays, keep, _jit_float, _jit_uint), keep
 
 
 def test_kernel_selection_matches_the_reference(many_lights):
