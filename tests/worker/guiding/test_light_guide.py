@@ -171,3 +171,38 @@ def test_the_nee_density_is_the_one_mis_is_given(many_lights):
     np.testing.assert_allclose(again[area], drawn[area], rtol=1e-4)
     # Delta lights (point, spot) carry no density for MIS; the weight is finite everywhere.
     assert np.isfinite(np.array(weight[0])).all()
+
+
+def test_only_vertices_with_a_diffuse_lobe_use_their_cell(many_lights):
+    """Glossy and other vertices select as the scene does (the scene row): a cell's mean over
+    its vertices could starve the light a glossy lobe needs (light_guide.py)."""
+    mi, scene = many_lights
+    from worker.integrators import light_guide_kernel as lg
+
+    guide, _ = random_lights(seed=7, count=len(scene.emitters()))
+    world, _ = _kernel_world(mi, scene, guide)
+    cell = mi.UInt32([3, 3, 3])
+    flags = mi.UInt32([int(mi.BSDFFlags.DiffuseReflection), int(mi.BSDFFlags.GlossyReflection),
+                       int(mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.GlossyReflection)])
+    assert np.array(lg.light_row(world, cell, flags)).tolist() == [3, guide.capacity, 3]
+
+
+def test_the_light_guide_serves_scenes_of_two_to_sixty_four_emitters(tmp_path):
+    from services.render_spec import GuidingSpec, RenderSpec
+    from worker.tile_runner import FrameRenderer
+
+    def scene_with(lights: int):
+        emitters = "".join(f'<emitter type="point"><point name="position" x="{i * 0.1}" y="1" z="0"/></emitter>'
+                           for i in range(lights))
+        path = tmp_path / f"lights{lights}.xml"
+        path.write_text(f'<scene version="3.0.0"><sensor type="perspective"><film type="hdrfilm">'
+                        f'<integer name="width" value="16"/><integer name="height" value="16"/></film></sensor>'
+                        f'<shape type="rectangle"/>{emitters}</scene>')
+        return FrameRenderer(path, RenderSpec(spp=4, guiding=GuidingSpec()))
+
+    assert scene_with(1).light_prob is None
+    np.testing.assert_allclose(scene_with(2).light_prob, [0.5, 0.5])
+    assert scene_with(64).light_prob is not None and scene_with(65).light_prob is None
+    # ... and only where the world guide is on at all.
+    off = FrameRenderer(tmp_path / "lights2.xml", RenderSpec(spp=4, guiding=GuidingSpec(preset="farm")))
+    assert off.light_prob is None
