@@ -6,11 +6,13 @@
 Equal spp, not equal time: what each method's samples are worth, seed by seed, with seed keys
 ("seeds", 0..2) that the equal-time benchmark does not use (a second opinion on a firefly
 scene, where three seeds decide little). Methods as ``bench quality`` names them, or
-``NAME:JSON`` GuidingSpec fields over the default preset.
+``NAME:JSON`` GuidingSpec fields over the default (relay) preset (``bench quality --variant``
+starts from the paper's method instead; before 2026-12-16 this script did too).
 """
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -33,7 +35,11 @@ def main() -> None:
     ref = np.stack([channels["R"], channels["G"], channels["B"]], axis=-1)
     base = base_spec(res, None)
     for text in sys.argv[5:]:
-        method = parse_variant(text, base) if ":" in text else standard_method(text, base)
+        if ":" in text:  # fields over the default (relay) preset; parse_variant alone starts from the paper's
+            name, _, payload = text.partition(":")
+            method = parse_variant(name + ":" + json.dumps({"preset": "relay", **json.loads(payload)}), base)
+        else:
+            method = standard_method(text, base)
         renderer = open_renderer(scene, method.spec, {}, "llvm_ad_rgb", 0)
         frames = [render_frame(renderer, spp, ("seeds", seed)) for seed in range(SEEDS)]
         print(f"{method.name:10s} relMSE " + " ".join(f"{relmse(f.rgb, ref):.5f}" for f in frames)

@@ -106,6 +106,11 @@ class GuidingSpec(BaseModel):
     light_learn_fraction: float = Field(
         0.0625, gt=0.0, le=1.0, description="world_auto: the learning pass's samples per pixel, as a share of "
                                             "spp, of a frame that keeps the light guide alone")
+    light_min_gain: float = Field(
+        1.3, ge=0.0, description="world_auto: a frame that learnt the light guide alone renders with it only "
+                                 "where its learning pass measured at least this cut in relative variance per "
+                                 "sample (light_guide.LightGainMeter), else as it would without it; the light "
+                                 "guide's sample costs about 1.3x the farm preset's")
     world_scope: Literal["tile", "frame"] = Field(
         "tile", description="world guide: learnt by each tile from its own paths (tile), or once per frame "
                             "from a learning pass over the whole frame that every tile starts from (frame; "

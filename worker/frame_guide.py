@@ -50,6 +50,18 @@ a frame (2 to ``MAX_LIGHTS`` emitters, ``light_guide`` on) keeps learning, for t
 guide alone: ``WorldGuide.directions`` turns False (every direction is the BSDF's), its cells
 still choose NEE's emitters, and its tiles render with the relay's kernel (``renders_as``
 "lights"). A frame of one emitter decides as above.
+
+**Does the light guide pay?** It costs about 1.3x the farm preset's sample (its kernel, the
+PSS trees everywhere, the learning), and on a scene whose noise is not NEE's choice it buys
+nothing for that (veach-mis: the glossy plates' caustics). So the last learning iteration
+measures it: every other lane selects NEE's emitters as the scene does
+(``WorldGuide.compare_lights``), and ``light_guide.LightGainMeter`` compares the two halves'
+relative variance per sample. Below ``light_min_gain`` (1.3) the frame renders as it would
+without the world guide (``pays`` False; the farm preset, or Mitsuba's path below
+``trees_zero_ratio``). Measured (``light_gain`` in the frame's stats): many-lights 2.2-3.3,
+staircase2 1.4-1.6, veach-mis 0.97-1.33 (BENCHMARKS.md). Learning samples never reach the
+image, so measuring costs nothing but the decision; the measured gain is the sample's, not
+time's, so every worker decides the same.
 """
 
 from __future__ import annotations
@@ -60,6 +72,7 @@ import numpy as np
 
 from worker.accumulate import LUMINANCE
 from worker.adaptive import region_mean_luminance
+from worker.guiding.light_guide import LightGainMeter
 
 
 def learn_schedule(total_spp: int) -> list[int]:
@@ -115,6 +128,7 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     samples_so_far = 0
     zero = np.zeros(3, dtype=np.int64)  # first iteration: zero paths, zero emitter samples, emitter samples
 
+    meter = None  # the light guide's gain, measured on the lights-only iterations (LightGainMeter)
     total = learn_spp(spp, guiding.world_learn_fraction)
     schedule = measured_schedule(total) if guiding.world_auto else learn_schedule(total)
     it_index = 0
@@ -137,6 +151,9 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
                     lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp))
                 rgb = np.where(np.isfinite(out.rgb), out.rgb, 0.0)
                 lum_sum[band] += (rgb @ LUMINANCE).reshape(-1, pass_spp).sum(axis=1)
+                if meter is not None:  # (lanes as the kernel numbers them: odd ones select as the scene)
+                    lanes = np.arange(len(rgb))
+                    meter.add_samples(band.start + lanes // pass_spp, rgb @ LUMINANCE, (lanes & 1) == 1)
                 world.add(*out.world_records)
                 if it_index == 0:
                     zero += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))
@@ -152,6 +169,23 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
                 # spp as from 1/8).
                 world.directions = False
                 schedule = schedule[:1] + learn_schedule(learn_spp(spp, guiding.light_learn_fraction) - 1)
+        if meter is not None:
+            # This was the last iteration, and it measured what the light guide buys: the frame
+            # renders with it only where that pays for its kernel and learning (light_min_gain).
+            world.light_gain = meter.gain(lum_sum / samples_so_far)
+            world.compare_lights = False
+            if not world.light_gain >= guiding.light_min_gain:  # (nan: nothing to tell it by -> no)
+                world.pays = False
+                return world
+        lights_only = world.lights is not None and not world.directions
+        if lights_only and it_index + 1 == len(schedule) - 1:
+            # The next iteration is the last: half its lanes select emitters as the scene does
+            # (LightGainMeter). Its guide is the closest to the tiles' one (measured after the
+            # first guided iteration, staircase2 read 1.14-1.25 there, 1.39-1.60 after the last).
+            world.compare_lights = True
+            meter = LightGainMeter(width, height)
         world.build()
         it_index += 1
+    if world.lights is not None and not world.directions and world.light_gain is None:
+        world.pays = False  # no iteration measured the light guide (a learning pass of 1 or 2 spp)
     return world

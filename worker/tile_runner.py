@@ -243,7 +243,7 @@ class FrameRenderer:
         native_path = False  # world_auto found nothing to guide: Mitsuba's path renders the tile
         if self.frame_scoped_world:
             t0 = time.perf_counter()
-            world = frame_guide if frame_guide is not None else self.frame_guide(seed_key, budget)
+            world = frame_world = frame_guide if frame_guide is not None else self.frame_guide(seed_key, budget)
             t_frame_guide = time.perf_counter() - t0  # learning, when this tile was the frame's first
             zero_ratio = world.zero_ratio
             if not world.pays:
@@ -257,6 +257,8 @@ class FrameRenderer:
                 renders_as = ("path" if native_path else "farm") if world is None else (
                     "relay" if world.directions else "lights")
                 world_decision = {"renders_as": renders_as, "world_zero_ratio": zero_ratio}
+                if frame_world.light_gain is not None:
+                    world_decision["light_gain"] = frame_world.light_gain
         elif self.world_layout is not None:
             world = self.new_world_guide()
         plan = plan_iterations(budget, guiding if guided else None)

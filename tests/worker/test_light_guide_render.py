@@ -82,3 +82,43 @@ def test_a_light_guide_from_bytes_renders_the_same_bits():
     b = second.render_tile(tile, ("bytes", 0), frame_guide=copy)
     np.testing.assert_array_equal(a.rgb, b.rgb)
     assert a.timings["renders_as"] == b.timings["renders_as"] == "lights"
+
+
+# ------------------------------------------- does the light guide pay for the frame? ---
+def _learnt(scene, res, spp, **guiding):
+    from worker.frame_guide import learn_frame_guide
+
+    renderer = FrameRenderer(scene, RenderSpec(spp=spp, resolution=res, tile_size=32,
+                                               guiding=GuidingSpec(**guiding)))
+    return renderer, learn_frame_guide(renderer, ("gain", 0), spp)
+
+
+def test_the_learning_pass_measures_the_light_guide_against_the_scenes_own_selection():
+    """The last learning iteration selects as the scene does on every other lane: on many-lights
+    the learnt selection reads 2.3-2.8x less relative variance per sample (four seeds); with
+    light_mix 1 both halves select alike and it reads 0.89-1.15. A pass whose halves did not
+    differ would read about 1 in both."""
+    _skip_if_absent(MANY_LIGHTS)
+    _, guide = _learnt(MANY_LIGHTS, RES, SPP, world_cells=64)
+    assert guide.light_gain > 1.8 and guide.pays and not guide.directions
+    assert not guide.arrays.compare_lights  # the tiles' guide selects with the cells on every lane
+    _, alike = _learnt(MANY_LIGHTS, RES, SPP, world_cells=64, light_mix=1.0, light_min_gain=0.0)
+    assert 0.75 < alike.light_gain < 1.3
+
+
+def test_a_frame_where_the_light_guide_does_not_pay_renders_without_it():
+    """veach-mis: the light guide cuts NEE's variance 3.5x at diffuse vertices, but the pixels'
+    noise is the glossy plates' and the learning pass reads 0.97-1.21 (80x45, two spp budgets,
+    four seeds), under light_min_gain (1.3): the frame renders as the farm preset would. The
+    decision and the gain travel in the guide's bytes and into the tiles' statistics."""
+    scene = SHARED_SCENES / "veach-mis" / "scene.xml"
+    _skip_if_absent(scene)
+    renderer, guide = _learnt(scene, (80, 45), 256)
+    assert guide.light_gain < 1.3 and not guide.pays
+    shipped = renderer.new_world_guide().load_bytes(guide.to_bytes())
+    assert not shipped.pays and shipped.light_gain == guide.light_gain
+    result = renderer.render_tile(split_tiles(80, 45, 32)[0], ("gain", 0), frame_guide=shipped)
+    assert result.timings["renders_as"] == "farm" and result.timings["light_gain"] == guide.light_gain
+    # The same frame with the bar at 0 keeps the light guide.
+    _, kept = _learnt(scene, (80, 45), 256, light_min_gain=0.0)
+    assert kept.pays and kept.light_gain == guide.light_gain

@@ -231,6 +231,7 @@ class GuideArrays:
     resolution: int
     lights: object = None   # LightArrays of the light guide (worker/guiding/light_guide.py), or None
     directions: bool = True  # False: the kernel samples no direction from the guide (lights only)
+    compare_lights: bool = False  # learning: every other lane selects emitters as the scene does
 
 
 class WorldGuide:
@@ -262,6 +263,9 @@ class WorldGuide:
         # False: the cells choose NEE's emitters only (the light guide), every direction is the
         # BSDF's (a frame whose samples mostly find light, but lit by several emitters).
         self.directions = True
+        # True while a learning pass measures the light guide against the scene's own emitter
+        # selection (frame_guide.py: every other lane of its kernels selects as the scene does).
+        self.compare_lights = False
         # The light guide (emitter selection per cell) shares the cells: with the scene's own
         # selection probabilities of its emitters (two or more), else None.
         self.lights = None
@@ -273,6 +277,9 @@ class WorldGuide:
         # guide (world_auto), and the zero-radiance ratio of its unguided first iteration.
         self.pays = True
         self.zero_ratio: float | None = None
+        # ... and, for a frame that learnt the light guide alone, its measured gain per sample
+        # (light_guide.LightGainMeter): below GuidingSpec.light_min_gain the frame does not use it.
+        self.light_gain: float | None = None
 
     # ------------------------------------------------ sharing a frame's guide ---
     #: The statistics a guide is built from: everything :meth:`add` accumulates.
@@ -288,7 +295,8 @@ class WorldGuide:
                                                   for name in self.lights.STATE_FIELDS}
         np.savez_compressed(buffer, records=np.int64(self.records), pays=np.bool_(self.pays),
                             directions=np.bool_(self.directions),
-                            zero_ratio=np.float64(zero_ratio), **lights,
+                            zero_ratio=np.float64(zero_ratio),
+                            light_gain=np.float64(math.nan if self.light_gain is None else self.light_gain), **lights,
                             **{name: getattr(self, name) for name in self.STATE_FIELDS})
         return buffer.getvalue()
 
@@ -314,6 +322,8 @@ class WorldGuide:
             self.directions = bool(blob["directions"])
             zero_ratio = float(blob["zero_ratio"])
             self.zero_ratio = None if math.isnan(zero_ratio) else zero_ratio
+            light_gain = float(blob["light_gain"]) if "light_gain" in blob else math.nan
+            self.light_gain = None if math.isnan(light_gain) else light_gain
         self.build()
         return self
 
@@ -324,7 +334,7 @@ class WorldGuide:
                            cell_alpha=np.zeros(self.capacity, np.float32),
                            cell_radiance=np.zeros(self.capacity, np.float32), layout=self.layout,
                            resolution=self.resolution, lights=None if self.lights is None else self.lights.arrays,
-                           directions=self.directions)
+                           directions=self.directions, compare_lights=self.compare_lights)
 
     def add(self, index: np.ndarray, value: np.ndarray, vertices: int | None = None,
             light_index: np.ndarray | None = None, light_value: np.ndarray | None = None) -> None:

@@ -245,12 +245,16 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         use_lights = use_world and "light_prob" in world   # the cells also choose NEE's emitter
         use_directions = use_world and world["directions"]  # ... and directions (else lights only)
         record_world = use_world and collect_world
+        # A learning pass measuring what the light guide buys (frame_guide.py): every other lane
+        # selects NEE's emitters as the scene does.
+        compare_lights = record_world and use_lights and world.get("compare_lights", False)
         R, K = self.world_resolution, self.world_record_depths
         world_from = self.world_from_bounce
         world_until = self.world_from_bounce + self.world_bounces  # bounces [from, until) are guided
         if dr.hint(record_world, mode="scalar"):
             n = dr.width(ray)
             lane = dr.arange(mi.UInt32, n)
+            scene_lane = (lane & 1) == 1
             rec_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)   # cell * R^2 + bin, or none
             rec_L = dr.zeros(mi.Float, n * K)                   # luminance of L after the vertex
             rec_denom = dr.zeros(mi.Float, n * K)               # lum(beta_next) * p(w)
@@ -290,6 +294,9 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
                 cell = wg.cell_index(world, si.p, n_facing)
             if dr.hint(use_lights, mode="scalar"):
                 row = lg.light_row(world, cell, flags)
+                cell_row = row == cell  # the vertex is one the light guide serves
+                if dr.hint(compare_lights, mode="scalar"):
+                    row = dr.select(scene_lane, mi.UInt32(world["light_scene_row"]), row)
                 ds, em_weight, light_e = lg.sample_emitter_direction(scene, world, row, si, sampler.next_2d(),
                                                                      active_em)
                 light_tried = active_em  # a failed emitter sample is a record of no light
@@ -378,7 +385,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
                 if dr.hint(use_lights, mode="scalar"):
                     # The light guide's record: which emitter, and the direct light it brought
                     # (0 when occluded or missed), whichever strategy carries it in the image.
-                    keep_light = light_tried & (depth < K) & (row == cell)
+                    keep_light = light_tried & (depth < K) & cell_row
                     dr.scatter(light_index, cell * world["light_count"] + light_e, slot, keep_light)
                     dr.scatter(light_value, dr.select(active_em, luminance(bsdf_value_em * em_weight), 0.0),
                                slot, keep_light)

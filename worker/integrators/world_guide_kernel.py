@@ -30,6 +30,7 @@ def kernel_inputs(arrays, lane_alpha: np.ndarray, lane_pixel: np.ndarray, keep_a
     return {
         **lights,
         "directions": bool(arrays.directions),
+        "compare_lights": bool(arrays.compare_lights),
         "prob": to_float(arrays.prob, keep_alive),
         "threshold": to_float(arrays.threshold, keep_alive),
         "alias": to_uint(arrays.alias, keep_alive),

@@ -168,7 +168,9 @@ def test_the_nee_density_is_the_one_mis_is_given(many_lights):
     drawn, again = np.array(ds.pdf), np.array(pdf)
     area = ~np.array(ds.delta) & (drawn > 0)
     assert area.sum() > n // 4
-    np.testing.assert_allclose(again[area], drawn[area], rtol=1e-4)
+    # float32: the two evaluations round differently near grazing angles (2e-4 seen on one
+    # machine's CPU); a density without its selection probability would be off by 1.5x or more.
+    np.testing.assert_allclose(again[area], drawn[area], rtol=1e-3)
     # Delta lights (point, spot) carry no density for MIS; the weight is finite everywhere.
     assert np.isfinite(np.array(weight[0])).all()
 
@@ -206,3 +208,64 @@ def test_the_light_guide_serves_scenes_of_two_to_sixty_four_emitters(tmp_path):
     # ... and only where the world guide is on at all.
     off = FrameRenderer(tmp_path / "lights2.xml", RenderSpec(spp=4, guiding=GuidingSpec(preset="farm")))
     assert off.light_prob is None
+
+
+# ------------------------------------------------------------- the gain meter ---
+def _meter_with(rng, width, height, spp, scene_sd, guided_sd, mean=1.0):
+    """A LightGainMeter fed Gaussian samples: odd lanes (scene selection) with standard deviation
+    ``scene_sd``, even lanes with ``guided_sd``, around one mean per pixel."""
+    from worker.guiding.light_guide import LightGainMeter
+
+    meter = LightGainMeter(width, height)
+    pixels = np.repeat(np.arange(width * height), spp)
+    lanes = np.arange(len(pixels))
+    scene = (lanes & 1) == 1
+    lum = mean + rng.standard_normal(len(pixels)) * np.where(scene, scene_sd, guided_sd)
+    meter.add_samples(pixels, lum, scene)
+    return meter, pixels, lum
+
+
+def test_the_gain_meter_reads_the_ratio_of_the_two_halves_variances():
+    """Known answer: samples of variance 4 (scene) and 1 (guided) around the same mean read 4,
+    within 5% (40,000 samples a half: the ratio's standard error is about 1%)."""
+    rng = np.random.default_rng(11)
+    meter, pixels, lum = _meter_with(rng, 40, 20, 100, scene_sd=2.0, guided_sd=1.0)
+    pixel_mean = np.bincount(pixels, weights=lum) / 100
+    assert meter.gain(pixel_mean) == pytest.approx(4.0, rel=0.05)
+    # Equal halves read 1; a meter that saw nothing reads nan (no frame decides from that).
+    same, pixels, lum = _meter_with(rng, 40, 20, 100, scene_sd=1.0, guided_sd=1.0)
+    assert same.gain(np.bincount(pixels, weights=lum) / 100) == pytest.approx(1.0, rel=0.05)
+    from worker.guiding.light_guide import LightGainMeter
+    assert np.isnan(LightGainMeter(4, 4).gain(np.zeros(16)))
+
+
+def test_the_gain_meter_weighs_pixels_as_relmse_does():
+    """A dark pixel's noise weighs more than the same noise on a bright one: the scene half has
+    4x the variance on the dark pixels only; weighted as relMSE weighs, the dark pixels rule and
+    the gain reads about 4 (the plain ratio of the variance sums would read 2.5)."""
+    from worker.guiding.light_guide import LightGainMeter
+
+    rng = np.random.default_rng(12)
+    width, height, spp = 40, 20, 64
+    dark = np.arange(width * height) % width < width // 2            # left half of the frame dark
+    mean = np.where(dark, 0.05, 5.0)
+    pixels = np.repeat(np.arange(width * height), spp)
+    scene = (np.arange(len(pixels)) & 1) == 1
+    sd = np.where(scene & dark[pixels], 0.1, 0.05)                   # scene lanes 4x the variance, dark pixels only
+    lum = mean[pixels] + rng.standard_normal(len(pixels)) * sd
+    meter = LightGainMeter(width, height)
+    meter.add_samples(pixels, lum, scene)
+    gain = meter.gain(np.bincount(pixels, weights=lum) / spp)
+    assert 3.0 < gain < 4.2, gain   # the dark half rules: its ratio is 4 (bright pixels add 1)
+
+
+def test_one_firefly_does_not_decide_the_gain():
+    """Equal halves and one sample of 10^4 on a scene lane: uncapped it would read about 2,000."""
+    from worker.guiding.light_guide import LightGainMeter
+
+    rng = np.random.default_rng(13)
+    _, pixels, lum = _meter_with(rng, 40, 20, 64, scene_sd=1.0, guided_sd=1.0)
+    lum[1] += 1e4   # lane 1: a scene lane
+    hot = LightGainMeter(40, 20)
+    hot.add_samples(pixels, lum, (np.arange(len(pixels)) & 1) == 1)
+    assert hot.gain(np.bincount(pixels, weights=lum) / 64) < 1.2
