@@ -88,7 +88,9 @@ class GuidingSpec(BaseModel):
     world_rr: float = Field(
         4.0, ge=0.0, le=1000.0, description="world guide: guide-driven Russian roulette window (0 = Mitsuba's "
                                             "throughput rule only); a path survives with at least this times "
-                                            "its expected contribution over the pixel's value")
+                                            "its expected contribution over the pixel's value (where the guide "
+                                            "samples directions; a frame with the light guide alone uses "
+                                            "Mitsuba's rule)")
     world_cells: int = Field(512, ge=1, le=1 << 14, description="world guide: grid cells over the scene's box (each holds 6 distributions, one per normal orientation)")
     world_resolution: Literal[4, 8, 16, 32] = Field(
         16, description="world guide: R x R direction bins per cell (refined from 8 x 8 where records say)")

@@ -132,8 +132,9 @@ class WavefrontTracer:
         # Each wavefront size (tile size x spp of an iteration) is its own recording, by design:
         # a frame has a handful, a long-lived worker sees more. An LRU of RECORDINGS bounds the
         # memory, and Dr.Jit's "recorded N times" warning (meant for accidental re-traces)
-        # would only fill worker logs.
-        self._body = dr.freeze(_trace_body, limit=RECORDINGS, warn_after=RECORDINGS) if freeze else _trace_body
+        # would only fill worker logs: it is off (a benchmark's ladders of spp x seeds passed
+        # 64 recordings and printed it once per re-recording).
+        self._body = dr.freeze(_trace_body, limit=RECORDINGS, warn_after=1 << 30) if freeze else _trace_body
         self._emitter_table = None  # the light guide's view of the scene's emitters, read on first use
 
     def trace(self, x0: int, y0: int, width: int, height: int, spp: int, seed: int,

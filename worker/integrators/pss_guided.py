@@ -140,6 +140,9 @@ probability ``min(max(beta) eta^2, 0.95)``; with the guide the probability is at
 radiance and ``pixel`` the region's mean luminance from the earlier iterations (Vorba and
 Krivanek 2016, without splitting). Any probability > 0 with the 1/p weight keeps the
 estimator unbiased; this one stops killing dim paths that are about to reach a bright cell.
+Only where the guide samples directions: with the light guide alone (a frame whose samples
+mostly find light) its longer paths cost more than they bought (staircase2 320x180: 8% less
+variance for 14% more time; many-lights: the same variance, 2-3% more time; BENCHMARKS.md).
 
 With ``guided_u=None`` and ``world=None`` (``sample()``, what ``mi.render`` calls) every
 number comes from the sampler and the weight is 1: the plain, unguided path tracer.
@@ -401,7 +404,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             β_max = dr.max(β)
             active_next &= β_max != 0
             rr_prob = dr.minimum(β_max * dr.square(η), 0.95)
-            if dr.hint(use_world and self.world_rr > 0, mode="scalar"):
+            if dr.hint(use_directions and self.world_rr > 0, mode="scalar"):
                 # A path the guide expects to matter survives at least as the guide says: throughput
                 # alone kills the dim paths that are about to reach a bright cell (veach-ajar).
                 rr_prob = dr.maximum(rr_prob, dr.minimum(
