@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from services.jobs import FrameStatus, JobState, JobStatus, Priority, TileError, parse_frames
 from services.render_spec import RenderSpec
+
+#: Frames per page of a job's frames (GET /jobs/{id}?frames_offset=&frames_limit=) unless asked
+#: otherwise, and the most one page may hold.
+DEFAULT_FRAMES_PAGE = 1000
+MAX_FRAMES_PAGE = 10_000
 
 ParamValue = str | int | float | bool
 
@@ -104,7 +111,14 @@ class JobPublic(BaseModel):
     tiles_total: int
     frames_done: int
     progress: float = Field(description="tiles done / tiles total")
-    frames: list[FramePublic]
+    frames: list[FramePublic] = Field(description="one page of the job's frames, in order: frames_offset .. "
+                                                  "+ frames_limit (query parameters of GET /jobs/{id})")
+    frames_total: int = Field(description="frames in the job (the page may hold fewer)")
+    frames_offset: int = Field(0, description="index of the page's first frame among the job's")
+    frames_next_offset: int | None = Field(None, description="frames_offset of the next page, or null "
+                                                             "when this page reaches the last frame")
+    frames_by_status: dict[str, int] = Field(default_factory=dict, description="how many of the job's frames "
+                                                                               "are in each status")
     errors: list[TileError] = Field(default_factory=list, description="the newest failed tile attempts")
     spec: RenderSpec
     params: dict[str, str]
@@ -115,10 +129,14 @@ class JobPublic(BaseModel):
     scene: SceneInfoPublic
 
     @classmethod
-    def from_state(cls, state: JobState) -> "JobPublic":
+    def from_state(cls, state: JobState, frames_offset: int = 0,
+                   frames_limit: int | None = DEFAULT_FRAMES_PAGE) -> "JobPublic":
+        """The job with one page of its frames (all of them with ``frames_limit`` None): a job of
+        10,000 frames is 1.3 MB of JSON whole, and a client following it needs the counts."""
         record = state.record
+        end = len(state.frames) if frames_limit is None else min(len(state.frames), frames_offset + frames_limit)
         frames = []
-        for f in state.frames:
+        for f in state.frames[frames_offset:end]:
             width, height = record.sizes[f.frame]
             urls = {}
             if f.status == FrameStatus.done:
@@ -131,7 +149,9 @@ class JobPublic(BaseModel):
             created_at=record.created_at, started_at=state.started_at, finished_at=state.finished_at,
             tiles_done=state.tiles_done, tiles_total=state.tiles_total, frames_done=state.frames_done,
             progress=state.tiles_done / state.tiles_total if state.tiles_total else 0.0,
-            frames=frames, errors=state.errors, spec=record.spec, params=record.params,
+            frames=frames, frames_total=len(state.frames), frames_offset=frames_offset,
+            frames_next_offset=end if end < len(state.frames) else None,
+            frames_by_status=dict(Counter(f.status.value for f in state.frames)), errors=state.errors, spec=record.spec, params=record.params,
             per_frame=record.per_frame, half=record.half, priority=record.priority, seed=record.seed,
             scene=SceneInfoPublic(sha256=record.scene.sha256, name=record.scene.name, entry=record.scene.entry,
                                   loaded=record.scene_report),

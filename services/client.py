@@ -62,7 +62,16 @@ class FarmClient:
         return self._check(response).json()
 
     def job(self, job_id: str) -> dict:
+        """The job with the first page of its frames (``frames_total`` counts them all)."""
         return self._check(self.http.get(f"/jobs/{job_id}")).json()
+
+    def frames(self, job_id: str) -> Iterator[dict]:
+        """Every frame of the job, page by page (GET /jobs/{id}?frames_offset=...)."""
+        offset: int | None = 0
+        while offset is not None:
+            page = self._check(self.http.get(f"/jobs/{job_id}", params={"frames_offset": offset})).json()
+            yield from page["frames"]
+            offset = page["frames_next_offset"]
 
     def cancel(self, job_id: str) -> dict:
         return self._check(self.http.post(f"/jobs/{job_id}/cancel")).json()
@@ -99,7 +108,7 @@ class FarmClient:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         written = []
-        for frame in job["frames"]:
+        for frame in self.frames(job["id"]):
             if frame["status"] != "done":
                 continue
             stem = f"frame_{frame['frame']:04d}"

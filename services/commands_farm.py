@@ -160,7 +160,7 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
     with FarmClient(url, token) as client:
         try:
             job = client.submit(scene, spec)
-            typer.echo(f"job {job['id']}: {job['tiles_total']} tiles in {len(job['frames'])} frames")
+            typer.echo(f"job {job['id']}: {job['tiles_total']} tiles in {job['frames_total']} frames")
             if wait or out:
                 job = follow(client, job)
                 if out:
@@ -182,10 +182,9 @@ def follow(client, job: dict) -> dict:
         task = bar.add_task(f"job {job['id']}", total=job["tiles_total"])
 
         def update(event: dict) -> None:
-            frames = event["frames"]
-            done = sum(1 for s in frames.values() if s == "done")
             bar.update(task, completed=event["tiles_done"],
-                       description=f"job {job['id']} {event['status']} ({done}/{len(frames)} frames)")
+                       description=f"job {job['id']} {event['status']} "
+                                   f"({event['frames_done']}/{event['frames_total']} frames)")
 
         final = client.wait(job["id"], update)
     final["elapsed_s"] = time.monotonic() - started

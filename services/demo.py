@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> None:
                 "name": "door-gap demo"}
         with FarmClient(url, token) as client:
             job = client.submit(SCENE, spec)
-            print(f"submitted job {job['id']}: {len(job['frames'])} frames of {width}x{height}, "
+            print(f"submitted job {job['id']}: {job['frames_total']} frames of {width}x{height}, "
                   f"{job['tiles_total']} tiles, {args.spp} spp")
             job = follow(client, job)
             if job["status"] != "done":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import Counter
 from typing import Annotated, AsyncIterator
 
 import anyio
@@ -12,7 +13,10 @@ from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import ValidationError
 
 from api.deps import FarmDep, JobDep, require_token
-from api.schemas import JobCreate, JobPublic
+from api.schemas import DEFAULT_FRAMES_PAGE, MAX_FRAMES_PAGE, JobCreate, JobPublic
+
+#: Frames listed per job in GET /jobs (a list of 100 jobs of 10,000 frames each would be 130 MB).
+LIST_FRAMES_PAGE = 100
 from services.compositor import frame_paths
 from services.farm import Farm, job_dir
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
@@ -129,16 +133,26 @@ def create_job(
     return JobPublic.from_state(farm.jobs.create(record, farm.queue))
 
 
+FramesOffset = Annotated[int, Query(ge=0, description="index of the first frame to list")]
+FramesLimit = Annotated[int, Query(ge=0, le=MAX_FRAMES_PAGE, description="frames to list at most")]
+
+
 @router.get("", response_model=list[JobPublic])
 def list_jobs(farm: FarmDep, status_: Annotated[JobStatus | None, Query(alias="status")] = None,
-              limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[JobPublic]:
-    """The newest jobs first (their tile errors are left out: see GET /jobs/{id})."""
-    return [JobPublic.from_state(s) for s in farm.jobs.list(limit, status_)]
+              limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+              frames_limit: FramesLimit = LIST_FRAMES_PAGE) -> list[JobPublic]:
+    """The newest jobs first, each with its first ``frames_limit`` frames (the counts of all in
+    ``frames_total`` and ``frames_by_status``) and without its tile errors: see GET /jobs/{id}."""
+    return [JobPublic.from_state(s, 0, frames_limit) for s in farm.jobs.list(limit, status_)]
 
 
 @router.get("/{job_id}", response_model=JobPublic)
-def read_job(job: JobDep) -> JobPublic:
-    return JobPublic.from_state(job)
+def read_job(job: JobDep, frames_offset: FramesOffset = 0,
+             frames_limit: FramesLimit = DEFAULT_FRAMES_PAGE) -> JobPublic:
+    """The job, with one page of its frames: ``frames_next_offset`` is the next page's offset."""
+    if frames_offset > len(job.frames):
+        raise HTTPException(422, f"frames_offset {frames_offset} is past the job's {len(job.frames)} frames")
+    return JobPublic.from_state(job, frames_offset, frames_limit)
 
 
 @router.post("/{job_id}/cancel", response_model=JobPublic)
@@ -187,7 +201,9 @@ def frame_stats(job: JobDep, farm: FarmDep, frame: int) -> dict:
 @router.get("/{job_id}/events", response_class=StreamingResponse,
             responses={200: {"content": {"text/event-stream": {}}}})
 def job_events(job: JobDep, farm: FarmDep) -> StreamingResponse:
-    """Server-sent events: a ``progress`` event whenever the job changes, then one ``end`` event."""
+    """Server-sent events: a ``progress`` event whenever the job changes, then one ``end`` event.
+    Each carries the job's counts (``frames_by_status`` among them) and, in ``frames``, the status
+    of every frame that changed since the previous event: all of them in the first."""
     return StreamingResponse(_progress_events(farm, job.record.id), media_type="text/event-stream",
                              headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
@@ -195,17 +211,23 @@ def job_events(job: JobDep, farm: FarmDep) -> StreamingResponse:
 async def _progress_events(farm: Farm, job_id: str, poll_s: float = 0.5,
                            keepalive_s: float = 15.0) -> AsyncIterator[str]:
     # Async, so a follower holds a thread only while it reads Redis, not while it waits.
-    last, last_sent = None, time.monotonic()
+    # Frame statuses go out as changes: a job of 10,000 frames sent all of them, 200 KB, with
+    # every tile that finished.
+    last, last_sent, sent_frames = None, time.monotonic(), {}
     while True:
         state = await anyio.to_thread.run_sync(farm.jobs.get, job_id)
-        payload = {"id": job_id, "status": state.status.value, "tiles_done": state.tiles_done,
-                   "tiles_total": state.tiles_total, "frames_done": state.frames_done,
-                   "frames": {str(f.frame): f.status.value for f in state.frames}, "error": state.error}
-        if payload != last:
+        frames = {str(f.frame): f.status.value for f in state.frames}
+        counts = {"id": job_id, "status": state.status.value, "tiles_done": state.tiles_done,
+                  "tiles_total": state.tiles_total, "frames_done": state.frames_done,
+                  "frames_total": len(frames), "frames_by_status": dict(Counter(frames.values())),
+                  "error": state.error}
+        changed = {k: v for k, v in frames.items() if sent_frames.get(k) != v}
+        payload = {**counts, "frames": changed}
+        if counts != last or changed:
             yield f"event: progress\ndata: {json.dumps(payload)}\n\n"
-            last, last_sent = payload, time.monotonic()
+            last, last_sent, sent_frames = counts, time.monotonic(), frames
         if not state.status.active:
-            yield f"event: end\ndata: {json.dumps(payload)}\n\n"
+            yield f"event: end\ndata: {json.dumps({**counts, 'frames': {}})}\n\n"
             return
         if time.monotonic() - last_sent > keepalive_s:
             yield ": keep-alive\n\n"

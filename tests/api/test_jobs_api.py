@@ -212,3 +212,41 @@ def test_a_job_of_billions_of_tiles_is_refused_before_anything_is_built(api):
     assert "23592960000 tiles; at most 200000" in response.json()["detail"]
     assert time.monotonic() - start < 2.0
     assert api.get("/jobs").json() == []  # nothing was accepted
+
+
+def test_a_job_of_ten_thousand_frames_lists_its_frames_a_page_at_a_time(api):
+    """GET /jobs/{id} holds one page of frames (1000 unless asked), with the counts of all; the
+    pages together are every frame once, in order. The job's whole JSON was 1.3 MB and took
+    0.3-0.4 s to serve before paging."""
+    response = submit(api, {"frames": "1-10000", "spp": 1, "resolution": [32, 18], "tile_size": 32})
+    assert response.status_code == 201, response.text
+    job = response.json()
+    assert job["frames_total"] == 10_000 and len(job["frames"]) == 1000 and job["frames_next_offset"] == 1000
+    assert job["frames_by_status"] == {"queued": 10_000} and job["tiles_total"] == 10_000
+    start = time.monotonic()
+    page = api.get(f"/jobs/{job['id']}")
+    elapsed = time.monotonic() - start
+    assert page.status_code == 200 and len(page.content) < 250_000, len(page.content)
+    assert elapsed < 1.0, elapsed
+    last = api.get(f"/jobs/{job['id']}", params={"frames_offset": 9500, "frames_limit": 1000}).json()
+    assert [f["frame"] for f in last["frames"]] == list(range(9501, 10_001))
+    assert last["frames_offset"] == 9500 and last["frames_next_offset"] is None
+    # The client walks the pages: every frame once, in order.
+    from services.client import FarmClient
+    with FarmClient(str(api.base_url), TOKEN["Authorization"].split()[-1]) as client:
+        assert [f["frame"] for f in client.frames(job["id"])] == list(range(1, 10_001))
+    # Bad pages are refused with what to change; the list shows each job's first 100 frames.
+    for params in ({"frames_offset": 10_001}, {"frames_limit": 10_001}, {"frames_offset": -1}):
+        bad = api.get(f"/jobs/{job['id']}", params=params)
+        assert bad.status_code == 422, (params, bad.text)
+    assert api.get(f"/jobs/{job['id']}", params={"frames_offset": 10_000}).json()["frames"] == []
+    listed = api.get("/jobs").json()
+    assert len(listed[0]["frames"]) == 100 and listed[0]["frames_total"] == 10_000
+    # Its event stream sends every frame's status once, then only the counts and the changes.
+    assert api.post(f"/jobs/{job['id']}/cancel").status_code == 200
+    with api.stream("GET", f"/jobs/{job['id']}/events") as events:
+        lines = [line for line in events.iter_lines() if line]
+    first, end = (json.loads(line.removeprefix("data: ")) for line in (lines[1], lines[3]))
+    assert len(first["frames"]) == 10_000 and first["frames_total"] == 10_000
+    assert lines[2] == "event: end" and end["frames"] == {} and end["status"] == "cancelled"
+    assert sum(end["frames_by_status"].values()) == 10_000 and len(lines[3]) < 1000
