@@ -14,6 +14,7 @@ from fastapi.responses import JSONResponse
 
 from api.routes import health, jobs, metrics, workers
 from api.routes.health import REDIS_RETRY_AFTER_S
+from api.upload_limits import UploadLimits
 from services.farm import Farm
 from services.settings import Settings, get_settings
 
@@ -48,6 +49,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return JSONResponse(status_code=503, headers={"Retry-After": str(REDIS_RETRY_AFTER_S)},
                             content={"detail": f"the farm's Redis is unreachable ({exc}); retry in "
                                                f"{REDIS_RETRY_AFTER_S} s"})
+    app.add_middleware(UploadLimits, max_concurrent=settings.max_concurrent_uploads)
     app.include_router(health.router)
     app.include_router(jobs.router)
     app.include_router(workers.router)

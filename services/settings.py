@@ -37,6 +37,9 @@ class Settings(BaseSettings):
     task_idle_timeout_s: float = Field(60.0, gt=0)
     # A tile that fails this many times fails its frame and job.
     max_attempts: int = Field(3, ge=1)
+    # Submissions (POST /jobs) the API reads at once; more are answered 503 with Retry-After
+    # before their bodies are read (each upload may hold up to 256 MiB while it is checked).
+    max_concurrent_uploads: int = Field(4, ge=1)
 
     @field_validator("redis_url")
     @classmethod
