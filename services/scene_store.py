@@ -31,6 +31,7 @@ import stat
 import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -154,8 +155,20 @@ def _inspect_zip(filename: str, data: bytes) -> SceneInfo:
             raise SceneError(
                 f"{filename} must hold exactly one scene XML at its top level, or one named scene.xml; "
                 f"found at the top level: {found}. Rename the scene to scene.xml or remove the other XML files")
-        info = _parse_scene_xml(filename, archive.read(entry), "zip", entry)
+        info = _parse_scene_xml(filename, _read_member(archive, entry, filename), "zip", entry)
         return info
+
+
+#: What a damaged or lying archive raises while a member inflates (a member never inflates past
+#: the size it declares: zipfile stops there, and the CRC then fails).
+_INFLATE_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError)
+
+
+def _read_member(archive: zipfile.ZipFile, name: str, filename: str) -> bytes:
+    try:
+        return archive.read(name)
+    except _INFLATE_ERRORS as exc:
+        raise SceneError(f"{filename}: the entry {name!r} does not unpack ({exc}); zip the scene again") from None
 
 
 def _parse_scene_xml(filename: str, data: bytes, kind: str, entry: str) -> SceneInfo:
@@ -202,7 +215,7 @@ class _ZipFiles:
         if info.file_size > MAX_XML_BYTES:
             raise SceneError(f"{path} unpacks to {info.file_size >> 20} MiB; a scene XML may be at most "
                              f"{MAX_XML_BYTES >> 20} MiB: move large data into PLY or OBJ files")
-        return self.archive.read(path)
+        return _read_member(self.archive, path, "the scene archive")
 
 
 def check_scene_files(filename: str, data: bytes, info: SceneInfo,
@@ -233,7 +246,10 @@ def unpack_upload(kind: str, entry: str, data: bytes, folder: Path) -> None:
             for info in archive.infolist():
                 if not _safe_name(info.filename):  # validated at upload; checked again here
                     raise SceneError(f"unsafe entry {info.filename!r} in the scene upload")
-            archive.extractall(folder)
+            try:
+                archive.extractall(folder)
+            except _INFLATE_ERRORS as exc:
+                raise SceneError(f"the scene upload does not unpack ({exc})") from None
     else:
         (folder / entry).write_bytes(data)
 

@@ -250,3 +250,15 @@ def test_a_job_of_ten_thousand_frames_lists_its_frames_a_page_at_a_time(api):
     assert len(first["frames"]) == 10_000 and first["frames_total"] == 10_000
     assert lines[2] == "event: end" and end["frames"] == {} and end["status"] == "cancelled"
     assert sum(end["frames_by_status"].values()) == 10_000 and len(lines[3]) < 1000
+
+
+def test_an_archive_that_lies_about_its_sizes_is_a_400_not_a_500(api):
+    from tests.services.test_scene_store import _declare_sizes
+
+    xml = DOOR_GAP.read_bytes().replace(b"</scene>", b"<!--" + b" " * (8 << 20) + b"--></scene>")
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("scene.xml", xml)
+    response = submit(api, SPEC, ("scene.zip", _declare_sizes(buffer.getvalue(), 1024)))
+    assert response.status_code == 400 and "does not unpack" in response.json()["detail"], response.text
+    assert api.get("/jobs").json() == []

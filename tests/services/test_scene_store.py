@@ -92,3 +92,36 @@ def test_store_once_and_unpack_on_a_worker(farm, tmp_path):
     assert path == tmp_path / "other-machine" / ref.sha256 / "room" / "scene.xml"
     assert (path.parent / "meshes" / "box.obj").read_bytes() == b"v 0 0 0"
     assert remote.local_path(ref) == path  # cached
+
+
+def _declare_sizes(data: bytes, size: int) -> bytes:
+    """The zip with every member's declared uncompressed size (local header and central
+    directory) replaced by ``size``: what a hostile archive says about itself."""
+    out = bytearray(data)
+    for signature, offset in ((b"PK\x03\x04", 22), (b"PK\x01\x02", 24)):
+        start = 0
+        while (at := out.find(signature, start)) >= 0:
+            out[at + offset:at + offset + 4] = size.to_bytes(4, "little")
+            start = at + 4
+    return bytes(out)
+
+
+def test_an_archive_that_says_it_unpacks_to_gigabytes_is_refused_before_unpacking():
+    # 40 members that each declare 4 GiB - 1: 160 GiB, refused from the directory alone.
+    files = {"scene.xml": DOOR_GAP.read_bytes(), **{f"tex/{i}.png": b"x" for i in range(40)}}
+    bomb = _declare_sizes(make_zip({**files}), 0xFFFFFFFF)
+    with pytest.raises(SceneError, match="unpacks to more than 2 GiB"):
+        inspect_upload("scene.zip", bomb)
+
+
+def test_an_archive_whose_scene_inflates_past_what_it_declares_is_refused_with_bounded_memory():
+    """The scene XML inflates to 48 MiB but declares 1 KiB: reading stops at what it declared
+    (the CRC then fails), so it is a 400-class SceneError, not a 48 MiB read or a 500."""
+    xml = DOOR_GAP.read_bytes().replace(b"</scene>", b"<!--" + b" " * (48 << 20) + b"--></scene>")
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("scene.xml", xml)
+    liar = _declare_sizes(buffer.getvalue(), 1024)
+    assert len(liar) < 1 << 20
+    with pytest.raises(SceneError, match="scene.zip"):
+        inspect_upload("scene.zip", liar)
