@@ -60,8 +60,12 @@ class Compositor:
 
     def run(self, stop: threading.Event, block_ms: int = 1000) -> None:
         log.info("compositor %s waiting for frames", self.name)
+        next_sweep = time.monotonic()
         while not stop.is_set():
             try:
+                if time.monotonic() >= next_sweep:
+                    self.sweep_scenes()
+                    next_sweep = time.monotonic() + self.farm.settings.scene_gc_interval_s
                 self.step(block_ms)
             except (redis.ConnectionError, redis.TimeoutError) as exc:
                 log.warning("Redis unreachable (%s); retrying in 2 s", exc)
@@ -71,6 +75,19 @@ class Compositor:
                     raise
                 log.warning("frame stream missing (%s); creating it again", exc)
                 ensure_group(self.farm.redis, keys.FRAME_STREAM, keys.COMPOSITOR_GROUP)
+
+    def sweep_scenes(self) -> list[str]:
+        """Delete the stored scenes no live job uses (SceneStore.collect_garbage)."""
+        def live(job_id: str) -> bool:
+            try:
+                return self.farm.jobs.status(job_id).active
+            except LookupError:
+                return False  # a job that was never created (its submit failed after the upload)
+
+        deleted = self.farm.scenes.collect_garbage(live)
+        if deleted:
+            log.info("deleted %d stored scene(s) no live job uses", len(deleted))
+        return deleted
 
     def step(self, block_ms: int = 1000) -> bool:
         """Composite at most one frame; False when none was waiting."""

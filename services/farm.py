@@ -54,7 +54,8 @@ class Farm:
         text, binary = connect(settings.redis_url), connect(settings.redis_url, binary=True)
         queue = TaskQueue(text, settings.task_idle_timeout_s, settings.max_attempts)
         return cls(settings, text, binary, JobStore(text), queue,
-                   SceneStore(binary, scene_cache_dir(settings.data_dir)))
+                   SceneStore(binary, scene_cache_dir(settings.data_dir), cache_bytes=settings.scene_cache_bytes,
+                              grace_s=settings.scene_grace_s))
 
     def close(self) -> None:
         self.redis.close()

@@ -69,8 +69,17 @@ def frame_guide_lock(job_id: str, frame: int) -> str:
 
 # ---------------------------------------------------------------- scenes ---
 def scene(sha256: str) -> str:
-    """Hash: an uploaded scene, content-addressed: ``data`` (bytes), ``kind`` (zip|xml), ``entry``, ``name``."""
+    """Hash: an uploaded scene, content-addressed: ``data`` (bytes), ``kind`` (zip|xml), ``entry``,
+    ``name``, ``used_at`` (the last submission that used it)."""
     return f"{PREFIX}:scene:{sha256}"
+
+
+def scene_jobs(sha256: str) -> str:
+    """Set: ids of the jobs submitted with the scene (the scene store's garbage collection)."""
+    return f"{PREFIX}:scene-jobs:{sha256}"
+
+
+SCENE_PATTERN = f"{PREFIX}:scene:*"
 
 
 # --------------------------------------------------------------- workers ---

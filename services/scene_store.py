@@ -29,9 +29,11 @@ import re
 import shutil
 import stat
 import tempfile
+import time
 import xml.etree.ElementTree as ET
 import zipfile
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -261,17 +263,57 @@ def scene_ref(filename: str, data: bytes, info: SceneInfo) -> SceneRef:
 
 
 class SceneStore:
-    """Scenes by sha256 in Redis (a binary client: ``decode_responses=False``), cached on disk."""
+    """Scenes by sha256 in Redis (a binary client: ``decode_responses=False``), cached on disk.
 
-    def __init__(self, client: redis.Redis, cache_dir: str | Path):
+    **Garbage.** A blob lives while a job that uses it is queued or running, and for
+    ``grace_s`` after its last submission (a job's record is created just after its scene is
+    stored); :meth:`collect_garbage` (the compositor runs it) deletes the others. A machine's
+    cache of unpacked scenes is held under ``cache_bytes``: the folders used least recently go
+    first, never one used in the last ``grace_s`` (a worker may be loading from it).
+    """
+
+    def __init__(self, client: redis.Redis, cache_dir: str | Path, cache_bytes: int = 8 << 30,
+                 grace_s: float = 3600.0):
         self.r = client
         self.cache_dir = Path(cache_dir)
+        self.cache_bytes, self.grace_s = cache_bytes, grace_s
 
-    def put(self, ref: SceneRef, data: bytes) -> None:
-        """Store an upload described by :func:`scene_ref` (a no-op when the same bytes are stored)."""
+    def put(self, ref: SceneRef, data: bytes, job_id: str | None = None) -> None:
+        """Store an upload described by :func:`scene_ref` (the bytes once, however many jobs use
+        them) and note the job that uses it."""
         key = keys.scene(ref.sha256)
         if not self.r.exists(key):
             self.r.hset(key, mapping={"data": data, "kind": ref.kind, "entry": ref.entry, "name": ref.name})
+        with self.r.pipeline() as pipe:
+            pipe.hset(key, "used_at", repr(time.time()))
+            if job_id is not None:
+                pipe.sadd(keys.scene_jobs(ref.sha256), job_id)
+            pipe.execute()
+
+    def collect_garbage(self, job_is_live: Callable[[str], bool], now: float | None = None) -> list[str]:
+        """Delete the blobs that no queued or running job uses and that no submission used in
+        the last ``grace_s``; returns their hashes. A submission racing the deletion wins (the
+        blob is watched between the check and the delete)."""
+        now = time.time() if now is None else now
+        deleted = []
+        for key in self.r.scan_iter(match=keys.SCENE_PATTERN.encode(), count=200):
+            sha = key.decode().rsplit(":", 1)[1]
+            jobs_key = keys.scene_jobs(sha)
+            with self.r.pipeline() as pipe:
+                try:
+                    pipe.watch(key, jobs_key)
+                    used_at = pipe.hget(key, "used_at")
+                    if used_at is not None and now - float(used_at) < self.grace_s:
+                        continue
+                    if any(job_is_live(j.decode()) for j in pipe.smembers(jobs_key)):
+                        continue
+                    pipe.multi()
+                    pipe.delete(key, jobs_key)
+                    pipe.execute()
+                    deleted.append(sha)
+                except redis.WatchError:
+                    continue  # a submission used it meanwhile: it stays
+        return deleted
 
     def upload_folder(self, ref: SceneRef) -> Path:
         """The folder on this machine that holds the upload's files (and nothing else)."""
@@ -297,4 +339,29 @@ class SceneStore:
                     raise
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
+            self.trim_cache(keep=folder)
+        os.utime(folder)  # "used now": the cache keeps the folders used most recently
         return folder / ref.entry
+
+    def trim_cache(self, now: float | None = None, keep: Path | None = None) -> list[Path]:
+        """Remove unpacked scenes, least recently used first, until the cache holds at most
+        ``cache_bytes`` (never ``keep``, nor one used in the last ``grace_s``); returns what went."""
+        now = time.time() if now is None else now
+        if not self.cache_dir.is_dir():
+            return []
+        folders = []
+        for folder in self.cache_dir.iterdir():
+            if folder.is_dir() and not folder.name.startswith("."):
+                size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+                folders.append((folder.stat().st_mtime, size, folder))
+        total = sum(size for _, size, _ in folders)
+        removed = []
+        for used_at, size, folder in sorted(folders):
+            if total <= self.cache_bytes:
+                break
+            if now - used_at < self.grace_s or folder == keep:
+                continue
+            shutil.rmtree(folder, ignore_errors=True)
+            total -= size
+            removed.append(folder)
+        return removed

@@ -40,6 +40,12 @@ class Settings(BaseSettings):
     # Submissions (POST /jobs) the API reads at once; more are answered 503 with Retry-After
     # before their bodies are read (each upload may hold up to 256 MiB while it is checked).
     max_concurrent_uploads: int = Field(4, ge=1)
+    # A machine's cache of unpacked scenes (workers) is held under this many bytes.
+    scene_cache_bytes: int = Field(8 << 30, ge=0)
+    # Scenes no queued or running job uses are deleted from Redis this long after their last
+    # submission (the compositor sweeps every scene_gc_interval_s).
+    scene_grace_s: float = Field(3600.0, ge=0)
+    scene_gc_interval_s: float = Field(300.0, gt=0)
 
     @field_validator("redis_url")
     @classmethod

@@ -129,7 +129,7 @@ def create_job(
     record.scene_report = next(iter(reports.values())).to_dict()
     _check_tile_count(record.tiles_total)
 
-    farm.scenes.put(record.scene, data)  # content-addressed: stored once, whatever becomes of the job
+    farm.scenes.put(record.scene, data, record.id)  # content-addressed: stored once, however many jobs use it
     return JobPublic.from_state(farm.jobs.create(record, farm.queue))
 
 

@@ -73,3 +73,21 @@ def test_compositor_writes_the_frame_and_finishes_the_job(farm):
         assert header["pssfarm_frame"] == frame and header["pssfarm_job"] == record.id
         # The tile results are dropped from Redis once the frame is written.
         assert not farm.redis.exists(keys.tile_result(record.id, frame, 0))
+
+
+def test_the_compositor_sweeps_the_scenes_of_ended_jobs_and_keeps_those_of_live_ones(farm):
+    """Real Redis: a job's scene stays while it runs and goes once the job is done (grace 0)."""
+    from tests.services.test_scene_store import _stored
+
+    farm.scenes.grace_s = 0.0
+    record = make_record(frames=(1,))
+    farm.jobs.create(record, farm.queue)
+    running = _stored(farm, "running", record.id)
+    ended = _stored(farm, "ended", "a-job-that-was-never-created")
+    compositor = Compositor(farm, "c1")
+    assert compositor.sweep_scenes() == [ended.sha256]   # the queued job's scene stays
+    while (task := farm.queue.next_task("w1", block_ms=10)) is not None:
+        _, token = farm.queue.claim(task, "w1")
+        farm.queue.submit(task, token, "w1", fake_result(task.tile, value=1).to_bytes())
+    assert compositor.step(block_ms=10) and farm.jobs.status(record.id) == JobStatus.done
+    assert compositor.sweep_scenes() == [running.sha256]

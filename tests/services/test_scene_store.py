@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import time
 import zipfile
 from pathlib import Path
 
@@ -125,3 +126,58 @@ def test_an_archive_whose_scene_inflates_past_what_it_declares_is_refused_with_b
     assert len(liar) < 1 << 20
     with pytest.raises(SceneError, match="scene.zip"):
         inspect_upload("scene.zip", liar)
+
+
+def _stored(farm, name: str, job_id: str | None):
+    data = make_zip({"scene.xml": MESH_SCENE, "meshes/box.obj": name.encode()})
+    ref = scene_ref(f"{name}.zip", data, inspect_upload(f"{name}.zip", data))
+    farm.scenes.put(ref, data, job_id)
+    return ref
+
+
+def test_stored_scenes_that_no_live_job_uses_are_collected_after_their_grace(farm):
+    """Real Redis. A scene lives while a job that uses it is queued or running, and for the
+    grace period after its last submission; then the sweep deletes its blob and its job set."""
+    live_jobs = {"job-running"}
+    shared = _stored(farm, "shared", "job-done")
+    farm.scenes.put(shared, make_zip({"scene.xml": MESH_SCENE, "meshes/box.obj": b"shared"}), "job-running")
+    alone = _stored(farm, "alone", "job-done-too")
+    orphan = _stored(farm, "orphan", None)   # a submit that failed after storing its scene
+    store = farm.scenes
+    # Within the grace period nothing goes, whatever the jobs.
+    assert store.collect_garbage(lambda j: j in live_jobs) == []
+    later = time.time() + store.grace_s + 1
+    assert sorted(store.collect_garbage(lambda j: j in live_jobs, now=later)) == sorted([alone.sha256, orphan.sha256])
+    assert farm.redis.exists(f"pssfarm:scene:{shared.sha256}")       # a running job uses it
+    assert not farm.redis.exists(f"pssfarm:scene:{alone.sha256}")
+    assert not farm.redis.exists(f"pssfarm:scene-jobs:{alone.sha256}")
+    # Once its last job ended, the shared one goes too.
+    live_jobs.clear()
+    assert store.collect_garbage(lambda j: j in live_jobs, now=later) == [shared.sha256]
+    assert farm.redis.keys("pssfarm:scene*") == []
+
+
+def test_a_submission_that_races_the_sweep_keeps_its_scene(farm):
+    ref = _stored(farm, "raced", "old-job")
+    store = farm.scenes
+    later = time.time() + store.grace_s + 1
+
+    def live(job_id):  # the check runs while a new job submits the same scene
+        store.put(ref, b"same bytes: already stored", "new-job")
+        return False
+
+    assert store.collect_garbage(live, now=later) == []
+    assert farm.redis.exists(f"pssfarm:scene:{ref.sha256}")
+
+
+def test_a_machines_scene_cache_keeps_the_most_recently_used_under_its_cap(farm, tmp_path):
+    refs = [_stored(farm, f"s{i}", f"job-{i}") for i in range(3)]
+    cache = SceneStore(farm.redis_bin, tmp_path / "cache", cache_bytes=0, grace_s=0)
+    paths = [cache.local_path(ref) for ref in refs]
+    # A cap of 0 bytes: each new scene evicts the older ones (never the one just unpacked).
+    assert [p.exists() for p in paths] == [False, False, True]
+    # The scene comes back from Redis when asked again.
+    assert cache.local_path(refs[0]).exists()
+    # With room for all and a grace period, nothing is evicted.
+    roomy = SceneStore(farm.redis_bin, tmp_path / "roomy", cache_bytes=1 << 30, grace_s=3600)
+    assert all(roomy.local_path(ref).exists() for ref in refs) and roomy.trim_cache() == []
