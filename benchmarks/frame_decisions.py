@@ -6,8 +6,9 @@
 Each argument after the spp is SCENE:WIDTHxHEIGHT[:KEY=VALUE,...] (scene parameters). For each
 scene and seeds 0-2 it prints the zero-radiance ratio of the learning pass's first (unguided,
 1-spp) iteration, what the frame renders as (the relay where the ratio is at least
-world_zero_ratio, Mitsuba's path below trees_zero_ratio, else the farm preset) and the learning
-time (a frame that keeps the guide learns it all).
+world_zero_ratio, Mitsuba's path below trees_zero_ratio, else the farm preset; a frame of
+several emitters below world_zero_ratio: the light guide alone where its measured gain reaches
+light_min_gain), that gain, and the learning time (a frame that keeps the guide learns it all).
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ def main() -> None:
             renders_as = ("lights (the light guide alone)" if guide.pays and not guide.directions else
                           "relay (keeps the world guide)" if guide.pays else
                           "path" if guide.zero_ratio < guiding.trees_zero_ratio else "farm preset")
-            print(f"{Path(scene).parent.name:20s} {res:8s} seed {seed}: zero ratio {guide.zero_ratio:.3f} -> "
+            gain = "" if guide.light_gain is None else f", light guide's gain {guide.light_gain:.2f}"
+            print(f"{Path(scene).parent.name:20s} {res:8s} seed {seed}: zero ratio {guide.zero_ratio:.3f}{gain} -> "
                   f"{renders_as} (learning {time.perf_counter() - start:.2f} s)", flush=True)
 
 
