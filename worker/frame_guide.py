@@ -168,7 +168,8 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
                 # samples than the directions (staircase2: the same gain per sample from 1/16 of
                 # spp as from 1/8).
                 world.directions = False
-                schedule = schedule[:1] + learn_schedule(learn_spp(spp, guiding.light_learn_fraction) - 1)
+                light_spp = min(learn_spp(spp, guiding.light_learn_fraction), guiding.light_learn_max_spp)
+                schedule = schedule[:1] + learn_schedule(light_spp - 1)
         if meter is not None:
             # This was the last iteration, and it measured what the light guide buys: the frame
             # renders with it only where that pays for its kernel and learning (light_min_gain).

@@ -122,3 +122,15 @@ def test_a_frame_where_the_light_guide_does_not_pay_renders_without_it():
     # The same frame with the bar at 0 keeps the light guide.
     _, kept = _learnt(scene, (80, 45), 256, light_min_gain=0.0)
     assert kept.pays and kept.light_gain == guide.light_gain
+
+
+def test_a_lights_only_learning_pass_is_capped_in_samples_per_pixel():
+    """light_learn_max_spp (16): at 1024 spp the pass learns from 16 spp, not 1024/16 = 64."""
+    _skip_if_absent(MANY_LIGHTS)
+    counts = {}
+    for cap in (16, 64):
+        _, guide = _learnt(MANY_LIGHTS, (32, 18), 1024, world_cells=64, light_learn_max_spp=cap)
+        assert not guide.directions
+        counts[cap] = int(guide.lights.light_samples.sum())
+    # 15 spp of records after the 1-spp measurement, against 63 (emitter samples per vertex: same).
+    assert 0.15 < counts[16] / counts[64] < 0.35, counts
