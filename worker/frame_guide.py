@@ -58,8 +58,9 @@ measures it: every other lane selects NEE's emitters as the scene does
 (``WorldGuide.compare_lights``), and ``light_guide.LightGainMeter`` compares the two halves'
 relative variance per sample. Below ``light_min_gain`` (1.3) the frame renders as it would
 without the world guide (``pays`` False; the farm preset, or Mitsuba's path below
-``trees_zero_ratio``). Measured (``light_gain`` in the frame's stats): many-lights 2.2-3.3,
-staircase2 1.4-1.6, veach-mis 0.97-1.33 (BENCHMARKS.md). Learning samples never reach the
+``trees_zero_ratio``). Measured (``light_gain`` in the frame's stats): many-lights 2.9-3.6
+(160x90, 1024 spp), staircase2 1.6 (320x180, 256 spp), veach-mis 1.19-1.23 (160x90, 1024 spp;
+BENCHMARKS.md). Learning samples never reach the
 image, so measuring costs nothing but the decision; the measured gain is the sample's, not
 time's, so every worker decides the same.
 """
