@@ -102,9 +102,10 @@ class GuidingSpec(BaseModel):
                           "proportion to the direct light each brought there (scenes with 2 to 64 emitters; "
                           "worker/guiding/light_guide.py)")
     light_mix: float = Field(
-        0.25, gt=0.0, le=1.0, description="light guide: share of the scene's own emitter selection kept in "
-                                          "every cell's (a defensive mixture: no emitter's probability falls "
-                                          "below this times the scene's)")
+        0.1, gt=0.0, le=1.0, description="light guide: share of the scene's own emitter selection kept in "
+                                         "every cell's (a defensive mixture: no emitter's probability falls "
+                                         "below this times the scene's; 0.1 left 4.5% (staircase2) and 7.4% "
+                                         "(many-lights) less variance than 0.25, BENCHMARKS.md)")
     light_learn_fraction: float = Field(
         0.0625, gt=0.0, le=1.0, description="world_auto: the learning pass's samples per pixel, as a share of "
                                             "spp, of a frame that keeps the light guide alone")
@@ -113,10 +114,12 @@ class GuidingSpec(BaseModel):
                               "light guide alone (many-lights at 1024 spp: the same variance from 16 as from "
                               "64; veach-mis, which then renders without it, 7% sooner)")
     light_min_gain: float = Field(
-        1.3, ge=0.0, description="world_auto: a frame that learnt the light guide alone renders with it only "
+        1.4, ge=0.0, description="world_auto: a frame that learnt the light guide alone renders with it only "
                                  "where its learning pass measured at least this cut in relative variance per "
-                                 "sample (light_guide.LightGainMeter), else as it would without it; the light "
-                                 "guide's sample costs about 1.3x the farm preset's")
+                                 "sample (light_guide.LightGainMeter), else as it would without it: its frame "
+                                 "costs 1.17-1.28x the farm preset's, and the measurement does not see the "
+                                 "rare fireflies that favour the cheaper frame (veach-mis reads 1.26-1.31, "
+                                 "staircase2 1.41-1.69, many-lights 3.6-3.7)")
     world_scope: Literal["tile", "frame"] = Field(
         "tile", description="world guide: learnt by each tile from its own paths (tile), or once per frame "
                             "from a learning pass over the whole frame that every tile starts from (frame; "

@@ -56,11 +56,11 @@ PSS trees everywhere, the learning), and on a scene whose noise is not NEE's cho
 nothing for that (veach-mis: the glossy plates' caustics). So the last learning iteration
 measures it: every other lane selects NEE's emitters as the scene does
 (``WorldGuide.compare_lights``), and ``light_guide.LightGainMeter`` compares the two halves'
-relative variance per sample. Below ``light_min_gain`` (1.3) the frame renders as it would
+relative variance per sample. Below ``light_min_gain`` (1.4) the frame renders as it would
 without the world guide (``pays`` False; the farm preset, or Mitsuba's path below
-``trees_zero_ratio``). Measured (``light_gain`` in the frame's stats): many-lights 2.9-3.6
-(160x90, 1024 spp), staircase2 1.6 (320x180, 256 spp), veach-mis 1.19-1.23 (160x90, 1024 spp;
-BENCHMARKS.md). Learning samples never reach the
+``trees_zero_ratio``). Measured (``light_gain`` in the frame's stats): many-lights 3.6-3.7
+(160x90, 1024 spp), staircase2 1.66-1.69 (320x180, 256 spp; 1.41-1.45 at 64 spp), veach-mis
+1.26-1.31 (160x90, 1024 spp; BENCHMARKS.md). Learning samples never reach the
 image, so measuring costs nothing but the decision; the measured gain is the sample's, not
 time's, so every worker decides the same.
 """

@@ -108,13 +108,13 @@ def test_the_learning_pass_measures_the_light_guide_against_the_scenes_own_selec
 
 def test_a_frame_where_the_light_guide_does_not_pay_renders_without_it():
     """veach-mis: the light guide cuts NEE's variance 3.5x at diffuse vertices, but the pixels'
-    noise is the glossy plates' and the learning pass reads 0.97-1.21 (80x45, two spp budgets,
-    four seeds), under light_min_gain (1.3): the frame renders as the farm preset would. The
+    noise is the glossy plates' and the learning pass reads under light_min_gain (1.4; 1.26-1.31
+    at 160x90 and 1024 spp, BENCHMARKS.md): the frame renders as the farm preset would. The
     decision and the gain travel in the guide's bytes and into the tiles' statistics."""
     scene = SHARED_SCENES / "veach-mis" / "scene.xml"
     _skip_if_absent(scene)
     renderer, guide = _learnt(scene, (80, 45), 256)
-    assert guide.light_gain < 1.3 and not guide.pays
+    assert guide.light_gain < renderer.spec.guiding.light_min_gain and not guide.pays
     shipped = renderer.new_world_guide().load_bytes(guide.to_bytes())
     assert not shipped.pays and shipped.light_gain == guide.light_gain
     result = renderer.render_tile(split_tiles(80, 45, 32)[0], ("gain", 0), frame_guide=shipped)

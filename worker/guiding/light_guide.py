@@ -78,7 +78,7 @@ class LightGuide:
     STATE_FIELDS = ("light_sum", "light_lit", "light_samples")
 
     def __init__(self, grid_dims: tuple[int, int, int], orientations: int, capacity: int,
-                 scene_prob: np.ndarray, uniform_mix: float = 0.25, shrinkage: float = 16.0):
+                 scene_prob: np.ndarray, uniform_mix: float = 0.1, shrinkage: float = 16.0):
         self.grid_dims, self.orientations = tuple(grid_dims), orientations
         self.num_cells = int(np.prod(grid_dims)) * orientations
         self.capacity = capacity

@@ -240,7 +240,7 @@ class WorldGuide:
     def __init__(self, layout: GridLayout, capacity: int, resolution: int = 16, alpha: float = 0.5,
                  min_records: int = 32, uniform_mix: float = 0.1, shrinkage: float = 64.0,
                  clamp_quantile: float = 0.9, coarse_resolution: int = 8, directional_shrinkage: float = 16.0,
-                 light_prob: np.ndarray | None = None, light_mix: float = 0.25):
+                 light_prob: np.ndarray | None = None, light_mix: float = 0.1):
         if layout.num_cells > capacity:
             raise ValueError(f"the grid has {layout.num_cells} cells, more than the capacity {capacity}")
         self.layout, self.capacity, self.resolution = layout, capacity, resolution
