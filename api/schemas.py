@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections import Counter
-
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from services.jobs import FrameStatus, JobState, JobStatus, Priority, TileError, parse_frames
@@ -13,6 +11,8 @@ from services.render_spec import RenderSpec
 #: otherwise, and the most one page may hold.
 DEFAULT_FRAMES_PAGE = 1000
 MAX_FRAMES_PAGE = 10_000
+#: Frames listed per job in GET /jobs (a list of 100 jobs of 10,000 frames each would be 130 MB).
+LIST_FRAMES_PAGE = 100
 
 ParamValue = str | int | float | bool
 
@@ -151,7 +151,7 @@ class JobPublic(BaseModel):
             progress=state.tiles_done / state.tiles_total if state.tiles_total else 0.0,
             frames=frames, frames_total=len(state.frames), frames_offset=frames_offset,
             frames_next_offset=end if end < len(state.frames) else None,
-            frames_by_status=dict(Counter(f.status.value for f in state.frames)), errors=state.errors, spec=record.spec, params=record.params,
+            frames_by_status=state.frames_by_status(), errors=state.errors, spec=record.spec, params=record.params,
             per_frame=record.per_frame, half=record.half, priority=record.priority, seed=record.seed,
             scene=SceneInfoPublic(sha256=record.scene.sha256, name=record.scene.name, entry=record.scene.entry,
                                   loaded=record.scene_report),

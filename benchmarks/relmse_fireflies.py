@@ -17,7 +17,6 @@ default (relay) preset.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -27,18 +26,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, open_renderer, parse_variant, render_frame, standard_method  # noqa: E402
+from services.bench.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
 from services.bench.metrics import EPSILON, mape  # noqa: E402
 from services.bench.reference import get_reference  # noqa: E402
 
 EVENT = 1.0  # relative squared error of one pixel in one seed's frame that counts as a firefly
-
-
-def method_of(text: str, base):
-    if ":" not in text:
-        return standard_method(text, base)
-    name, _, payload = text.partition(":")
-    return parse_variant(name + ":" + json.dumps({"preset": "relay", **json.loads(payload)}), base)
 
 
 def main() -> None:
@@ -53,7 +45,7 @@ def main() -> None:
     print(f"{'method':12s} {'time s':>7s} {'relMSE mean':>11s} {'median':>8s} {'events':>6s} {'share':>5s} "
           f"{'rest':>8s} {'MAPE':>7s}  renders as")
     for text in sys.argv[5:]:
-        method = method_of(text, base)
+        method = method_over_relay(text, base)
         renderer = open_renderer(scene, method.spec, {}, "llvm_ad_rgb", 0)
         render_frame(renderer, 4, ("warm", 0))
         errors, times, mapes = [], [], []

@@ -12,7 +12,6 @@ starts from the paper's method instead; before 2026-12-16 this script did too).
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -20,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, open_renderer, parse_variant, render_frame, standard_method  # noqa: E402
+from services.bench.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
 from services.bench.metrics import mape, relmse  # noqa: E402
 from services.imageio import read_exr  # noqa: E402
 
@@ -35,11 +34,7 @@ def main() -> None:
     ref = np.stack([channels["R"], channels["G"], channels["B"]], axis=-1)
     base = base_spec(res, None)
     for text in sys.argv[5:]:
-        if ":" in text:  # fields over the default (relay) preset; parse_variant alone starts from the paper's
-            name, _, payload = text.partition(":")
-            method = parse_variant(name + ":" + json.dumps({"preset": "relay", **json.loads(payload)}), base)
-        else:
-            method = standard_method(text, base)
+        method = method_over_relay(text, base)
         renderer = open_renderer(scene, method.spec, {}, "llvm_ad_rgb", 0)
         frames = [render_frame(renderer, spp, ("seeds", seed)) for seed in range(SEEDS)]
         print(f"{method.name:10s} relMSE " + " ".join(f"{relmse(f.rgb, ref):.5f}" for f in frames)

@@ -17,7 +17,6 @@ reference); use ``bench quality`` there.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -26,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, open_renderer, parse_variant, render_frame, standard_method  # noqa: E402
+from services.bench.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
 from worker.accumulate import LUMINANCE  # noqa: E402
 
 
@@ -38,11 +37,7 @@ def main() -> None:
     base = base_spec(res, None)
     path_efficiency = None
     for text in sys.argv[5:]:
-        if ":" in text:
-            name, _, payload = text.partition(":")
-            method = parse_variant(name + ":" + json.dumps({"preset": "relay", **json.loads(payload)}), base)
-        else:
-            method = standard_method(text, base)
+        method = method_over_relay(text, base)
         renderer = open_renderer(scene, method.spec, {}, "llvm_ad_rgb", 0)
         render_frame(renderer, 4, ("warm", 0))
         render_frame(renderer, spp, ("warm", 1))

@@ -18,6 +18,7 @@ from __future__ import annotations
 import re
 import time
 import uuid
+from collections import Counter
 from enum import Enum
 from string import Template
 
@@ -208,6 +209,10 @@ class JobState(BaseModel):
     frames_done: int = 0
     frames: list[FrameProgress] = Field(default_factory=list)
     errors: list[TileError] = Field(default_factory=list)
+
+    def frames_by_status(self) -> dict[str, int]:
+        """How many of the job's frames are in each status."""
+        return dict(Counter(f.status.value for f in self.frames))
 
 
 _CANCEL = lua("""

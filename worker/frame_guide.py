@@ -150,11 +150,11 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
                 out = renderer.tracer.trace(
                     0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=world.arrays, collect_world=True,
                     lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp))
-                rgb = np.where(np.isfinite(out.rgb), out.rgb, 0.0)
-                lum_sum[band] += (rgb @ LUMINANCE).reshape(-1, pass_spp).sum(axis=1)
+                lum = np.where(np.isfinite(out.rgb), out.rgb, 0.0) @ LUMINANCE
+                lum_sum[band] += lum.reshape(-1, pass_spp).sum(axis=1)
                 if meter is not None:  # (lanes as the kernel numbers them: odd ones select as the scene)
-                    lanes = np.arange(len(rgb))
-                    meter.add_samples(band.start + lanes // pass_spp, rgb @ LUMINANCE, (lanes & 1) == 1)
+                    lanes = np.arange(len(lum))
+                    meter.add_samples(band.start + lanes // pass_spp, lum, (lanes & 1) == 1)
                 world.add(*out.world_records)
                 if it_index == 0:
                     zero += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))
@@ -179,8 +179,7 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
             if not world.light_gain >= guiding.light_min_gain:  # (nan: nothing to tell it by -> no)
                 world.pays = False
                 return world
-        lights_only = world.lights is not None and not world.directions
-        if lights_only and it_index + 1 == len(schedule) - 1:
+        if world.lights_only and it_index + 1 == len(schedule) - 1:
             # The next iteration is the last: half its lanes select emitters as the scene does
             # (LightGainMeter). Its guide is the closest to the tiles' one (measured after the
             # first guided iteration, staircase2 read 1.14-1.25 there, 1.39-1.60 after the last).
@@ -188,6 +187,6 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
             meter = LightGainMeter(width, height)
         world.build()
         it_index += 1
-    if world.lights is not None and not world.directions and world.light_gain is None:
+    if world.lights_only and world.light_gain is None:
         world.pays = False  # no iteration measured the light guide (a learning pass of 1 or 2 spp)
     return world

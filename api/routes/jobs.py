@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections import Counter
 from typing import Annotated, AsyncIterator
 
 import anyio
@@ -13,10 +12,7 @@ from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import ValidationError
 
 from api.deps import FarmDep, JobDep, require_token
-from api.schemas import DEFAULT_FRAMES_PAGE, MAX_FRAMES_PAGE, JobCreate, JobPublic
-
-#: Frames listed per job in GET /jobs (a list of 100 jobs of 10,000 frames each would be 130 MB).
-LIST_FRAMES_PAGE = 100
+from api.schemas import DEFAULT_FRAMES_PAGE, LIST_FRAMES_PAGE, MAX_FRAMES_PAGE, JobCreate, JobPublic
 from services.compositor import frame_paths
 from services.farm import Farm, job_dir
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
@@ -219,7 +215,7 @@ async def _progress_events(farm: Farm, job_id: str, poll_s: float = 0.5,
         frames = {str(f.frame): f.status.value for f in state.frames}
         counts = {"id": job_id, "status": state.status.value, "tiles_done": state.tiles_done,
                   "tiles_total": state.tiles_total, "frames_done": state.frames_done,
-                  "frames_total": len(frames), "frames_by_status": dict(Counter(frames.values())),
+                  "frames_total": len(frames), "frames_by_status": state.frames_by_status(),
                   "error": state.error}
         changed = {k: v for k, v in frames.items() if sent_frames.get(k) != v}
         payload = {**counts, "frames": changed}

@@ -105,6 +105,22 @@ def parse_variant(text: str, base: RenderSpec) -> Method:
     return Method(name, spec, f"pss_guided with {json.dumps(overrides, sort_keys=True)}")
 
 
+def method_over_relay(text: str, base: RenderSpec) -> Method:
+    """A standard method by name, or ``NAME:JSON`` GuidingSpec fields over the default (relay)
+    preset unless the JSON names another (the benchmark scripts' argument form; ``--variant``
+    of ``bench quality`` starts from the paper's method instead)."""
+    if ":" not in text:
+        return standard_method(text, base)
+    name, _, payload = text.partition(":")
+    try:
+        overrides = json.loads(payload)
+    except json.JSONDecodeError as exc:
+        raise BenchError(f"{text!r}: {payload!r} is not JSON ({exc.msg})") from None
+    if not isinstance(overrides, dict):
+        return parse_variant(text, base)  # (its error says what the JSON must be)
+    return parse_variant(name + ":" + json.dumps({"preset": "relay", **overrides}), base)
+
+
 def select_methods(names: list[str], variants: list[str], base: RenderSpec) -> list[Method]:
     methods = [standard_method(n, base) for n in names] + [parse_variant(v, base) for v in variants]
     seen = set()

@@ -281,6 +281,11 @@ class WorldGuide:
         # (light_guide.LightGainMeter): below GuidingSpec.light_min_gain the frame does not use it.
         self.light_gain: float | None = None
 
+    @property
+    def lights_only(self) -> bool:
+        """The guide serves NEE's choice of emitter alone (no directions)."""
+        return self.lights is not None and not self.directions
+
     # ------------------------------------------------ sharing a frame's guide ---
     #: The statistics a guide is built from: everything :meth:`add` accumulates.
     STATE_FIELDS = ("energy", "lit_bins", "irradiance_sum", "vertices")
