@@ -242,14 +242,20 @@ def test_a_job_of_ten_thousand_frames_lists_its_frames_a_page_at_a_time(api):
     assert api.get(f"/jobs/{job['id']}", params={"frames_offset": 10_000}).json()["frames"] == []
     listed = api.get("/jobs").json()
     assert len(listed[0]["frames"]) == 100 and listed[0]["frames_total"] == 10_000
-    # Its event stream sends every frame's status once, then only the counts and the changes.
-    assert api.post(f"/jobs/{job['id']}/cancel").status_code == 200
+    # Its event stream sends every frame's status once, then only the counts and the changes:
+    # the event after a cancel (which changes no frame's status) is a few hundred bytes.
     with api.stream("GET", f"/jobs/{job['id']}/events") as events:
-        lines = [line for line in events.iter_lines() if line]
-    first, end = (json.loads(line.removeprefix("data: ")) for line in (lines[1], lines[3]))
+        lines = events.iter_lines()
+        assert next(lines) == "event: progress"
+        first = json.loads(next(lines).removeprefix("data: "))
+        with httpx.Client(base_url=api.base_url, headers=TOKEN) as other:
+            assert other.post(f"/jobs/{job['id']}/cancel").status_code == 200
+        rest = [line for line in lines if line]
     assert len(first["frames"]) == 10_000 and first["frames_total"] == 10_000
-    assert lines[2] == "event: end" and end["frames"] == {} and end["status"] == "cancelled"
-    assert sum(end["frames_by_status"].values()) == 10_000 and len(lines[3]) < 1000
+    assert rest[0] == "event: progress" and rest[2] == "event: end"
+    after, end = (json.loads(line.removeprefix("data: ")) for line in (rest[1], rest[3]))
+    assert after["status"] == "cancelled" and after["frames"] == {} and len(rest[1]) < 1000
+    assert end["frames"] == {} and sum(end["frames_by_status"].values()) == 10_000
 
 
 def test_an_archive_that_lies_about_its_sizes_is_a_400_not_a_500(api):

@@ -178,6 +178,10 @@ def test_a_machines_scene_cache_keeps_the_most_recently_used_under_its_cap(farm,
     assert [p.exists() for p in paths] == [False, False, True]
     # The scene comes back from Redis when asked again.
     assert cache.local_path(refs[0]).exists()
-    # With room for all and a grace period, nothing is evicted.
+    # With room for all, nothing is evicted; nor, over the cap, what was used within the grace
+    # period (a worker may be loading from it).
     roomy = SceneStore(farm.redis_bin, tmp_path / "roomy", cache_bytes=1 << 30, grace_s=3600)
     assert all(roomy.local_path(ref).exists() for ref in refs) and roomy.trim_cache() == []
+    recent = SceneStore(farm.redis_bin, tmp_path / "recent", cache_bytes=0, grace_s=3600)
+    assert all(recent.local_path(ref).exists() for ref in refs) and recent.trim_cache() == []
+    assert len(recent.trim_cache(now=time.time() + 3601)) == 3
