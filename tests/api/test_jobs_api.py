@@ -216,8 +216,8 @@ def test_a_job_of_billions_of_tiles_is_refused_before_anything_is_built(api):
 
 def test_a_job_of_ten_thousand_frames_lists_its_frames_a_page_at_a_time(api):
     """GET /jobs/{id} holds one page of frames (1000 unless asked), with the counts of all; the
-    pages together are every frame once, in order. The job's whole JSON was 1.3 MB and took
-    0.3-0.4 s to serve before paging."""
+    pages together are every frame once, in order. The job's whole JSON is 1.26 MB, a page
+    126 KB (benchmarks/job_page_size.py)."""
     response = submit(api, {"frames": "1-10000", "spp": 1, "resolution": [32, 18], "tile_size": 32})
     assert response.status_code == 201, response.text
     job = response.json()
