@@ -112,7 +112,7 @@ class GuidingSpec(BaseModel):
     light_learn_max_spp: int = Field(
         16, ge=2, description="world_auto: at most this many samples per pixel for a learning pass of the "
                               "light guide alone (many-lights at 1024 spp: the same variance from 16 as from "
-                              "64; veach-mis, which then renders without it, 7% sooner)")
+                              "64; veach-mis, which then renders without it, 8% sooner)")
     light_min_gain: float = Field(
         1.4, ge=0.0, description="world_auto: a frame that learnt the light guide alone renders with it only "
                                  "where its learning pass measured at least this cut in relative variance per "

@@ -141,8 +141,8 @@ radiance and ``pixel`` the region's mean luminance from the earlier iterations (
 Krivanek 2016, without splitting). Any probability > 0 with the 1/p weight keeps the
 estimator unbiased; this one stops killing dim paths that are about to reach a bright cell.
 Only where the guide samples directions: with the light guide alone (a frame whose samples
-mostly find light) its longer paths cost more than they bought (staircase2 320x180: 8% less
-variance for 14% more time; many-lights: the same variance, 2-3% more time; BENCHMARKS.md).
+mostly find light) its longer paths cost about what they bought (staircase2 320x180: 11% less
+variance for 13% more time; many-lights: the same variance, 1-3% more time; BENCHMARKS.md).
 
 With ``guided_u=None`` and ``world=None`` (``sample()``, what ``mi.render`` calls) every
 number comes from the sampler and the weight is 1: the plain, unguided path tracer.
