@@ -238,6 +238,17 @@ redis.call('XADD', KEYS[2], '*', unpack(ARGV, 5))
 return 1
 """)
 
+# A tile whose render stopped midway (its job ended, or it was taken over): ack it if its job
+# ended; a tile taken over belongs to its new owner and is left alone.
+# KEYS: job, stream; ARGV: group, message id
+_ABANDON = lua(_ACK + """
+if not active(redis.call('HGET', KEYS[1], 'status')) then
+  ack(KEYS[2], ARGV[1], ARGV[2])
+  return 'inactive'
+end
+return 'active'
+""")
+
 # An entry delivered to us that we never claimed (see TaskQueue.next_task): give it back as is.
 # KEYS: stream; ARGV: group, message id, then the task's fields
 _RELEASE = lua(_ACK + """
@@ -269,6 +280,7 @@ class TaskQueue:
         self._fail = client.register_script(_FAIL)
         self._hand_back = client.register_script(_HAND_BACK)
         self._release = client.register_script(_RELEASE)
+        self._abandon = client.register_script(_ABANDON)
 
     # ------------------------------------------------------------ set-up ---
     def ensure_groups(self) -> None:
@@ -362,6 +374,16 @@ class TaskQueue:
         return bool(self._hand_back(
             keys=[keys.tile_state(task.job_id, task.frame, task.tile.index), task.stream],
             args=[consumer, token, keys.WORKER_GROUP, task.message_id, *_pairs(task.fields())]))
+
+    def abandon(self, task: Task) -> str:
+        """A render stopped midway: 'inactive' (its job ended; the entry is acked and dropped) or
+        'active' (left alone: the tile was taken over, its new owner acks it)."""
+        return str(self._abandon(keys=[keys.job(task.job_id), task.stream],
+                                 args=[keys.WORKER_GROUP, task.message_id]))
+
+    def job_active(self, job_id: str) -> bool:
+        """Whether the job is still queued or running (a missing job is not)."""
+        return self.r.hget(keys.job(job_id), "status") in ("queued", "running")
 
     def forget_consumer(self, consumer: str) -> None:
         """Remove a stopping worker's consumer from the group, unless it still has pending tasks."""

@@ -42,6 +42,10 @@ from worker.tile_result import TileResult
 log = logging.getLogger("pssfarm.worker")
 
 
+#: The tile's job status is read from Redis at most this often while it renders.
+STATUS_CHECK_S = 0.05
+
+
 class PermanentTaskError(RuntimeError):
     """A failure that retrying cannot fix (the scene does not load): it fails the job at once."""
 
@@ -66,6 +70,10 @@ class FarmWorker:
         self._records: OrderedDict[str, JobRecord] = OrderedDict()
         self._lock = threading.Lock()
         self._current: tuple[Task, str] | None = None  # (task, token) being rendered
+        # Set when the tile being rendered is no longer ours to finish (its job ended, or another
+        # worker took it over): its next wavefront does not start (FrameRenderer.interruptible).
+        self._called_off = threading.Event()
+        self._status_checked_at = 0.0
         self._current_since = 0.0
         self._tiles_done = 0
         self._started_at = time.time()
@@ -112,6 +120,7 @@ class FarmWorker:
 
     def _work(self, task: Task) -> None:
         from worker.tile_runner import SceneError
+        from worker.wavefront import WavefrontInterrupted
 
         outcome, value = self.queue.claim(task, self.name)
         if outcome != ClaimOutcome.ok:
@@ -121,10 +130,16 @@ class FarmWorker:
         token = value
         with self._lock:
             self._current, self._current_since = (task, token), time.time()
+            self._called_off.clear()
         try:
             started = time.perf_counter()
             try:
                 result = self._render(task)
+            except WavefrontInterrupted:
+                outcome = self.queue.abandon(task)
+                log.info("job %s frame %d tile %d: stopped mid-render (%s)", task.job_id, task.frame,
+                         task.tile.index, "the job ended" if outcome == "inactive" else "taken over")
+                return
             except (PermanentTaskError, SceneError) as exc:
                 log.error("job %s frame %d: %s", task.job_id, task.frame, exc)
                 self.queue.fail(task, token, self.name, str(exc), permanent=True)
@@ -165,10 +180,29 @@ class FarmWorker:
                 f"the scene renders {renderer.width}x{renderer.height} pixels but the job was tiled for "
                 f"{task.frame_width}x{task.frame_height}; set spec.resolution explicitly")
         seed_key = (record.seed, task.frame)
-        frame_guide = None
-        if renderer.frame_scoped_world:  # every tile of the frame starts from the frame's guide
-            frame_guide = self.frame_guides.get(task.job_id, task.frame, renderer, seed_key)
-        return renderer.render_tile(task.tile, seed_key=seed_key, frame_guide=frame_guide)
+        with renderer.interruptible(lambda: self._tile_called_off(task)):
+            frame_guide = None
+            if renderer.frame_scoped_world:  # every tile of the frame starts from the frame's guide
+                frame_guide = self.frame_guides.get(task.job_id, task.frame, renderer, seed_key)
+            return renderer.render_tile(task.tile, seed_key=seed_key, frame_guide=frame_guide)
+
+    def _tile_called_off(self, task: Task) -> bool:
+        """Asked before each wavefront of the tile: has its job ended (cancelled, failed) or has
+        the heartbeat found the tile taken over? The job's status is read at most every
+        ``STATUS_CHECK_S`` (a pass is longer than that); an unreachable Redis says no (the
+        heartbeat and the takeover deal with it)."""
+        if self._called_off.is_set():
+            return True
+        now = time.monotonic()
+        if now - self._status_checked_at < STATUS_CHECK_S:
+            return False
+        self._status_checked_at = now
+        try:
+            if not self.queue.job_active(task.job_id):
+                self._called_off.set()
+        except redis.RedisError:
+            return False
+        return self._called_off.is_set()
 
     def _renderer(self, record: JobRecord, spec, params: dict[str, str]):
         """The FrameRenderer of (scene, params, spec), loaded once and kept in a small LRU cache."""
@@ -206,8 +240,12 @@ class FarmWorker:
                     task, token = current
                     outcome = self.queue.heartbeat(task, token, self.name)
                     if outcome == HeartbeatOutcome.lost:
-                        log.warning("tile %d of job %s was taken over by another worker; its result "
-                                    "will be rejected", task.tile.index, task.job_id)
+                        log.warning("tile %d of job %s was taken over by another worker: stopping it",
+                                    task.tile.index, task.job_id)
+                    if outcome != HeartbeatOutcome.ok:
+                        with self._lock:
+                            if self._current is current:
+                                self._called_off.set()
                 self._publish("stopping" if self.stop.is_set() else ("rendering" if current else "idle"))
             except redis.RedisError as exc:
                 log.warning("heartbeat failed: %s", exc)

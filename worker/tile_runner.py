@@ -20,6 +20,7 @@ tile gives the same bytes on any worker, in any order, after any retry.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import re
@@ -172,7 +173,23 @@ class FrameRenderer:
             path = self.mi.load_dict({"type": "path", "max_depth": self.max_depth, "rr_depth": self.spec.rr_depth})
             self._path_tracer = WavefrontTracer(self.scene, self.sensor, path, self.sampler,
                                                 (self.width, self.height), freeze=self._freeze)
+            self._path_tracer.interrupt = self.tracer.interrupt
         return self._path_tracer
+
+    @contextlib.contextmanager
+    def interruptible(self, should_stop):
+        """Within the block every wavefront of this renderer (tile passes, the frame's learning
+        pass) first asks ``should_stop()``; True raises ``worker.wavefront.WavefrontInterrupted``
+        before the launch. The farm worker stops a cancelled job's tile so, within one pass."""
+        tracers = [t for t in (self.tracer, self._path_tracer) if t is not None]
+        for tracer in tracers:
+            tracer.interrupt = should_stop
+        try:
+            yield
+        finally:
+            for tracer in (self.tracer, self._path_tracer):
+                if tracer is not None:
+                    tracer.interrupt = None
 
     def _light_selection(self):
         """The scene's own emitter selection probabilities where the light guide serves this

@@ -101,15 +101,20 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
         out = integrator.sample_guided(scene, sampler, ray, guided_u, guided_w, world, collect_world, True)
         L = out["L"] * ray_weight
         base = (L[0], L[1], L[2], out["record"], out["zero_path"], out["nee_count"], out["nee_zero"])
-        if world is not None and collect_world:
+        if "world_index" in out:  # directional records (not kept for the light guide alone)
             base += (out["world_index"], out["world_L"], out["world_denom"], out["L_lum"],
                      out["world_nee_index"], out["world_nee_value"])
-            if "light_index" in out:
-                base += (out["light_index"], out["light_value"])
+        if "light_index" in out:
+            base += (out["light_index"], out["light_value"])
         return base
     spec, _, _ = integrator.sample(scene, sampler, ray, None, True)
     L = spec * ray_weight
     return L[0], L[1], L[2]
+
+
+class WavefrontInterrupted(RuntimeError):
+    """The tracer's ``interrupt`` check said stop before a launch: the tile (or learning pass)
+    it belonged to is abandoned, nothing of it is kept."""
 
 
 class WavefrontTracer:
@@ -136,6 +141,9 @@ class WavefrontTracer:
         # 64 recordings and printed it once per re-recording).
         self._body = dr.freeze(_trace_body, limit=RECORDINGS, warn_after=1 << 30) if freeze else _trace_body
         self._emitter_table = None  # the light guide's view of the scene's emitters, read on first use
+        # A callable asked before every wavefront launch (FrameRenderer.interruptible): True
+        # stops the work with WavefrontInterrupted, so a cancelled job's tile ends within one pass.
+        self.interrupt = None
 
     def trace(self, x0: int, y0: int, width: int, height: int, spp: int, seed: int,
               guided_u: np.ndarray | None = None, guided_w: np.ndarray | None = None,
@@ -149,6 +157,8 @@ class WavefrontTracer:
         world-space guide, at ``lane_alpha`` (N,) times each cell's guide probability;
         ``collect_world`` returns its records (``world_records``).
         """
+        if self.interrupt is not None and self.interrupt():
+            raise WavefrontInterrupted("the work this wavefront belongs to was called off")
         start = time.perf_counter()
         dr.kernel_history()  # drop older entries: what follows is this wavefront's
         n = width * height * spp
@@ -198,21 +208,28 @@ class WavefrontTracer:
         rgb = np.stack([np.array(outputs[c]) for c in range(3)], axis=1)
         world_records = None
         if collect_world:
-            index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[7:13])
-            # A record: the radiance that arrived along the vertex's next direction, over the
-            # density it was drawn with: (L_final - L_vertex) / (lum(beta_next) p(w)); and the
-            # vertex's emitter sample, already a value.
-            keep = index != 0xFFFFFFFF
-            lanes = np.flatnonzero(keep) // (len(index) // n)
-            value = np.maximum(final[lanes] - at_vertex[keep], 0.0) / denom[keep]
-            keep_nee = nee_index != 0xFFFFFFFF
+            # Outputs after the 7 statistics: 6 directional records unless the frame learns the
+            # light guide alone (world.directions False), then 2 of the light guide's if it has one.
+            at = 7
+            index, value, vertices = np.zeros(0, np.int64), np.zeros(0), 0
+            if world.directions:
+                index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[7:13])
+                at = 13
+                # A record: the radiance that arrived along the vertex's next direction, over the
+                # density it was drawn with: (L_final - L_vertex) / (lum(beta_next) p(w)); and the
+                # vertex's emitter sample, already a value.
+                keep = index != 0xFFFFFFFF
+                lanes = np.flatnonzero(keep) // (len(index) // n)
+                vertex_value = np.maximum(final[lanes] - at_vertex[keep], 0.0) / denom[keep]
+                keep_nee = nee_index != 0xFFFFFFFF
+                index = np.concatenate([index[keep], nee_index[keep_nee]]).astype(np.int64)
+                value, vertices = np.concatenate([vertex_value, nee_value[keep_nee]]), int(keep.sum())
             light_index = light_value = None
-            if len(outputs) > 13:  # the light guide's records: (cell * lights + emitter, value)
-                light_index, light_value = (np.array(v) for v in outputs[13:15])
+            if len(outputs) > at:  # the light guide's records: (cell * lights + emitter, value)
+                light_index, light_value = (np.array(v) for v in outputs[at:at + 2])
                 keep_light = light_index != 0xFFFFFFFF
                 light_index, light_value = light_index[keep_light].astype(np.int64), light_value[keep_light]
-            world_records = (np.concatenate([index[keep], nee_index[keep_nee]]).astype(np.int64),
-                             np.concatenate([value, nee_value[keep_nee]]), int(keep.sum()), light_index, light_value)
+            world_records = (index, value, vertices, light_index, light_value)
         if self.guided_capable:
             record, zero_path, nee_count, nee_zero = (np.array(v) for v in outputs[3:7])
         else:

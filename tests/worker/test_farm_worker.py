@@ -212,6 +212,36 @@ def test_cancel_mid_job(farm):
     wait_until(lambda: r.xlen(keys.task_stream("normal")) == 0, 30, farm, "the cancelled tasks to be dropped")
 
 
+def test_cancel_stops_the_tile_being_rendered_before_its_next_wavefront(farm):
+    """A cancelled job's tile does not run to its end: the worker checks the job before each
+    wavefront (FrameRenderer.interruptible), drops the tile and is free for the next job. The
+    tile here has eight short collection passes (64 spp, about 0.2 s each on this VM's one
+    thread) before a long render pass; the cancel comes during the first ones."""
+    spec = {"frames": "1", "resolution": [64, 36], "tile_size": 64,
+            "guiding": {"preset": "farm", "collect_iterations": 8, "collect_fraction": 0.5}}
+    worker = farm.start_worker()
+    warm = finish(farm, farm.client.submit(DOOR_GAP, {**spec, "spp": 64}), timeout_s=120)  # compiles
+    assert warm["status"] == "done"
+    log = farm.logs[-1]
+    job = farm.client.submit(DOOR_GAP, {**spec, "spp": 2048})
+    wait_until(lambda: any(w.get("job") == job["id"] for w in farm.live_workers()), 60, farm,
+               "the worker to start the tile")
+    cancelled_at = time.monotonic()
+    farm.client.cancel(job["id"])
+    wait_until(lambda: "stopped mid-render (the job ended)" in log.read_text(), 30, farm, "the tile to stop")
+    stopped_s = time.monotonic() - cancelled_at
+    # The whole tile takes 2048 / 64 = 32 times a collection pass; stopping at the next pass
+    # boundary takes at most one (plus the 50 ms status check and this test's polling).
+    assert stopped_s < 4.0, f"the tile stopped {stopped_s:.1f} s after the cancel\n{farm.log_tail()}"
+    r = redis.Redis.from_url(farm.redis_url)
+    assert r.xlen(keys.task_stream("normal")) == 0  # the tile's entry was acked and dropped
+    after = farm.client.job(job["id"])
+    assert after["status"] == "cancelled" and after["tiles_done"] == 0
+    # The worker is free at once: the next job renders.
+    assert finish(farm, farm.client.submit(DOOR_GAP, {**spec, "spp": 16}), timeout_s=60)["status"] == "done"
+    assert worker.poll() is None
+
+
 def test_a_broken_scene_is_refused_at_submit_and_fails_its_job_in_a_worker(farm):
     scene = farm.root / "broken.xml"
     scene.write_bytes(BROKEN_SCENE)

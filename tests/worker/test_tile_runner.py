@@ -156,3 +156,43 @@ def test_a_confined_load_refuses_files_outside_the_upload(tmp_path):
     (upload / "mesh.ply").symlink_to(tmp_path / "host.ply")
     with pytest.raises(SceneError, match="'mesh.ply' is not in the upload"):
         FrameRenderer(upload / "scene.xml", RenderSpec(), {"mesh": "mesh.ply"}, confine_to=upload)
+
+
+@pytest.mark.parametrize("preset", ["farm", "relay"])
+def test_an_interrupted_tile_stops_before_its_next_wavefront_and_the_renderer_renders_on(preset):
+    """FrameRenderer.interruptible: the check runs before every wavefront (the relay's frame
+    learning pass included); True stops the work there, and outside the block the same renderer
+    renders the same bits as one never interrupted."""
+    from worker.wavefront import WavefrontInterrupted
+
+    spec = RenderSpec(spp=32, resolution=(64, 36), tile_size=32,
+                      guiding=GuidingSpec(preset=preset, collect_iterations=4, collect_fraction=0.5))
+    renderer = FrameRenderer(DOOR, spec)
+    tile = Tile(0, 0, 0, 32, 32)
+    launches = []
+    original = renderer.tracer.trace
+
+    def counting_trace(*args, **kwargs):
+        launches.append(1)
+        return original(*args, **kwargs)
+
+    renderer.tracer.trace = counting_trace
+    clean = renderer.render_tile(tile, ("interrupt", 0))
+    wavefronts = len(launches)
+    assert wavefronts >= 5  # four collection passes and the render pass, at least
+    checks = []
+
+    def stop_at_the_third():
+        checks.append(1)
+        return len(checks) >= 3
+
+    launches.clear()
+    renderer._frame_guides.clear()  # (the relay learns its frame guide again, interruptibly)
+    with renderer.interruptible(stop_at_the_third):
+        with pytest.raises(WavefrontInterrupted):
+            renderer.render_tile(tile, ("interrupt", 0))
+    assert len(checks) == 3 and len(launches) == 3  # (the wrapper counts calls; the third launched nothing)
+    assert renderer.tracer.interrupt is None
+    renderer._frame_guides.clear()
+    again = renderer.render_tile(tile, ("interrupt", 0))
+    assert again.rgb.tobytes() == clean.rgb.tobytes()

@@ -254,15 +254,20 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         R, K = self.world_resolution, self.world_record_depths
         world_from = self.world_from_bounce
         world_until = self.world_from_bounce + self.world_bounces  # bounces [from, until) are guided
+        # A learning pass for the light guide alone (directions off) keeps no directional record:
+        # nothing would be built from them.
+        record_directions = record_world and use_directions
         if dr.hint(record_world, mode="scalar"):
             n = dr.width(ray)
             lane = dr.arange(mi.UInt32, n)
             scene_lane = (lane & 1) == 1
+        if dr.hint(record_directions, mode="scalar"):
             rec_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)   # cell * R^2 + bin, or none
             rec_L = dr.zeros(mi.Float, n * K)                   # luminance of L after the vertex
             rec_denom = dr.zeros(mi.Float, n * K)               # lum(beta_next) * p(w)
             nee_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)   # the vertex's emitter sample: cell * R^2 + bin
             nee_value = dr.zeros(mi.Float, n * K)               # ... its MIS-weighted L_e V / p
+        if dr.hint(record_world, mode="scalar"):
             if dr.hint(use_lights, mode="scalar"):
                 light_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)  # cell * lights + emitter sampled
                 light_value = dr.zeros(mi.Float, n * K)              # ... lum(f L_e V / p), no MIS weight
@@ -323,14 +328,14 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
 
             # ------ The world guide: a one-sample mixture with the BSDF (module docstring) ------
             if dr.hint(use_world, mode="scalar"):
-                u_sel = sampler.next_1d(active_next)
-                u_dir = sampler.next_2d(active_next)
                 smooth = (active_next & mi.has_flag(flags, mi.BSDFFlags.Smooth)
                           & ~mi.has_flag(flags, mi.BSDFFlags.Delta))
                 # Only BSDFs with a diffuse lobe are guided: a glossy lobe samples itself better
                 # than a world-space histogram can, and the mixture would halve its useful samples.
                 # (Records are kept at every smooth vertex: the light arriving there is the same.)
                 if dr.hint(use_directions, mode="scalar"):  # else the light guide alone
+                    u_sel = sampler.next_1d(active_next)
+                    u_dir = sampler.next_2d(active_next)
                     guidable = smooth & mi.has_flag(flags, mi.BSDFFlags.Diffuse)
                     served = guidable & (depth >= world_from) & (depth < world_until)
                     alpha = dr.select(served, wg.alpha(world, cell, served), 0.0)
@@ -369,12 +374,13 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
 
             # ---------------------- World-guide record ----------------------
             if dr.hint(record_world, mode="scalar"):
+                slot = lane * K + depth
+            if dr.hint(record_directions, mode="scalar"):
                 # Diffuse vertices gain most from a guide proportional to L_i |cos|: the cosine
                 # of the record's direction with the vertex's facing normal goes into the record.
                 cos_dir = dr.abs(dr.dot(n_facing, wo_world))
                 denom = luminance(β) * dir_pdf / dr.maximum(cos_dir, 1e-4)
                 keep = smooth & (depth < K) & (denom > 0.0) & dr.isfinite(denom)
-                slot = lane * K + depth
                 dr.scatter(rec_index, cell * (R * R) + wg.direction_bin(wo_world, R), slot, keep)
                 dr.scatter(rec_L, luminance(L), slot, keep)
                 dr.scatter(rec_denom, denom, slot, keep)
@@ -385,13 +391,13 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
                 keep_nee = smooth & (depth < K) & active_em & ~ds.delta
                 dr.scatter(nee_index, cell * (R * R) + wg.direction_bin(ds.d, R), slot, keep_nee)
                 dr.scatter(nee_value, luminance(em_weight) * mis_em * dr.abs(dr.dot(n_facing, ds.d)), slot, keep_nee)
-                if dr.hint(use_lights, mode="scalar"):
-                    # The light guide's record: which emitter, and the direct light it brought
-                    # (0 when occluded or missed), whichever strategy carries it in the image.
-                    keep_light = light_tried & (depth < K) & cell_row
-                    dr.scatter(light_index, cell * world["light_count"] + light_e, slot, keep_light)
-                    dr.scatter(light_value, dr.select(active_em, luminance(bsdf_value_em * em_weight), 0.0),
-                               slot, keep_light)
+            if dr.hint(record_world and use_lights, mode="scalar"):
+                # The light guide's record: which emitter, and the direct light it brought
+                # (0 when occluded or missed), whichever strategy carries it in the image.
+                keep_light = light_tried & (depth < K) & cell_row
+                dr.scatter(light_index, cell * world["light_count"] + light_e, slot, keep_light)
+                dr.scatter(light_value, dr.select(active_em, luminance(bsdf_value_em * em_weight), 0.0),
+                           slot, keep_light)
 
             prev_si = mi.Interaction3f(si)
             prev_bsdf_pdf = dir_pdf
@@ -418,9 +424,10 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             active = active_next
 
         out = {}
-        if dr.hint(record_world, mode="scalar"):
+        if dr.hint(record_directions, mode="scalar"):
             out.update(world_index=rec_index, world_L=rec_L, world_denom=rec_denom, L_lum=luminance(L),
                        world_nee_index=nee_index, world_nee_value=nee_value)
+        if dr.hint(record_world, mode="scalar"):
             if dr.hint(use_lights, mode="scalar"):
                 out.update(light_index=light_index, light_value=light_value)
         return {
