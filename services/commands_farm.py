@@ -110,9 +110,7 @@ def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
                    f"  redis: {stack.redis.url if stack.redis else settings.redis_url}\n"
                    f"  export PSSFARM_API_TOKEN={stack.token}\nCtrl-C stops everything.", err=False)
         sys.stdout.flush()
-        exited = stack.wait(stop)
-        if exited:
-            typer.secho(f"{exited} exited; stopping the farm", fg=typer.colors.RED, err=True)
+        stack.supervise(stop)  # a process that dies is started again, with backoff, until Ctrl-C
     except StackError as exc:
         stack.stop()
         _fail(str(exc))

@@ -17,7 +17,9 @@ The fencing token is the tile's claim counter. A worker that went silent and
 comes back late still holds the old token, so its ``submit`` finds a newer one
 and is rejected ("stale"); the tile's done-set makes a second acceptance
 impossible even for the same token. A claimed tile whose previous owner never
-submitted, failed or handed back counts as a failed attempt of that owner.
+submitted, failed or handed back counts as a failed attempt of that owner, unless
+that owner's last heartbeat came before the Redis server started (a Redis restart
+is not the worker's failure).
 """
 
 from __future__ import annotations
@@ -114,7 +116,7 @@ end
 """
 
 # KEYS: job, tile state, frame done set, errors, counters, stream
-# ARGV: worker, frame, tile, max_attempts, now, group, message id
+# ARGV: worker, frame, tile, max_attempts, now, group, message id, when this Redis server started
 _CLAIM = lua(_ACK + """
 local status = redis.call('HGET', KEYS[1], 'status')
 if not active(status) then
@@ -126,7 +128,14 @@ if redis.call('SISMEMBER', KEYS[3], ARGV[3]) == 1 then
   return {'skip', 'done'}
 end
 local owner = redis.call('HGET', KEYS[2], 'owner')
-if owner and owner ~= '' then
+local last_beat = tonumber(redis.call('HGET', KEYS[2], 'heartbeat_at') or '0')
+if owner and owner ~= '' and last_beat < tonumber(ARGV[8]) then
+  -- Its last heartbeat came before this Redis server started: the silence was Redis's restart,
+  -- not the worker's failure. The attempt ends without counting (its result, should it still
+  -- come, is stale: the token moves on below).
+  redis.call('HSET', KEYS[2], 'owner', '')
+  redis.call('HINCRBY', KEYS[5], 'tiles_reclaimed', 1)
+elseif owner and owner ~= '' then
   -- The previous attempt never ended: its worker went silent. That attempt failed.
   local failures = redis.call('HINCRBY', KEYS[2], 'failures', 1)
   local message = 'worker ' .. owner .. ' went silent while rendering this tile'
@@ -338,8 +347,15 @@ class TaskQueue:
                   keys.frame_done(task.job_id, task.frame), keys.job_errors(task.job_id), keys.COUNTERS,
                   task.stream],
             args=[consumer, task.frame, task.tile.index, self.max_attempts, time.time(),
-                  keys.WORKER_GROUP, task.message_id])
+                  keys.WORKER_GROUP, task.message_id, self._server_started_at() if task.reclaimed else 0])
         return ClaimOutcome(outcome), value
+
+    def _server_started_at(self) -> float:
+        """When the Redis server started (this machine's clock): a tile whose last heartbeat is
+        older went silent because Redis restarted, which is not a failed attempt."""
+        # (uptime is whole seconds: one more keeps a heartbeat of the server's first second
+        # from passing for one sent before it started)
+        return time.time() - float(self.r.info("server")["uptime_in_seconds"]) - 1.0
 
     # --------------------------------------------------------- rendering ---
     def heartbeat(self, task: Task, token: str, consumer: str) -> HeartbeatOutcome:

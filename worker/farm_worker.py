@@ -44,6 +44,8 @@ log = logging.getLogger("pssfarm.worker")
 
 #: The tile's job status is read from Redis at most this often while it renders.
 STATUS_CHECK_S = 0.05
+#: How long a rendered tile's submit is retried while Redis is unreachable.
+SUBMIT_RETRY_S = 120.0
 
 
 class PermanentTaskError(RuntimeError):
@@ -152,7 +154,7 @@ class FarmWorker:
                 log.info("tile %d: %s", task.tile.index, outcome.value)
                 return
             seconds = float(result.timings.get("total_s", time.perf_counter() - started))
-            outcome = self.queue.submit(task, token, self.name, result.to_bytes(), seconds)
+            outcome = self._submit(task, token, result.to_bytes(), seconds)
             if outcome == SubmitOutcome.accepted:
                 self._tiles_done += 1
             log.info("job %s frame %d tile %d: %s in %.2f s%s", task.job_id, task.frame, task.tile.index,
@@ -160,6 +162,23 @@ class FarmWorker:
         finally:
             with self._lock:
                 self._current = None
+
+    def _submit(self, task: Task, token: str, data: bytes, seconds: float):
+        """Submit a rendered tile, retrying while Redis is unreachable (restarting): the result
+        is not lost with the connection. The fencing token keeps a late submit safe: if the
+        tile was taken over meanwhile, it is refused as stale. Gives up after SUBMIT_RETRY_S."""
+        deadline = time.monotonic() + SUBMIT_RETRY_S
+        delay = 0.5
+        while True:
+            try:
+                return self.queue.submit(task, token, self.name, data, seconds)
+            except (redis.ConnectionError, redis.TimeoutError) as exc:
+                if time.monotonic() + delay > deadline:
+                    raise
+                log.warning("submitting tile %d of job %s: Redis unreachable (%s); retrying in %.1f s",
+                            task.tile.index, task.job_id, exc, delay)
+                time.sleep(delay)
+                delay = min(delay * 2, 5.0)
 
     # ------------------------------------------------------------- render ---
     def _record(self, job_id: str) -> JobRecord:

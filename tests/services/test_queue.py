@@ -67,6 +67,29 @@ def test_late_result_with_a_stale_token_is_rejected(farm, make_settings, redis_u
     assert farm.redis.hget(keys.COUNTERS, "tiles_reclaimed") == "1"
 
 
+def test_a_tile_silent_since_before_redis_started_is_taken_over_without_counting_a_failure(farm):
+    """A Redis restart silences every worker's heartbeat: a tile whose last heartbeat is older
+    than the server is taken over as any silent tile, but not counted as a failed attempt (the
+    same tile with a heartbeat after the start is: the test above)."""
+    queue = TaskQueue(farm.redis, idle_timeout_s=0.2, max_attempts=1)  # one failure would fail the job
+    record = make_record(size=(16, 16))
+    farm.jobs.create(record, queue)
+    task_a, token_a = take(queue, "worker-a")
+    started_at = time.time() - float(farm.redis.info("server")["uptime_in_seconds"])
+    # What the AOF brings back after a restart: the claim, with its last heartbeat before the start.
+    farm.redis.hset(keys.tile_state(record.id, 1, 0), "heartbeat_at", started_at - 5.0)
+    time.sleep(0.3)
+    task_b = queue.next_task("worker-b", block_ms=10)
+    assert task_b is not None and task_b.reclaimed
+    outcome, token_b = queue.claim(task_b, "worker-b")
+    assert outcome == ClaimOutcome.ok, token_b
+    assert farm.redis.hget(keys.tile_state(record.id, 1, 0), "failures") is None
+    state = farm.jobs.get(record.id)
+    assert state.status == JobStatus.running and state.errors == []
+    assert queue.submit(task_a, token_a, "worker-a", fake_result(task_a.tile).to_bytes()) == SubmitOutcome.stale
+    assert queue.submit(task_b, token_b, "worker-b", fake_result(task_b.tile).to_bytes()) == SubmitOutcome.accepted
+
+
 def test_heartbeat_keeps_a_long_tile_from_being_reclaimed(farm):
     queue = TaskQueue(farm.redis, idle_timeout_s=0.3, max_attempts=3)
     farm.jobs.create(make_record(size=(16, 16)), queue)

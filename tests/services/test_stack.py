@@ -7,6 +7,7 @@ import subprocess
 import time
 from pathlib import Path
 
+from services import keys
 from services.bench.throughput import farm_job_spec, measure_farm
 from services.client import FarmClient
 from services.render_spec import RenderSpec
@@ -72,3 +73,69 @@ def test_the_embedded_redis_never_evicts_the_farms_keys(tmp_path):
         assert client.config_get("appendonly") == {"appendonly": "yes"}
     finally:
         server.stop()
+
+
+def test_up_starts_again_a_worker_and_the_redis_that_died_and_the_job_completes(tmp_path):
+    """`pssfarm up` supervises what it starts: kill -9 its worker mid-job, then its Redis; each
+    is started again (logged), the worker's tile is taken over, and the job ends done with its
+    frames written."""
+    import json
+    import os
+
+    import redis as redis_py
+
+    port = free_port()
+    env = child_env(PSSFARM_DATA_DIR=str(tmp_path / "data"), PSSFARM_API_PORT=str(port),
+                    PSSFARM_TASK_IDLE_TIMEOUT_S="2")
+    log = tmp_path / "up.log"
+    with open(log, "w") as err:
+        up = subprocess.Popen(pssfarm("up", "--workers", "1", "--worker-threads", "1"), env=env,
+                              stdout=subprocess.PIPE, stderr=err, text=True)
+    try:
+        lines = []
+        while not any(line.strip().startswith("redis:") for line in lines):
+            line = up.stdout.readline()
+            assert line, f"pssfarm up ended before printing its addresses: {lines}"
+            lines.append(line)
+        token = next(line.split(":", 1)[1].strip() for line in lines if line.strip().startswith("token:"))
+        redis_url = next(line.split(":", 1)[1].strip() for line in lines if line.strip().startswith("redis:"))
+        r = redis_py.Redis.from_url(redis_url)
+
+        def worker_pids() -> set[int]:
+            states = [r.get(keys.worker(name.decode())) for name in r.smembers(keys.WORKER_INDEX)]
+            return {json.loads(state)["pid"] for state in states if state}
+
+        with FarmClient(f"http://127.0.0.1:{port}", token) as client:
+            job = client.submit(DOOR_GAP, {"frames": "1-3", "spp": 16, "resolution": [64, 36], "tile_size": 16})
+            deadline = time.monotonic() + 120
+            while client.job(job["id"])["tiles_done"] < 1 or not worker_pids():
+                assert time.monotonic() < deadline, log.read_text()
+                time.sleep(0.1)
+            first = worker_pids().pop()
+            os.kill(first, signal.SIGKILL)
+            deadline = time.monotonic() + 60
+            while not (worker_pids() - {first}):
+                assert time.monotonic() < deadline, f"no worker came back\n{log.read_text()}"
+                time.sleep(0.2)
+            redis_pid = int(r.info("server")["process_id"])
+            os.kill(redis_pid, signal.SIGKILL)
+            deadline = time.monotonic() + 240
+            while True:
+                try:
+                    state = client.job(job["id"])
+                    if state["status"] not in ("queued", "running"):
+                        break
+                except Exception:  # noqa: BLE001 - the API answers 503 while Redis is down
+                    pass
+                assert time.monotonic() < deadline, f"the job did not end\n{log.read_text()}"
+                time.sleep(0.5)
+            assert state["status"] == "done", state
+        text = log.read_text()
+        assert "worker-1 exited with code -9; starting it again" in text, text
+        assert "redis exited with code -9; starting it again" in text, text
+        assert "worker-1 started again (restart 1)" in text and "redis started again (restart 1)" in text, text
+    finally:
+        up.send_signal(signal.SIGINT)
+        assert up.wait(60) == 0
+    for frame in (1, 2, 3):
+        assert (tmp_path / "data" / "jobs" / job["id"] / f"frame_{frame:04d}.exr").is_file()
