@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 # Dr.Jit's LLVM back end needs LLVM >= 19 (see MITSUBA_NOTES): point it at Debian's libllvm19.
 export DRJIT_LIBLLVM_PATH ?= $(firstword $(wildcard /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 /usr/lib/*/libLLVM.so.19*))
 
-.PHONY: setup system-deps test demo clean
+.PHONY: setup system-deps test faults demo clean
 
 setup: system-deps $(STAMP)
 
@@ -26,6 +26,10 @@ $(STAMP): pyproject.toml
 
 test: setup
 	$(PY) -m pytest -q
+
+# Random kill -9 trials against a local `pssfarm up` (PSSFARM_FAULT_TRIALS, default 20): minutes.
+faults: setup
+	PSSFARM_FAULTS=1 $(PY) -m pytest -q -s tests/faults
 
 # A local farm (`pssfarm up`) renders scenes/door-gap over HTTP; frames and stats land in out/.
 demo: setup

@@ -24,6 +24,15 @@ from services.settings import get_settings
 def _logging(verbose: bool = False) -> None:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    _stacks_on_usr1()
+
+
+def _stacks_on_usr1() -> None:
+    """`kill -USR1 PID` writes every thread's stack to stderr: what a stuck process waits on."""
+    import faulthandler
+    import signal
+
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
 def _fail(message: str) -> None:
@@ -39,6 +48,7 @@ def api(host: Annotated[Optional[str], typer.Option(help="bind address [PSSFARM_
     from api.main import MissingToken, create_app
     from services.farm import NoRedisConfigured
 
+    _stacks_on_usr1()
     overrides = {k: v for k, v in {"api_host": host, "api_port": port}.items() if v is not None}
     settings = get_settings(**overrides)
     try:

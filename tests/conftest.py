@@ -21,6 +21,9 @@ import redis
 
 REPO = Path(__file__).resolve().parents[1]
 
+# The random kill trials take minutes: `make faults` runs them (PSSFARM_FAULTS=1), `make test` not.
+collect_ignore = [] if os.environ.get("PSSFARM_FAULTS") else ["faults"]
+
 
 def free_port() -> int:
     with socket.socket() as s:

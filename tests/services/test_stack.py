@@ -87,16 +87,18 @@ def test_up_starts_again_a_worker_and_the_redis_that_died_and_the_job_completes(
     port = free_port()
     env = child_env(PSSFARM_DATA_DIR=str(tmp_path / "data"), PSSFARM_API_PORT=str(port),
                     PSSFARM_TASK_IDLE_TIMEOUT_S="2")
-    log = tmp_path / "up.log"
-    with open(log, "w") as err:
+    log, out = tmp_path / "up.log", tmp_path / "up.out"
+    # Files, not pipes: a pipe nobody drains fills up with the API's access log and blocks the API.
+    with open(log, "w") as err, open(out, "w") as stdout:
         up = subprocess.Popen(pssfarm("up", "--workers", "1", "--worker-threads", "1"), env=env,
-                              stdout=subprocess.PIPE, stderr=err, text=True)
+                              stdout=stdout, stderr=err, text=True)
     try:
-        lines = []
-        while not any(line.strip().startswith("redis:") for line in lines):
-            line = up.stdout.readline()
-            assert line, f"pssfarm up ended before printing its addresses: {lines}"
-            lines.append(line)
+        deadline = time.monotonic() + 60
+        while "redis:" not in out.read_text():
+            assert up.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
+            time.sleep(0.1)
+        time.sleep(0.2)  # (the rest of the banner)
+        lines = out.read_text().splitlines()
         token = next(line.split(":", 1)[1].strip() for line in lines if line.strip().startswith("token:"))
         redis_url = next(line.split(":", 1)[1].strip() for line in lines if line.strip().startswith("redis:"))
         r = redis_py.Redis.from_url(redis_url)
