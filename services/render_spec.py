@@ -113,6 +113,10 @@ class GuidingSpec(BaseModel):
         16, ge=2, description="world_auto: at most this many samples per pixel for a learning pass of the "
                               "light guide alone (many-lights at 1024 spp: the same variance from 16 as from "
                               "64; veach-mis, which then renders without it, 8% sooner)")
+    light_learn_min_spp: int = Field(
+        4, ge=1, description="world_auto: at least this many samples per pixel for a learning pass of the "
+                             "light guide alone (below 4 it measures too little to pass light_min_gain: "
+                             "staircase2 rendered its 8-32 spp frames without the light guide)")
     light_min_gain: float = Field(
         1.4, ge=0.0, description="world_auto: a frame that learnt the light guide alone renders with it only "
                                  "where its learning pass measured at least this cut in relative variance per "

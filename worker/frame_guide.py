@@ -60,7 +60,10 @@ relative variance per sample. Below ``light_min_gain`` (1.4) the frame renders a
 without the world guide (``pays`` False; the farm preset, or Mitsuba's path below
 ``trees_zero_ratio``). Measured (``light_gain`` in the frame's stats): many-lights 3.6-3.7
 (160x90, 1024 spp), staircase2 1.66-1.69 (320x180, 256 spp; 1.41-1.45 at 64 spp), veach-mis
-1.26-1.31 (160x90, 1024 spp; BENCHMARKS.md). Learning samples never reach the
+1.26-1.31 (160x90, 1024 spp; BENCHMARKS.md). The lights-only learning takes at least
+``light_learn_min_spp`` (4): from 1-2 spp it measured staircase2 below the bar and its 8-32 spp
+frames rendered without the light guide (0.86-0.89x `path` at equal time instead of 1.41-1.61x).
+Learning samples never reach the
 image, so measuring costs nothing but the decision; the measured gain is the sample's, not
 time's, so every worker decides the same.
 """
@@ -169,7 +172,8 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
                 # samples than the directions (staircase2: the same gain per sample from 1/16 of
                 # spp as from 1/8).
                 world.directions = False
-                light_spp = min(learn_spp(spp, guiding.light_learn_fraction), guiding.light_learn_max_spp)
+                light_spp = max(guiding.light_learn_min_spp,
+                                min(learn_spp(spp, guiding.light_learn_fraction), guiding.light_learn_max_spp))
                 schedule = schedule[:1] + learn_schedule(light_spp - 1)
         if meter is not None:
             # This was the last iteration, and it measured what the light guide buys: the frame
