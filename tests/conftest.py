@@ -14,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -111,6 +112,40 @@ def child_env(**extra: str) -> dict[str, str]:
 def pssfarm(*args: str) -> list[str]:
     """The command line of `pssfarm ARGS` with this interpreter."""
     return [sys.executable, "-m", "services.cli", *args]
+
+
+@dataclass
+class UpProcess:
+    """`pssfarm up` running as a child process (:func:`start_up`)."""
+
+    process: subprocess.Popen
+    url: str
+    token: str
+    redis_url: str
+    log: Path  # its stderr: every farm process's log and up's own supervision lines
+
+
+def start_up(folder: Path, workers: int, **env: str) -> UpProcess:
+    """`pssfarm up --workers N --worker-threads 1` on a free loopback port with its own Redis and
+    data in ``folder``; returns once it printed its addresses. Its output goes to files: a pipe
+    nobody drains fills up with the API's access log and blocks the API."""
+    port = free_port()
+    log, out = folder / "up.log", folder / "up.out"
+    with open(log, "w") as err, open(out, "w") as stdout:
+        process = subprocess.Popen(pssfarm("up", "--workers", str(workers), "--worker-threads", "1"),
+                                   env=child_env(PSSFARM_DATA_DIR=str(folder / "data"), PSSFARM_API_PORT=str(port),
+                                                 **env),
+                                   stdout=stdout, stderr=err, text=True)
+    deadline = time.monotonic() + 60
+    while "redis:" not in out.read_text():
+        if process.poll() is not None or time.monotonic() > deadline:
+            process.kill()
+            pytest.fail(f"pssfarm up did not start: {out.read_text()}\n{log.read_text()[-3000:]}")
+        time.sleep(0.1)
+    time.sleep(0.2)  # (the rest of the banner)
+    banner = {key.strip(): value.strip() for key, _, value in
+              (line.partition(":") for line in out.read_text().splitlines()) if value}
+    return UpProcess(process, f"http://127.0.0.1:{port}", banner["token"], banner["redis"], log)
 
 
 class ApiServer:

@@ -26,9 +26,10 @@ def api(redis_url, make_settings):
             yield client
 
 
-def submit(client, spec=SPEC, scene=None):
+def submit(client, spec=SPEC, scene=None, timeout: float | None = None):
     scene = scene or ("scene.xml", DOOR_GAP.read_bytes())
-    return client.post("/jobs", files={"scene": scene}, data={"spec": json.dumps(spec)})
+    extra = {} if timeout is None else {"timeout": timeout}
+    return client.post("/jobs", files={"scene": scene}, data={"spec": json.dumps(spec)}, **extra)
 
 
 def test_everything_but_healthz_needs_the_token(api):
@@ -218,7 +219,9 @@ def test_a_job_of_ten_thousand_frames_lists_its_frames_a_page_at_a_time(api):
     """GET /jobs/{id} holds one page of frames (1000 unless asked), with the counts of all; the
     pages together are every frame once, in order. The job's whole JSON is 1.26 MB, a page
     126 KB (benchmarks/job_page_size.py)."""
-    response = submit(api, {"frames": "1-10000", "spp": 1, "resolution": [32, 18], "tile_size": 32})
+    # (The submit itself takes 8-10 s on the 2-core VM: each of the 10,000 frames sets another
+    # `frame` parameter, and every parameter set's file references are checked, 0.8 ms each.)
+    response = submit(api, {"frames": "1-10000", "spp": 1, "resolution": [32, 18], "tile_size": 32}, timeout=120)
     assert response.status_code == 201, response.text
     job = response.json()
     assert job["frames_total"] == 10_000 and len(job["frames"]) == 1000 and job["frames_next_offset"] == 1000

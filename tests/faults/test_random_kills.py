@@ -22,7 +22,7 @@ from services import keys
 from services.client import FarmClient
 from services.queue import LANES
 from services.imageio import read_exr
-from tests.conftest import child_env, free_port, pssfarm
+from tests.conftest import start_up
 
 DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
 SPEC = {"frames": "1-2", "spp": 128, "resolution": [128, 72], "tile_size": 32, "seed": "fault-trials"}
@@ -109,25 +109,11 @@ def frames_of(client: FarmClient, job_id: str, folder: Path) -> list[np.ndarray]
 def test_random_kills_leave_every_frame_done_with_identical_pixels(tmp_path):
     trials = int(os.environ.get("PSSFARM_FAULT_TRIALS", "20"))
     rng = random.Random(int(os.environ.get("PSSFARM_FAULT_SEED", "0")))
-    port = free_port()
-    env = child_env(PSSFARM_DATA_DIR=str(tmp_path / "data"), PSSFARM_API_PORT=str(port),
-                    PSSFARM_TASK_IDLE_TIMEOUT_S="2")
-    log, out = tmp_path / "up.log", tmp_path / "up.out"
-    # Both to files: a pipe nobody drains fills up with the API's access log and blocks the API.
-    with open(log, "w") as err, open(out, "w") as stdout:
-        up = subprocess.Popen(pssfarm("up", "--workers", "2", "--worker-threads", "1"), env=env,
-                              stdout=stdout, stderr=err, text=True)
+    farm = start_up(tmp_path, workers=2, PSSFARM_TASK_IDLE_TIMEOUT_S="2")
+    up, log = farm.process, farm.log
     try:
-        deadline = time.monotonic() + 60
-        while "redis:" not in (printed := out.read_text()):
-            assert up.poll() is None and time.monotonic() < deadline, f"pssfarm up did not start: {printed}\n" \
-                                                                       f"{log.read_text()[-3000:]}"
-            time.sleep(0.1)
-        time.sleep(0.2)  # (the rest of the banner)
-        lines = out.read_text().splitlines()
-        token = next(line.split(":", 1)[1].strip() for line in lines if line.strip().startswith("token:"))
-        redis_url = next(line.split(":", 1)[1].strip() for line in lines if line.strip().startswith("redis:"))
-        client = FarmClient(f"http://127.0.0.1:{port}", token, timeout=10.0)
+        redis_url = farm.redis_url
+        client = FarmClient(farm.url, farm.token, timeout=10.0)
         baseline_job = submit(client)
         deadline = time.monotonic() + 300
         while (state := job_state(client, baseline_job["id"])) is None or state["status"] in ("queued", "running"):

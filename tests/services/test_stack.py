@@ -11,7 +11,7 @@ from services import keys
 from services.bench.throughput import farm_job_spec, measure_farm
 from services.client import FarmClient
 from services.render_spec import RenderSpec
-from tests.conftest import child_env, free_port, pssfarm
+from tests.conftest import child_env, free_port, pssfarm, start_up
 
 DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
 
@@ -84,30 +84,16 @@ def test_up_starts_again_a_worker_and_the_redis_that_died_and_the_job_completes(
 
     import redis as redis_py
 
-    port = free_port()
-    env = child_env(PSSFARM_DATA_DIR=str(tmp_path / "data"), PSSFARM_API_PORT=str(port),
-                    PSSFARM_TASK_IDLE_TIMEOUT_S="2")
-    log, out = tmp_path / "up.log", tmp_path / "up.out"
-    # Files, not pipes: a pipe nobody drains fills up with the API's access log and blocks the API.
-    with open(log, "w") as err, open(out, "w") as stdout:
-        up = subprocess.Popen(pssfarm("up", "--workers", "1", "--worker-threads", "1"), env=env,
-                              stdout=stdout, stderr=err, text=True)
+    farm = start_up(tmp_path, workers=1, PSSFARM_TASK_IDLE_TIMEOUT_S="2")
+    up, log = farm.process, farm.log
     try:
-        deadline = time.monotonic() + 60
-        while "redis:" not in out.read_text():
-            assert up.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
-            time.sleep(0.1)
-        time.sleep(0.2)  # (the rest of the banner)
-        lines = out.read_text().splitlines()
-        token = next(line.split(":", 1)[1].strip() for line in lines if line.strip().startswith("token:"))
-        redis_url = next(line.split(":", 1)[1].strip() for line in lines if line.strip().startswith("redis:"))
-        r = redis_py.Redis.from_url(redis_url)
+        r = redis_py.Redis.from_url(farm.redis_url)
 
         def worker_pids() -> set[int]:
             states = [r.get(keys.worker(name.decode())) for name in r.smembers(keys.WORKER_INDEX)]
             return {json.loads(state)["pid"] for state in states if state}
 
-        with FarmClient(f"http://127.0.0.1:{port}", token) as client:
+        with FarmClient(farm.url, farm.token) as client:
             job = client.submit(DOOR_GAP, {"frames": "1-3", "spp": 16, "resolution": [64, 36], "tile_size": 16})
             deadline = time.monotonic() + 120
             while client.job(job["id"])["tiles_done"] < 1 or not worker_pids():
