@@ -305,6 +305,28 @@ def _parse(data: bytes, name: str) -> ET.Element:
         raise ScenePathError(f"{name} is not well-formed XML: {exc}") from None
 
 
+#: Elements whose attributes decide which files a scene reads (with any ``filename`` attribute).
+_FILE_TAGS = {"path", "include", "string", "default"}
+
+
+def params_reaching_files(documents: list[bytes], names: set[str]) -> set[str] | None:
+    """Which of the parameters ``names`` can change the files a scene reads: those whose "$name"
+    occurs in an attribute of a <path>, <include>, <string> or <default>, or in any filename
+    attribute, of ``documents`` (every XML file of the upload: whatever the scene can include is
+    among them). A superset (any occurrence as a substring counts, as Mitsuba substitutes
+    substrings); the other parameters only reach values no file name depends on. None when a
+    document does not parse: then every parameter counts."""
+    texts = []
+    for document in documents:
+        try:
+            root = _parse(document, "upload")
+        except ScenePathError:
+            return None
+        texts += [value for element in root.iter() for key, value in element.attrib.items()
+                  if "$" in value and (element.tag in _FILE_TAGS or key == "filename")]
+    return {name for name in names if any(f"${name}" in text for text in texts)}
+
+
 def resolve_scene(files: UploadFiles, entry: str, params: dict[str, str] | None = None) -> ResolvedScene:
     """The scene at ``entry`` with ``params`` applied, as one XML that reads only checked upload files.
 

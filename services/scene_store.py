@@ -41,7 +41,7 @@ import redis
 
 from services import keys
 from services.jobs import SceneRef
-from services.scene_paths import MemoryFiles, ScenePathError, resolve_scene
+from services.scene_paths import MemoryFiles, ScenePathError, params_reaching_files, resolve_scene
 
 #: Largest upload accepted (Redis strings hold at most 512 MiB).
 MAX_UPLOAD_BYTES = 256 * 1024 * 1024
@@ -224,16 +224,31 @@ def check_scene_files(filename: str, data: bytes, info: SceneInfo,
                       param_sets: list[dict[str, str]]) -> None:
     """Refuse (SceneError) an upload that, with any of ``param_sets`` applied, would read a file
     outside itself or one it does not hold: meshes, textures, spectra, includes, <path> folders,
-    whether written literally, through <default> values or through the job's params."""
-    unique = {tuple(sorted(p.items())) for p in param_sets} or {()}
+    whether written literally, through <default> values or through the job's params.
+
+    Parameter sets that differ only in parameters no file reference uses read the same files:
+    one of them is checked (an animation's 10,000 frames, each its own ``frame``, took 8 s
+    checked one by one). A parameter value holding a "$" could bring any parameter into a file
+    name: then every set is checked."""
     try:
         with contextlib.ExitStack() as stack:
             if info.kind == "zip":
-                files = _ZipFiles(stack.enter_context(zipfile.ZipFile(io.BytesIO(data))))
+                archive = stack.enter_context(zipfile.ZipFile(io.BytesIO(data)))
+                files = _ZipFiles(archive)
+                xml_names = [n.filename for n in archive.infolist()
+                             if not n.is_dir() and n.filename.lower().endswith(".xml")]
             else:
-                files = MemoryFiles({info.entry: data})
-            for params in sorted(unique):
-                resolve_scene(files, info.entry, dict(params))
+                files, xml_names = MemoryFiles({info.entry: data}), [info.entry]
+            names = {name for params in param_sets for name in params}
+            relevant = None
+            if names and not any("$" in value for params in param_sets for value in params.values()):
+                relevant = params_reaching_files([files.read(name) for name in xml_names], names)
+            unique = {}
+            for params in param_sets or [{}]:
+                key = tuple(sorted((k, v if relevant is None or k in relevant else None) for k, v in params.items()))
+                unique.setdefault(key, params)
+            for key in sorted(unique):
+                resolve_scene(files, info.entry, dict(unique[key]))
     except ScenePathError as exc:
         hint = ("" if info.kind == "zip" else
                 " (a single .xml upload carries no other file: upload a .zip of the scene folder)")

@@ -219,9 +219,9 @@ def test_a_job_of_ten_thousand_frames_lists_its_frames_a_page_at_a_time(api):
     """GET /jobs/{id} holds one page of frames (1000 unless asked), with the counts of all; the
     pages together are every frame once, in order. The job's whole JSON is 1.26 MB, a page
     126 KB (benchmarks/job_page_size.py)."""
-    # (The submit itself takes 8-10 s on the 2-core VM: each of the 10,000 frames sets another
-    # `frame` parameter, and every parameter set's file references are checked, 0.8 ms each.)
-    response = submit(api, {"frames": "1-10000", "spp": 1, "resolution": [32, 18], "tile_size": 32}, timeout=120)
+    # (Each of the 10,000 frames sets another `frame` parameter, which reaches no file name: the
+    # scene's files are checked once, not 10,000 times, 8 s before. The timeout is generous.)
+    response = submit(api, {"frames": "1-10000", "spp": 1, "resolution": [32, 18], "tile_size": 32}, timeout=60)
     assert response.status_code == 201, response.text
     job = response.json()
     assert job["frames_total"] == 10_000 and len(job["frames"]) == 1000 and job["frames_next_offset"] == 1000

@@ -67,6 +67,37 @@ def test_every_frame_is_checked_for_the_files_it_reads():
         check_scene_files("s.zip", missing, inspect_upload("s.zip", missing), [{"w": "8"}])
 
 
+def test_an_animation_is_checked_once_per_file_set_not_once_per_frame():
+    """10,000 frames that differ in a parameter no file name uses read the same files: checked
+    in well under a second (8 s when every frame was resolved); a parameter that reaches a file
+    name, directly, through an included file's <default> or through another parameter's value,
+    is still checked for every value."""
+    import time
+
+    data = make_zip({"scene.xml": MESH_SCENE, "meshes/box.obj": b"v 0 0 0"})
+    info = inspect_upload("s.zip", data)
+    start = time.monotonic()
+    check_scene_files("s.zip", data, info, [{"w": str(w)} for w in range(1, 10_001)])
+    assert time.monotonic() - start < 1.0
+    # Through an included file's <default>: frame 3 would read meshes/part3.obj, not in the upload.
+    included = make_zip({
+        "scene.xml": MESH_SCENE.replace(b"meshes/box.obj", b"meshes/$part.obj").replace(
+            b"<default name=\"spp\" value=\"4\"/>", b"<include filename=\"names.xml\"/>"),
+        "names.xml": b'<scene version="3.0.0"><default name="part" value="part$frame"/></scene>',
+        "meshes/part1.obj": b"v 0 0 0", "meshes/part2.obj": b"v 0 0 0"})
+    frames = [{"w": "8", "frame": str(f)} for f in (1, 2, 3)]
+    with pytest.raises(SceneError, match=r"'meshes/part3\.obj' is not in the upload"):
+        check_scene_files("s.zip", included, inspect_upload("s.zip", included), frames)
+    check_scene_files("s.zip", included, inspect_upload("s.zip", included), frames[:2])
+    # Through another parameter's value ("$f" inside it; Mitsuba substitutes the longer name
+    # first, so "part" then "f"): every set is checked.
+    direct = make_zip({"scene.xml": MESH_SCENE.replace(b"meshes/box.obj", b"meshes/$part.obj"),
+                       "meshes/part1.obj": b"v 0 0 0"})
+    with pytest.raises(SceneError, match=r"'meshes/part2\.obj' is not in the upload"):
+        check_scene_files("s.zip", direct, inspect_upload("s.zip", direct),
+                          [{"w": "8", "part": "part$f", "f": str(f)} for f in (1, 2)])
+
+
 def test_scene_xml_wins_over_other_top_level_xml():
     info = inspect_upload("s.zip", make_zip({"scene.xml": b"<scene/>", "other.xml": b"<scene/>"}))
     assert info.entry == "scene.xml"
