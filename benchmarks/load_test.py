@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import signal
 import statistics
 import sys
 import tempfile
@@ -75,8 +74,7 @@ async def main(polls: int, submits: int) -> None:
                                data={"spec": json.dumps(SMALL)}) for _ in range(5)]
             report("rendering: POST /jobs, one by one", one, 201)
     finally:
-        farm.process.send_signal(signal.SIGINT)
-        farm.process.wait(90)
+        farm.stop()
 
 
 if __name__ == "__main__":

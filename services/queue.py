@@ -397,10 +397,6 @@ class TaskQueue:
         return str(self._abandon(keys=[keys.job(task.job_id), task.stream],
                                  args=[keys.WORKER_GROUP, task.message_id]))
 
-    def job_active(self, job_id: str) -> bool:
-        """Whether the job is still queued or running (a missing job is not)."""
-        return self.r.hget(keys.job(job_id), "status") in ("queued", "running")
-
     def forget_consumer(self, consumer: str) -> None:
         """Remove a stopping worker's consumer from the group, unless it still has pending tasks."""
         for lane in LANES:

@@ -121,7 +121,6 @@ class Stack:
     #: (args, env) each process was started with, to start it again the same way
     commands: dict[str, tuple[list[str], dict]] = field(default_factory=dict)
     restarts: dict[str, int] = field(default_factory=dict)
-    log: object = None  # callable(str): where supervision reports (default: stderr)
 
     def start(self) -> None:
         settings = self.settings
@@ -162,7 +161,9 @@ class Stack:
 
     def supervise(self, stop: threading.Event, poll_s: float = 0.5) -> None:
         """Until ``stop`` is set: start again every process that exited (module docstring)."""
-        report = self.log or (lambda text: print(text, file=sys.stderr, flush=True))
+        def report(text: str) -> None:
+            print(text, file=sys.stderr, flush=True)
+
         started_at = {name: time.monotonic() for name in self.processes}
         due: dict[str, float] = {}       # name -> when it starts again
         quick_deaths: dict[str, int] = {}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -123,6 +124,16 @@ class UpProcess:
     token: str
     redis_url: str
     log: Path  # its stderr: every farm process's log and up's own supervision lines
+
+    def stop(self, timeout_s: float = 90) -> int | None:
+        """Ctrl-C, as a user stops it; its exit code (None: it did not stop in time and was killed)."""
+        self.process.send_signal(signal.SIGINT)
+        try:
+            return self.process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+            return None
 
 
 def start_up(folder: Path, workers: int, **env: str) -> UpProcess:

@@ -217,8 +217,10 @@ class FarmWorker:
             return False
         self._status_checked_at = now
         try:
-            if not self.queue.job_active(task.job_id):
+            if not self.farm.jobs.status(task.job_id).active:
                 self._called_off.set()
+        except LookupError:  # the job is gone altogether
+            self._called_off.set()
         except redis.RedisError:
             return False
         return self._called_off.is_set()

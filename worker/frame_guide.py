@@ -192,5 +192,5 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
         world.build()
         it_index += 1
     if world.lights_only and world.light_gain is None:
-        world.pays = False  # no iteration measured the light guide (a learning pass of 1 or 2 spp)
+        world.pays = False  # no iteration measured the light guide (1 or 2 spp of it: light_learn_min_spp set below 3)
     return world

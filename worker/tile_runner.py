@@ -181,15 +181,17 @@ class FrameRenderer:
         """Within the block every wavefront of this renderer (tile passes, the frame's learning
         pass) first asks ``should_stop()``; True raises ``worker.wavefront.WavefrontInterrupted``
         before the launch. The farm worker stops a cancelled job's tile so, within one pass."""
-        tracers = [t for t in (self.tracer, self._path_tracer) if t is not None]
-        for tracer in tracers:
-            tracer.interrupt = should_stop
+        self._set_interrupt(should_stop)
         try:
             yield
         finally:
-            for tracer in (self.tracer, self._path_tracer):
-                if tracer is not None:
-                    tracer.interrupt = None
+            self._set_interrupt(None)
+
+    def _set_interrupt(self, check) -> None:
+        # (a path tracer made inside the block copies the check from self.tracer)
+        for tracer in (self.tracer, self._path_tracer):
+            if tracer is not None:
+                tracer.interrupt = check
 
     def _light_selection(self):
         """The scene's own emitter selection probabilities where the light guide serves this

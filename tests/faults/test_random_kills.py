@@ -20,8 +20,8 @@ import numpy as np
 
 from services import keys
 from services.client import FarmClient
-from services.queue import LANES
 from services.imageio import read_exr
+from services.queue import LANES
 from tests.conftest import start_up
 
 DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
@@ -158,9 +158,5 @@ def test_random_kills_leave_every_frame_done_with_identical_pixels(tmp_path):
         assert mid_job >= 0.8 * trials, "most kills must land while the job runs"
         client.close()
     finally:
-        up.send_signal(signal.SIGINT)
-        try:
-            up.wait(90)
-        except subprocess.TimeoutExpired:
-            up.kill()
+        farm.stop()
     assert "started again" in log.read_text()

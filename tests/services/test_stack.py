@@ -85,7 +85,7 @@ def test_up_starts_again_a_worker_and_the_redis_that_died_and_the_job_completes(
     import redis as redis_py
 
     farm = start_up(tmp_path, workers=1, PSSFARM_TASK_IDLE_TIMEOUT_S="2")
-    up, log = farm.process, farm.log
+    log = farm.log
     try:
         r = redis_py.Redis.from_url(farm.redis_url)
 
@@ -123,7 +123,6 @@ def test_up_starts_again_a_worker_and_the_redis_that_died_and_the_job_completes(
         assert "redis exited with code -9; starting it again" in text, text
         assert "worker-1 started again (restart 1)" in text and "redis started again (restart 1)" in text, text
     finally:
-        up.send_signal(signal.SIGINT)
-        assert up.wait(60) == 0
+        assert farm.stop(60) == 0
     for frame in (1, 2, 3):
         assert (tmp_path / "data" / "jobs" / job["id"] / f"frame_{frame:04d}.exr").is_file()

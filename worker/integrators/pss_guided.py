@@ -267,10 +267,9 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             rec_denom = dr.zeros(mi.Float, n * K)               # lum(beta_next) * p(w)
             nee_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)   # the vertex's emitter sample: cell * R^2 + bin
             nee_value = dr.zeros(mi.Float, n * K)               # ... its MIS-weighted L_e V / p
-        if dr.hint(record_world, mode="scalar"):
-            if dr.hint(use_lights, mode="scalar"):
-                light_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)  # cell * lights + emitter sampled
-                light_value = dr.zeros(mi.Float, n * K)              # ... lum(f L_e V / p), no MIS weight
+        if dr.hint(record_world and use_lights, mode="scalar"):
+            light_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)  # cell * lights + emitter sampled
+            light_value = dr.zeros(mi.Float, n * K)              # ... lum(f L_e V / p), no MIS weight
 
         while dr.hint(active, max_iterations=self.max_depth, label="pss_guided"):
             si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(depth == 0))
@@ -427,9 +426,8 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         if dr.hint(record_directions, mode="scalar"):
             out.update(world_index=rec_index, world_L=rec_L, world_denom=rec_denom, L_lum=luminance(L),
                        world_nee_index=nee_index, world_nee_value=nee_value)
-        if dr.hint(record_world, mode="scalar"):
-            if dr.hint(use_lights, mode="scalar"):
-                out.update(light_index=light_index, light_value=light_value)
+        if dr.hint(record_world and use_lights, mode="scalar"):
+            out.update(light_index=light_index, light_value=light_value)
         return {
             **out,
             "L": L,
