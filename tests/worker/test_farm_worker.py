@@ -214,9 +214,11 @@ def test_cancel_mid_job(farm):
 
 def test_cancel_stops_the_tile_being_rendered_before_its_next_wavefront(farm):
     """A cancelled job's tile does not run to its end: the worker checks the job before each
-    wavefront (FrameRenderer.interruptible), drops the tile and is free for the next job. The
-    tile here has eight short collection passes (64 spp, about 0.2 s each on this VM's one
-    thread) before a long render pass; the cancel comes during the first ones."""
+    wavefront (FrameRenderer.interruptible), drops the tile and is free for the next job. (Two
+    signals call it off, the job's status read before a launch and the heartbeat's 'inactive';
+    with these tests' 0.5 s heartbeats either alone passes, neither fails.) The
+    tile here has eight short collection passes (128 spp each) before a render pass of 1024 spp;
+    the cancel comes during the first ones."""
     spec = {"frames": "1", "resolution": [64, 36], "tile_size": 64,
             "guiding": {"preset": "farm", "collect_iterations": 8, "collect_fraction": 0.5}}
     worker = farm.start_worker()
@@ -230,7 +232,7 @@ def test_cancel_stops_the_tile_being_rendered_before_its_next_wavefront(farm):
     farm.client.cancel(job["id"])
     wait_until(lambda: "stopped mid-render (the job ended)" in log.read_text(), 30, farm, "the tile to stop")
     stopped_s = time.monotonic() - cancelled_at
-    # The whole tile takes 2048 / 64 = 32 times a collection pass; stopping at the next pass
+    # The whole tile takes 2048 / 128 = 16 times a collection pass; stopping at the next pass
     # boundary takes at most one (plus the 50 ms status check and this test's polling).
     assert stopped_s < 4.0, f"the tile stopped {stopped_s:.1f} s after the cancel\n{farm.log_tail()}"
     r = redis.Redis.from_url(farm.redis_url)

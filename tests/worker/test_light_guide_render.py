@@ -134,3 +134,14 @@ def test_a_lights_only_learning_pass_is_capped_in_samples_per_pixel():
         counts[cap] = int(guide.lights.light_samples.sum())
     # 15 spp of records after the 1-spp measurement, against 63 (emitter samples per vertex: same).
     assert 0.15 < counts[16] / counts[64] < 0.35, counts
+
+
+def test_a_small_budget_still_learns_and_measures_the_light_guide():
+    """light_learn_min_spp (4): a 16-spp frame learns from 4 spp (16/16 would be 1, too few for
+    any iteration to measure the guide, and the frame then rendered without it; BENCHMARKS.md:
+    staircase2 at 16-32 spp 0.86-0.89x path instead of 1.41-1.61x)."""
+    _skip_if_absent(MANY_LIGHTS)
+    _, guide = _learnt(MANY_LIGHTS, RES, 16, world_cells=64)
+    assert not guide.directions and guide.light_gain is not None and guide.pays
+    _, unmeasured = _learnt(MANY_LIGHTS, RES, 16, world_cells=64, light_learn_min_spp=1)
+    assert unmeasured.light_gain is None and not unmeasured.pays
