@@ -6,6 +6,7 @@ import secrets
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
+from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from services.farm import Farm
@@ -13,11 +14,14 @@ from services.jobs import JobNotFound, JobState
 from services.settings import Settings
 
 
-def get_farm(request: Request) -> Farm:
+# Dependencies that do no I/O are ``async def``: FastAPI runs a plain ``def`` dependency in its
+# thread pool, a hop per dependency per request (under 200 concurrent polls the hops, not Redis,
+# were most of a status request's time; RELIABILITY.md).
+async def get_farm(request: Request) -> Farm:
     return request.app.state.farm
 
 
-def get_settings_dep(request: Request) -> Settings:
+async def get_settings_dep(request: Request) -> Settings:
     return request.app.state.farm.settings
 
 
@@ -27,7 +31,7 @@ SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
 _bearer = HTTPBearer(auto_error=False, description="the farm's API token (PSSFARM_API_TOKEN)")
 
 
-def require_token(settings: SettingsDep,
+async def require_token(settings: SettingsDep,
                   credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> None:
     """Every route but /healthz needs ``Authorization: Bearer <PSSFARM_API_TOKEN>``."""
     expected = (settings.api_token or "").encode()
@@ -39,9 +43,10 @@ def require_token(settings: SettingsDep,
                             headers={"WWW-Authenticate": "Bearer"})
 
 
-def get_job(job_id: str, farm: FarmDep) -> JobState:
+async def get_job(job_id: str, farm: FarmDep) -> JobState:
     try:
-        return farm.jobs.get(job_id)
+        # (Redis, synchronous: in the thread pool, the request's one hop there.)
+        return await run_in_threadpool(farm.jobs.get, job_id)
     except JobNotFound:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "Job not found") from None
 

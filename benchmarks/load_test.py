@@ -7,7 +7,13 @@ POLLS concurrent GET /healthz while the farm is idle, submits one job the worker
 rendering, then measures, each in the same run: POLLS (200) concurrent
 GET /healthz (the baseline: the server and the client, no Redis), POLLS concurrent GET
 /jobs/{id} of that job, and SUBMITS (20) concurrent POST /jobs of a small scene (door-gap, one
-32x18 frame at 4 spp). Prints p50, p99 and the errors of each.
+32x18 frame at 4 spp). Prints p50, p99 and the errors of each; every round is run three times
+and the last is reported (the connections are open by then, as a poller's are).
+
+The client is aiohttp (the `bench` extra), not the farm's httpx: httpx's AsyncClient is itself
+slow under hundreds of concurrent requests (encode/httpx#3215): against a FastAPI route that
+does nothing, 200 concurrent GETs took 2.5-5.5 s with httpx and 0.12 s with aiohttp on the
+2-core VM (RELIABILITY.md).
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import httpx
+import aiohttp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -29,14 +35,17 @@ from tests.conftest import start_up  # noqa: E402
 DOOR_GAP = Path(__file__).resolve().parents[1] / "scenes" / "door-gap" / "scene.xml"
 SMALL = {"frames": "1", "spp": 4, "resolution": [32, 18], "tile_size": 16}
 LONG = {"frames": "1-50", "spp": 64, "resolution": [64, 36], "tile_size": 16}
+ROUNDS = 3
 
 
-async def timed(client: httpx.AsyncClient, method: str, url: str, **kwargs) -> tuple[float, int | str]:
+async def timed(session: aiohttp.ClientSession, method: str, url: str, form=None) -> tuple[float, int | str]:
     start = time.perf_counter()
     try:
-        response = await client.request(method, url, **kwargs)
-        return time.perf_counter() - start, response.status_code
-    except httpx.HTTPError as exc:
+        data = form() if form is not None else None  # (a FormData is consumed by its request)
+        async with session.request(method, url, data=data) as response:
+            await response.read()
+            return time.perf_counter() - start, response.status
+    except aiohttp.ClientError as exc:
         return time.perf_counter() - start, type(exc).__name__
 
 
@@ -44,34 +53,60 @@ def report(name: str, results: list[tuple[float, int | str]], ok: int) -> None:
     times = sorted(t for t, _ in results)
     errors = [code for _, code in results if code != ok]
     p99 = times[min(len(times) - 1, int(round(0.99 * (len(times) - 1))))]
-    print(f"{name:28s} n={len(results):4d}  p50 {1000 * statistics.median(times):7.1f} ms  "
+    print(f"{name:34s} n={len(results):4d}  p50 {1000 * statistics.median(times):7.1f} ms  "
           f"p99 {1000 * p99:7.1f} ms  errors {len(errors)} {sorted(set(map(str, errors)))}", flush=True)
+
+
+async def rounds(session, count: int, method: str, url: str, form=None):
+    for _ in range(ROUNDS):
+        results = await asyncio.gather(*(timed(session, method, url, form) for _ in range(count)))
+    return results
+
+
+async def workers_idle(session, count: int, timeout_s: float = 120) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        async with session.get("/workers") as response:
+            workers = await response.json() if response.status == 200 else []
+        if sum(w["status"] == "idle" for w in workers) >= count:
+            await asyncio.sleep(1.0)
+            return
+        await asyncio.sleep(0.5)
+    raise SystemExit(f"{count} workers did not come up within {timeout_s} s")
 
 
 async def main(polls: int, submits: int) -> None:
     folder = Path(tempfile.mkdtemp(prefix="pssfarm-load-"))
     farm = start_up(folder, workers=2)
     scene = DOOR_GAP.read_bytes()
+
+    def submission(spec: dict):
+        def form():
+            data = aiohttp.FormData()
+            data.add_field("scene", scene, filename="scene.xml")
+            data.add_field("spec", json.dumps(spec))
+            return data
+        return form
+
     try:
-        limits = httpx.Limits(max_connections=polls + submits)
+        connector = aiohttp.TCPConnector(limit=polls + submits)
         headers = {"Authorization": f"Bearer {farm.token}"}
-        async with httpx.AsyncClient(base_url=farm.url, headers=headers, timeout=60, limits=limits) as client:
-            for _ in range(2):  # the farm idle first: what the API does with both cores
-                health = await asyncio.gather(*(timed(client, "GET", "/healthz") for _ in range(polls)))
-            report(f"idle: GET /healthz x{polls}", health, 200)
-            job = (await client.post("/jobs", files={"scene": ("scene.xml", scene)},
-                                     data={"spec": json.dumps(LONG)})).json()
+        timeout = aiohttp.ClientTimeout(total=60)
+        async with aiohttp.ClientSession(farm.url, headers=headers, connector=connector, timeout=timeout) as session:
+            # The farm idle first: what the API does with both cores, once the workers have
+            # started (loading Mitsuba takes both cores for seconds: measured during it, the
+            # same rounds read 2x slower).
+            await workers_idle(session, 2)
+            report(f"idle: GET /healthz x{polls}", await rounds(session, polls, "GET", "/healthz"), 200)
+            async with session.post("/jobs", data=submission(LONG)()) as response:
+                job = await response.json()
             await asyncio.sleep(3.0)  # the workers are rendering it
-            for _ in range(2):  # the second round is the one to read: connections are open
-                health = await asyncio.gather(*(timed(client, "GET", "/healthz") for _ in range(polls)))
-                status = await asyncio.gather(*(timed(client, "GET", f"/jobs/{job['id']}") for _ in range(polls)))
-            report(f"rendering: GET /healthz x{polls}", health, 200)
-            report(f"rendering: GET /jobs/{{id}} x{polls}", status, 200)
-            posts = await asyncio.gather(*(timed(client, "POST", "/jobs", files={"scene": ("scene.xml", scene)},
-                                                 data={"spec": json.dumps(SMALL)}) for _ in range(submits)))
-            report(f"rendering: POST /jobs x{submits}", posts, 201)
-            one = [await timed(client, "POST", "/jobs", files={"scene": ("scene.xml", scene)},
-                               data={"spec": json.dumps(SMALL)}) for _ in range(5)]
+            report(f"rendering: GET /healthz x{polls}", await rounds(session, polls, "GET", "/healthz"), 200)
+            report(f"rendering: GET /jobs/{{id}} x{polls}",
+                   await rounds(session, polls, "GET", f"/jobs/{job['id']}"), 200)
+            report(f"rendering: POST /jobs x{submits}",
+                   await rounds(session, submits, "POST", "/jobs", submission(SMALL)), 201)
+            one = [await timed(session, "POST", "/jobs", submission(SMALL)) for _ in range(5)]
             report("rendering: POST /jobs, one by one", one, 201)
     finally:
         farm.stop()

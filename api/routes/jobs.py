@@ -143,7 +143,7 @@ def list_jobs(farm: FarmDep, status_: Annotated[JobStatus | None, Query(alias="s
 
 
 @router.get("/{job_id}", response_model=JobPublic)
-def read_job(job: JobDep, frames_offset: FramesOffset = 0,
+async def read_job(job: JobDep, frames_offset: FramesOffset = 0,
              frames_limit: FramesLimit = DEFAULT_FRAMES_PAGE) -> JobPublic:
     """The job, with one page of its frames: ``frames_next_offset`` is the next page's offset."""
     if frames_offset > len(job.frames):
