@@ -33,9 +33,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        farm.queue.ensure_groups()  # fails early, with Redis's error, when Redis is unreachable
+        # (app.state.farm, the one every route uses, not this function's: a test may replace it.)
+        app.state.farm.queue.ensure_groups()  # fails early, with Redis's error, when Redis is unreachable
         yield
-        farm.close()
+        app.state.farm.close()
 
     app = FastAPI(title="pssfarm", version="0.1.0", lifespan=lifespan,
                   description="A render farm for Mitsuba 3 scenes with primary sample space path guiding.")
