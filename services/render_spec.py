@@ -143,10 +143,15 @@ class GuidingSpec(BaseModel):
                                           "world guide drops the PSS trees too and renders with Mitsuba's path "
                                           "(mitsuba-matpreview, 0.16, lost 12-15% with the farm preset in two "
                                           "of three runs)")
+    learning_in_image: bool = Field(
+        True, description="world_scope frame: the learning pass's samples whose variance is close to the "
+                          "tiles' also reach the image, with count weights (frame_guide.image_share); off: "
+                          "none does")
     world_learn_fraction: float = Field(
         0.125, gt=0.0, le=1.0, description="world_scope frame: the learning pass's samples per pixel, as a "
-                                           "share of spp (traced on top of the frame's spp; they do not "
-                                           "reach the image)")
+                                           "share of spp (traced on top of the frame's spp; those close "
+                                           "enough to the tiles' variance also reach the image: "
+                                           "frame_guide.image_share)")
 
     @model_validator(mode="before")
     @classmethod

@@ -41,6 +41,25 @@ class PixelSums:
         self.lum_sq += (lum * lum).sum(axis=1)
         self.count += spp
 
+    def add_band(self, first_pixel: int, rgb: np.ndarray, spp: int, keep: np.ndarray | None = None) -> None:
+        """Add ``spp`` samples to each of the pixels from ``first_pixel`` on (``rgb`` ordered by
+        pixel, as in :meth:`add`), or of them those ``keep`` (pixels, spp) marks, leaving
+        :attr:`count` to the caller: a frame traced in bands of rows, every pixel of which gets
+        the same number of samples in the end."""
+        rgb = rgb.reshape(-1, spp, 3).astype(np.float64)
+        if keep is not None:
+            rgb = rgb * keep[:, :, None]
+        lum = rgb @ LUMINANCE
+        band = slice(first_pixel, first_pixel + len(rgb))
+        self.rgb[band] += rgb.sum(axis=1)
+        self.lum_sq[band] += (lum * lum).sum(axis=1)
+
+    def merge(self, other: "PixelSums") -> None:
+        """Add another set of samples of the same pixels (the two become one)."""
+        self.rgb += other.rgb
+        self.lum_sq += other.lum_sq
+        self.count += other.count
+
     def mean(self) -> np.ndarray:
         return self.rgb / max(self.count, 1)
 
@@ -80,5 +99,46 @@ def combine(iterations: list[PixelSums], mode: str,
         raise ValueError(f"combine mode {mode!r}: use last, all or inverse_variance")
     weights = weights / weights.sum(axis=0, keepdims=True)
     mean = sum(w[:, None] * s.mean() for w, s in zip(weights, used))
-    variance = sum(w ** 2 * s.sample_variance() / s.count for w, s in zip(weights, used))
+    # A set of one sample per pixel (the frame's one learning sample of a frame that renders
+    # without its guide) has no sample variance of its own: it gets the others' (the same
+    # integrand), not 0, which would understate the pixel's variance (by 3% at 32 spp).
+    measured = [s for s in used if s.count >= 2]
+    others = (sum(s.sample_variance() * (s.count - 1) for s in measured) / sum(s.count - 1 for s in measured)
+              if measured else 0.0)
+    variance = sum(w ** 2 * (s.sample_variance() if s.count >= 2 else others) / s.count
+                   for w, s in zip(weights, used))
     return mean, variance, sum(s.count for s in used)
+
+
+class LearntImage:
+    """Samples of a frame's learning pass that reach the image (worker/frame_guide.py), kept
+    as each pixel's mean RGB and per-sample luminance variance in float32: they travel with the
+    frame's guide to every worker (16 bytes a pixel), and a worker that learnt the guide itself
+    rounds them the same way, so every tile gets the same bits from either."""
+
+    def __init__(self, mean: np.ndarray, variance: np.ndarray, count: int):
+        self.mean = np.asarray(mean, dtype=np.float32)          # (pixels, 3)
+        self.variance = np.asarray(variance, dtype=np.float32)  # (pixels,)
+        self.count = int(count)                                  # samples per pixel
+
+    @classmethod
+    def pooled(cls, iterations: list[PixelSums]) -> "LearntImage | None":
+        """The iterations' samples as one set (count weights: each is unbiased); None if none."""
+        iterations = [s for s in iterations if s.count > 0]
+        if not iterations:
+            return None
+        pool = PixelSums(len(iterations[0].lum_sq))
+        for s in iterations:
+            pool.merge(s)
+        return cls(pool.mean(), pool.sample_variance(), pool.count)
+
+    def pixel_sums(self, pixels: np.ndarray) -> PixelSums:
+        """The sums of the given pixels (indices into the frame, a tile's pixels in its order),
+        to combine with a tile's iterations."""
+        n = self.count
+        sums = PixelSums(len(pixels))
+        mean = self.mean[pixels].astype(np.float64)
+        sums.rgb = mean * n
+        sums.lum_sq = self.variance[pixels].astype(np.float64) * (n - 1) + n * (mean @ LUMINANCE) ** 2
+        sums.count = n
+        return sums

@@ -12,9 +12,11 @@ whole frame first, with no PSS trees:
 
 and every tile then samples that guide as it is: its own collection paths still train its PSS
 trees, but their world records would change little (on veach-ajar the per-sample gain was
-2.978 with them and 2.977 without, for 10% more time). The learning samples do not reach the
-image (they are extra cost, counted in every equal-time benchmark): its first iterations are
-unguided, and mixing them in with count weights would raise the variance of the guided ones.
+2.978 with them and 2.977 without, for 10% more time). Some learning samples also reach the
+image, beside the tiles' own with count weights (:func:`image_share`): those whose variance
+per sample is close enough to the tiles' that they lower it (the guided iterations of a
+lights-only frame, every iteration of a frame that renders without the guide), not those of a
+directional frame (2-4x the tiles' variance: no PSS trees, a guide from fewer samples).
 Everything is seeded from (job seed, frame), so the frame's guide is the same on every worker,
 and so are the tiles rendered from it: a worker may compute it itself or take it from the
 farm's cache (``worker.shared_frame_guide``) and get the same bits.
@@ -63,18 +65,18 @@ without the world guide (``pays`` False; the farm preset, or Mitsuba's path belo
 1.26-1.31 (160x90, 1024 spp; BENCHMARKS.md). The lights-only learning takes at least
 ``light_learn_min_spp`` (4): from 1-2 spp it measured staircase2 below the bar and its 8-32 spp
 frames rendered without the light guide (0.86-0.89x `path` at equal time instead of 1.41-1.61x).
-Learning samples never reach the
-image, so measuring costs nothing but the decision; the measured gain is the sample's, not
-time's, so every worker decides the same.
+The measuring iteration's samples are unbiased on both halves, so they may still reach the
+image; the measured gain is the sample's, not time's, so every worker decides the same.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from worker.accumulate import LUMINANCE
+from worker.accumulate import LUMINANCE, LearntImage, PixelSums
 from worker.adaptive import region_mean_luminance
 from worker.guiding.light_guide import LightGainMeter
 
@@ -114,12 +116,75 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     """The frame's world guide, learnt by ``renderer`` (a ``FrameRenderer``) from seeds of
     ``seed_key``, at the learning share of ``spp``; returns the built ``WorldGuide``, with the
     first iteration's ``zero_ratio``. With ``world_auto`` its ``pays`` says whether the frame
-    uses it (the module docstring); one that does not is returned after that iteration.
+    uses it (the module docstring); one that does not is returned after that iteration. Its
+    ``learning_image`` holds the learning samples that reach the image (:func:`image_share`).
 
     Each iteration traces the frame in bands of whole rows, as few wavefronts as the record
     buffers allow (a wavefront has a fixed cost of a few ms: per tile, it was a quarter of the
     learning time at 320x180).
     """
+    traced = LearningSamples()
+    world = _learn(renderer, seed_key, spp, traced)
+    if renderer.spec.guiding.learning_in_image:
+        world.learning_image = LearntImage.pooled(image_share(world, traced))
+    return world
+
+
+@dataclass
+class LearningSamples:
+    """The samples of a learning pass that :func:`image_share` chooses from (the middle
+    iterations pooled: at 1920x1080 one PixelSums is 66 MB)."""
+    first: PixelSums | None = None     # the unguided first iteration
+    guided: PixelSums | None = None    # the iterations after it, before the measuring one
+    measured: PixelSums | None = None  # the iteration that measured the light guide, every lane
+    # ... and of it the lanes that selected emitters with the guide (not as the scene does),
+    # the same number from every pixel.
+    measured_with_guide: PixelSums | None = None
+
+    def file(self, sums: PixelSums, first: bool, measuring: bool) -> None:
+        if first:
+            self.first = sums
+        elif measuring:
+            self.measured = sums
+        elif self.guided is None:
+            self.guided = sums
+        else:
+            self.guided.merge(sums)
+
+
+def image_share(world, traced: LearningSamples) -> list[PixelSums]:
+    """The learning samples that reach the image, beside the tiles' own.
+
+    Every learning sample is unbiased, so any of them may join the tiles' samples with count
+    weights (the tiles' ``combine`` "all"); a set whose relative variance per sample is r times
+    the tiles' lowers the pixel's variance iff r < 2 + (its samples / the tiles'). Measured
+    (``benchmarks/learning_share.py``, r per iteration, two seeds each):
+
+    - a frame that keeps the directional guide (veach-ajar 160x90, 256 spp): r 2.1-3.6 for
+      every iteration (no PSS trees, a guide from fewer samples): none;
+    - a frame that keeps the light guide alone: the unguided first iteration r 2.0-3.6
+      (staircase2 320x180 at 128 spp, many-lights 160x90 at 256), the guided ones 0.9-1.9, but
+      the measuring one, half of whose lanes select emitters as the scene does, 1.6 on
+      staircase2 and 2.2 on many-lights (the bigger the light guide's gain, the worse that
+      half): the guided iterations, and of the measuring one the lanes that selected with the
+      guide;
+    - a frame that renders without the world guide (veach-mis, farm preset): r 0.6-1.0 (the
+      tiles' first-bounce trees gain little, the light guide a little): all of them, but the
+      light guide's only where its learning measured it no worse than the scene's own
+      selection (``light_gain`` >= 1; else the unguided first iteration alone).
+    """
+    if world.pays:
+        # (A lights-only frame that pays was measured: it keeps the light guide on its gain.)
+        chosen = [] if world.directions else [traced.guided, traced.measured_with_guide]
+    elif world.light_gain is not None and world.light_gain >= 1.0:
+        chosen = [traced.first, traced.guided, traced.measured]
+    else:
+        chosen = [traced.first]
+    return [sums for sums in chosen if sums is not None]
+
+
+def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
+    """:func:`learn_frame_guide`'s iterations; their samples go into ``traced``."""
     from worker.tile_runner import MAX_RECORD_WAVEFRONT, derive_seed, pixel_regions, split_spp
 
     guiding = renderer.spec.guiding
@@ -138,6 +203,7 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     it_index = 0
     while it_index < len(schedule):  # (a while: the first iteration may shorten the schedule)
         iteration_spp = schedule[it_index]
+        sums = PixelSums(width * height)
         lane_pixel = None
         if samples_so_far:
             region_mean = region_mean_luminance(lum_sum / samples_so_far, pixel_region, num_regions)
@@ -153,15 +219,28 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
                 out = renderer.tracer.trace(
                     0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=world.arrays, collect_world=True,
                     lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp))
-                lum = np.where(np.isfinite(out.rgb), out.rgb, 0.0) @ LUMINANCE
+                rgb = np.where(np.isfinite(out.rgb).all(axis=1, keepdims=True), out.rgb, 0.0)
+                lum = rgb @ LUMINANCE
                 lum_sum[band] += lum.reshape(-1, pass_spp).sum(axis=1)
+                sums.add_band(band.start, rgb, pass_spp)
                 if meter is not None:  # (lanes as the kernel numbers them: odd ones select as the scene)
                     lanes = np.arange(len(lum))
-                    meter.add_samples(band.start + lanes // pass_spp, lum, (lanes & 1) == 1)
+                    scene_lane = (lanes & 1) == 1
+                    meter.add_samples(band.start + lanes // pass_spp, lum, scene_lane)
+                    # The image takes the first pass_spp // 2 lanes of each pixel that selected
+                    # with the guide (an odd pass_spp gives every other pixel one more).
+                    with_guide = ~scene_lane.reshape(-1, pass_spp)
+                    keep = with_guide & (np.cumsum(with_guide, axis=1) <= pass_spp // 2)
+                    measured_with_guide.add_band(band.start, rgb, pass_spp, keep)
                 world.add(*out.world_records)
                 if it_index == 0:
                     zero += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))
         samples_so_far += iteration_spp
+        sums.count = iteration_spp
+        traced.file(sums, first=it_index == 0, measuring=meter is not None)
+        if meter is not None:
+            measured_with_guide.count = sum(pass_spp // 2 for pass_spp in split_spp(iteration_spp, spp_passes))
+            traced.measured_with_guide = measured_with_guide
         if it_index == 0:
             world.zero_ratio = float(zero[0] + zero[1]) / max(width * height * iteration_spp + int(zero[2]), 1)
             if guiding.world_auto and world.zero_ratio < guiding.world_zero_ratio:
@@ -189,6 +268,7 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
             # first guided iteration, staircase2 read 1.14-1.25 there, 1.39-1.60 after the last).
             world.compare_lights = True
             meter = LightGainMeter(width, height)
+            measured_with_guide = PixelSums(width * height)
         world.build()
         it_index += 1
     if world.lights_only and world.light_gain is None:

@@ -256,7 +256,7 @@ class FrameRenderer:
             raise SceneError(f"tile {tile} lies outside the {self.width}x{self.height} frame")
         guided = spec.guided
 
-        forest = world = None
+        forest = world = frame_world = None
         t_frame_guide = 0.0
         world_decision = {}
         native_path = False  # world_auto found nothing to guide: Mitsuba's path renders the tile
@@ -414,8 +414,19 @@ class FrameRenderer:
             iteration_stats.append((iteration, counts, records, samplers))
 
         # ----------------- Pixels -----------------
-        mean, variance, spp_image = combine(pixel_sums, guiding.combine if guided else "last",
-                                            pixel_region, num_regions)
+        # The frame's learning samples that reach the image (worker/frame_guide.image_share) join
+        # the tile's own with count weights, as its iterations do under combine "all" (a tile
+        # of Mitsuba's path alone has one iteration: "all" is "last" there).
+        image_mode = guiding.combine if guided else "all"
+        image_sums = pixel_sums
+        learnt = frame_world.learning_image if frame_world is not None else None
+        if learnt is not None and image_mode == "all":
+            frame_pixels = (np.arange(tile.y0, tile.y0 + tile.height)[:, None] * self.width
+                            + np.arange(tile.x0, tile.x0 + tile.width)).ravel()
+            image_sums = [learnt.pixel_sums(frame_pixels)] + pixel_sums
+        if guiding.world_auto and frame_world is not None:
+            world_decision["learning_spp_in_image"] = learnt.count if image_sums is not pixel_sums else 0
+        mean, variance, spp_image = combine(image_sums, image_mode, pixel_region, num_regions)
         h, w_ = tile.height, tile.width
         rgb_img = mean.reshape(h, w_, 3).astype(np.float32)
         # Each iteration's relative variance per sample in each region (mean over its pixels of

@@ -49,3 +49,46 @@ def test_combine_modes():
     assert mean[0, 0] == pytest.approx(expected)
     with pytest.raises(ValueError, match="combine mode"):
         combine([early, late], "median", region, 1)
+
+
+def test_a_band_of_pixels_and_a_selection_of_its_lanes():
+    """add_band: the learning pass traces a frame in bands of rows; ``keep`` picks lanes."""
+    sums = PixelSums(4)
+    grey = lambda values: np.repeat(np.array(values, dtype=float)[:, None], 3, axis=1)  # noqa: E731
+    sums.add_band(2, grey([1.0, 5.0, 2.0, 4.0]), spp=2)  # pixels 2 and 3, two samples each
+    keep = np.array([[True, False], [False, True]])
+    sums.add_band(0, grey([7.0, 100.0, 100.0, 3.0]), spp=2, keep=keep)  # pixel 0: 7, pixel 1: 3
+    np.testing.assert_allclose(sums.rgb[:, 0], [7.0, 3.0, 6.0, 6.0])
+    np.testing.assert_allclose(sums.lum_sq / LUMINANCE.sum() ** 2, [49.0, 9.0, 26.0, 20.0])
+    assert sums.count == 0  # the caller counts
+
+
+def test_a_learnt_image_keeps_mean_and_variance_through_float32():
+    from worker.accumulate import LearntImage
+
+    rng = np.random.default_rng(3)
+    first, second = PixelSums(5), PixelSums(5)
+    first.add(rng.gamma(0.5, size=(5 * 3, 3)), 3)
+    second.add(rng.gamma(0.5, size=(5 * 4, 3)), 4)
+    image = LearntImage.pooled([first, PixelSums(5), second])  # (an empty iteration is skipped)
+    assert image.count == 7 and image.mean.dtype == np.float32
+    pool = PixelSums(5)
+    pool.rgb, pool.lum_sq, pool.count = first.rgb + second.rgb, first.lum_sq + second.lum_sq, 7
+    crop = image.pixel_sums(np.array([4, 1]))  # a tile's pixels, in its order
+    assert crop.count == 7
+    np.testing.assert_allclose(crop.mean(), pool.mean()[[4, 1]], rtol=1e-6)
+    np.testing.assert_allclose(crop.sample_variance(), pool.sample_variance()[[4, 1]], rtol=1e-5)
+    assert LearntImage.pooled([PixelSums(5)]) is None
+
+
+def test_a_one_sample_set_borrows_the_others_variance():
+    """combine "all" with a set of one sample per pixel: its variance is the others' pooled
+    per-sample variance, not 0 (known answer: var = (1 * v + 4 * v) / 5^2 = v / 5)."""
+    region = np.array([0])
+    one = _sums([[5.0]])
+    four = _sums([[1.0, 3.0, 1.0, 3.0]])  # per-sample variance 4/3 (times the grey factor)
+    mean, var, n = combine([one, four], "all", region, 1)
+    k = LUMINANCE.sum() ** 2
+    np.testing.assert_allclose(mean[0], [(5.0 + 8.0) / 5] * 3)
+    np.testing.assert_allclose(var, [(4.0 / 3.0) * k / 5])
+    assert n == 5

@@ -104,6 +104,9 @@ DIRECT = SCENES / "direct" / "scene.xml"
 
 
 def test_a_frame_whose_samples_find_their_light_drops_the_guide_and_renders_as_the_farm_preset():
+    """... with the learning pass's one unguided sample per pixel in the image too (count
+    weights, frame_guide.image_share): the tiles are the farm preset's samples bit for bit,
+    and their pixels (64 x the farm's + the learning's) / 65."""
     # direct: one area light seen by every vertex: most paths and emitter samples find light.
     spec = RenderSpec(spp=64, resolution=(32, 32), tile_size=16,
                       guiding=GuidingSpec(preset="relay", world_cells=8, world_min_records=4))
@@ -114,20 +117,26 @@ def test_a_frame_whose_samples_find_their_light_drops_the_guide_and_renders_as_t
     assert guide.learnt_cells == 0  # learning stopped after the first (unguided) iteration
     shipped = relay.new_world_guide().load_bytes(guide.to_bytes())
     assert not shipped.pays and shipped.zero_ratio == guide.zero_ratio
+    learnt = shipped.learning_image
+    assert learnt.count == 1
+    np.testing.assert_array_equal(learnt.mean, guide.learning_image.mean)
 
     farm = FrameRenderer(DIRECT, spec.model_copy(update={"guiding": GuidingSpec(preset="farm")}))
     results = []
     for tile in split_tiles(32, 32, 16):
         ours, theirs = relay.render_tile(tile, ("seed", 1), frame_guide=shipped), farm.render_tile(tile, ("seed", 1))
-        np.testing.assert_array_equal(ours.rgb, theirs.rgb)  # the farm preset's samples, bit for bit
-        np.testing.assert_array_equal(ours.variance, theirs.variance)
-        assert ours.timings["renders_as"] == "farm"
+        learnt_tile = learnt.mean.reshape(32, 32, 3)[tile.y0:tile.y0 + tile.height, tile.x0:tile.x0 + tile.width]
+        np.testing.assert_allclose(ours.rgb, (64 * theirs.rgb.astype(np.float64) + learnt_tile) / 65,
+                                   rtol=1e-5, atol=1e-7)
+        assert (ours.spp == 65).all() and (theirs.spp == 64).all()
+        assert ours.timings["renders_as"] == "farm" and ours.timings["learning_spp_in_image"] == 1
         assert ours.timings["world_zero_ratio"] == guide.zero_ratio
         assert "world_learnt_cells" not in ours.timings
         results.append(ours)
     # ... and the frame's stats say so.
     summary = summarize(assemble_frame(32, 32, results)[3])
     assert summary["renders_as"] == "farm" and summary["world_zero_ratio"] == guide.zero_ratio
+    assert summary["learning_spp_in_image"] == 1
 
 
 def test_a_frame_lit_through_a_door_gap_keeps_its_guide(renderer):
@@ -135,9 +144,12 @@ def test_a_frame_lit_through_a_door_gap_keeps_its_guide(renderer):
     assert renderer.spec.guiding.world_auto
     assert guide.zero_ratio >= renderer.spec.guiding.world_zero_ratio and guide.pays
     assert guide.learnt_cells > 0
+    # Its learning samples stay out of the image (2-4x the tiles' variance per sample: image_share).
+    assert guide.learning_image is None
     tile = split_tiles(32, 18, 16)[0]
     result = renderer.render_tile(tile, ("seed", 5), frame_guide=guide)
     assert result.timings["renders_as"] == "relay" and result.timings["world_learnt_cells"] > 0
+    assert result.timings["learning_spp_in_image"] == 0 and (result.spp == 16).all()
 
 
 def test_the_measurement_is_for_frame_scoped_guides():
@@ -160,13 +172,18 @@ def test_a_measured_learning_pass_decides_after_one_sample_per_pixel():
 def test_a_frame_where_hardly_any_sample_misses_the_light_renders_with_mitsubas_path():
     # trees_zero_ratio 1: every frame that drops its world guide drops the trees too (the
     # default, 0.25, sends e.g. mitsuba-matpreview there). Its tiles are then Mitsuba's path,
-    # bit for bit what --integrator path renders from the same seeds.
+    # what --integrator path renders from the same seeds, and the learning's one sample per
+    # pixel (count weights: (32 x path's + the learning's) / 33).
     spec = RenderSpec(spp=32, resolution=(32, 32), tile_size=16,
                       guiding=GuidingSpec(preset="relay", world_cells=8, world_min_records=4, trees_zero_ratio=1.0))
     relay = FrameRenderer(DIRECT, spec)
     native = FrameRenderer(DIRECT, spec.model_copy(update={"integrator": "path"}))
+    learnt = relay.frame_guide(("seed", 2)).learning_image
+    assert learnt.count == 1
     for tile in split_tiles(32, 32, 16):
         ours, theirs = relay.render_tile(tile, ("seed", 2)), native.render_tile(tile, ("seed", 2))
-        np.testing.assert_array_equal(ours.rgb, theirs.rgb)
+        learnt_tile = learnt.mean.reshape(32, 32, 3)[tile.y0:tile.y0 + tile.height, tile.x0:tile.x0 + tile.width]
+        np.testing.assert_allclose(ours.rgb, (32 * theirs.rgb.astype(np.float64) + learnt_tile) / 33,
+                                   rtol=1e-5, atol=1e-7)
         assert ours.timings["renders_as"] == "path"
         assert {it["sampler"] for region in ours.regions for it in region["iterations"]} == {"path"}

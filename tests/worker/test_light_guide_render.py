@@ -145,3 +145,34 @@ def test_a_small_budget_still_learns_and_measures_the_light_guide():
     assert not guide.directions and guide.light_gain is not None and guide.pays
     _, unmeasured = _learnt(MANY_LIGHTS, RES, 16, world_cells=64, light_learn_min_spp=1)
     assert unmeasured.light_gain is None and not unmeasured.pays
+
+
+def test_a_light_guide_frame_adds_its_guided_learning_samples_to_the_image():
+    """frame_guide.image_share: a frame that keeps the light guide alone adds the learning's
+    guided samples to every pixel with count weights (not the unguided first iteration, nor the
+    measuring iteration's lanes that selected as the scene does); the tiles' own samples do not
+    change. The mean stays path's (test_agrees_with_native_path renders these frames)."""
+    from worker.frame_guide import learn_schedule
+
+    _skip_if_absent(MANY_LIGHTS)
+    renderer, guide = _learnt(MANY_LIGHTS, RES, SPP, world_cells=64)
+    assert guide.pays and not guide.directions
+    learnt_spp = max(4, round(SPP * renderer.spec.guiding.light_learn_fraction))  # 16
+    schedule = [1] + learn_schedule(learnt_spp - 1)  # [1, 2, 4, 9]: 9 measures
+    assert guide.learning_image.count == sum(schedule[1:-1]) + schedule[-1] // 2 == 10
+    without = renderer.new_world_guide().load_bytes(guide.to_bytes())
+    without.learning_image = None
+    tile = split_tiles(*RES, 32)[1]
+    ours = renderer.render_tile(tile, ("image", 0), frame_guide=guide)
+    tiles_own = renderer.render_tile(tile, ("image", 0), frame_guide=without)
+    n = guide.learning_image.count
+    learnt = guide.learning_image.mean.reshape(RES[1], RES[0], 3)[tile.y0:tile.y0 + tile.height,
+                                                                  tile.x0:tile.x0 + tile.width]
+    np.testing.assert_allclose(ours.rgb, (SPP * tiles_own.rgb.astype(np.float64) + n * learnt) / (SPP + n),
+                               rtol=1e-5, atol=1e-7)
+    assert (ours.spp == SPP + n).all() and ours.timings["learning_spp_in_image"] == n
+    # More samples, less variance (the learning's guided samples: 1.15-1.65x the tiles' per sample).
+    assert ours.variance.mean() < tiles_own.variance.mean()
+    # learning_in_image off: the frame's image is the tiles' own samples alone.
+    _, off = _learnt(MANY_LIGHTS, RES, SPP, world_cells=64, learning_in_image=False)
+    assert off.pays and off.learning_image is None

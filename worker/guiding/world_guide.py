@@ -280,6 +280,9 @@ class WorldGuide:
         # ... and, for a frame that learnt the light guide alone, its measured gain per sample
         # (light_guide.LightGainMeter): below GuidingSpec.light_min_gain the frame does not use it.
         self.light_gain: float | None = None
+        # ... and the learning samples that reach the image (worker.accumulate.LearntImage, or
+        # None): they travel with the guide to every tile of the frame.
+        self.learning_image = None
 
     @property
     def lights_only(self) -> bool:
@@ -291,17 +294,21 @@ class WorldGuide:
     STATE_FIELDS = ("energy", "lit_bins", "irradiance_sum", "vertices")
 
     def to_bytes(self) -> bytes:
-        """The accumulated records, compressed (most cells of a frame's grid stay empty)."""
+        """The accumulated records, compressed (most cells of a frame's grid stay empty), with the
+        frame's decisions and its learning image."""
         import io
 
         buffer = io.BytesIO()
         zero_ratio = math.nan if self.zero_ratio is None else self.zero_ratio
         lights = {} if self.lights is None else {name: getattr(self.lights, name)
                                                   for name in self.lights.STATE_FIELDS}
+        image = {} if self.learning_image is None else {
+            "learning_mean": self.learning_image.mean, "learning_variance": self.learning_image.variance,
+            "learning_count": np.int64(self.learning_image.count)}
         np.savez_compressed(buffer, records=np.int64(self.records), pays=np.bool_(self.pays),
                             directions=np.bool_(self.directions),
                             zero_ratio=np.float64(zero_ratio),
-                            light_gain=np.float64(math.nan if self.light_gain is None else self.light_gain), **lights,
+                            light_gain=np.float64(math.nan if self.light_gain is None else self.light_gain), **lights, **image,
                             **{name: getattr(self, name) for name in self.STATE_FIELDS})
         return buffer.getvalue()
 
@@ -329,6 +336,12 @@ class WorldGuide:
             self.zero_ratio = None if math.isnan(zero_ratio) else zero_ratio
             light_gain = float(blob["light_gain"]) if "light_gain" in blob else math.nan
             self.light_gain = None if math.isnan(light_gain) else light_gain
+            self.learning_image = None
+            if "learning_count" in blob:
+                from worker.accumulate import LearntImage
+
+                self.learning_image = LearntImage(blob["learning_mean"], blob["learning_variance"],
+                                                  int(blob["learning_count"]))
         self.build()
         return self
 
