@@ -107,6 +107,24 @@ def loglog_at(points: Sequence[Sequence[float]], t: float) -> tuple[float, float
     return e_last * (t / t_last) ** slope, slope
 
 
+def unbiased_at(error: float, seconds: float, t: float, floor: float | None) -> float:
+    """The relMSE at time ``t`` of an unbiased method whose last frame took ``seconds`` and
+    measured ``error`` against a reference whose own relMSE is ``floor``.
+
+    Against a reference of independent noise the measured relMSE is the frame's own plus the
+    reference's (``floor``), and an unbiased frame's own falls as 1/time:
+
+        error(t) = floor + (error - floor) * seconds / t
+
+    No slope is measured: the one between two rungs of a ladder is noise (on staircase2 at 30 s,
+    -1.11 to -1.46 between rungs 2x apart, which moved one seed's extrapolated ratio 1.4-2.4).
+    With no floor known, or an error within it, the plain 1/time rule on the whole error.
+    """
+    if floor is None or not error > floor:
+        return error * seconds / t
+    return floor + (error - floor) * seconds / t
+
+
 # ---------------------------------------------------------------------------
 # Guiding-region statistics of a rendered frame
 # ---------------------------------------------------------------------------

@@ -16,9 +16,12 @@ of a shared machine hits every method's rung alike. For each method:
    budget T, or after ``max_rungs``.
 
 The curve is [[time_s, relmse], ...] over the rungs. The error at exactly T
-(``relmse_at_budget``) is read from the last two rungs in log-log space: an
-unbiased estimator's relMSE falls as 1/time, the measured slope is used, clipped
-to [-2, 0] (see :func:`services.bench.metrics.loglog_at`). ``spp``, ``time_s``,
+(``relmse_at_budget``) is the last rung's, moved to T as an unbiased method's error
+moves: its own part (above the reference's noise) falls as 1/time
+(:func:`services.bench.metrics.unbiased_at`). (Until 2026-12-16 it used the slope
+between the last two rungs, clipped to [-2, 0]: on a machine where the budget falls
+between two rungs that slope's noise moved one seed's ratio 1.4-2.4; ``slope`` is
+still reported.) ``spp``, ``time_s``,
 ``relmse``... are the last rung's; ``efficiency`` = 1 / (relmse x time_s) of it.
 """
 
@@ -49,8 +52,9 @@ class Ladder:
     """One method's spp ladder, advanced one rung at a time (see the module docstring)."""
 
     def __init__(self, renderer, method: Method, reference: Reference, seconds: float, start_spp: int,
-                 max_rungs: int, progress=None, seed: int = 0):
+                 max_rungs: int, progress=None, seed: int = 0, noise_floor: float | None = None):
         self.renderer, self.method, self.reference = renderer, method, reference
+        self.noise_floor = noise_floor  # the reference's own relMSE (metrics.unbiased_at)
         self.seed = seed  # independent ladders differ only in this
         self.seconds, self.max_rungs, self.progress = seconds, max_rungs, progress
         self.spp = start_spp
@@ -89,7 +93,10 @@ class Ladder:
         rungs, warm = self.rungs, self.warm
         final = rungs[-1]
         curve = sorted([[r["time_s"], r["relmse"]] for r in rungs])
-        at_budget, slope = metrics.loglog_at([[r["time_s"], r["relmse"]] for r in rungs], self.seconds)
+        # The error at T from the last rung (metrics.unbiased_at); the slope of the last two
+        # rungs is reported beside it, not used.
+        at_budget = metrics.unbiased_at(final["relmse"], final["time_s"], self.seconds, self.noise_floor)
+        _, slope = metrics.loglog_at([[r["time_s"], r["relmse"]] for r in rungs], self.seconds)
         return {
             "description": self.method.description,
             "spec": self.method.spec.model_dump(mode="json", exclude={"spp"}),
@@ -151,8 +158,8 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
     per_seed: list[dict[str, dict]] = []
     last_ladders = []
     for seed in range(seeds):
-        ladders = [Ladder(r, m, reference, seconds, start_spp, max_rungs, progress, seed)
-                   for r, m in zip(renderers, methods)]
+        ladders = [Ladder(r, m, reference, seconds, start_spp, max_rungs, progress, seed,
+                          result["reference"]["noise_relmse"]) for r, m in zip(renderers, methods)]
         for ladder in ladders:
             # WARMUP_SPP and up: enough samples to collect, so every kernel a rung can use
             # (adaptive guiding's path fallback too) is compiled before the clock runs.

@@ -92,3 +92,10 @@ def test_variants_map_to_guiding_fields():
         select_methods(["pathh"], [], base)
     names = [m.name for m in select_methods(["path", "guided"], ['v:{"guide_prob": 0.8}'], base)]
     assert names == ["path", "guided", "v"]
+
+
+def test_an_unbiased_error_moves_to_the_budget_above_the_references_noise():
+    # Own error 0.04 at 10 s, the reference's 0.01: at 20 s own 0.02, measured 0.03.
+    assert metrics.unbiased_at(0.05, 10.0, 20.0, 0.01) == pytest.approx(0.03)
+    assert metrics.unbiased_at(0.05, 10.0, 20.0, None) == pytest.approx(0.025)  # no floor: 1/time
+    assert metrics.unbiased_at(0.008, 10.0, 20.0, 0.01) == pytest.approx(0.004)  # within the floor
