@@ -34,11 +34,7 @@ class PixelSums:
 
     def add(self, rgb: np.ndarray, spp: int) -> None:
         """Add ``spp`` samples per pixel; ``rgb`` (pixels * spp, 3) is ordered by pixel."""
-        pixels = len(self.lum_sq)
-        rgb = rgb.reshape(pixels, spp, 3).astype(np.float64)
-        lum = rgb @ LUMINANCE
-        self.rgb += rgb.sum(axis=1)
-        self.lum_sq += (lum * lum).sum(axis=1)
+        self.add_band(0, rgb.reshape(len(self.lum_sq) * spp, 3), spp)  # (the reshape checks the size)
         self.count += spp
 
     def add_band(self, first_pixel: int, rgb: np.ndarray, spp: int, keep: np.ndarray | None = None) -> None:
@@ -102,11 +98,10 @@ def combine(iterations: list[PixelSums], mode: str,
     # A set of one sample per pixel (the frame's one learning sample of a frame that renders
     # without its guide) has no sample variance of its own: it gets the others' (the same
     # integrand), not 0, which would understate the pixel's variance (by 3% at 32 spp).
-    measured = [s for s in used if s.count >= 2]
-    others = (sum(s.sample_variance() * (s.count - 1) for s in measured) / sum(s.count - 1 for s in measured)
-              if measured else 0.0)
-    variance = sum(w ** 2 * (s.sample_variance() if s.count >= 2 else others) / s.count
-                   for w, s in zip(weights, used))
+    per_sample = [s.sample_variance() if s.count >= 2 else None for s in used]
+    measured = [(v, s.count - 1) for v, s in zip(per_sample, used) if v is not None]
+    others = sum(v * dof for v, dof in measured) / sum(dof for _, dof in measured) if measured else 0.0
+    variance = sum(w ** 2 * (others if v is None else v) / s.count for w, v, s in zip(weights, per_sample, used))
     return mean, variance, sum(s.count for s in used)
 
 
