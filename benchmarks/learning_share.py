@@ -1,7 +1,9 @@
 """Which learning samples may reach the image: each learning iteration's relative variance per
 sample over the tiles' (r), for the default preset's frames.
 
-    .venv/bin/python benchmarks/learning_share.py ../shared/scenes/staircase2/scene.xml 320x180 128 2
+    .venv/bin/python benchmarks/learning_share.py ../shared/scenes/staircase2/scene.xml 320x180 128 2 [KEY=VALUE...]
+
+(KEY=VALUE: scene parameters, e.g. frame=5 for scenes/door-gap.)
 
 An unbiased iteration joined to the tiles' samples with count weights lowers a pixel's
 variance iff r < 2 + (its samples / the tiles'); ``worker.frame_guide.image_share`` chooses
@@ -28,11 +30,12 @@ from worker.accumulate import LUMINANCE, PixelSums  # noqa: E402
 
 
 def main() -> None:
-    if len(sys.argv) != 5:
+    if len(sys.argv) < 5:
         sys.exit(__doc__)
     scene, res = sys.argv[1], tuple(int(v) for v in sys.argv[2].split("x"))
     spp, seeds = int(sys.argv[3]), int(sys.argv[4])
-    renderer = open_renderer(scene, method_over_relay("relay", base_spec(res, None)).spec, {}, "llvm_ad_rgb", 0)
+    params = dict(kv.split("=", 1) for kv in sys.argv[5:])
+    renderer = open_renderer(scene, method_over_relay("relay", base_spec(res, None)).spec, params, "llvm_ad_rgb", 0)
 
     # Each learning iteration's samples as the pass files them (copies: the pass pools the
     # middle ones in place), and what image_share chose.

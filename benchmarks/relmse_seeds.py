@@ -7,11 +7,14 @@ Equal spp, not equal time: what each method's samples are worth, seed by seed, w
 ("seeds", 0..2) that the equal-time benchmark does not use (a second opinion on a firefly
 scene, where three seeds decide little). Methods as ``bench quality`` names them, or
 ``NAME:JSON`` GuidingSpec fields over the default (relay) preset (``bench quality --variant``
-starts from the paper's method instead; before 2026-12-16 this script did too).
+starts from the paper's method instead; before 2026-12-16 this script did too). Arguments
+KEY=VALUE (no braces) are scene parameters (frame=5 for scenes/door-gap); SEEDS=N in the
+environment sets the number of seeds (3).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -23,7 +26,7 @@ from services.bench.frames import base_spec, method_over_relay, open_renderer, r
 from services.bench.metrics import mape, relmse  # noqa: E402
 from services.imageio import read_exr  # noqa: E402
 
-SEEDS = 3
+SEEDS = int(os.environ.get("SEEDS", "3"))
 
 
 def main() -> None:
@@ -33,9 +36,10 @@ def main() -> None:
     channels, _ = read_exr(reference)
     ref = np.stack([channels["R"], channels["G"], channels["B"]], axis=-1)
     base = base_spec(res, None)
-    for text in sys.argv[5:]:
+    params = dict(a.split("=", 1) for a in sys.argv[5:] if "=" in a and "{" not in a)
+    for text in [a for a in sys.argv[5:] if not ("=" in a and "{" not in a)]:
         method = method_over_relay(text, base)
-        renderer = open_renderer(scene, method.spec, {}, "llvm_ad_rgb", 0)
+        renderer = open_renderer(scene, method.spec, params, "llvm_ad_rgb", 0)
         frames = [render_frame(renderer, spp, ("seeds", seed)) for seed in range(SEEDS)]
         print(f"{method.name:10s} relMSE " + " ".join(f"{relmse(f.rgb, ref):.5f}" for f in frames)
               + "  MAPE " + " ".join(f"{mape(f.rgb, ref):.4f}" for f in frames), flush=True)

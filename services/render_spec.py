@@ -147,6 +147,12 @@ class GuidingSpec(BaseModel):
         True, description="world_scope frame: the learning pass's samples whose variance is close to the "
                           "tiles' also reach the image, with count weights (frame_guide.image_share); off: "
                           "none does")
+    directional_learning_weight: float = Field(
+        0.5, ge=0.0, le=1.0, description="world_scope frame, a frame that keeps its directional guide: the "
+                                         "weight of each of its learning samples after the first iteration "
+                                         "against one of the tiles' in the image (they have 2-3.6x their "
+                                         "variance: frame_guide.image_share); a fixed weight keeps every "
+                                         "pixel unbiased; 0: none reaches the image")
     world_learn_fraction: float = Field(
         0.125, gt=0.0, le=1.0, description="world_scope frame: the learning pass's samples per pixel, as a "
                                            "share of spp (traced on top of the frame's spp; those close "

@@ -31,6 +31,9 @@ class PixelSums:
         self.rgb = np.zeros((pixels, 3))
         self.lum_sq = np.zeros(pixels)
         self.count = 0  # samples per pixel (every pixel gets the same number)
+        # What one of these samples weighs against one of the tile's own under combine "all"
+        # (below 1: the samples of a frame's learning pass that are noisier than the tile's).
+        self.sample_weight = 1.0
 
     def add(self, rgb: np.ndarray, spp: int) -> None:
         """Add ``spp`` samples per pixel; ``rgb`` (pixels * spp, 3) is ordered by pixel."""
@@ -77,7 +80,9 @@ def combine(iterations: list[PixelSums], mode: str,
         final = iterations[-1]
         return final.mean(), final.sample_variance() / max(final.count, 1), final.count
     if mode == "all":
-        weights = np.array([[s.count] for s in used], dtype=np.float64).repeat(len(pixel_region), axis=1)
+        # Fixed weights, whatever the samples: the combination stays unbiased.
+        weights = np.array([[s.count * s.sample_weight] for s in used],
+                           dtype=np.float64).repeat(len(pixel_region), axis=1)
     elif mode == "inverse_variance":
         weights = []
         for s in used:
@@ -109,23 +114,26 @@ class LearntImage:
     """Samples of a frame's learning pass that reach the image (worker/frame_guide.py), kept
     as each pixel's mean RGB and per-sample luminance variance in float32: they travel with the
     frame's guide to every worker (16 bytes a pixel), and a worker that learnt the guide itself
-    rounds them the same way, so every tile gets the same bits from either."""
+    rounds them the same way, so every tile gets the same bits from either. ``sample_weight``
+    is what one of them weighs against one of a tile's samples (a fixed number: unbiased)."""
 
-    def __init__(self, mean: np.ndarray, variance: np.ndarray, count: int):
+    def __init__(self, mean: np.ndarray, variance: np.ndarray, count: int, sample_weight: float = 1.0):
         self.mean = np.asarray(mean, dtype=np.float32)          # (pixels, 3)
         self.variance = np.asarray(variance, dtype=np.float32)  # (pixels,)
         self.count = int(count)                                  # samples per pixel
+        self.sample_weight = float(sample_weight)
 
     @classmethod
-    def pooled(cls, iterations: list[PixelSums]) -> "LearntImage | None":
-        """The iterations' samples as one set (count weights: each is unbiased); None if none."""
+    def pooled(cls, iterations: list[PixelSums], sample_weight: float = 1.0) -> "LearntImage | None":
+        """The iterations' samples as one set (count weights: each is unbiased), each of them
+        weighing ``sample_weight`` in the image; None if none."""
         iterations = [s for s in iterations if s.count > 0]
-        if not iterations:
+        if not iterations or sample_weight <= 0.0:
             return None
         pool = PixelSums(len(iterations[0].lum_sq))
         for s in iterations:
             pool.merge(s)
-        return cls(pool.mean(), pool.sample_variance(), pool.count)
+        return cls(pool.mean(), pool.sample_variance(), pool.count, sample_weight)
 
     def pixel_sums(self, pixels: np.ndarray) -> PixelSums:
         """The sums of the given pixels (indices into the frame, a tile's pixels in its order),
@@ -136,4 +144,5 @@ class LearntImage:
         sums.rgb = mean * n
         sums.lum_sq = self.variance[pixels].astype(np.float64) * (n - 1) + n * (mean @ LUMINANCE) ** 2
         sums.count = n
+        sums.sample_weight = self.sample_weight
         return sums

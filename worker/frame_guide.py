@@ -15,8 +15,9 @@ trees, but their world records would change little (on veach-ajar the per-sample
 2.978 with them and 2.977 without, for 10% more time). Some learning samples also reach the
 image, beside the tiles' own with count weights (:func:`image_share`): those whose variance
 per sample is close enough to the tiles' that they lower it (the guided iterations of a
-lights-only frame, every iteration of a frame that renders without the guide), not those of a
-directional frame (2-4x the tiles' variance: no PSS trees, a guide from fewer samples).
+lights-only frame, every iteration of a frame that renders without the guide); those of a
+directional frame (2-4x the tiles' variance: no PSS trees, a guide from fewer samples) reach it
+at a fixed lower weight per sample, which keeps the pixel unbiased.
 Everything is seeded from (job seed, frame), so the frame's guide is the same on every worker,
 and so are the tiles rendered from it: a worker may compute it itself or take it from the
 farm's cache (``worker.shared_frame_guide``) and get the same bits.
@@ -125,8 +126,11 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     """
     traced = LearningSamples()
     world = _learn(renderer, seed_key, spp, traced)
-    if renderer.spec.guiding.learning_in_image:
-        world.learning_image = LearntImage.pooled(image_share(world, traced))
+    guiding = renderer.spec.guiding
+    if guiding.learning_in_image:
+        sets = image_share(world, traced)
+        weight = guiding.directional_learning_weight if world.pays and world.directions else 1.0
+        world.learning_image = LearntImage.pooled(sets, weight)
     return world
 
 
@@ -160,8 +164,16 @@ def image_share(world, traced: LearningSamples) -> list[PixelSums]:
     the tiles' lowers the pixel's variance iff r < 2 + (its samples / the tiles'). Measured
     (``benchmarks/learning_share.py``, r per iteration, two seeds each):
 
-    - a frame that keeps the directional guide (veach-ajar 160x90, 256 spp): r 2.1-3.6 for
-      every iteration (no PSS trees, a guide from fewer samples): none;
+    - a frame that keeps the directional guide: r 2.1-3.6 for every iteration (veach-ajar
+      160x90, 256 spp; door-gap 320x180, 256 spp: 2.0-2.3; no PSS trees, a guide from fewer
+      samples): with count weights they would raise the variance, so the iterations after the
+      unguided first one (on veach-ajar r 3.2 and 9.3: a firefly) reach the image at a fixed
+      weight per sample, ``directional_learning_weight`` (1/2) of a tile's. Any fixed weight
+      keeps the pixel unbiased; with 1/8 of the spp learnt, 1/2 lowers the variance for every
+      r below 4.1 (5% at r = 2.2, 3% at r = 3). Measured against references at 256 spp, the
+      same seeds (``benchmarks/relmse_seeds.py``): relMSE -5.0 to -8.0% on veach-ajar (4 seeds),
+      -5.2 to -5.6% on door-gap (3 seeds); weight 1/3 read -5.0 to -6.1% and -4.5 to -4.7%, weight 1
+      -1.8 to -9.7% and -1.8 to -3.4%;
     - a frame that keeps the light guide alone: the unguided first iteration r 2.0-3.6
       (staircase2 320x180 at 128 spp, many-lights 160x90 at 256), the guided ones 0.9-1.9, but
       the measuring one, half of whose lanes select emitters as the scene does, 1.6 on
@@ -175,7 +187,7 @@ def image_share(world, traced: LearningSamples) -> list[PixelSums]:
     """
     if world.pays:
         # (A lights-only frame that pays was measured: it keeps the light guide on its gain.)
-        chosen = [] if world.directions else [traced.guided, traced.measured_with_guide]
+        chosen = [traced.guided] if world.directions else [traced.guided, traced.measured_with_guide]
     elif world.light_gain is not None and world.light_gain >= 1.0:
         chosen = [traced.first, traced.guided, traced.measured]
     else:

@@ -415,8 +415,9 @@ class FrameRenderer:
 
         # ----------------- Pixels -----------------
         # The frame's learning samples that reach the image (worker/frame_guide.image_share) join
-        # the tile's own with count weights, as its iterations do under combine "all" (a tile
-        # of Mitsuba's path alone has one iteration: "all" is "last" there).
+        # the tile's own with fixed weights, as its iterations do under combine "all": each
+        # weighs its LearntImage.sample_weight (1, or less for a directional frame's). A tile
+        # of Mitsuba's path alone has one iteration: "all" is "last" there.
         image_mode = guiding.combine if guided else "all"
         image_sums = pixel_sums
         learnt = frame_world.learning_image if frame_world is not None else None

@@ -51,6 +51,21 @@ def test_combine_modes():
         combine([early, late], "median", region, 1)
 
 
+def test_a_set_of_lighter_samples_weighs_its_sample_weight_each():
+    """combine "all" with a set whose samples weigh 1/2 each (a directional frame's learning
+    samples): weights n_k w_k, normalised; the variance of the mean sum_k W_k^2 s_k^2 / n_k."""
+    region = np.array([0])
+    learnt = _sums([[0.0, 6.0, 0.0, 6.0]])   # 4 samples, mean 3
+    tile = _sums([[1.0, 2.0] * 4])           # 8 samples, mean 1.5
+    learnt.sample_weight = 0.5
+    mean, var, n = combine([learnt, tile], "all", region, 1)
+    w_learnt, w_tile = 2 / 10, 8 / 10
+    assert n == 12  # samples in the pixel, whatever they weigh
+    assert mean[0, 0] == pytest.approx(w_learnt * 3 + w_tile * 1.5)
+    assert var[0] == pytest.approx(w_learnt ** 2 * learnt.sample_variance()[0] / 4
+                                   + w_tile ** 2 * tile.sample_variance()[0] / 8)
+
+
 def test_a_band_of_pixels_and_a_selection_of_its_lanes():
     """add_band: the learning pass traces a frame in bands of rows; ``keep`` picks lanes."""
     sums = PixelSums(4)

@@ -304,7 +304,8 @@ class WorldGuide:
                                                   for name in self.lights.STATE_FIELDS}
         image = {} if self.learning_image is None else {
             "learning_mean": self.learning_image.mean, "learning_variance": self.learning_image.variance,
-            "learning_count": np.int64(self.learning_image.count)}
+            "learning_count": np.int64(self.learning_image.count),
+            "learning_sample_weight": np.float64(self.learning_image.sample_weight)}
         np.savez_compressed(buffer, records=np.int64(self.records), pays=np.bool_(self.pays),
                             directions=np.bool_(self.directions),
                             zero_ratio=np.float64(zero_ratio),
@@ -341,7 +342,8 @@ class WorldGuide:
                 from worker.accumulate import LearntImage
 
                 self.learning_image = LearntImage(blob["learning_mean"], blob["learning_variance"],
-                                                  int(blob["learning_count"]))
+                                                  int(blob["learning_count"]),
+                                                  float(blob["learning_sample_weight"]))
         self.build()
         return self
 
