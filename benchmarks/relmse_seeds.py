@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/relmse_seeds.py ../shared/scenes/veach-mis/scene.xml 160x90 1024 \\
         /tmp/benchdata/references/<key>.exr path relay 'mix1:{"light_mix":1.0}' farm
 
-Equal spp, not equal time: what each method's samples are worth, seed by seed, with seed keys
+Equal spp, not equal time: what each method's samples are worth, seed by seed (and the median
+wall time of its frames, a warm frame rendered first), with seed keys
 ("seeds", 0..2) that the equal-time benchmark does not use (a second opinion on a firefly
 scene, where three seeds decide little). Methods as ``bench quality`` names them, or
 ``NAME:JSON`` GuidingSpec fields over the default (relay) preset (``bench quality --variant``
@@ -40,9 +41,11 @@ def main() -> None:
     for text in [a for a in sys.argv[5:] if not ("=" in a and "{" not in a)]:
         method = method_over_relay(text, base)
         renderer = open_renderer(scene, method.spec, params, "llvm_ad_rgb", 0)
+        render_frame(renderer, spp, ("warm", 0))  # compiles, outside the timings
         frames = [render_frame(renderer, spp, ("seeds", seed)) for seed in range(SEEDS)]
         print(f"{method.name:10s} relMSE " + " ".join(f"{relmse(f.rgb, ref):.5f}" for f in frames)
-              + "  MAPE " + " ".join(f"{mape(f.rgb, ref):.4f}" for f in frames), flush=True)
+              + "  MAPE " + " ".join(f"{mape(f.rgb, ref):.4f}" for f in frames)
+              + f"  wall s (median) {np.median([f.wall_s for f in frames]):.2f}", flush=True)
 
 
 if __name__ == "__main__":

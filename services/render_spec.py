@@ -154,7 +154,7 @@ class GuidingSpec(BaseModel):
                                          "variance: frame_guide.image_share); a fixed weight keeps every "
                                          "pixel unbiased; 0: none reaches the image")
     world_learn_fraction: float = Field(
-        0.125, gt=0.0, le=1.0, description="world_scope frame: the learning pass's samples per pixel, as a "
+        0.25, gt=0.0, le=1.0, description="world_scope frame: the learning pass's samples per pixel, as a "
                                            "share of spp (traced on top of the frame's spp; those close "
                                            "enough to the tiles' variance also reach the image: "
                                            "frame_guide.image_share)")

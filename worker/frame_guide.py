@@ -169,9 +169,10 @@ def image_share(world, traced: LearningSamples) -> list[PixelSums]:
       samples): with count weights they would raise the variance, so the iterations after the
       unguided first one (on veach-ajar r 3.2 and 9.3: a firefly) reach the image at a fixed
       weight per sample, ``directional_learning_weight`` (1/2) of a tile's. Any fixed weight
-      keeps the pixel unbiased; with 1/8 of the spp learnt, 1/2 lowers the variance for every
-      r below 4.1 (5% at r = 2.2, 3% at r = 3). Measured against references at 256 spp, the
-      same seeds (``benchmarks/relmse_seeds.py``): relMSE -5.0 to -8.0% on veach-ajar (4 seeds),
+      keeps the pixel unbiased; with 1/4 of the spp learnt (``world_learn_fraction``), 1/2
+      lowers the variance for every r below 4.2 (10% at r = 2.2, 6% at r = 3). Measured against
+      references at 256 spp with 1/8 learnt, the same seeds (``benchmarks/relmse_seeds.py``):
+      relMSE -5.0 to -8.0% on veach-ajar (4 seeds),
       -5.2 to -5.6% on door-gap (3 seeds); weight 1/3 read -5.0 to -6.1% and -4.5 to -4.7%, weight 1
       -1.8 to -9.7% and -1.8 to -3.4%;
     - a frame that keeps the light guide alone: the unguided first iteration r 2.0-3.6

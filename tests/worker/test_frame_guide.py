@@ -144,22 +144,22 @@ def test_a_frame_lit_through_a_door_gap_keeps_its_guide_and_weighs_its_learning_
     variance per sample: image_share) reach the image at a fixed weight each,
     directional_learning_weight (1/2) of a tile sample's: pixels = (16 x the tile's own +
     1/2 x n x the learning's) / (16 + n / 2), the tile's own samples unchanged."""
-    guide = learn_frame_guide(renderer, ("seed", 5), 64)  # 8 learning spp: [1, 1, 2, 4]
+    guide = learn_frame_guide(renderer, ("seed", 5), 64)  # 16 learning spp: [1, 2, 4, 9]
     assert renderer.spec.guiding.world_auto
     assert guide.zero_ratio >= renderer.spec.guiding.world_zero_ratio and guide.pays
     assert guide.learnt_cells > 0
     learnt = renderer.new_world_guide().load_bytes(guide.to_bytes()).learning_image  # (as shipped)
-    assert learnt.count == 7 and learnt.sample_weight == 0.5
+    assert learnt.count == 15 and learnt.sample_weight == 0.5
     none = renderer.new_world_guide().load_bytes(guide.to_bytes())
     none.learning_image = None
     for tile in split_tiles(32, 18, 16):
         ours = renderer.render_tile(tile, ("seed", 5), frame_guide=guide)
         alone = renderer.render_tile(tile, ("seed", 5), frame_guide=none)
         learnt_tile = learnt.mean.reshape(18, 32, 3)[tile.y0:tile.y0 + tile.height, tile.x0:tile.x0 + tile.width]
-        np.testing.assert_allclose(ours.rgb, (16 * alone.rgb.astype(np.float64) + 3.5 * learnt_tile) / 19.5,
+        np.testing.assert_allclose(ours.rgb, (16 * alone.rgb.astype(np.float64) + 7.5 * learnt_tile) / 23.5,
                                    rtol=1e-5, atol=1e-7)
         assert ours.timings["renders_as"] == "relay" and ours.timings["world_learnt_cells"] > 0
-        assert ours.timings["learning_spp_in_image"] == 7 and (ours.spp == 23).all()
+        assert ours.timings["learning_spp_in_image"] == 15 and (ours.spp == 31).all()
         assert alone.timings["learning_spp_in_image"] == 0 and (alone.spp == 16).all()
     # Weight 0: none of them does.
     spec = renderer.spec.model_copy(update={"guiding": FRAME_GUIDING.model_copy(
