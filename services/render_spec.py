@@ -83,8 +83,10 @@ class GuidingSpec(BaseModel):
         None, ge=0, le=64, description="first bounce the world guide serves; default: the one after the PSS "
                                        "trees' bounces (0 when pss_trees is false)")
     world_bounces: int = Field(
-        3, ge=1, le=64, description="world guide: how many bounces it serves, from world_from_bounce on (each "
-                                    "guided vertex can double a path's weight: deep paths stay with the BSDF)")
+        4, ge=1, le=64, description="world guide: how many bounces it serves, from world_from_bounce on (each "
+                                    "guided vertex can double a path's weight: deep paths stay with the BSDF; "
+                                    "veach-ajar 160x90 at 512 spp read 3, 4, 5 bounces at relMSE 0.064, 0.059, "
+                                    "0.064 for the same time, door-gap the same for 3 to 5)")
     world_rr: float = Field(
         4.0, ge=0.0, le=1000.0, description="world guide: guide-driven Russian roulette window (0 = Mitsuba's "
                                             "throughput rule only); a path survives with at least this times "

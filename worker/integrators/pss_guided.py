@@ -31,7 +31,7 @@ Primary sample space guided path tracer (``pss_guided``)
      ``sample_guided`` (Default: the first bounce after the ``guided_bounces``)
  * - world_bounces
    - |int|
-   - How many bounces, from ``world_from_bounce`` on, the world guide serves (Default: 3)
+   - How many bounces, from ``world_from_bounce`` on, the world guide serves (Default: 4)
  * - world_rr
    - |float|
    - Guide-driven Russian roulette window (0: Mitsuba's rule only): a path survives with at least
@@ -179,7 +179,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         self.dims_per_bounce = props.get("dims_per_bounce", 2)
         self.nee_first_bounce = props.get("nee_first_bounce", True)
         self.world_from_bounce = props.get("world_from_bounce", self.guided_bounces)
-        self.world_bounces = props.get("world_bounces", 3)
+        self.world_bounces = props.get("world_bounces", 4)
         self.world_rr = props.get("world_rr", 4.0)
         self.world_resolution = props.get("world_resolution", 16)
         self.world_record_depths = props.get("world_record_depths", 4)
