@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -65,12 +66,17 @@ def worker(threads: Annotated[Optional[int], typer.Option(help="Dr.Jit threads, 
            grace: Annotated[float, typer.Option(help="seconds a stop waits for the current tile "
                                                      "before handing it back")] = 30.0) -> None:
     """Render tiles from the queue until stopped (SIGTERM/Ctrl-C: finish or hand back the tile)."""
+    settings = get_settings(**({"worker_threads": threads} if threads is not None else {}))
+    # Before Mitsuba is imported: on Linux a thread's nice value is its own, and Dr.Jit's
+    # rendering threads inherit it only from the thread that creates them.
+    if settings.worker_nice:
+        os.nice(settings.worker_nice)
+
     from services.farm import Farm, NoRedisConfigured
     from worker.farm_worker import FarmWorker, handle_stop_signals
     from worker.mitsuba_env import VariantError
 
     _logging()
-    settings = get_settings(**({"worker_threads": threads} if threads is not None else {}))
     try:
         farm = Farm.from_settings(settings)
     except NoRedisConfigured as exc:

@@ -33,6 +33,10 @@ class Settings(BaseSettings):
     variant: Variant = "llvm_ad_rgb"
     # Dr.Jit worker threads per worker process (0 = Dr.Jit's default: all cores).
     worker_threads: int = Field(0, ge=0)
+    # Workers lower their CPU priority by this much (nice) when they start: rendering is batch
+    # work, and on a machine it shares with the API, Redis and the compositor those must answer
+    # promptly (RELIABILITY.md: the API's p99 under load). 0 leaves it as it is.
+    worker_nice: int = Field(10, ge=0, le=19)
     # A queued task whose worker sent no heartbeat for this long is handed to another worker.
     task_idle_timeout_s: float = Field(60.0, gt=0)
     # A tile that fails this many times fails its frame and job.

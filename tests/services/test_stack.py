@@ -100,11 +100,16 @@ def test_up_starts_again_a_worker_and_the_redis_that_died_and_the_job_completes(
                 assert time.monotonic() < deadline, log.read_text()
                 time.sleep(0.1)
             first = worker_pids().pop()
+            # Rendering is batch work: a worker runs 10 nice levels below the farm's other
+            # processes (Settings.worker_nice), so the API answers promptly beside it.
+            niced = min(19, os.getpriority(os.PRIO_PROCESS, 0) + 10)
+            assert os.getpriority(os.PRIO_PROCESS, first) == niced
             os.kill(first, signal.SIGKILL)
             deadline = time.monotonic() + 60
             while not (worker_pids() - {first}):
                 assert time.monotonic() < deadline, f"no worker came back\n{log.read_text()}"
                 time.sleep(0.2)
+            assert os.getpriority(os.PRIO_PROCESS, (worker_pids() - {first}).pop()) == niced  # started again
             redis_pid = int(r.info("server")["process_id"])
             os.kill(redis_pid, signal.SIGKILL)
             deadline = time.monotonic() + 240
