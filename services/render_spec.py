@@ -147,8 +147,8 @@ class GuidingSpec(BaseModel):
                                           "of three runs)")
     learning_in_image: bool = Field(
         True, description="world_scope frame: the learning pass's samples whose variance is close to the "
-                          "tiles' also reach the image, with count weights (frame_guide.image_share); off: "
-                          "none does")
+                          "tiles' also reach the image, with count weights, a directional frame's at "
+                          "directional_learning_weight each (frame_guide.image_share); off: none does")
     directional_learning_weight: float = Field(
         0.5, ge=0.0, le=1.0, description="world_scope frame, a frame that keeps its directional guide: the "
                                          "weight of each of its learning samples after the first iteration "
