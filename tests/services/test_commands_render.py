@@ -43,10 +43,13 @@ def test_native_integrator_through_the_same_tiles(tmp_path):
 def test_guiding_presets_reach_the_frame(tmp_path):
     # The EXR header records the guiding the frame was rendered with: by default the relay
     # preset, --preset farm the farm's (adaptive, every sample in the image), --preset paper
-    # the paper's method; the stats say what drew each region's render iteration.
-    for name, flags, combine, adaptive in (("paper", ["--preset", "paper"], "last", False),
-                                           ("farm", ["--preset", "farm"], "all", True),
-                                           ("relay", [], "all", False)):
+    # the paper's method; the stats say what drew each region's render iteration. The spp
+    # channel counts the samples in each pixel: the paper's last iteration (28 of 32), the
+    # farm's 32, the relay's 32 and its directional learning pass's after the first
+    # iteration (1/4 of 32 in [1, 1, 2, 4]: 7, at half weight each).
+    for name, flags, combine, adaptive, spp in (("paper", ["--preset", "paper"], "last", False, 28),
+                                                ("farm", ["--preset", "farm"], "all", True, 32),
+                                                ("relay", [], "all", False, 32 + 7)):
         out = tmp_path / name
         result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "32", "--tile-size", "32",
                                      "--out", str(out), *flags])
@@ -54,7 +57,7 @@ def test_guiding_presets_reach_the_frame(tmp_path):
         channels, header = read_exr(out / "frame_0000.exr")
         guiding = json.loads(header["pssfarm_guiding"])  # non-scalar attributes are stored as JSON
         assert (guiding["preset"], guiding["combine"], guiding["adaptive"]) == (name, combine, adaptive)
-        assert (channels["spp"] == (32 if combine == "all" else 28)).all()
+        assert (channels["spp"] == spp).all()
         samplers = json.loads((out / "stats.json").read_text())["frames"][0]["render_iteration_samplers"]
         assert sum(samplers.values()) == 2 * 2  # 16 px regions over 32x18
         assert set(samplers) <= ({"guided", "uniform", "path"} if adaptive else {"guided"})
