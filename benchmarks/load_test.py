@@ -13,13 +13,14 @@ and the last is reported (the connections are open by then, as a poller's are).
 The client is aiohttp (the `bench` extra), not the farm's httpx: httpx's AsyncClient is itself
 slow under hundreds of concurrent requests (encode/httpx#3215): against a FastAPI route that
 does nothing, 200 concurrent GETs took 2.5-5.5 s with httpx and 0.12 s with aiohttp on the
-2-core VM (RELIABILITY.md).
+2-core VM (RELIABILITY.md). PSSFARM_WORKER_NICE in the environment reaches the farm it starts.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -77,7 +78,9 @@ async def workers_idle(session, count: int, timeout_s: float = 120) -> None:
 
 async def main(polls: int, submits: int) -> None:
     folder = Path(tempfile.mkdtemp(prefix="pssfarm-load-"))
-    farm = start_up(folder, workers=2)
+    # The farm's settings under test pass through (start_up gives its farm a clean environment).
+    passed = {k: v for k, v in os.environ.items() if k == "PSSFARM_WORKER_NICE"}
+    farm = start_up(folder, workers=2, **passed)
     scene = DOOR_GAP.read_bytes()
 
     def submission(spec: dict):
