@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import worker.frame_guide as frame_guide  # noqa: E402
 from services.bench.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
+from services.cli_parsing import parse_params  # noqa: E402
 from worker.accumulate import LUMINANCE, PixelSums  # noqa: E402
 
 
@@ -34,7 +35,7 @@ def main() -> None:
         sys.exit(__doc__)
     scene, res = sys.argv[1], tuple(int(v) for v in sys.argv[2].split("x"))
     spp, seeds = int(sys.argv[3]), int(sys.argv[4])
-    params = dict(kv.split("=", 1) for kv in sys.argv[5:])
+    params = parse_params(sys.argv[5:])
     renderer = open_renderer(scene, method_over_relay("relay", base_spec(res, None)).spec, params, "llvm_ad_rgb", 0)
 
     # Each learning iteration's samples as the pass files them (copies: the pass pools the
@@ -48,9 +49,10 @@ def main() -> None:
         captured["iterations"].append((f"{sums.count} spp", copy, sums))
         file(traced, sums, first, measuring)
 
-    def spy_choose(world, traced):
-        captured["traced"], captured["chosen"] = traced, choose(world, traced)
-        return captured["chosen"]
+    def spy_choose(world, traced, directional_weight):
+        share = choose(world, traced, directional_weight)  # (sets, their weight)
+        captured["traced"], captured["chosen"] = traced, share[0]
+        return share
 
     frame_guide.LearningSamples.file, frame_guide.image_share = spy_file, spy_choose
     for seed in range(seeds):

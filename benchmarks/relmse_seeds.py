@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.bench.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
 from services.bench.metrics import mape, relmse  # noqa: E402
+from services.cli_parsing import parse_params  # noqa: E402
 from services.imageio import read_exr  # noqa: E402
 
 SEEDS = int(os.environ.get("SEEDS", "3"))
@@ -37,8 +38,10 @@ def main() -> None:
     channels, _ = read_exr(reference)
     ref = np.stack([channels["R"], channels["G"], channels["B"]], axis=-1)
     base = base_spec(res, None)
-    params = dict(a.split("=", 1) for a in sys.argv[5:] if "=" in a and "{" not in a)
-    for text in [a for a in sys.argv[5:] if not ("=" in a and "{" not in a)]:
+    # A scene parameter is KEY=VALUE; a method a name or NAME:JSON (whose JSON has braces).
+    is_param = [("=" in a and "{" not in a) for a in sys.argv[5:]]
+    params = parse_params([a for a, p in zip(sys.argv[5:], is_param) if p])
+    for text in [a for a, p in zip(sys.argv[5:], is_param) if not p]:
         method = method_over_relay(text, base)
         renderer = open_renderer(scene, method.spec, params, "llvm_ad_rgb", 0)
         render_frame(renderer, spp, ("warm", 0))  # compiles, outside the timings

@@ -128,9 +128,7 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     world = _learn(renderer, seed_key, spp, traced)
     guiding = renderer.spec.guiding
     if guiding.learning_in_image:
-        sets = image_share(world, traced)
-        weight = guiding.directional_learning_weight if world.pays and world.directions else 1.0
-        world.learning_image = LearntImage.pooled(sets, weight)
+        world.learning_image = LearntImage.pooled(*image_share(world, traced, guiding.directional_learning_weight))
     return world
 
 
@@ -156,8 +154,9 @@ class LearningSamples:
             self.guided.merge(sums)
 
 
-def image_share(world, traced: LearningSamples) -> list[PixelSums]:
-    """The learning samples that reach the image, beside the tiles' own.
+def image_share(world, traced: LearningSamples, directional_weight: float) -> tuple[list[PixelSums], float]:
+    """The learning samples that reach the image, beside the tiles' own, and what each of them
+    weighs against a tile sample there (``directional_weight`` for a directional frame, else 1).
 
     Every learning sample is unbiased, so any of them may join the tiles' samples with count
     weights (the tiles' ``combine`` "all"); a set whose relative variance per sample is r times
@@ -172,9 +171,8 @@ def image_share(world, traced: LearningSamples) -> list[PixelSums]:
       keeps the pixel unbiased; with 1/4 of the spp learnt (``world_learn_fraction``), 1/2
       lowers the variance for every r below 4.2 (10% at r = 2.2, 6% at r = 3). Measured against
       references at 256 spp with 1/8 learnt, the same seeds (``benchmarks/relmse_seeds.py``):
-      relMSE -5.0 to -8.0% on veach-ajar (4 seeds),
-      -5.2 to -5.6% on door-gap (3 seeds); weight 1/3 read -5.0 to -6.1% and -4.5 to -4.7%, weight 1
-      -1.8 to -9.7% and -1.8 to -3.4%;
+      relMSE -5.7 to -8.0% on veach-ajar (4 seeds), -5.2 to -5.6% on door-gap (3 seeds);
+      weight 1/3 read -5.0 to -6.1% and -4.5 to -4.7%, weight 1 -1.8 to -9.7% and -1.8 to -3.4%;
     - a frame that keeps the light guide alone: the unguided first iteration r 2.0-3.6
       (staircase2 320x180 at 128 spp, many-lights 160x90 at 256), the guided ones 0.9-1.9, but
       the measuring one, half of whose lanes select emitters as the scene does, 1.6 on
@@ -186,14 +184,17 @@ def image_share(world, traced: LearningSamples) -> list[PixelSums]:
       light guide's only where its learning measured it no worse than the scene's own
       selection (``light_gain`` >= 1; else the unguided first iteration alone).
     """
-    if world.pays:
+    weight = 1.0
+    if world.pays and world.directions:
+        chosen, weight = [traced.guided], directional_weight
+    elif world.pays:
         # (A lights-only frame that pays was measured: it keeps the light guide on its gain.)
-        chosen = [traced.guided] if world.directions else [traced.guided, traced.measured_with_guide]
+        chosen = [traced.guided, traced.measured_with_guide]
     elif world.light_gain is not None and world.light_gain >= 1.0:
         chosen = [traced.first, traced.guided, traced.measured]
     else:
         chosen = [traced.first]
-    return [sums for sums in chosen if sums is not None]
+    return [sums for sums in chosen if sums is not None], weight
 
 
 def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
