@@ -86,7 +86,7 @@ class GuidingSpec(BaseModel):
         4, ge=1, le=64, description="world guide: how many bounces it serves, from world_from_bounce on (each "
                                     "guided vertex can double a path's weight: deep paths stay with the BSDF; "
                                     "veach-ajar 160x90 at 512 spp read 3, 4, 5 bounces at relMSE 0.064, 0.059, "
-                                    "0.064 for the same time, door-gap the same for 3 to 5)")
+                                    "0.064 within 5% of the same time, door-gap the same for 3 to 5)")
     world_rr: float = Field(
         4.0, ge=0.0, le=1000.0, description="world guide: guide-driven Russian roulette window (0 = Mitsuba's "
                                             "throughput rule only); a path survives with at least this times "
