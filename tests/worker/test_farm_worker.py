@@ -47,9 +47,11 @@ class E2EFarm:
         self.logs: list[Path] = []
 
     def spawn(self, name: str, args: list[str], data_dir: Path) -> subprocess.Popen:
-        log = self.root / f"{name}.log"
+        # One log per process: worker numbers restart with every test, and a log reused (appended
+        # to) would show an earlier test's lines to this one's waits.
+        log = self.root / f"{len(self.logs) + 1:02d}-{name}.log"
         self.logs.append(log)
-        with open(log, "ab") as out:
+        with open(log, "wb") as out:
             return subprocess.Popen(pssfarm(*args), env={**self.env, "PSSFARM_DATA_DIR": str(data_dir)},
                                     stdout=out, stderr=subprocess.STDOUT)
 
