@@ -73,7 +73,7 @@ image; the measured gain is the sample's, not time's, so every worker decides th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -222,6 +222,9 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
         if samples_so_far:
             region_mean = region_mean_luminance(lum_sum / samples_so_far, pixel_region, num_regions)
             lane_pixel = region_mean[pixel_region].astype(np.float32)
+        # The first iteration's zero ratio is measured with a shadow ray for every emitter
+        # sample, as the thresholds were (pss_guided.shadow_test); the others skip the useless ones.
+        arrays = replace(world.arrays, every_shadow_ray=True) if it_index == 0 else world.arrays
         # Bands of rows x spp passes, each at most MAX_RECORD_WAVEFRONT samples.
         spp_passes = max(1, math.ceil(width * iteration_spp / MAX_RECORD_WAVEFRONT))
         for pass_index, pass_spp in enumerate(split_spp(iteration_spp, spp_passes)):
@@ -231,7 +234,7 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
                 band_height = min(rows, height - y0)
                 seed = derive_seed(*seed_key, "world-learn", it_index, pass_index, y0)
                 out = renderer.tracer.trace(
-                    0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=world.arrays, collect_world=True,
+                    0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=arrays, collect_world=True,
                     lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp))
                 rgb = np.where(np.isfinite(out.rgb).all(axis=1, keepdims=True), out.rgb, 0.0)
                 lum = rgb @ LUMINANCE

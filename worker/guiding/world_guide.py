@@ -232,6 +232,7 @@ class GuideArrays:
     lights: object = None   # LightArrays of the light guide (worker/guiding/light_guide.py), or None
     directions: bool = True  # False: the kernel samples no direction from the guide (lights only)
     compare_lights: bool = False  # learning: every other lane selects emitters as the scene does
+    every_shadow_ray: bool = False  # learning's first iteration: NEE tests every sample (pss_guided.shadow_test)
 
 
 class WorldGuide:

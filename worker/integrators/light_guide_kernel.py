@@ -4,8 +4,8 @@ The Dr.Jit twin of ``worker.guiding.light_guide`` (its NumPy ``sample`` is the r
 tested). It replaces ``Scene.sample_emitter_direction`` and ``Scene.pdf_emitter_direction``,
 which select emitters by the scene's fixed weights, with the same steps taken with the
 cell's probabilities: choose the emitter with the first number (alias table), reuse what is
-left of that number and the second one to sample a point on it, test visibility, divide by
-both densities.
+left of that number and the second one to sample a point on it, divide by both densities (the
+kernel tests visibility afterwards, as it does for the scene's own selection).
 """
 
 from __future__ import annotations
@@ -79,23 +79,21 @@ def select_emitter(world: dict, cell: mi.UInt32, u: mi.Float, active) -> tuple[m
     return index, within, dr.gather(mi.Float, world["light_prob"], cell * count + index, active)
 
 
-def sample_emitter_direction(scene: mi.Scene, world: dict, cell: mi.UInt32, si: mi.SurfaceInteraction3f,
+def sample_emitter_direction(world: dict, cell: mi.UInt32, si: mi.SurfaceInteraction3f,
                              u: mi.Point2f, active) -> tuple[mi.DirectionSample3f, mi.Spectrum, mi.UInt32]:
-    """(ds, weight, emitter index): NEE with the cell's emitter selection, visibility tested.
+    """(ds, weight, emitter index): NEE with the cell's emitter selection, visibility *not* tested.
 
-    ``weight`` is L_e V / (P(e | c) p_e) and ``ds.pdf`` is P(e | c) p_e (0 when occluded), as
-    Mitsuba's ``sample_emitter_direction(test_visibility=True)`` returns them for its own selection.
+    ``weight`` is L_e / (P(e | c) p_e) and ``ds.pdf`` is P(e | c) p_e, as Mitsuba's
+    ``sample_emitter_direction(test_visibility=False)`` returns them for its own selection; the
+    kernel casts the shadow ray afterwards, only where the BSDF can use the sample
+    (``pss_guided.shadow_test``).
     """
     index, within, p_select = select_emitter(world, cell, u.x, active)
     emitter = dr.gather(mi.EmitterPtr, world["emitters"], index, active)
     ds, weight = emitter.sample_direction(si, mi.Point2f(within, u.y), active)
-    active &= (ds.pdf != 0.0) & (p_select > 0.0)
-    visible = active & ~scene.ray_test(si.spawn_ray_to(ds.p), active)
-    # As Mitsuba's own: an occluded sample has density 0 (the kernel's statistics count only
-    # the visible ones, like those of Mitsuba's selection: the zero-radiance ratio must not
-    # change meaning with the number of lights).
-    ds.pdf = dr.select(visible, ds.pdf * p_select, 0.0)
-    weight = dr.select(visible, weight / p_select, 0.0)
+    drawn = active & (ds.pdf != 0.0) & (p_select > 0.0)
+    ds.pdf = dr.select(drawn, ds.pdf * p_select, 0.0)
+    weight = dr.select(drawn, weight / p_select, 0.0)
     return ds, weight, index
 
 

@@ -42,6 +42,11 @@ Primary sample space guided path tracer (``pss_guided``)
  * - world_record_depths
    - |int|
    - K: world-guide records are kept for the first K vertices of a path (Default: 4)
+ * - every_shadow_ray
+   - |bool|
+   - Cast NEE's shadow ray for every emitter sample, as Mitsuba's ``path`` does, instead of only
+     where the BSDF value towards it is non-zero (same pixels; for timing comparisons,
+     ``benchmarks/kernel_timings.py``) (Default: false)
 
 A unidirectional path tracer with BSDF sampling, next-event estimation (NEE)
 combined by multiple importance sampling (power heuristic), and Russian
@@ -90,8 +95,11 @@ contribution instead would compound the previous tree into the next.
 
 **Zero-radiance statistics** (the paper's Table 1): per lane, ``zero_path`` is
 true when the camera path gathered no emission through BSDF sampling (its own
-"full path" brought back nothing), ``nee_count`` counts emitter samples taken and
-``nee_zero`` those that contributed nothing (occluded, or facing away).
+"full path" brought back nothing), ``nee_count`` counts the emitter samples that reached
+their emitter (occluded ones have density 0, as in Mitsuba) and ``nee_zero`` those of them
+that contributed nothing. Outside the learning pass a sample towards which the BSDF is 0 is
+not traced and counts as occluded (``shadow_test``; the learning pass's first iteration,
+whose zero ratio decides how the frame renders, traces every one).
 
 **The relay: a world-space guide after the PSS bounces.** With ``world`` (the arrays of a
 ``worker.guiding.world_guide.WorldGuide``) the direction at a vertex of bounces
@@ -170,6 +178,32 @@ def luminance(value: mi.Spectrum) -> mi.Float:
     return LUMINANCE[0] * value[0] + LUMINANCE[1] * value[1] + LUMINANCE[2] * value[2]
 
 
+def shadow_test(scene: mi.Scene, si: mi.SurfaceInteraction3f, ds: mi.DirectionSample3f, em_weight: mi.Spectrum,
+                bsdf_value_em: mi.Spectrum, active_em, every_sample: bool = False
+                ) -> tuple[mi.DirectionSample3f, mi.Spectrum, mi.Bool]:
+    """The emitter sample's visibility, tested only where the BSDF value towards it is non-zero.
+
+    NEE's contribution is f(w_y) L_e V / p: where f is exactly 0 (an emitter behind a surface that
+    only reflects, the far side of a one-sided BSDF) V cannot change it, and Mitsuba's own
+    ``sample_emitter_direction(test_visibility=True)`` would still cast the ray. Such a sample
+    is treated as an occluded one (density and weight 0), so the pixel is the same value for
+    value (up to float rounding); the zero-radiance statistics count it as they count occluded
+    samples (not at all). Measured with ``mi.render`` at 4 spp against the test of every
+    sample: veach-ajar's kernel 18% faster, cornell-box 7%, staircase2 4% (BENCHMARKS.md).
+
+    ``every_sample`` tests them all, as Mitsuba does: the learning pass's first iteration, whose
+    zero ratio decides how a frame renders, with thresholds measured on that definition (a
+    visible emitter behind the surface counts as a sample that brought nothing; without the
+    test cornell-box read 0.29 instead of 0.40, mitsuba-matpreview 0.02 instead of 0.16).
+    """
+    test = active_em
+    if not every_sample:
+        test = test & dr.any(bsdf_value_em != 0.0) & dr.any(em_weight != 0.0)
+    visible = test & ~scene.ray_test(si.spawn_ray_to(ds.p), test)
+    ds.pdf = dr.select(visible, ds.pdf, 0.0)
+    return ds, dr.select(visible, em_weight, 0.0), visible
+
+
 class PSSGuidedIntegrator(mi.SamplingIntegrator):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
@@ -183,6 +217,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         self.world_rr = props.get("world_rr", 4.0)
         self.world_resolution = props.get("world_resolution", 16)
         self.world_record_depths = props.get("world_record_depths", 4)
+        self.every_shadow_ray = props.get("every_shadow_ray", False)
         if self.max_depth < 0 and self.max_depth != -1:
             raise ValueError("max_depth must be -1 (infinite) or >= 0")
         if self.dims_per_bounce not in (2, 3):
@@ -257,6 +292,8 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         # A learning pass for the light guide alone (directions off) keeps no directional record:
         # nothing would be built from them.
         record_directions = record_world and use_directions
+        # The learning pass's first iteration measures the frame's zero ratio as it always did.
+        every_shadow_ray = self.every_shadow_ray or (use_world and world.get("every_shadow_ray", False))
         if dr.hint(record_world, mode="scalar"):
             n = dr.width(ray)
             lane = dr.arange(mi.UInt32, n)
@@ -304,11 +341,11 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
                 cell_row = row == cell  # the vertex is one the light guide serves
                 if dr.hint(compare_lights, mode="scalar"):
                     row = dr.select(scene_lane, mi.UInt32(world["light_scene_row"]), row)
-                ds, em_weight, light_e = lg.sample_emitter_direction(scene, world, row, si, sampler.next_2d(),
-                                                                     active_em)
+                ds, em_weight, light_e = lg.sample_emitter_direction(world, row, si, sampler.next_2d(), active_em)
                 light_tried = active_em  # a failed emitter sample is a record of no light
             else:
-                ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), True, active_em)
+                # Visibility is tested below, once the BSDF says whether the sample can matter.
+                ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), False, active_em)
             active_em &= ds.pdf != 0.0
             wo = si.to_local(ds.d)
 
@@ -319,6 +356,8 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             sample1, sample2 = self._guided_numbers(guided_u, depth, sampler, active_next)
             bsdf_value_em, bsdf_pdf_em, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
                 bsdf_ctx, si, wo, sample1, sample2, active_next)
+            ds, em_weight, active_em = shadow_test(scene, si, ds, em_weight, bsdf_value_em, active_em,
+                                                   every_sample=every_shadow_ray)
             wo_world = si.to_world(bsdf_sample.wo)   # Next direction (world space)
             dir_pdf = bsdf_sample.pdf                # ... the density it was drawn with
             dir_weight = bsdf_weight                 # ... f cos / density

@@ -31,6 +31,7 @@ def kernel_inputs(arrays, lane_alpha: np.ndarray, lane_pixel: np.ndarray, keep_a
         **lights,
         "directions": bool(arrays.directions),
         "compare_lights": bool(arrays.compare_lights),
+        "every_shadow_ray": bool(arrays.every_shadow_ray),
         "prob": to_float(arrays.prob, keep_alive),
         "threshold": to_float(arrays.threshold, keep_alive),
         "alias": to_uint(arrays.alias, keep_alive),

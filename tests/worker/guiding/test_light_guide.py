@@ -163,7 +163,7 @@ def test_the_nee_density_is_the_one_mis_is_given(many_lights):
     si = scene.ray_intersect(mi.Ray3f(origin, mi.Vector3f(0, -1, 0)))
     cell = mi.UInt32(rng.integers(0, guide.num_cells, n).astype(np.uint32))
     u = mi.Point2f(mi.Float(rng.random(n).astype(np.float32)), mi.Float(rng.random(n).astype(np.float32)))
-    ds, weight, index = lg.sample_emitter_direction(scene, world, cell, si, u, True)
+    ds, weight, index = lg.sample_emitter_direction(world, cell, si, u, True)
     pdf = lg.pdf_emitter_direction(world, cell, mi.Interaction3f(si), ds, ~ds.delta)
     drawn, again = np.array(ds.pdf), np.array(pdf)
     area = ~np.array(ds.delta) & (drawn > 0)
