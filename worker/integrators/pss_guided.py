@@ -188,8 +188,9 @@ def shadow_test(scene: mi.Scene, si: mi.SurfaceInteraction3f, ds: mi.DirectionSa
     ``sample_emitter_direction(test_visibility=True)`` would still cast the ray. Such a sample
     is treated as an occluded one (density and weight 0), so the pixel is the same value for
     value (up to float rounding); the zero-radiance statistics count it as they count occluded
-    samples (not at all). Measured with ``mi.render`` at 4 spp against the test of every
-    sample: veach-ajar's kernel 18% faster, cornell-box 7%, staircase2 4% (BENCHMARKS.md).
+    samples (not at all). The unguided kernel against the test of every sample
+    (``benchmarks/kernel_timings.py``, ``mi.render`` at 4 spp): veach-ajar 21% less time,
+    staircase2 9%, cornell-box 5% (BENCHMARKS.md).
 
     ``every_sample`` tests them all, as Mitsuba does: the learning pass's first iteration, whose
     zero ratio decides how a frame renders, with thresholds measured on that definition (a
