@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from services.imageio import write_exr, write_preview_png
+from worker.film_filter import develop
 from worker.tile_result import FRAME_DECISION_KEYS, TileResult
 
 
@@ -30,13 +31,21 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
     """Put tiles together into (rgb (H,W,3) float32, spp (H,W) uint32, variance (H,W) float32, stats_rows).
 
-    Every pixel must come from exactly one tile. ``stats_rows`` has one row per
+    Every pixel must come from exactly one tile. Its value is the sum of every tile's
+    filter-weighted sums there (its own tile's and, within the film filter's radius, the
+    neighbours' margins: ``TileResult.sums``), added in tile order and divided once by the sum
+    of weights, as Mitsuba develops its film (worker/film_filter.py). ``stats_rows`` has one row per
     (tile, guiding region), ordered by tile index then region: the tile's rectangle
     and timings and the region's own statistics;
     a tile without regions gives one row with ``region`` = None. Tile-level values carry a
     ``tile_`` prefix (``tile_total_s``, ``tile_compile_s``, ...).
     """
-    rgb = np.zeros((height, width, 3), np.float32)
+    margins = {result.margin for result in tile_results}
+    if len(margins) > 1:
+        raise AssemblyError(f"the tiles were filtered with different margins {sorted(margins)}")
+    m = margins.pop() if margins else 0
+    rgb_sum = np.zeros((height + 2 * m, width + 2 * m, 3))  # the frame and its margin, as in a tile
+    weight_sum = np.zeros((height + 2 * m, width + 2 * m))
     spp = np.zeros((height, width), np.uint32)
     variance = np.zeros((height, width), np.float32)
     covered = np.zeros((height, width), bool)
@@ -46,9 +55,12 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]
         if t.x0 < 0 or t.y0 < 0 or t.x0 + t.width > width or t.y0 + t.height > height:
             raise AssemblyError(f"tile {t.index} ({t.width}x{t.height} at {t.x0},{t.y0}) lies outside "
                                 f"the {width}x{height} frame")
+        tile_rgb_sum, tile_weight_sum = result.sums()
         shapes = {"rgb": (result.rgb.shape, (t.height, t.width, 3)),
                   "spp": (result.spp.shape, (t.height, t.width)),
-                  "variance": (result.variance.shape, (t.height, t.width))}
+                  "variance": (result.variance.shape, (t.height, t.width)),
+                  "rgb_sum": (tile_rgb_sum.shape, (t.height + 2 * m, t.width + 2 * m, 3)),
+                  "weight_sum": (tile_weight_sum.shape, (t.height + 2 * m, t.width + 2 * m))}
         for name, (got, want) in shapes.items():
             if tuple(got) != want:
                 raise AssemblyError(f"tile {t.index}: {name} has shape {tuple(got)}, expected {want}")
@@ -56,7 +68,10 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]
         if covered[window].any():
             raise AssemblyError(f"tile {t.index} overlaps another tile")
         covered[window] = True
-        rgb[window] = result.rgb
+        # (The tile's block starts m pixels before the tile: at (x0, y0) in the padded frame.)
+        block = (slice(t.y0, t.y0 + t.height + 2 * m), slice(t.x0, t.x0 + t.width + 2 * m))
+        rgb_sum[block] += tile_rgb_sum
+        weight_sum[block] += tile_weight_sum
         spp[window] = result.spp
         variance[window] = result.variance
 
@@ -69,6 +84,8 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]
     if not covered.all():
         missing = int((~covered).sum())
         raise AssemblyError(f"the tiles leave {missing} of {width * height} pixels of the frame uncovered")
+    inside = (slice(m, m + height), slice(m, m + width))
+    rgb = develop(rgb_sum[inside], weight_sum[inside]).astype(np.float32)
     return rgb, spp, variance, rows
 
 

@@ -13,6 +13,15 @@ combine (``GuidingSpec.combine``):
   s_k^2 the iteration's own mean per-sample variance there. The weights depend
   on the samples, so this is consistent but not strictly unbiased (the choice of
   Mueller et al. for practical path guiding in production); off by default.
+
+**The film's filter.** With a reconstruction filter other than the box (worker/film_filter.py)
+each iteration also splats its samples into :class:`~worker.film_filter.FilteredSums` (the
+tile plus a margin), and the same combination is applied to them sample by sample: iteration
+k's samples weigh c_k = w_k / n_k each (w_k its weight above, n_k its samples per pixel), so
+the filtered pixel is sum_k c_k A_k / sum_k c_k W_k (A the filter-weighted sums, W the sums of
+weights), which with the box filter (W_k = n_k) is the combination above. The weights of
+``inverse_variance`` vary by region; a pixel of the margin takes those of the nearest pixel of
+the tile. The variance channel stays that of the pixel's own samples (its box estimate).
 """
 
 from __future__ import annotations
@@ -27,24 +36,33 @@ LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 class PixelSums:
     """Sums of one iteration's samples per pixel: RGB, squared luminance and count."""
 
-    def __init__(self, pixels: int):
+    def __init__(self, pixels: int, filtered=None):
         self.rgb = np.zeros((pixels, 3))
+        # The same samples splatted with the film's filter (worker.film_filter.FilteredSums), or
+        # None for the box filter (then the per-pixel sums are the image's).
+        self.filtered = filtered
         self.lum_sq = np.zeros(pixels)
         self.count = 0  # samples per pixel (every pixel gets the same number)
         # What one of these samples weighs against one of the tile's own under combine "all"
         # (below 1: the samples of a frame's learning pass that are noisier than the tile's).
         self.sample_weight = 1.0
 
-    def add(self, rgb: np.ndarray, spp: int) -> None:
-        """Add ``spp`` samples per pixel; ``rgb`` (pixels * spp, 3) is ordered by pixel."""
-        self.add_band(0, rgb.reshape(len(self.lum_sq) * spp, 3), spp)  # (the reshape checks the size)
+    def add(self, rgb: np.ndarray, spp: int, offsets: np.ndarray | None = None) -> None:
+        """Add ``spp`` samples per pixel; ``rgb`` (pixels * spp, 3) is ordered by pixel,
+        ``offsets`` (pixels * spp, 2) are their positions in their pixels (needed with a filter)."""
+        self.add_band(0, rgb.reshape(len(self.lum_sq) * spp, 3), spp, offsets=offsets)  # (checks the size)
         self.count += spp
 
-    def add_band(self, first_pixel: int, rgb: np.ndarray, spp: int, keep: np.ndarray | None = None) -> None:
+    def add_band(self, first_pixel: int, rgb: np.ndarray, spp: int, keep: np.ndarray | None = None,
+                 offsets: np.ndarray | None = None) -> None:
         """Add ``spp`` samples to each of the pixels from ``first_pixel`` on (``rgb`` ordered by
         pixel, as in :meth:`add`), or of them those ``keep`` (pixels, spp) marks, leaving
         :attr:`count` to the caller: a frame traced in bands of rows, every pixel of which gets
         the same number of samples in the end."""
+        if self.filtered is not None:
+            if offsets is None:
+                raise ValueError("a filtered PixelSums needs the samples' offsets in their pixels")
+            self.filtered.add_rows(first_pixel // self.filtered.width, rgb, spp, offsets, keep)
         rgb = rgb.reshape(-1, spp, 3).astype(np.float64)
         if keep is not None:
             rgb = rgb * keep[:, :, None]
@@ -58,6 +76,8 @@ class PixelSums:
         self.rgb += other.rgb
         self.lum_sq += other.lum_sq
         self.count += other.count
+        if self.filtered is not None:
+            self.filtered.merge(other.filtered)
 
     def mean(self) -> np.ndarray:
         return self.rgb / max(self.count, 1)
@@ -71,14 +91,12 @@ class PixelSums:
         return np.maximum(self.lum_sq - n * mean_lum ** 2, 0.0) / (n - 1)
 
 
-def combine(iterations: list[PixelSums], mode: str,
-            pixel_region: np.ndarray, num_regions: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """(rgb mean (P,3), variance of the mean (P,), samples in the image) from the iterations,
-    in schedule order (the last one is the render iteration)."""
+def iteration_weights(iterations: list[PixelSums], mode: str, pixel_region: np.ndarray,
+                      num_regions: int) -> tuple[list[PixelSums], np.ndarray]:
+    """(the iterations that hold samples, their weights (K, P) per pixel, summing to 1 over K)."""
     used = [s for s in iterations if s.count > 0]
     if mode == "last" or len(used) == 1:
-        final = iterations[-1]
-        return final.mean(), final.sample_variance() / max(final.count, 1), final.count
+        return [iterations[-1]], np.ones((1, len(pixel_region)))
     if mode == "all":
         # Fixed weights, whatever the samples: the combination stays unbiased.
         weights = np.array([[s.count * s.sample_weight] for s in used],
@@ -98,7 +116,17 @@ def combine(iterations: list[PixelSums], mode: str,
         weights[:, fallback] = np.broadcast_to(counts, (len(used), len(pixel_region)))[:, fallback]
     else:
         raise ValueError(f"combine mode {mode!r}: use last, all or inverse_variance")
-    weights = weights / weights.sum(axis=0, keepdims=True)
+    return used, weights / weights.sum(axis=0, keepdims=True)
+
+
+def combine(iterations: list[PixelSums], mode: str,
+            pixel_region: np.ndarray, num_regions: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """(rgb mean (P,3), variance of the mean (P,), samples in the image) from the iterations,
+    in schedule order (the last one is the render iteration)."""
+    used, weights = iteration_weights(iterations, mode, pixel_region, num_regions)
+    if len(used) == 1:
+        final = used[0]
+        return final.mean(), final.sample_variance() / max(final.count, 1), final.count
     mean = sum(w[:, None] * s.mean() for w, s in zip(weights, used))
     # A set of one sample per pixel (the frame's one learning sample of a frame that renders
     # without its guide) has no sample variance of its own: it gets the others' (the same
@@ -110,34 +138,67 @@ def combine(iterations: list[PixelSums], mode: str,
     return mean, variance, sum(s.count for s in used)
 
 
+def combine_filtered(iterations: list[PixelSums], mode: str, pixel_region: np.ndarray, num_regions: int,
+                     width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """The filtered sums of the combination (module docstring): (rgb (h + 2n, w + 2n, 3),
+    weight (h + 2n, w + 2n)) over the tile (``width`` x ``height``) and its margin n, each
+    iteration's samples weighing c_k = w_k / n_k."""
+    used, weights = iteration_weights(iterations, mode, pixel_region, num_regions)
+    margin = used[0].filtered.filter.margin
+    # Each pixel of the block takes the weights of the nearest pixel of the tile.
+    rows = np.clip(np.arange(height + 2 * margin) - margin, 0, height - 1)
+    cols = np.clip(np.arange(width + 2 * margin) - margin, 0, width - 1)
+    nearest = (rows[:, None] * width + cols[None, :])
+    rgb = np.zeros((height + 2 * margin, width + 2 * margin, 3))
+    weight = np.zeros((height + 2 * margin, width + 2 * margin))
+    for w, s in zip(weights, used):
+        per_sample = (w / s.count)[nearest]
+        rgb += per_sample[..., None] * s.filtered.rgb
+        weight += per_sample * s.filtered.weight
+    return rgb, weight
+
+
 class LearntImage:
     """Samples of a frame's learning pass that reach the image (worker/frame_guide.py), kept
-    as each pixel's mean RGB and per-sample luminance variance in float32: they travel with the
-    frame's guide to every worker (16 bytes a pixel), and a worker that learnt the guide itself
+    as each pixel's mean RGB and per-sample luminance variance in float32 (with a filter other
+    than the box, also the frame's filter-weighted sums and sums of weights, :attr:`filtered_rgb`
+    and :attr:`filtered_weight`, (H, W, 3) and (H, W)): they travel with the frame's guide to
+    every worker (16 bytes a pixel, 32 with a filter), and a worker that learnt the guide itself
     rounds them the same way, so every tile gets the same bits from either. ``sample_weight``
     is what one of them weighs against one of a tile's samples (a fixed number: unbiased)."""
 
-    def __init__(self, mean: np.ndarray, variance: np.ndarray, count: int, sample_weight: float = 1.0):
+    def __init__(self, mean: np.ndarray, variance: np.ndarray, count: int, sample_weight: float = 1.0,
+                 filtered_rgb: np.ndarray | None = None, filtered_weight: np.ndarray | None = None):
         self.mean = np.asarray(mean, dtype=np.float32)          # (pixels, 3)
         self.variance = np.asarray(variance, dtype=np.float32)  # (pixels,)
         self.count = int(count)                                  # samples per pixel
         self.sample_weight = float(sample_weight)
+        self.filtered_rgb = None if filtered_rgb is None else np.asarray(filtered_rgb, dtype=np.float32)
+        self.filtered_weight = None if filtered_weight is None else np.asarray(filtered_weight, dtype=np.float32)
 
     @classmethod
     def pooled(cls, iterations: list[PixelSums], sample_weight: float = 1.0) -> "LearntImage | None":
         """The iterations' samples as one set (count weights: each is unbiased), each of them
-        weighing ``sample_weight`` in the image; None if none."""
+        weighing ``sample_weight`` in the image; None if none. Frame-wide sums: a filtered
+        iteration's margin (beyond the frame) is dropped, as Mitsuba's film drops its border."""
         iterations = [s for s in iterations if s.count > 0]
         if not iterations or sample_weight <= 0.0:
             return None
-        pool = PixelSums(len(iterations[0].lum_sq))
+        first = iterations[0]
+        pool = PixelSums(len(first.lum_sq))
         for s in iterations:
             pool.merge(s)
-        return cls(pool.mean(), pool.sample_variance(), pool.count, sample_weight)
+        filtered_rgb = filtered_weight = None
+        if first.filtered is not None:
+            filtered_rgb = sum(s.filtered.interior()[0] for s in iterations)
+            filtered_weight = sum(s.filtered.interior()[1] for s in iterations)
+        return cls(pool.mean(), pool.sample_variance(), pool.count, sample_weight, filtered_rgb, filtered_weight)
 
-    def pixel_sums(self, pixels: np.ndarray) -> PixelSums:
+    def pixel_sums(self, pixels: np.ndarray, tile=None, film_filter=None) -> PixelSums:
         """The sums of the given pixels (indices into the frame, a tile's pixels in its order),
-        to combine with a tile's iterations."""
+        to combine with a tile's iterations; with a filter, ``tile`` (its rectangle) gets the
+        learning samples' filtered sums on its own pixels (they already hold what every
+        learning sample splatted there; the margin is left to the neighbouring tiles)."""
         n = self.count
         sums = PixelSums(len(pixels))
         mean = self.mean[pixels].astype(np.float64)
@@ -145,4 +206,14 @@ class LearntImage:
         sums.lum_sq = self.variance[pixels].astype(np.float64) * (n - 1) + n * (mean @ LUMINANCE) ** 2
         sums.count = n
         sums.sample_weight = self.sample_weight
+        if self.filtered_rgb is not None:
+            from worker.film_filter import FilteredSums
+
+            block = FilteredSums(film_filter, tile.x0, tile.y0, tile.width, tile.height)
+            m = film_filter.margin
+            inside = (slice(m, m + tile.height), slice(m, m + tile.width))
+            frame = (slice(tile.y0, tile.y0 + tile.height), slice(tile.x0, tile.x0 + tile.width))
+            block.rgb[inside] = self.filtered_rgb[frame]
+            block.weight[inside] = self.filtered_weight[frame]
+            sums.filtered = block
         return sums

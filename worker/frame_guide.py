@@ -217,7 +217,7 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
     it_index = 0
     while it_index < len(schedule):  # (a while: the first iteration may shorten the schedule)
         iteration_spp = schedule[it_index]
-        sums = PixelSums(width * height)
+        sums = renderer.new_pixel_sums(0, 0, width, height)
         lane_pixel = None
         if samples_so_far:
             region_mean = region_mean_luminance(lum_sum / samples_so_far, pixel_region, num_regions)
@@ -239,7 +239,7 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
                 rgb = np.where(np.isfinite(out.rgb).all(axis=1, keepdims=True), out.rgb, 0.0)
                 lum = rgb @ LUMINANCE
                 lum_sum[band] += lum.reshape(-1, pass_spp).sum(axis=1)
-                sums.add_band(band.start, rgb, pass_spp)
+                sums.add_band(band.start, rgb, pass_spp, offsets=out.film_offset)
                 if meter is not None:  # (lanes as the kernel numbers them: odd ones select as the scene)
                     lanes = np.arange(len(lum))
                     scene_lane = (lanes & 1) == 1
@@ -248,7 +248,7 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
                     # with the guide (an odd pass_spp gives every other pixel one more).
                     with_guide = ~scene_lane.reshape(-1, pass_spp)
                     keep = with_guide & (np.cumsum(with_guide, axis=1) <= pass_spp // 2)
-                    measured_with_guide.add_band(band.start, rgb, pass_spp, keep)
+                    measured_with_guide.add_band(band.start, rgb, pass_spp, keep, out.film_offset)
                 world.add(*out.world_records)
                 if it_index == 0:
                     zero += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))
@@ -285,7 +285,7 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
             # first guided iteration, staircase2 read 1.14-1.25 there, 1.39-1.60 after the last).
             world.compare_lights = True
             meter = LightGainMeter(width, height)
-            measured_with_guide = PixelSums(width * height)
+            measured_with_guide = renderer.new_pixel_sums(0, 0, width, height)
         world.build()
         it_index += 1
     if world.lights_only and world.light_gain is None:

@@ -23,16 +23,31 @@ FRAME_DECISION_KEYS = ("renders_as", "world_zero_ratio", "light_gain", "learning
 @dataclass
 class TileResult:
     tile: Tile
-    rgb: np.ndarray        # (height, width, 3) float32: pixel means of the final iteration
+    rgb: np.ndarray        # (height, width, 3) float32: the tile's own estimate of its pixels
     spp: np.ndarray        # (height, width) uint32: samples that went into each pixel
-    variance: np.ndarray   # (height, width) float32: variance of each pixel's mean (luminance)
+    variance: np.ndarray   # (height, width) float32: variance of each pixel's mean (luminance, box)
     regions: list[dict] = field(default_factory=list)  # one stats record per guiding region
     timings: dict = field(default_factory=dict)        # seconds: compile, render, tree, total
+    # What the compositor adds up (worker/film_filter.py): the film filter's weighted sums of the
+    # tile's samples over the tile and a margin of ``margin`` pixels on every side, (height + 2
+    # margin, width + 2 margin, 3) and (height + 2 margin, width + 2 margin), float32. None: the
+    # box filter's, ``rgb`` with weight 1.
+    rgb_sum: np.ndarray | None = None
+    weight_sum: np.ndarray | None = None
+    margin: int = 0
+
+    def sums(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb_sum, weight_sum) as the compositor adds them."""
+        if self.rgb_sum is None:
+            return self.rgb, np.ones(self.rgb.shape[:2], np.float32)
+        return self.rgb_sum, self.weight_sum
 
     def to_bytes(self) -> bytes:
         buffer = io.BytesIO()
-        meta = {"tile": self.tile.__dict__, "regions": self.regions, "timings": self.timings}
-        np.savez(buffer, rgb=self.rgb, spp=self.spp, variance=self.variance,
+        meta = {"tile": self.tile.__dict__, "regions": self.regions, "timings": self.timings,
+                "margin": self.margin}
+        sums = {} if self.rgb_sum is None else {"rgb_sum": self.rgb_sum, "weight_sum": self.weight_sum}
+        np.savez(buffer, rgb=self.rgb, spp=self.spp, variance=self.variance, **sums,
                  meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
         return buffer.getvalue()
 
@@ -40,5 +55,8 @@ class TileResult:
     def from_bytes(cls, data: bytes) -> "TileResult":
         with np.load(io.BytesIO(data)) as archive:
             meta = json.loads(archive["meta"].tobytes().decode())
+            sums = {"rgb_sum": archive["rgb_sum"], "weight_sum": archive["weight_sum"]} \
+                if "rgb_sum" in archive else {}
             return cls(tile=Tile(**meta["tile"]), rgb=archive["rgb"], spp=archive["spp"],
-                       variance=archive["variance"], regions=meta["regions"], timings=meta["timings"])
+                       variance=archive["variance"], regions=meta["regions"], timings=meta["timings"],
+                       margin=int(meta.get("margin", 0)), **sums)

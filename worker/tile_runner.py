@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from services.render_spec import RenderSpec, Tile, height_keeping_aspect, keeps_film_aspect
-from worker.accumulate import LUMINANCE, PixelSums, combine
+from worker.accumulate import LUMINANCE, PixelSums, combine, combine_filtered
 from worker.adaptive import decide, region_errors, region_mean_luminance
 from worker.guided_samples import draw_guided
 from worker.schedule import plan_iterations
@@ -135,6 +135,9 @@ class FrameRenderer:
                     f"resolution {self.width}x{self.height} does not keep the film's aspect ratio "
                     f"{film_w}x{film_h}; choose e.g. "
                     f"{self.width}x{height_keeping_aspect(self.width, (film_w, film_h))}")
+        # The film's reconstruction filter: samples are weighed as Mitsuba's film would weigh them.
+        from worker.film_filter import FilmFilter
+        self.film_filter = FilmFilter.of_film(self.sensor.film())
         self.max_depth = spec.max_depth if spec.max_depth is not None else (_scene_max_depth(self.scene) or 8)
         guiding = spec.guiding
         if spec.integrator == "path":
@@ -203,6 +206,14 @@ class FrameRenderer:
             return None
         prob = np.array(self.scene.pdf_emitter(self.dr.arange(self.mi.UInt32, count)), dtype=np.float64)
         return np.broadcast_to(prob, (count,)).copy()  # a scene of equal weights answers one number
+
+    def new_pixel_sums(self, x0: int, y0: int, width: int, height: int) -> PixelSums:
+        """Empty per-pixel sums of a rectangle of the frame, splatting with the film's filter
+        unless it is the box (worker/film_filter.py)."""
+        if self.film_filter.box:
+            return PixelSums(width * height)
+        from worker.film_filter import FilteredSums
+        return PixelSums(width * height, FilteredSums(self.film_filter, x0, y0, width, height))
 
     # ------------------------------------------------------------------
     def new_world_guide(self):
@@ -301,7 +312,7 @@ class FrameRenderer:
                               split_threshold=guiding.split_threshold,
                               count_zero_records=guiding.split_on == "records")
 
-        pixel_sums = [PixelSums(pixels) for _ in plan]
+        pixel_sums = [self.new_pixel_sums(tile.x0, tile.y0, tile.width, tile.height) for _ in plan]
         adaptive = guided and guiding.adaptive and sum(it.collect for it in plan) >= 2
         decision = None            # adaptive guiding's choice, made before the render iteration
         guided_trees = None        # (regions,) bool: trees the current iteration draws from (None: all)
@@ -387,7 +398,7 @@ class FrameRenderer:
                 # Every iteration's pixels are summed, whether or not they reach the image:
                 # the per-sample error of each iteration is reported (and adaptive guiding
                 # compares them).
-                pixel_sums[it_index].add(out.rgb, pass_spp)
+                pixel_sums[it_index].add(out.rgb, pass_spp, out.film_offset)
             if iteration.collect and forest is not None:
                 t0 = time.perf_counter()
                 forest.update()
@@ -424,12 +435,23 @@ class FrameRenderer:
         if learnt is not None and image_mode == "all":
             frame_pixels = (np.arange(tile.y0, tile.y0 + tile.height)[:, None] * self.width
                             + np.arange(tile.x0, tile.x0 + tile.width)).ravel()
-            image_sums = [learnt.pixel_sums(frame_pixels)] + pixel_sums
+            image_sums = [learnt.pixel_sums(frame_pixels, tile, self.film_filter)] + pixel_sums
         if guiding.world_auto and frame_world is not None:
             world_decision["learning_spp_in_image"] = learnt.count if image_sums is not pixel_sums else 0
         mean, variance, spp_image = combine(image_sums, image_mode, pixel_region, num_regions)
         h, w_ = tile.height, tile.width
-        rgb_img = mean.reshape(h, w_, 3).astype(np.float32)
+        # What the compositor adds up: the film filter's weighted sums over the tile and its
+        # margin (the box filter: the pixel means, weight 1), and the tile's own estimate of its
+        # pixels from them (its samples only; the frame's pixel also has its neighbours').
+        if self.film_filter.box:
+            rgb_sum, weight_sum = mean.reshape(h, w_, 3), np.ones((h, w_))
+            rgb_img = rgb_sum.astype(np.float32)
+        else:
+            from worker.film_filter import develop
+            rgb_sum, weight_sum = combine_filtered(image_sums, image_mode, pixel_region, num_regions, w_, h)
+            m = self.film_filter.margin
+            inside = (slice(m, m + h), slice(m, m + w_))
+            rgb_img = develop(rgb_sum[inside], weight_sum[inside]).astype(np.float32)
         # Each iteration's relative variance per sample in each region (mean over its pixels of
         # the per-sample variance, over the region's squared mean luminance in the image; see
         # worker/adaptive.py for why the region's mean): what one sample of that iteration's
@@ -480,8 +502,10 @@ class FrameRenderer:
             }
             regions.append(region)
 
+        # The film filter's splat (none with the box filter; the learning pass's is in frame_guide_s).
+        t_filter = sum(sums.filtered.seconds for sums in pixel_sums if sums.filtered is not None)
         timings = {"compile_s": t_compile, "render_s": t_render, "tree_s": t_tree, "world_guide_s": t_world,
-                   "frame_guide_s": t_frame_guide,
+                   "frame_guide_s": t_frame_guide, "filter_s": t_filter,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
                    "samples": int(sum(it.spp for it in plan) * pixels)}
         timings.update(world_decision)
@@ -490,4 +514,6 @@ class FrameRenderer:
             timings.update(world_records=0 if self.frame_scoped_world else int(world.records),
                            world_learnt_cells=world.learnt_cells)
         return TileResult(tile=tile, rgb=rgb_img, spp=np.full((h, w_), spp_image, dtype=np.uint32),
-                          variance=variance.reshape(h, w_).astype(np.float32), regions=regions, timings=timings)
+                          variance=variance.reshape(h, w_).astype(np.float32), regions=regions, timings=timings,
+                          rgb_sum=rgb_sum.astype(np.float32), weight_sum=weight_sum.astype(np.float32),
+                          margin=self.film_filter.margin)

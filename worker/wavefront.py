@@ -9,7 +9,9 @@ serves every tile of every frame. The samples come back to NumPy, where the tile
 runner accumulates pixels and feeds the guiding trees.
 
 Sample ``i`` of a wavefront belongs to tile pixel ``i // spp`` (row-major in the
-tile); each sample lands in exactly one pixel (a box reconstruction filter).
+tile), drawn at a uniform position within it; its sub-pixel position comes back with its value,
+so that the film's reconstruction filter can weigh it as Mitsuba's film would
+(``worker.film_filter``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ class WavefrontOutput:
     """Per-sample results, NumPy arrays of length N = pixels * spp."""
 
     rgb: np.ndarray          # (N, 3) float32: the sample's estimate (already weighted by 1/q)
+    film_offset: np.ndarray  # (N, 2) float32: where in its pixel the sample was drawn, in [0, 1)^2
     record: np.ndarray       # (N,) float32: tree record value (guided integrator only, else zeros)
     zero_path: np.ndarray    # (N,) bool: the full path brought back nothing
     nee_count: np.ndarray    # (N,) uint32: emitter samples taken
@@ -89,7 +92,8 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
     py = pixel // width
     px = pixel - py * width
     pos = mi.Point2f(mi.Float(px + x0), mi.Float(py + y0))
-    film_pos = (pos + sampler.next_2d()) * mi.Point2f(inv_width, inv_height)
+    offset = sampler.next_2d()
+    film_pos = (pos + offset) * mi.Point2f(inv_width, inv_height)
     aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
     time_sample = mi.Float(sensor.shutter_open())
     if sensor.shutter_open_time() > 0:
@@ -100,7 +104,8 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
     if hasattr(integrator, "sample_guided"):
         out = integrator.sample_guided(scene, sampler, ray, guided_u, guided_w, world, collect_world, True)
         L = out["L"] * ray_weight
-        base = (L[0], L[1], L[2], out["record"], out["zero_path"], out["nee_count"], out["nee_zero"])
+        base = (L[0], L[1], L[2], offset.x, offset.y,
+                out["record"], out["zero_path"], out["nee_count"], out["nee_zero"])
         if "world_index" in out:  # directional records (not kept for the light guide alone)
             base += (out["world_index"], out["world_L"], out["world_denom"], out["L_lum"],
                      out["world_nee_index"], out["world_nee_value"])
@@ -109,7 +114,7 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
         return base
     spec, _, _ = integrator.sample(scene, sampler, ray, None, True)
     L = spec * ray_weight
-    return L[0], L[1], L[2]
+    return L[0], L[1], L[2], offset.x, offset.y
 
 
 class WavefrontInterrupted(RuntimeError):
@@ -196,7 +201,8 @@ class WavefrontTracer:
             # Dr.Jit could not record this scene's kernel (e.g. "record(): Variable ... was created
             # before recording was started"): trace it unfrozen from now on. Same bits, about 10 ms
             # more per wavefront; the tile is not lost.
-            log.warning("frozen recording failed (%s); tracing this scene without dr.freeze", exc)
+            # (Dr.Jit's own message is the cause: "error encountered while recording" says no more.)
+            log.warning("frozen recording failed (%s); tracing this scene without dr.freeze", exc.__cause__ or exc)
             self._body = _trace_body
             outputs = self._body(*args)
         finally:
@@ -206,15 +212,17 @@ class WavefrontTracer:
         # Component by component: np.array() of a whole Color3f launches a packing kernel
         # whose IR depends on the wavefront size, i.e. one more compile per tile size.
         rgb = np.stack([np.array(outputs[c]) for c in range(3)], axis=1)
+        film_offset = np.stack([np.array(outputs[3]), np.array(outputs[4])], axis=1)
         world_records = None
         if collect_world:
-            # Outputs after the 7 statistics: 6 directional records unless the frame learns the
-            # light guide alone (world.directions False), then 2 of the light guide's if it has one.
-            at = 7
+            # Outputs after the 9 of every sample (RGB, offset, statistics): 6 directional records
+            # unless the frame learns the light guide alone (world.directions False), then 2 of the
+            # light guide's if it has one.
+            at = 9
             index, value, vertices = np.zeros(0, np.int64), np.zeros(0), 0
             if world.directions:
-                index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[7:13])
-                at = 13
+                index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[9:15])
+                at = 15
                 # A record: the radiance that arrived along the vertex's next direction, over the
                 # density it was drawn with: (L_final - L_vertex) / (lum(beta_next) p(w)); and the
                 # vertex's emitter sample, already a value.
@@ -231,7 +239,7 @@ class WavefrontTracer:
                 light_index, light_value = light_index[keep_light].astype(np.int64), light_value[keep_light]
             world_records = (index, value, vertices, light_index, light_value)
         if self.guided_capable:
-            record, zero_path, nee_count, nee_zero = (np.array(v) for v in outputs[3:7])
+            record, zero_path, nee_count, nee_zero = (np.array(v) for v in outputs[5:9])
         else:
             # The native integrator reports no statistics: zero counts (the runner reports None).
             record, zero_path = np.zeros(n, np.float32), np.zeros(n, bool)
@@ -242,7 +250,7 @@ class WavefrontTracer:
         # (cache_disk), which would hide per-tile recompiles on a second run.
         misses = [k for k in history if not k.get("cache_hit", False) or k.get("cache_disk", False)]
         compile_ms = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in misses)
-        return WavefrontOutput(rgb=rgb, record=record, zero_path=zero_path, nee_count=nee_count,
+        return WavefrontOutput(rgb=rgb, film_offset=film_offset, record=record, zero_path=zero_path, nee_count=nee_count,
                                nee_zero=nee_zero, kernel_s=time.perf_counter() - start,
                                compile_s=compile_ms / 1000.0, kernels_compiled=len(misses),
                                world_records=world_records)

@@ -27,7 +27,7 @@ from services.bench.frames import base_spec, open_renderer, render_frame, standa
 from services.imageio import read_exr, write_exr
 
 REFERENCE_SEED = ("bench-reference", 0)  # no method's rung uses this job key
-CACHE_VERSION = 1                        # bump when the way references are rendered changes
+CACHE_VERSION = 2                        # bump when the way references are rendered changes (2: the film's filter)
 
 
 @dataclass

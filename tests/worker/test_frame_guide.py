@@ -73,14 +73,27 @@ def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redi
     first = SharedFrameGuides(client, "worker-a", lock_ttl_s=2.0)
     second = SharedFrameGuides(client, "worker-b", lock_ttl_s=2.0)
     renderers = {"worker-a": new_renderer(), "worker-b": new_renderer()}  # each worker loads its own
-    # Two workers ask at once: one learns, the other waits for it and loads the bytes.
+    # Two workers ask at once: one learns, the other waits for it and loads the bytes. Each
+    # worker's heartbeat renews its lock while it learns, as farm_worker's does (without it a
+    # learning pass slowed past the 2 s by a loaded machine lost its lock and both learnt).
     got = {}
     threads = [threading.Thread(target=lambda s=s: got.setdefault(
         s.name, s.get("job1", 5, renderers[s.name], ("seed", 5)))) for s in (first, second)]
+    beating = threading.Event()
+
+    def heartbeats():
+        while not beating.wait(0.2):
+            first.renew()
+            second.renew()
+
+    heart = threading.Thread(target=heartbeats)
+    heart.start()
     for t in threads:
         t.start()
     for t in threads:
         t.join(120)
+    beating.set()
+    heart.join()
     assert first.learnt + second.learnt == 1 and first.loaded + second.loaded == 1
     np.testing.assert_array_equal(got["worker-a"].arrays.prob, got["worker-b"].arrays.prob)
     assert client.get(keys.frame_guide("job1", 5)) is not None

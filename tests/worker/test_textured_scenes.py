@@ -104,3 +104,42 @@ def test_a_recording_that_fails_falls_back_to_the_unfrozen_trace_with_the_same_b
         result = renderer.render_tile(tile, ("fallback", 0))
     np.testing.assert_array_equal(result.rgb, expected.rgb)
     assert "frozen recording failed" in caplog.text and "without dr.freeze" in caplog.text
+
+
+ORTHOGRAPHIC = """<scene version="3.0.0">
+    <sensor type="orthographic">
+        <transform name="to_world"><lookat origin="0, 0, 5" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="16"/>
+            <rfilter type="box"/></film>
+    </sensor>
+    <shape type="sphere"><float name="radius" value="0.8"/><bsdf type="diffuse"/></shape>
+    <emitter type="constant"/>
+</scene>
+"""
+
+
+def test_a_scene_dr_freeze_cannot_record_renders_unfrozen_with_the_same_bits(tmp_path, caplog):
+    """A real recording failure, the same error as the 775-shape scene's (issue #11): Mitsuba
+    3.9's orthographic camera keeps its sample-to-camera transform as an opaque Dr.Jit variable
+    that its ``traverse`` does not list (only ``to_world``), so ``dr.freeze`` meets a variable
+    "created before recording was started, but not specified as an input". The tracer falls back
+    to the unfrozen trace once, with a warning, and the pixels are those of an unfrozen renderer."""
+    from worker.wavefront import _trace_body
+
+    scene = tmp_path / "orthographic.xml"
+    scene.write_text(ORTHOGRAPHIC)
+    spec = RenderSpec(spp=16, tile_size=8, guiding=GuidingSpec(preset="farm"))
+    tiles = split_tiles(16, 16, 8)
+    expected = [FrameRenderer(scene, spec, freeze=False).render_tile(t, ("ortho", 0)) for t in tiles]
+    renderer = FrameRenderer(scene, spec)
+    with caplog.at_level(logging.WARNING, logger="pssfarm.worker"):
+        results = [renderer.render_tile(t, ("ortho", 0)) for t in tiles]
+    assert "was created before recording was started" in caplog.text  # Dr.Jit's own words, logged
+    # Once per tracer (the guided kernel, and Mitsuba's path where adaptive guiding used it): each
+    # stays unfrozen after its first failure.
+    tracers = [t for t in (renderer.tracer, renderer._path_tracer) if t is not None]
+    assert caplog.text.count("frozen recording failed") == len(tracers)
+    assert all(t._body is _trace_body for t in tracers)
+    for got, want in zip(results, expected):
+        np.testing.assert_array_equal(got.rgb, want.rgb)
+    assert np.mean([r.rgb.mean() for r in results]) > 0
