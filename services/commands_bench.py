@@ -20,7 +20,7 @@ bench_app = typer.Typer(name="bench", no_args_is_help=True,
 
 # Options shared by the commands.
 SceneOpt = Annotated[Path, typer.Option("--scene", help="Mitsuba 3 scene XML")]
-ResOpt = Annotated[Optional[str], typer.Option("--res", help="WIDTHxHEIGHT, same aspect as the film; "
+ResOpt = Annotated[Optional[str], typer.Option("--res", help="WIDTHxHEIGHT (the film's width and height set to it); "
                                                              "default: the film's")]
 OutOpt = Annotated[Path, typer.Option("--out", "-o", help="output folder")]
 ParamOpt = Annotated[Optional[list[str]], typer.Option("--param", "-p", help="scene <default> KEY=VALUE (repeatable)")]

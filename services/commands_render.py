@@ -23,7 +23,7 @@ def render(
     scene: Annotated[Path, typer.Argument(help="Mitsuba 3 scene XML")],
     out: Annotated[Path, typer.Option("--out", "-o", help="output folder")] = Path("out"),
     spp: Annotated[int, typer.Option(help="samples per pixel (collection + rendering)")] = 64,
-    res: Annotated[Optional[str], typer.Option(help="WIDTHxHEIGHT, same aspect as the film; default: the film's")] = None,
+    res: Annotated[Optional[str], typer.Option(help="WIDTHxHEIGHT (the film's width and height set to it); default: the film's")] = None,
     frames: Annotated[Optional[str], typer.Option(help="frames, e.g. 1-24 or 1,3,5 (sets the scene's `frame`)")] = None,
     integrator: Annotated[str, typer.Option(help="pss_guided or path (Mitsuba's native)")] = "pss_guided",
     no_guiding: Annotated[bool, typer.Option("--no-guiding", help="pss_guided without trees")] = False,

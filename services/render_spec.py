@@ -222,7 +222,10 @@ class RenderSpec(BaseModel):
     max_depth: int | None = Field(
         None, ge=-1, le=1024, description="longest path (Mitsuba's max_depth, -1 = infinite); default: the scene's, else 8")
     rr_depth: int = Field(5, ge=1, description="depth at which Russian roulette starts")
-    resolution: tuple[int, int] | None = Field(None, description="(width, height); default: the scene's film")
+    resolution: tuple[int, int] | None = Field(
+        None, description="(width, height): as if the film's width and height were set to it in the scene "
+                          "(the camera's fov_axis rule then fixes the field of view, as in Mitsuba); "
+                          "default: the scene's film")
     integrator: Literal["pss_guided", "path"] = "pss_guided"
     tile_size: int = Field(64, ge=8, le=1024, description="queued tile edge in pixels")
     guiding: GuidingSpec = Field(default_factory=GuidingSpec)
@@ -239,16 +242,13 @@ class RenderSpec(BaseModel):
         return self.integrator == "pss_guided" and self.guiding.enabled
 
 
-def keeps_film_aspect(resolution: tuple[int, int], film: tuple[int, int]) -> bool:
-    """The renderer's rule for ``resolution``: within 1% of the film's aspect ratio (the camera's
-    field of view follows the film, so another aspect would crop or stretch the frame)."""
-    (width, height), (film_w, film_h) = resolution, film
-    return abs(width / height - film_w / film_h) <= 0.01 * film_w / film_h
-
-
-def height_keeping_aspect(width: int, film: tuple[int, int]) -> int:
-    """The height that gives ``width`` the film's aspect ratio (a resolution to suggest)."""
-    return max(1, round(width * film[1] / film[0]))
+def cropped_film_message(resolution: tuple[int, int], crop_size: tuple[int, int],
+                         crop_offset: tuple[int, int], film_size: tuple[int, int]) -> str:
+    """Why ``resolution`` cannot be rendered: the film renders a crop window of its frame, whose
+    place in another frame size is not defined (``resolution`` sets the film's width and height)."""
+    return (f"resolution {resolution[0]}x{resolution[1]} cannot resize a film that renders a crop window "
+            f"({crop_size[0]}x{crop_size[1]} at {crop_offset[0]},{crop_offset[1]} of {film_size[0]}x{film_size[1]}): "
+            "leave resolution out, or remove the film's crop_offset_x/y and crop_width/height")
 
 
 @dataclass(frozen=True)

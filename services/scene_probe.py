@@ -49,10 +49,14 @@ class SceneReport:
     sensors: int
     emitters: int
     shapes: int
+    # The film's crop window when it renders one of its frame ((width, height), (x, y)), and that
+    # frame's size; None when the film renders all of it (film_size is the crop's size).
+    film_crop: tuple | None = None
 
     def to_dict(self) -> dict:
         return {"film_size": list(self.film_size), "sensor": self.sensor, "sensors": self.sensors,
-                "emitters": self.emitters, "shapes": self.shapes}
+                "emitters": self.emitters, "shapes": self.shapes,
+                "film_crop": None if self.film_crop is None else [list(v) for v in self.film_crop]}
 
 
 def load_confined(mi, upload_root: Path, scene_path: Path, params: dict[str, str]):
@@ -126,7 +130,8 @@ def probe_scene(folder: Path, entry: str, sets: list[dict[str, str]], display_na
         where = "" if len(sets) == 1 else f" with parameters {answer['params']}"
         message = answer["error"].replace(str(folder) + os.sep, "").replace(str(folder), ".")
         raise ProbeError(f"{display_name}{where}: Mitsuba cannot load it: {message}")
-    return [SceneReport(tuple(r["film_size"]), r["sensor"], r["sensors"], r["emitters"], r["shapes"])
+    return [SceneReport(tuple(r["film_size"]), r["sensor"], r["sensors"], r["emitters"], r["shapes"],
+                        None if r.get("film_crop") is None else tuple(tuple(v) for v in r["film_crop"]))
             for r in answer["reports"]]
 
 
@@ -164,8 +169,10 @@ def _describe(mi, scene) -> dict:
     if not sensors:
         raise ValueError("the scene has no sensor: add a <sensor> (e.g. type \"perspective\") with a <film>")
     film = sensors[0].film()
-    return {"film_size": [int(v) for v in film.crop_size()], "sensor": sensors[0].class_name(),
-            "sensors": len(sensors), "emitters": len(scene.emitters()), "shapes": len(scene.shapes())}
+    size, crop = [int(v) for v in film.size()], [int(v) for v in film.crop_size()]
+    return {"film_size": crop, "sensor": sensors[0].class_name(),
+            "sensors": len(sensors), "emitters": len(scene.emitters()), "shapes": len(scene.shapes()),
+            "film_crop": None if crop == size else [crop, [int(v) for v in film.crop_offset()], size]}
 
 
 def _child_main() -> None:

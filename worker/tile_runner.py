@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.render_spec import RenderSpec, Tile, height_keeping_aspect, keeps_film_aspect
+from services.render_spec import RenderSpec, Tile, cropped_film_message
 from worker.accumulate import LUMINANCE, PixelSums, combine, combine_filtered
 from worker.adaptive import decide, region_errors, region_mean_luminance
 from worker.guided_samples import draw_guided
@@ -125,16 +125,13 @@ class FrameRenderer:
         if not self.scene.sensors():
             raise SceneError(f"scene {scene_path.name} has no sensor")
         self.sensor = self.scene.sensors()[0]
-        film_w, film_h = (int(v) for v in self.sensor.film().crop_size())
-        if spec.resolution is None:
+        film = self.sensor.film()
+        film_w, film_h = (int(v) for v in film.crop_size())  # the film's crop window is the frame
+        if spec.resolution is None or tuple(spec.resolution) == (film_w, film_h):
             self.width, self.height = film_w, film_h
         else:
             self.width, self.height = spec.resolution
-            if not keeps_film_aspect(spec.resolution, (film_w, film_h)):
-                raise SceneError(
-                    f"resolution {self.width}x{self.height} does not keep the film's aspect ratio "
-                    f"{film_w}x{film_h}; choose e.g. "
-                    f"{self.width}x{height_keeping_aspect(self.width, (film_w, film_h))}")
+            self._resize_film(film)
         # The film's reconstruction filter: samples are weighed as Mitsuba's film would weigh them.
         from worker.film_filter import FilmFilter
         self.film_filter = FilmFilter.of_film(self.sensor.film())
@@ -165,6 +162,18 @@ class FrameRenderer:
         self._freeze = freeze
         self._path_tracer = None  # adaptive guiding's fallback, built on first use
         self._frame_guides: dict = {}  # (seed key, spp) -> the frame's WorldGuide (world_scope frame)
+
+    def _resize_film(self, film) -> None:
+        """Set the film's size to the spec's resolution, as if its width and height said so in the
+        XML: the camera recomputes its projection from the film (its ``fov_axis`` rule), as when
+        the scene loads (a frame of it matches ``mi.render`` of the scene loaded at that size)."""
+        size, crop = tuple(int(v) for v in film.size()), tuple(int(v) for v in film.crop_size())
+        if crop != size:
+            raise SceneError(cropped_film_message((self.width, self.height), crop,
+                                                  tuple(int(v) for v in film.crop_offset()), size))
+        params = self.mi.traverse(self.sensor)
+        params["film.size"] = self.mi.ScalarVector2u(self.width, self.height)
+        params.update()
 
     def path_tracer(self):
         """A tracer with Mitsuba's ``path`` (same max_depth and rr_depth): where adaptive guiding

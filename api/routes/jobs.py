@@ -16,7 +16,7 @@ from api.schemas import DEFAULT_FRAMES_PAGE, LIST_FRAMES_PAGE, MAX_FRAMES_PAGE, 
 from services.compositor import frame_paths
 from services.farm import Farm, job_dir
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
-from services.render_spec import height_keeping_aspect, keeps_film_aspect, tile_count
+from services.render_spec import cropped_film_message, tile_count
 from services.scene_probe import ProbeError, param_set_key, probe_upload
 from services.scene_store import MAX_UPLOAD_BYTES, SceneError, check_scene_files, inspect_upload, scene_ref
 
@@ -36,13 +36,12 @@ def _validation_message(exc: ValidationError) -> str:
     return "; ".join(lines)
 
 
-def _check_aspect(resolution: tuple[int, int], film: tuple[int, int], frame: int) -> None:
-    """Refuse, naming the field, a resolution the worker would refuse (render_spec's aspect rule)."""
-    if not keeps_film_aspect(resolution, film):
-        width, height = resolution
-        raise HTTPException(422, f"spec.resolution {width}x{height} does not keep the aspect ratio of the film "
-                                 f"({film[0]}x{film[1]}, frame {frame}); choose e.g. "
-                                 f"[{width}, {height_keeping_aspect(width, film)}] or leave resolution out")
+def _check_resolution(resolution: tuple[int, int], report, frame: int) -> None:
+    """Refuse, naming the field, a resolution the worker would refuse: any size renders (the
+    film's width and height set to it), but not that of a film that renders a crop window."""
+    if report is not None and report.film_crop is not None:
+        crop, offset, size = report.film_crop
+        raise HTTPException(422, f"spec.{cropped_film_message(resolution, crop, offset, size)} (frame {frame})")
 
 
 def _read_upload(scene: UploadFile) -> bytes:
@@ -120,7 +119,7 @@ def create_job(
             raise HTTPException(422, f"the frame size cannot be read from {info.entry} (no <sensor> with a "
                                      "<film>, or its size comes from elsewhere); set resolution, e.g. [320, 180]")
         if job_in.resolution is not None:
-            _check_aspect(job_in.resolution, film, frame)
+            _check_resolution(job_in.resolution, report, frame)
         record.sizes[frame] = tuple(job_in.resolution or film)
     record.scene_report = next(iter(reports.values())).to_dict()
     _check_tile_count(record.tiles_total)

@@ -69,6 +69,21 @@ def test_film_size_comes_from_the_scene_and_its_params(api):
     assert (job["frames"][0]["width"], job["frames"][0]["height"]) == (48, 27)
 
 
+def test_any_resolution_is_accepted_but_not_one_that_resizes_a_cropped_film(api):
+    """``resolution`` sets the film's width and height (a square frame of a 16:9 film is fine);
+    a film that renders a crop window cannot be resized: 422 naming spec.resolution."""
+    response = submit(api, {**SPEC, "resolution": [32, 32]})
+    assert response.status_code == 201, response.text
+    assert api.get(f"/jobs/{response.json()['id']}").json()["frames_total"] == 2
+    cropped = DOOR_GAP.read_text().replace('            <rfilter type="box"/>', """            <rfilter type="box"/>
+            <integer name="crop_offset_x" value="8"/><integer name="crop_offset_y" value="4"/>
+            <integer name="crop_width" value="16"/><integer name="crop_height" value="8"/>""")
+    response = submit(api, {**SPEC, "resolution": [32, 32]}, scene=("scene.xml", cropped.encode()))
+    assert response.status_code == 422
+    assert "spec.resolution 32x32 cannot resize a film that renders a crop window (16x8 at 8,4" in response.json()["detail"]
+    assert submit(api, {**SPEC, "resolution": None}, scene=("scene.xml", cropped.encode())).status_code == 201
+
+
 @pytest.mark.parametrize("spec, status, message", [
     ("{not json", 422, "spec is not valid JSON"),
     ({**SPEC, "spp": 0}, 422, "spec.spp: Input should be greater than or equal to 1"),
@@ -81,7 +96,6 @@ def test_film_size_comes_from_the_scene_and_its_params(api):
     ({**SPEC, "resolution": [0, 10]}, 422, "resolution (0, 10) is out of range"),
     ({**SPEC, "priority": "urgent"}, 422, "spec.priority: Input should be 'high', 'normal' or 'low'"),
     ({**SPEC, "frames": [2 ** 31]}, 422, "frame numbers must be <= 2147483647"),
-    ({**SPEC, "resolution": [32, 32]}, 422, "spec.resolution 32x32 does not keep the aspect ratio of the film"),
 ])
 def test_bad_specs_say_what_is_wrong(api, spec, status, message):
     if isinstance(spec, dict):

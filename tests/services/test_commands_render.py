@@ -87,6 +87,11 @@ def test_bad_input_exits_2_with_a_message(tmp_path):
 
 
 def test_render_failure_exits_1(tmp_path):
-    result = runner.invoke(app, ["render", DOOR, "--res", "64x64", "--out", str(tmp_path)])
+    """A scene the renderer refuses (a cropped film resized by --res): exit 1 and why."""
+    cropped = tmp_path / "cropped.xml"
+    cropped.write_text(open(DOOR).read().replace('<rfilter type="box"/>', '<rfilter type="box"/>'
+                                                 '<integer name="crop_width" value="16"/>'
+                                                 '<integer name="crop_height" value="8"/>'))
+    result = runner.invoke(app, ["render", str(cropped), "--res", "64x64", "--out", str(tmp_path)])
     assert result.exit_code == 1
-    assert "aspect ratio" in result.output
+    assert "cannot resize a film that renders a crop window" in result.output

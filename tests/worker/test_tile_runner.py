@@ -79,9 +79,39 @@ def test_stats_per_region_and_iteration():
     assert result.timings["samples"] == 64 * 64 * 36
 
 
+def test_a_resolution_renders_the_scene_as_if_its_film_had_that_size():
+    """A 2:1 frame of the square ``direct`` film: the camera's fov_axis rule gives the frame that
+    ``mi.render`` gives the scene loaded with that film size. Against a 2048-spp ``mi.render``
+    reference, the farm's 256-spp frame has the relMSE of ``mi.render``'s own 256-spp frame
+    (within 30%); the square view squeezed into 2:1 would miss by far more."""
+    import mitsuba as mi
+
+    from services.bench.metrics import relmse
+
+    direct = SCENES / "direct" / "scene.xml"
+    renderer = FrameRenderer(direct, RenderSpec(resolution=(32, 16), spp=256, tile_size=8, integrator="path",
+                                                guiding=GuidingSpec(enabled=False)))
+    assert (renderer.width, renderer.height) == (32, 16)
+    frame = np.zeros((16, 32, 3))
+    for tile in split_tiles(32, 16, 8):
+        frame[tile.y0:tile.y0 + 8, tile.x0:tile.x0 + 8] = renderer.render_tile(tile, ("resize", 0)).rgb
+    scene = mi.load_file(str(direct), resx=32, resy=16)
+    reference = np.array(mi.render(scene, spp=2048, seed=3))[..., :3]
+    theirs = np.array(mi.render(scene, spp=256, seed=4))[..., :3]
+    ours_error, their_error = relmse(frame, reference), relmse(theirs, reference)
+    assert ours_error < 1.3 * their_error, (ours_error, their_error)
+    squeezed = np.array(mi.render(mi.load_file(str(direct), resx=32, resy=32), spp=256, seed=5))[::2, :, :3]
+    assert relmse(squeezed, reference) > 3 * their_error
+
+
 def test_bad_resolution_and_missing_scene_are_clear_errors(tmp_path):
-    with pytest.raises(SceneError, match="aspect ratio"):
-        FrameRenderer(DOOR, RenderSpec(resolution=(64, 64)))
+    cropped = tmp_path / "cropped.xml"
+    cropped.write_text(DOOR.read_text().replace('            <rfilter type="box"/>', """            <rfilter type="box"/>
+            <integer name="crop_offset_x" value="8"/><integer name="crop_offset_y" value="4"/>
+            <integer name="crop_width" value="16"/><integer name="crop_height" value="8"/>"""))
+    assert FrameRenderer(cropped, RenderSpec()).width == 16  # the crop window is the frame
+    with pytest.raises(SceneError, match="cannot resize a film that renders a crop window"):
+        FrameRenderer(cropped, RenderSpec(resolution=(64, 64)))
     with pytest.raises(SceneError, match="does not exist"):
         FrameRenderer(tmp_path / "nope.xml", RenderSpec())
     broken = tmp_path / "broken.xml"

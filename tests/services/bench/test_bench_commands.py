@@ -183,7 +183,6 @@ def test_throughput(data_dir, tmp_path):
     (("quality", "--scene", str(SCENE), "--seconds", "1", "--out", "x", "--methods", "pth"), "choose from"),
     (("quality", "--scene", str(SCENE), "--seconds", "1", "--out", "x", "--variant", "v:{bad"), "not JSON"),
     (("reference", "--scene", str(SCENE), "--res", "32by32"), "WIDTHxHEIGHT"),
-    (("reference", "--scene", str(SCENE), "--res", "64x32"), "aspect ratio"),
     (("zero-radiance", "--scene", str(SCENE), "--spp-list", "64,x", "--out", "x"), "comma-separated"),
 ])
 def test_bad_input_exits_2_with_a_fix(data_dir, args, message):
