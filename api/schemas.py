@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from services.jobs import FrameStatus, JobState, JobStatus, Priority, TileError, parse_frames
@@ -42,6 +44,8 @@ class JobCreate(RenderSpec):
     per_frame: dict[int, dict[str, ParamValue]] = Field(default_factory=dict,
                                                         description="per-frame overrides of params")
     half: bool = Field(False, description="write R, G, B as half floats")
+    compression: Literal["none", "rle", "zips", "zip", "piz", "pxr24", "b44", "b44a", "dwaa", "dwab"] = Field(
+        "zip", description="the EXR's compression (OpenEXR's names; pxr24, b44(a), dwaa/b are lossy)")
     priority: Priority = Priority.normal
     seed: str | None = Field(None, max_length=200,
                              description="pixels are a function of (scene, spec, seed, frame); default: the job id")
@@ -124,6 +128,7 @@ class JobPublic(BaseModel):
     params: dict[str, str]
     per_frame: dict[int, dict[str, str]]
     half: bool
+    compression: str
     priority: Priority
     seed: str
     scene: SceneInfoPublic
@@ -152,7 +157,8 @@ class JobPublic(BaseModel):
             frames=frames, frames_total=len(state.frames), frames_offset=frames_offset,
             frames_next_offset=end if end < len(state.frames) else None,
             frames_by_status=state.frames_by_status(), errors=state.errors, spec=record.spec, params=record.params,
-            per_frame=record.per_frame, half=record.half, priority=record.priority, seed=record.seed,
+            per_frame=record.per_frame, half=record.half, compression=record.compression,
+            priority=record.priority, seed=record.seed,
             scene=SceneInfoPublic(sha256=record.scene.sha256, name=record.scene.name, entry=record.scene.entry,
                                   loaded=record.scene_report),
         )

@@ -146,6 +146,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
            param: Annotated[Optional[list[str]], typer.Option(help="scene parameter NAME=VALUE (repeatable)")] = None,
            priority: Annotated[Optional[str], typer.Option(help="high, normal or low")] = None,
            half: Annotated[bool, typer.Option(help="half-float RGB in the EXR")] = False,
+           compression: Annotated[Optional[str], typer.Option(help="EXR compression (zip by default; none, rle, "
+                                                                   "zips, piz, pxr24, b44, b44a, dwaa, dwab)")] = None,
            seed: Annotated[Optional[str], typer.Option(help="noise seed (default: the job id)")] = None,
            spec_json: Annotated[Optional[str], typer.Option("--spec", help="more spec fields as JSON")] = None,
            wait: Annotated[bool, typer.Option(help="follow the job with a progress bar")] = False,
@@ -166,6 +168,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
     spec.update({k: v for k, v in options.items() if v is not None})
     if half:
         spec["half"] = True
+    if compression is not None:
+        spec["compression"] = compression
     if guiding is not None:
         spec.setdefault("guiding", {})["enabled"] = guiding
     if param:

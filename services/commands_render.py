@@ -52,6 +52,8 @@ def render(
     param: Annotated[list[str], typer.Option("--param", "-p", help="scene <default> KEY=VALUE")] = [],  # noqa: B006
     job: Annotated[str, typer.Option(help="job key the seeds derive from")] = "local",
     half: Annotated[bool, typer.Option(help="write half-float RGB")] = False,
+    compression: Annotated[str, typer.Option(help="EXR compression: none, rle, zips, zip, piz, pxr24, b44, b44a, "
+                                                  "dwaa or dwab")] = "zip",
     variant: Annotated[Optional[str], typer.Option(help="Mitsuba variant; default: $PSSFARM_VARIANT")] = None,
 ) -> None:
     """Render frames of SCENE locally and write frame_NNNN.exr and stats.json into --out."""
@@ -67,6 +69,9 @@ def render(
         raise typer.BadParameter(f"--integrator {integrator!r}: use pss_guided or path")
     if not scene.is_file():
         raise typer.BadParameter(f"scene {scene} does not exist")
+    from services.imageio import COMPRESSIONS
+    if compression not in COMPRESSIONS:
+        raise typer.BadParameter(f"--compression {compression!r}: choose from {', '.join(COMPRESSIONS)}")
     # Only the options given override the preset's values, as a partial spec does in the API.
     given = {"guide_prob": guide_prob, "guided_bounces": guided_bounces, "combine": combine, "adaptive": adaptive,
              "adaptive_cost": adaptive_cost, "split_threshold": split_threshold, "split_on": split_on,
@@ -112,8 +117,10 @@ def render(
             seconds = time.perf_counter() - t0
             attributes = {"pssfarm_job": job, "pssfarm_frame": number, "pssfarm_spp": spec.spp,
                           "pssfarm_integrator": spec.integrator, "pssfarm_render_time_s": seconds,
-                          "pssfarm_guiding": spec.guiding.model_dump(mode="json")}
-            paths = write_frame(out, number, rgb, spp_img, variance, rows, attributes, half=half)
+                          "pssfarm_guiding": spec.guiding.model_dump(mode="json"),
+                          "pssfarm_preset": spec.guiding.preset if spec.guided else "none"}
+            paths = write_frame(out, number, rgb, spp_img, variance, rows, attributes, half=half,
+                                compression=compression)
             run["frames"].append({"frame": number, "exr": paths.exr.name, "seconds": seconds,
                                   "width": renderer.width, "height": renderer.height, **summarize(rows)})
     run["seconds"] = time.perf_counter() - started

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.imageio import write_exr, write_preview_png
+from services.imageio import software, write_exr, write_preview_png
 from worker.film_filter import develop
 from worker.tile_result import FRAME_DECISION_KEYS, TileResult
 
@@ -139,11 +139,17 @@ def summarize(rows: list[dict]) -> dict:
 
 
 def write_frame(out_dir: str | Path, frame: int, rgb: np.ndarray, spp: np.ndarray, variance: np.ndarray,
-                rows: list[dict], attributes: dict | None = None, half: bool = False) -> FramePaths:
-    """Write a frame's EXR, preview and stats into ``out_dir``; returns their paths."""
+                rows: list[dict], attributes: dict | None = None, half: bool = False,
+                compression: str = "zip") -> FramePaths:
+    """Write a frame's EXR, preview and stats into ``out_dir``; returns their paths. The EXR's
+    header gets ``attributes`` and the render's provenance: the software (``pssfarm_software``)
+    and, where its tiles said, the film's reconstruction filter (``pssfarm_film_filter``)."""
     paths = frame_paths(out_dir, frame)
     summary = summarize(rows)
-    write_exr(paths.exr, rgb, variance, spp, attributes=attributes, half=half)
+    attributes = {"pssfarm_software": software(), **(attributes or {})}
+    if "film_filter" in summary:
+        attributes["pssfarm_film_filter"] = summary["film_filter"]
+    write_exr(paths.exr, rgb, variance, spp, attributes=attributes, half=half, compression=compression)
     write_preview_png(paths.preview, rgb)
     document = {"frame": frame, "width": int(rgb.shape[1]), "height": int(rgb.shape[0]),
                 "attributes": attributes or {}, "summary": summary, "rows": rows}

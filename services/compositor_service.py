@@ -144,6 +144,7 @@ class Compositor:
             "pssfarm_spp": spec.spp,
             "pssfarm_integrator": spec.integrator,
             "pssfarm_guiding": spec.guiding.model_dump() if spec.guided else {"enabled": False},
+            "pssfarm_preset": spec.guiding.preset if spec.guided else "none",
             "pssfarm_params": record.frame_params(frame),
             "pssfarm_seed": record.seed,
             "pssfarm_scene_sha256": record.scene.sha256,
@@ -152,4 +153,4 @@ class Compositor:
             "pssfarm_wall_time_s": float(time.time() - (state.started_at or record.created_at)),
         }
         write_frame(job_dir(self.farm.settings.data_dir, record.id), frame, rgb, spp, variance, rows,
-                    attributes=attributes, half=record.half)
+                    attributes=attributes, half=record.half, compression=record.compression)

@@ -3,7 +3,8 @@
 A frame EXR holds the channels R, G, B (float32, or half when asked), ``variance``
 (the variance of each pixel's mean, from its own samples) and ``spp`` (samples
 that reached the pixel), plus pssfarm header attributes (job id, frame, spp,
-guiding settings as JSON, render time).
+guiding settings as JSON, render time, the software that rendered it), ZIP-compressed unless
+asked otherwise (:data:`COMPRESSIONS`, OpenEXR's own names).
 """
 
 from __future__ import annotations
@@ -16,14 +17,38 @@ import OpenEXR
 from PIL import Image
 
 
+# OpenEXR's compression methods by their names in the OpenEXR documentation (lossless: none,
+# rle, zips, zip, piz; lossy for float data: pxr24, b44, b44a, dwaa, dwab).
+COMPRESSIONS = {"none": OpenEXR.NO_COMPRESSION, "rle": OpenEXR.RLE_COMPRESSION, "zips": OpenEXR.ZIPS_COMPRESSION,
+                "zip": OpenEXR.ZIP_COMPRESSION, "piz": OpenEXR.PIZ_COMPRESSION, "pxr24": OpenEXR.PXR24_COMPRESSION,
+                "b44": OpenEXR.B44_COMPRESSION, "b44a": OpenEXR.B44A_COMPRESSION,
+                "dwaa": OpenEXR.DWAA_COMPRESSION, "dwab": OpenEXR.DWAB_COMPRESSION}
+
+
+def software() -> str:
+    """What rendered a frame, for its header: pssfarm, Mitsuba and Dr.Jit with their versions."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def of(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "unknown"
+
+    return f"pssfarm {of('pssfarm')} (Mitsuba {of('mitsuba')}, Dr.Jit {of('drjit')})"
+
+
 def write_exr(path: str | Path, rgb: np.ndarray, variance: np.ndarray, spp: np.ndarray,
-              attributes: dict | None = None, half: bool = False) -> None:
-    """Write a frame. ``rgb`` is (H, W, 3); ``variance`` and ``spp`` are (H, W)."""
+              attributes: dict | None = None, half: bool = False, compression: str = "zip") -> None:
+    """Write a frame. ``rgb`` is (H, W, 3); ``variance`` and ``spp`` are (H, W); ``compression``
+    one of :data:`COMPRESSIONS`."""
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"rgb must be (height, width, 3), got {rgb.shape}")
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"EXR compression {compression!r}: choose from {', '.join(COMPRESSIONS)}")
     dtype = np.float16 if half else np.float32
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    header = {"compression": COMPRESSIONS[compression], "type": OpenEXR.scanlineimage}
     for key, value in (attributes or {}).items():
         # EXR attributes are typed; nested values travel as JSON strings.
         header[key] = value if isinstance(value, (str, int, float)) else json.dumps(value, sort_keys=True)

@@ -145,6 +145,7 @@ class JobRecord(BaseModel):
     params: dict[str, str] = Field(default_factory=dict)
     per_frame: dict[int, dict[str, str]] = Field(default_factory=dict)
     half: bool = False
+    compression: str = "zip"                           # the EXR's (services.imageio.COMPRESSIONS)
     priority: Priority = Priority.normal
     seed: str                                          # seed_key = (seed, frame); the job id unless given
     scene: SceneRef

@@ -14,10 +14,10 @@ import numpy as np
 
 from services.render_spec import Tile
 
-#: Tile timings that describe the frame, not the tile (every tile of a frame has the same; the
+#: Tile timings that describe the frame, not the tile (every tile of a frame has the same: the film's filter and
 #: relay preset's decision, worker/frame_guide.py): whoever sums tile timings over a frame, or
 #: summarises its stats, takes these from one tile.
-FRAME_DECISION_KEYS = ("renders_as", "world_zero_ratio", "light_gain", "learning_spp_in_image")
+FRAME_DECISION_KEYS = ("renders_as", "world_zero_ratio", "light_gain", "learning_spp_in_image", "film_filter")
 
 
 @dataclass

@@ -514,7 +514,7 @@ class FrameRenderer:
         # The film filter's splat (none with the box filter; the learning pass's is in frame_guide_s).
         t_filter = sum(sums.filtered.seconds for sums in pixel_sums if sums.filtered is not None)
         timings = {"compile_s": t_compile, "render_s": t_render, "tree_s": t_tree, "world_guide_s": t_world,
-                   "frame_guide_s": t_frame_guide, "filter_s": t_filter,
+                   "frame_guide_s": t_frame_guide, "filter_s": t_filter, "film_filter": self.film_filter.name,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
                    "samples": int(sum(it.spp for it in plan) * pixels)}
         timings.update(world_decision)

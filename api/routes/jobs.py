@@ -97,7 +97,7 @@ def create_job(
     record = JobRecord(
         id=job_id, name=job_in.name, created_at=time.time(), frames=job_in.frames,
         spec=job_in.render_spec(), sizes={}, params=job_in.params, per_frame=job_in.per_frame,
-        half=job_in.half, priority=job_in.priority, seed=job_in.seed or job_id,
+        half=job_in.half, compression=job_in.compression, priority=job_in.priority, seed=job_in.seed or job_id,
         scene=scene_ref(filename, data, info),
     )
     # Every file each frame's scene would read must be in the upload (services.scene_paths).

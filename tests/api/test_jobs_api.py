@@ -95,6 +95,7 @@ def test_any_resolution_is_accepted_but_not_one_that_resizes_a_cropped_film(api)
     ({**SPEC, "per_frame": {"7": {"spp": "2"}}}, 422, "per_frame has frames [7]"),
     ({**SPEC, "resolution": [0, 10]}, 422, "resolution (0, 10) is out of range"),
     ({**SPEC, "priority": "urgent"}, 422, "spec.priority: Input should be 'high', 'normal' or 'low'"),
+    ({**SPEC, "compression": "lzw"}, 422, "spec.compression: Input should be 'none', 'rle', 'zips', 'zip'"),
     ({**SPEC, "frames": [2 ** 31]}, 422, "frame numbers must be <= 2147483647"),
 ])
 def test_bad_specs_say_what_is_wrong(api, spec, status, message):

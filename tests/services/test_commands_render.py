@@ -15,13 +15,17 @@ runner = CliRunner()
 
 def test_render_two_frames(tmp_path):
     out = tmp_path / "out"
+    import OpenEXR
+
     result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "16", "--frames", "3-4",
-                                 "--tile-size", "16", "--out", str(out)])
+                                 "--tile-size", "16", "--compression", "piz", "--out", str(out)])
     assert result.exit_code == 0, result.output
     for frame in (3, 4):
         channels, header = read_exr(out / f"frame_{frame:04d}.exr")
         assert channels["RGB"].shape == (18, 32, 3) and np.isfinite(channels["RGB"]).all()
         assert header["pssfarm_frame"] == frame
+        assert header["compression"] == OpenEXR.PIZ_COMPRESSION
+        assert header["pssfarm_preset"] == "relay" and header["pssfarm_film_filter"] == "BoxFilter"
         assert (out / f"frame_{frame:04d}.preview.png").exists()
     stats = json.loads((out / "stats.json").read_text())
     assert [f["frame"] for f in stats["frames"]] == [3, 4]
@@ -79,6 +83,7 @@ def test_bad_input_exits_2_with_a_message(tmp_path):
         (["render", DOOR, "--combine", "median"], "combine"),
         (["render", DOOR, "--adaptive-cost", "0.5"], "adaptive_cost"),
         (["render", DOOR, "--preset", "fast"], "'farm', 'paper' or 'relay'"),
+        (["render", DOOR, "--compression", "lzw"], "choose from none, rle"),
     ]
     for args, message in cases:
         result = runner.invoke(app, args + ["--out", str(tmp_path)])

@@ -56,7 +56,9 @@ def test_write_frame_writes_exr_preview_and_stats(tmp_path):
 
 
 def test_compositor_writes_the_frame_and_finishes_the_job(farm):
-    record = make_record(frames=(1, 2))
+    import OpenEXR
+
+    record = make_record(frames=(1, 2)).model_copy(update={"compression": "piz"})
     farm.jobs.create(record, farm.queue)
     compositor = Compositor(farm, "c1")
     while (task := farm.queue.next_task("w1", block_ms=10)) is not None:
@@ -71,6 +73,9 @@ def test_compositor_writes_the_frame_and_finishes_the_job(farm):
         channels, header = read_exr(frame_paths(job_dir(farm.settings.data_dir, record.id), frame).exr)
         assert channels["RGB"].shape == (18, 32, 3) and channels["RGB"][0, 0, 0] == frame
         assert header["pssfarm_frame"] == frame and header["pssfarm_job"] == record.id
+        # The job's EXR compression, and the render's provenance.
+        assert header["compression"] == OpenEXR.PIZ_COMPRESSION
+        assert header["pssfarm_preset"] == "relay" and header["pssfarm_software"].startswith("pssfarm ")
         # The tile results are dropped from Redis once the frame is written.
         assert not farm.redis.exists(keys.tile_result(record.id, frame, 0))
 

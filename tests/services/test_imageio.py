@@ -38,3 +38,35 @@ def test_preview_tonemap(tmp_path):
     assert out[0, 0].tolist() == [255, 255, 255] and out[1, 1].tolist() == [0, 0, 0]
     write_preview_png(tmp_path / "p.png", rgb)
     assert Image.open(tmp_path / "p.png").size == (4, 4)
+
+
+def test_exr_compression_is_chosen_and_provenance_is_written(tmp_path):
+    """Every compression OpenEXR names writes a file that reads back (the lossless ones exactly);
+    write_frame's header names the software that rendered it."""
+    import OpenEXR
+
+    from services.compositor import write_frame
+    from services.imageio import COMPRESSIONS
+
+    rng = np.random.default_rng(1)
+    rgb = rng.random((16, 16, 3)).astype(np.float32)
+    for name, method in COMPRESSIONS.items():
+        path = tmp_path / f"{name}.exr"
+        write_exr(path, rgb, np.zeros((16, 16)), np.ones((16, 16)), compression=name)
+        channels, header = read_exr(path)
+        assert header["compression"] == method, name
+        if name in ("none", "rle", "zips", "zip", "piz"):
+            np.testing.assert_array_equal(channels["RGB"], rgb)
+    try:
+        write_exr(tmp_path / "x.exr", rgb, np.zeros((16, 16)), np.ones((16, 16)), compression="lzw")
+    except ValueError as exc:
+        assert "choose from none, rle" in str(exc)
+    else:
+        raise AssertionError("an unknown compression was written")
+    rows = [{"tile": 0, "region": None, "tile_film_filter": "TentFilter"}]
+    paths = write_frame(tmp_path / "job", 3, rgb, np.ones((16, 16)), np.zeros((16, 16)), rows,
+                        {"pssfarm_spp": 4}, compression="piz")
+    _, header = read_exr(paths.exr)
+    assert header["compression"] == OpenEXR.PIZ_COMPRESSION
+    assert header["pssfarm_software"].startswith("pssfarm ") and "Mitsuba 3." in header["pssfarm_software"]
+    assert header["pssfarm_film_filter"] == "TentFilter" and header["pssfarm_spp"] == 4
