@@ -15,11 +15,12 @@ ENV DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 \
 WORKDIR /app
 # Dependencies first, so code changes do not reinstall Mitsuba.
 COPY pyproject.toml README.m[d] ./
-RUN mkdir -p api services worker && touch api/__init__.py services/__init__.py worker/__init__.py \
+RUN mkdir -p api services worker cli && touch api/__init__.py services/__init__.py worker/__init__.py cli/__init__.py \
     && pip install . && pip uninstall -y pssfarm
 COPY api ./api
 COPY services ./services
 COPY worker ./worker
+COPY cli ./cli
 COPY scenes ./scenes
 RUN pip install --no-deps .
 

@@ -33,7 +33,7 @@ faults: setup
 
 # A local farm (`pssfarm up`) renders scenes/door-gap over HTTP; frames and stats land in out/.
 demo: setup
-	$(PY) -m services.demo
+	$(PY) -m cli.demo
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

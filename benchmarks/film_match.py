@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.bench.frames import base_spec, open_renderer, render_frame, standard_method  # noqa: E402
 from services.bench.metrics import relmse  # noqa: E402
-from services.cli_parsing import parse_params  # noqa: E402
+from cli.parsing import parse_params  # noqa: E402
 
 SEEDS = int(os.environ.get("SEEDS", "3"))
 

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import worker.frame_guide as frame_guide  # noqa: E402
 from services.bench.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
-from services.cli_parsing import parse_params  # noqa: E402
+from cli.parsing import parse_params  # noqa: E402
 from worker.accumulate import LUMINANCE, PixelSums  # noqa: E402
 
 

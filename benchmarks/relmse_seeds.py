@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.bench.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
 from services.bench.metrics import mape, relmse  # noqa: E402
-from services.cli_parsing import parse_params  # noqa: E402
+from cli.parsing import parse_params  # noqa: E402
 from services.imageio import read_exr  # noqa: E402
 
 SEEDS = int(os.environ.get("SEEDS", "3"))

@@ -143,7 +143,7 @@ class Stack:
     def _spawn(self, name: str, args: list[str], env: dict) -> None:
         # Each child gets its own session: a Ctrl-C reaches only `pssfarm up`, which stops them in order.
         self.commands[name] = (args, env)
-        self.processes[name] = subprocess.Popen([sys.executable, "-m", "services.cli", *args], env=env,
+        self.processes[name] = subprocess.Popen([sys.executable, "-m", "cli", *args], env=env,
                                                 start_new_session=True)
 
     def _wait_for_api(self, timeout_s: float = 30.0) -> None:

@@ -112,7 +112,7 @@ def child_env(**extra: str) -> dict[str, str]:
 
 def pssfarm(*args: str) -> list[str]:
     """The command line of `pssfarm ARGS` with this interpreter."""
-    return [sys.executable, "-m", "services.cli", *args]
+    return [sys.executable, "-m", "cli", *args]
 
 
 @dataclass

@@ -9,6 +9,6 @@
 * :mod:`.plots`         convergence and comparison figures (matplotlib, Agg)
 
 The modules take plain arguments and return JSON-ready dicts; the typer commands in
-``services.commands_bench`` only parse options, draw progress and print tables.
+``cli.bench`` only parse options, draw progress and print tables.
 Mitsuba is imported inside the functions, as everywhere in the CLI.
 """

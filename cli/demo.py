@@ -6,7 +6,7 @@
 4. prints a summary (time, spp, how often paths found no light before and after guiding learnt);
 5. stops the farm.
 
-Run: ``python -m services.demo [--frames 12-13] [--spp 128] [--resolution 320x180] [--workers 2]``.
+Run: ``python -m cli.demo [--frames 12-13] [--spp 128] [--resolution 320x180] [--workers 2]``.
 The farm's own log goes to ``out/farm.log``.
 """
 
@@ -25,7 +25,7 @@ from pathlib import Path
 import httpx
 
 from services.client import FarmClient
-from services.commands_farm import follow
+from cli.farm import follow
 from services.stack import free_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> None:
     threads = max(1, (os.cpu_count() or 1) // args.workers)
     print(f"starting a local farm ({args.workers} workers x {threads} threads) on {url}; log: {log}")
     with open(log, "wb") as log_file:
-        up = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--workers", str(args.workers),
+        up = subprocess.Popen([sys.executable, "-m", "cli", "up", "--workers", str(args.workers),
                                "--worker-threads", str(threads)], env=env, stdout=log_file,
                               stderr=subprocess.STDOUT, cwd=REPO)
     try:

@@ -1,8 +1,8 @@
 """The ``pssfarm`` command line (typer).
 
 Each group of commands lives in its own module and registers itself here:
-``services.commands_render`` (local rendering), ``services.commands_bench``
-(benchmarks) and ``services.commands_farm`` (API, worker, compositor, the local
+``cli.render`` (local rendering), ``cli.bench``
+(benchmarks) and ``cli.farm`` (API, worker, compositor, the local
 stack, job submission). Heavy imports (Mitsuba) happen
 inside the commands, so ``pssfarm --help`` is instant and reads no configuration.
 """
@@ -26,12 +26,12 @@ def main() -> None:
 
 
 def _register() -> None:
-    from services import commands_render
-    commands_render.register(app)
-    from services import commands_bench
-    commands_bench.register(app)
-    from services import commands_farm
-    commands_farm.register(app)
+    from cli import render
+    render.register(app)
+    from cli import bench
+    bench.register(app)
+    from cli import farm
+    farm.register(app)
 
 
 _register()

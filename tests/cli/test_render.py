@@ -5,7 +5,7 @@ import json
 import numpy as np
 from typer.testing import CliRunner
 
-from services.cli import app
+from cli.main import app
 from services.imageio import read_exr
 from tests.worker.render_helpers import SCENES
 

@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from services.cli import app
+from cli.main import app
 
-REPO = Path(__file__).resolve().parents[3]
+REPO = Path(__file__).resolve().parents[2]
 SCENE = REPO / "scenes" / "direct" / "scene.xml"
 METHODS = ("path", "unguided", "guided", "unguided_nonee1", "guided_nonee1")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

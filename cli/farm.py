@@ -18,7 +18,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from services.cli_parsing import parse_params, parse_resolution
+from cli.parsing import parse_params, parse_resolution
 from services.settings import get_settings
 
 

@@ -13,7 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from services.cli_parsing import parse_params, parse_resolution
+from cli.parsing import parse_params, parse_resolution
 
 bench_app = typer.Typer(name="bench", no_args_is_help=True,
                         help="Benchmarks: references, equal-time quality, zero-radiance ratios, throughput.")

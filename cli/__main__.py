@@ -1,0 +1,5 @@
+"""``python -m cli ...`` is ``pssfarm ...`` (the local stack starts its processes so)."""
+
+from cli.main import app
+
+app()
