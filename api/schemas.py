@@ -43,7 +43,8 @@ class JobCreate(RenderSpec):
     params: dict[str, ParamValue] = Field(default_factory=dict, description="scene <default> values")
     per_frame: dict[int, dict[str, ParamValue]] = Field(default_factory=dict,
                                                         description="per-frame overrides of params")
-    half: bool = Field(False, description="write R, G, B as half floats")
+    half: bool | None = Field(None, description="true: the colour channels as half floats, false: float32; "
+                                                "default: the film's component_format (hdrfilm's float16)")
     compression: Literal["none", "rle", "zips", "zip", "piz", "pxr24", "b44", "b44a", "dwaa", "dwab"] = Field(
         "zip", description="the EXR's compression (OpenEXR's names; pxr24, b44(a), dwaa/b are lossy)")
     priority: Priority = Priority.normal
@@ -127,7 +128,7 @@ class JobPublic(BaseModel):
     spec: RenderSpec
     params: dict[str, str]
     per_frame: dict[int, dict[str, str]]
-    half: bool
+    half: bool | None
     compression: str
     priority: Priority
     seed: str

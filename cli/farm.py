@@ -145,7 +145,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
            guiding: Annotated[Optional[bool], typer.Option("--guiding/--no-guiding")] = None,
            param: Annotated[Optional[list[str]], typer.Option(help="scene parameter NAME=VALUE (repeatable)")] = None,
            priority: Annotated[Optional[str], typer.Option(help="high, normal or low")] = None,
-           half: Annotated[bool, typer.Option(help="half-float RGB in the EXR")] = False,
+           half: Annotated[bool, typer.Option(help="half-float colour channels in the EXR (default: the film's "
+                                                   "component_format)")] = False,
            compression: Annotated[Optional[str], typer.Option(help="EXR compression (zip by default; none, rle, "
                                                                    "zips, piz, pxr24, b44, b44a, dwaa, dwab)")] = None,
            seed: Annotated[Optional[str], typer.Option(help="noise seed (default: the job id)")] = None,

@@ -51,7 +51,8 @@ def render(
                                                       help="the paper's protocol: no NEE at the first vertex")] = False,
     param: Annotated[list[str], typer.Option("--param", "-p", help="scene <default> KEY=VALUE")] = [],  # noqa: B006
     job: Annotated[str, typer.Option(help="job key the seeds derive from")] = "local",
-    half: Annotated[bool, typer.Option(help="write half-float RGB")] = False,
+    half: Annotated[bool, typer.Option(help="write half-float colour channels (default: the film's "
+                                            "component_format)")] = False,
     compression: Annotated[str, typer.Option(help="EXR compression: none, rle, zips, zip, piz, pxr24, b44, b44a, "
                                                   "dwaa or dwab")] = "zip",
     variant: Annotated[Optional[str], typer.Option(help="Mitsuba variant; default: $PSSFARM_VARIANT")] = None,
@@ -113,14 +114,15 @@ def render(
             for tile in tiles:
                 results.append(renderer.render_tile(tile, (job, number)))
                 bar.advance(task)
-            rgb, spp_img, variance, rows = assemble_frame(renderer.width, renderer.height, results)
+            assembled = assemble_frame(renderer.width, renderer.height, results)
+            rgb, spp_img, variance, rows = assembled
             seconds = time.perf_counter() - t0
             attributes = {"pssfarm_job": job, "pssfarm_frame": number, "pssfarm_spp": spec.spp,
                           "pssfarm_integrator": spec.integrator, "pssfarm_render_time_s": seconds,
                           "pssfarm_guiding": spec.guiding.model_dump(mode="json"),
                           "pssfarm_preset": spec.guiding.preset if spec.guided else "none"}
-            paths = write_frame(out, number, rgb, spp_img, variance, rows, attributes, half=half,
-                                compression=compression)
+            paths = write_frame(out, number, rgb, spp_img, variance, rows, attributes, half=True if half else None,
+                                compression=compression, alpha=assembled.alpha)
             run["frames"].append({"frame": number, "exr": paths.exr.name, "seconds": seconds,
                                   "width": renderer.width, "height": renderer.height, **summarize(rows)})
     run["seconds"] = time.perf_counter() - started

@@ -23,12 +23,23 @@ from worker.film_filter import develop
 from worker.tile_result import FRAME_DECISION_KEYS, TileResult
 
 
+class AssembledFrame(tuple):
+    """``(rgb, spp, variance, stats_rows)``, as :func:`assemble_frame` always returned, and the
+    frame's ``alpha`` (H, W) float32 (the film's alpha channel) as an attribute."""
+
+    alpha: np.ndarray
+
+    def __new__(cls, rgb, spp, variance, rows, alpha):
+        frame = super().__new__(cls, (rgb, spp, variance, rows))
+        frame.alpha = alpha
+        return frame
+
+
 class AssemblyError(ValueError):
     """The tiles do not make up the frame (a gap, an overlap, a tile outside it or of the wrong shape)."""
 
 
-def assemble_frame(width: int, height: int, tile_results: list[TileResult]
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+def assemble_frame(width: int, height: int, tile_results: list[TileResult]) -> AssembledFrame:
     """Put tiles together into (rgb (H,W,3) float32, spp (H,W) uint32, variance (H,W) float32, stats_rows).
 
     Every pixel must come from exactly one tile. Its value is the sum of every tile's
@@ -45,6 +56,7 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]
         raise AssemblyError(f"the tiles were filtered with different margins {sorted(margins)}")
     m = margins.pop() if margins else 0
     rgb_sum = np.zeros((height + 2 * m, width + 2 * m, 3))  # the frame and its margin, as in a tile
+    alpha_sum = np.zeros((height + 2 * m, width + 2 * m))
     weight_sum = np.zeros((height + 2 * m, width + 2 * m))
     spp = np.zeros((height, width), np.uint32)
     variance = np.zeros((height, width), np.float32)
@@ -60,7 +72,8 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]
                   "spp": (result.spp.shape, (t.height, t.width)),
                   "variance": (result.variance.shape, (t.height, t.width)),
                   "rgb_sum": (tile_rgb_sum.shape, (t.height + 2 * m, t.width + 2 * m, 3)),
-                  "weight_sum": (tile_weight_sum.shape, (t.height + 2 * m, t.width + 2 * m))}
+                  "weight_sum": (tile_weight_sum.shape, (t.height + 2 * m, t.width + 2 * m)),
+                  "alpha_sum": (result.alpha_sums().shape, (t.height + 2 * m, t.width + 2 * m))}
         for name, (got, want) in shapes.items():
             if tuple(got) != want:
                 raise AssemblyError(f"tile {t.index}: {name} has shape {tuple(got)}, expected {want}")
@@ -71,6 +84,7 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]
         # (The tile's block starts m pixels before the tile: at (x0, y0) in the padded frame.)
         block = (slice(t.y0, t.y0 + t.height + 2 * m), slice(t.x0, t.x0 + t.width + 2 * m))
         rgb_sum[block] += tile_rgb_sum
+        alpha_sum[block] += result.alpha_sums()
         weight_sum[block] += tile_weight_sum
         spp[window] = result.spp
         variance[window] = result.variance
@@ -86,7 +100,8 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]
         raise AssemblyError(f"the tiles leave {missing} of {width * height} pixels of the frame uncovered")
     inside = (slice(m, m + height), slice(m, m + width))
     rgb = develop(rgb_sum[inside], weight_sum[inside]).astype(np.float32)
-    return rgb, spp, variance, rows
+    alpha = develop(alpha_sum[inside][..., None], weight_sum[inside])[..., 0].astype(np.float32)
+    return AssembledFrame(rgb, spp, variance, rows, alpha)
 
 
 @dataclass(frozen=True)
@@ -139,17 +154,23 @@ def summarize(rows: list[dict]) -> dict:
 
 
 def write_frame(out_dir: str | Path, frame: int, rgb: np.ndarray, spp: np.ndarray, variance: np.ndarray,
-                rows: list[dict], attributes: dict | None = None, half: bool = False,
-                compression: str = "zip") -> FramePaths:
+                rows: list[dict], attributes: dict | None = None, half: bool | None = None,
+                compression: str = "zip", alpha: np.ndarray | None = None) -> FramePaths:
     """Write a frame's EXR, preview and stats into ``out_dir``; returns their paths. The EXR's
     header gets ``attributes`` and the render's provenance: the software (``pssfarm_software``)
-    and, where its tiles said, the film's reconstruction filter (``pssfarm_film_filter``)."""
+    and, where its tiles said, the film's reconstruction filter (``pssfarm_film_filter``). Its
+    channels are the film's ``pixel_format`` (with ``alpha``), its type the film's
+    ``component_format`` unless ``half`` says (True: half floats, False: float32), as the tiles
+    reported them (worker.film_format; rgb in float32 where they did not)."""
     paths = frame_paths(out_dir, frame)
     summary = summarize(rows)
     attributes = {"pssfarm_software": software(), **(attributes or {})}
     if "film_filter" in summary:
         attributes["pssfarm_film_filter"] = summary["film_filter"]
-    write_exr(paths.exr, rgb, variance, spp, attributes=attributes, half=half, compression=compression)
+    if half is None:
+        half = summary.get("film_component_format") == "float16"
+    write_exr(paths.exr, rgb, variance, spp, attributes=attributes, half=half, compression=compression,
+              alpha=alpha, pixel_format=summary.get("film_pixel_format", "rgb"))
     write_preview_png(paths.preview, rgb)
     document = {"frame": frame, "width": int(rgb.shape[1]), "height": int(rgb.shape[0]),
                 "attributes": attributes or {}, "summary": summary, "rows": rows}

@@ -135,7 +135,8 @@ class Compositor:
             raise RuntimeError(f"the results of tiles {missing[:10]} are missing from Redis (was it flushed?)")
         results = [TileResult.from_bytes(b) for b in blobs]
         width, height = record.sizes[frame]
-        rgb, spp, variance, rows = assemble_frame(width, height, results)
+        assembled = assemble_frame(width, height, results)
+        rgb, spp, variance, rows = assembled
         state = self.farm.jobs.get(record.id)
         spec = record.spec
         attributes = {
@@ -153,4 +154,4 @@ class Compositor:
             "pssfarm_wall_time_s": float(time.time() - (state.started_at or record.created_at)),
         }
         write_frame(job_dir(self.farm.settings.data_dir, record.id), frame, rgb, spp, variance, rows,
-                    attributes=attributes, half=record.half, compression=record.compression)
+                    attributes=attributes, half=record.half, compression=record.compression, alpha=assembled.alpha)

@@ -1,6 +1,7 @@
 """Reading and writing frames: OpenEXR (the product) and a tonemapped PNG preview.
 
-A frame EXR holds the channels R, G, B (float32, or half when asked), ``variance``
+A frame EXR holds the film's colour channels (R, G, B by default; with its ``pixel_format``
+R, G, B, A or Y (A) or X, Y, Z (A): worker.film_format) in float32, or half when asked, ``variance``
 (the variance of each pixel's mean, from its own samples) and ``spp`` (samples
 that reached the pixel), plus pssfarm header attributes (job id, frame, spp,
 guiding settings as JSON, render time, the software that rendered it), ZIP-compressed unless
@@ -39,26 +40,31 @@ def software() -> str:
 
 
 def write_exr(path: str | Path, rgb: np.ndarray, variance: np.ndarray, spp: np.ndarray,
-              attributes: dict | None = None, half: bool = False, compression: str = "zip") -> None:
-    """Write a frame. ``rgb`` is (H, W, 3); ``variance`` and ``spp`` are (H, W); ``compression``
-    one of :data:`COMPRESSIONS`."""
+              attributes: dict | None = None, half: bool = False, compression: str = "zip",
+              alpha: np.ndarray | None = None, pixel_format: str = "rgb") -> None:
+    """Write a frame. ``rgb`` (linear sRGB) is (H, W, 3); ``variance``, ``spp`` and ``alpha``
+    (None: opaque) are (H, W); ``pixel_format`` one of worker.film_format.CHANNELS' names
+    decides the colour channels; ``compression`` one of :data:`COMPRESSIONS`."""
+    from worker.film_format import CHANNELS, film_channels
+
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"rgb must be (height, width, 3), got {rgb.shape}")
     if compression not in COMPRESSIONS:
         raise ValueError(f"EXR compression {compression!r}: choose from {', '.join(COMPRESSIONS)}")
+    if pixel_format not in CHANNELS:
+        raise ValueError(f"pixel format {pixel_format!r}: choose from {', '.join(CHANNELS)}")
     dtype = np.float16 if half else np.float32
     header = {"compression": COMPRESSIONS[compression], "type": OpenEXR.scanlineimage}
     for key, value in (attributes or {}).items():
         # EXR attributes are typed; nested values travel as JSON strings.
         header[key] = value if isinstance(value, (str, int, float)) else json.dumps(value, sort_keys=True)
-    channels = {
-        "R": np.ascontiguousarray(rgb[..., 0], dtype=dtype),
-        "G": np.ascontiguousarray(rgb[..., 1], dtype=dtype),
-        "B": np.ascontiguousarray(rgb[..., 2], dtype=dtype),
+    channels = {name: np.ascontiguousarray(values, dtype=dtype)
+                for name, values in film_channels(rgb, alpha, pixel_format).items()}
+    channels.update({
         "variance": np.ascontiguousarray(variance, dtype=np.float32),
         "spp": np.ascontiguousarray(spp, dtype=np.float32),
-    }
+    })
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.exr")
@@ -71,12 +77,14 @@ def read_exr(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     with OpenEXR.File(str(path)) as exr:
         channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
         header = dict(exr.header())
-    # The OpenEXR 3 binding groups R, G, B into one "RGB" channel on reading; give both views.
+    # The OpenEXR 3 binding groups R, G, B (and A) into one "RGB" ("RGBA") channel on reading;
+    # give both views.
+    for grouped in [name for name, values in channels.items() if len(name) > 1 and name.isupper()
+                    and values.ndim == 3 and values.shape[-1] == len(name)]:
+        for index, name in enumerate(grouped):
+            channels.setdefault(name, channels[grouped][..., index])
     if {"R", "G", "B"} <= channels.keys():
-        channels["RGB"] = np.stack([channels["R"], channels["G"], channels["B"]], axis=-1)
-    elif "RGB" in channels:
-        for index, name in enumerate("RGB"):
-            channels[name] = channels["RGB"][..., index]
+        channels.setdefault("RGB", np.stack([channels["R"], channels["G"], channels["B"]], axis=-1))
     return channels, header
 
 

@@ -144,7 +144,7 @@ class JobRecord(BaseModel):
     sizes: dict[int, tuple[int, int]]                  # frame -> (width, height) its tiles cover
     params: dict[str, str] = Field(default_factory=dict)
     per_frame: dict[int, dict[str, str]] = Field(default_factory=dict)
-    half: bool = False
+    half: bool | None = None                           # None: the film's component_format
     compression: str = "zip"                           # the EXR's (services.imageio.COMPRESSIONS)
     priority: Priority = Priority.normal
     seed: str                                          # seed_key = (seed, frame); the job id unless given

@@ -34,10 +34,11 @@ LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
 class PixelSums:
-    """Sums of one iteration's samples per pixel: RGB, squared luminance and count."""
+    """Sums of one iteration's samples per pixel: RGB, alpha, squared luminance and count."""
 
     def __init__(self, pixels: int, filtered=None):
         self.rgb = np.zeros((pixels, 3))
+        self.alpha = np.zeros(pixels)  # the samples' alpha (1: the camera ray hit the scene)
         # The same samples splatted with the film's filter (worker.film_filter.FilteredSums), or
         # None for the box filter (then the per-pixel sums are the image's).
         self.filtered = filtered
@@ -47,14 +48,16 @@ class PixelSums:
         # (below 1: the samples of a frame's learning pass that are noisier than the tile's).
         self.sample_weight = 1.0
 
-    def add(self, rgb: np.ndarray, spp: int, offsets: np.ndarray | None = None) -> None:
+    def add(self, rgb: np.ndarray, spp: int, offsets: np.ndarray | None = None,
+            alpha: np.ndarray | None = None) -> None:
         """Add ``spp`` samples per pixel; ``rgb`` (pixels * spp, 3) is ordered by pixel,
-        ``offsets`` (pixels * spp, 2) are their positions in their pixels (needed with a filter)."""
-        self.add_band(0, rgb.reshape(len(self.lum_sq) * spp, 3), spp, offsets=offsets)  # (checks the size)
+        ``offsets`` (pixels * spp, 2) are their positions in their pixels (needed with a filter),
+        ``alpha`` (pixels * spp,) theirs (1 if not given)."""
+        self.add_band(0, rgb.reshape(len(self.lum_sq) * spp, 3), spp, offsets=offsets, alpha=alpha)
         self.count += spp
 
     def add_band(self, first_pixel: int, rgb: np.ndarray, spp: int, keep: np.ndarray | None = None,
-                 offsets: np.ndarray | None = None) -> None:
+                 offsets: np.ndarray | None = None, alpha: np.ndarray | None = None) -> None:
         """Add ``spp`` samples to each of the pixels from ``first_pixel`` on (``rgb`` ordered by
         pixel, as in :meth:`add`), or of them those ``keep`` (pixels, spp) marks, leaving
         :attr:`count` to the caller: a frame traced in bands of rows, every pixel of which gets
@@ -62,18 +65,22 @@ class PixelSums:
         if self.filtered is not None:
             if offsets is None:
                 raise ValueError("a filtered PixelSums needs the samples' offsets in their pixels")
-            self.filtered.add_rows(first_pixel // self.filtered.width, rgb, spp, offsets, keep)
+            self.filtered.add_rows(first_pixel // self.filtered.width, rgb, spp, offsets, keep, alpha)
         rgb = rgb.reshape(-1, spp, 3).astype(np.float64)
+        alpha = np.ones(rgb.shape[:2]) if alpha is None else alpha.reshape(-1, spp).astype(np.float64)
         if keep is not None:
             rgb = rgb * keep[:, :, None]
+            alpha = alpha * keep
         lum = rgb @ LUMINANCE
         band = slice(first_pixel, first_pixel + len(rgb))
         self.rgb[band] += rgb.sum(axis=1)
+        self.alpha[band] += alpha.sum(axis=1)
         self.lum_sq[band] += (lum * lum).sum(axis=1)
 
     def merge(self, other: "PixelSums") -> None:
         """Add another set of samples of the same pixels (the two become one)."""
         self.rgb += other.rgb
+        self.alpha += other.alpha
         self.lum_sq += other.lum_sq
         self.count += other.count
         if self.filtered is not None:
@@ -138,11 +145,17 @@ def combine(iterations: list[PixelSums], mode: str,
     return mean, variance, sum(s.count for s in used)
 
 
+def combine_alpha(iterations: list[PixelSums], mode: str, pixel_region: np.ndarray, num_regions: int) -> np.ndarray:
+    """Each pixel's alpha (P,): its iterations' mean alphas with the weights of :func:`combine`."""
+    used, weights = iteration_weights(iterations, mode, pixel_region, num_regions)
+    return sum(w * s.alpha / max(s.count, 1) for w, s in zip(weights, used))
+
+
 def combine_filtered(iterations: list[PixelSums], mode: str, pixel_region: np.ndarray, num_regions: int,
-                     width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+                     width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The filtered sums of the combination (module docstring): (rgb (h + 2n, w + 2n, 3),
-    weight (h + 2n, w + 2n)) over the tile (``width`` x ``height``) and its margin n, each
-    iteration's samples weighing c_k = w_k / n_k."""
+    alpha and weight (h + 2n, w + 2n)) over the tile (``width`` x ``height``) and its margin n,
+    each iteration's samples weighing c_k = w_k / n_k."""
     used, weights = iteration_weights(iterations, mode, pixel_region, num_regions)
     margin = used[0].filtered.filter.margin
     # Each pixel of the block takes the weights of the nearest pixel of the tile.
@@ -150,12 +163,14 @@ def combine_filtered(iterations: list[PixelSums], mode: str, pixel_region: np.nd
     cols = np.clip(np.arange(width + 2 * margin) - margin, 0, width - 1)
     nearest = (rows[:, None] * width + cols[None, :])
     rgb = np.zeros((height + 2 * margin, width + 2 * margin, 3))
+    alpha = np.zeros((height + 2 * margin, width + 2 * margin))
     weight = np.zeros((height + 2 * margin, width + 2 * margin))
     for w, s in zip(weights, used):
         per_sample = (w / s.count)[nearest]
         rgb += per_sample[..., None] * s.filtered.rgb
+        alpha += per_sample * s.filtered.alpha
         weight += per_sample * s.filtered.weight
-    return rgb, weight
+    return rgb, alpha, weight
 
 
 class LearntImage:
@@ -168,8 +183,12 @@ class LearntImage:
     is what one of them weighs against one of a tile's samples (a fixed number: unbiased)."""
 
     def __init__(self, mean: np.ndarray, variance: np.ndarray, count: int, sample_weight: float = 1.0,
-                 filtered_rgb: np.ndarray | None = None, filtered_weight: np.ndarray | None = None):
+                 filtered_rgb: np.ndarray | None = None, filtered_weight: np.ndarray | None = None,
+                 alpha: np.ndarray | None = None, filtered_alpha: np.ndarray | None = None):
         self.mean = np.asarray(mean, dtype=np.float32)          # (pixels, 3)
+        # Each pixel's mean alpha (pixels,), and with a filter its weighted sum (H, W); None: opaque.
+        self.alpha = None if alpha is None else np.asarray(alpha, dtype=np.float32)
+        self.filtered_alpha = None if filtered_alpha is None else np.asarray(filtered_alpha, dtype=np.float32)
         self.variance = np.asarray(variance, dtype=np.float32)  # (pixels,)
         self.count = int(count)                                  # samples per pixel
         self.sample_weight = float(sample_weight)
@@ -188,11 +207,13 @@ class LearntImage:
         pool = PixelSums(len(first.lum_sq))
         for s in iterations:
             pool.merge(s)
-        filtered_rgb = filtered_weight = None
+        filtered_rgb = filtered_weight = filtered_alpha = None
         if first.filtered is not None:
             filtered_rgb = sum(s.filtered.interior()[0] for s in iterations)
             filtered_weight = sum(s.filtered.interior()[1] for s in iterations)
-        return cls(pool.mean(), pool.sample_variance(), pool.count, sample_weight, filtered_rgb, filtered_weight)
+            filtered_alpha = sum(s.filtered.interior_alpha() for s in iterations)
+        return cls(pool.mean(), pool.sample_variance(), pool.count, sample_weight, filtered_rgb, filtered_weight,
+                   pool.alpha / max(pool.count, 1), filtered_alpha)
 
     def pixel_sums(self, pixels: np.ndarray, tile=None, film_filter=None) -> PixelSums:
         """The sums of the given pixels (indices into the frame, a tile's pixels in its order),
@@ -206,6 +227,7 @@ class LearntImage:
         sums.lum_sq = self.variance[pixels].astype(np.float64) * (n - 1) + n * (mean @ LUMINANCE) ** 2
         sums.count = n
         sums.sample_weight = self.sample_weight
+        sums.alpha = np.full(len(pixels), float(n)) if self.alpha is None else self.alpha[pixels].astype(np.float64) * n
         if self.filtered_rgb is not None:
             from worker.film_filter import FilteredSums
 
@@ -215,5 +237,7 @@ class LearntImage:
             frame = (slice(tile.y0, tile.y0 + tile.height), slice(tile.x0, tile.x0 + tile.width))
             block.rgb[inside] = self.filtered_rgb[frame]
             block.weight[inside] = self.filtered_weight[frame]
+            block.alpha[inside] = self.filtered_weight[frame] if self.filtered_alpha is None \
+                else self.filtered_alpha[frame]
             sums.filtered = block
         return sums

@@ -78,7 +78,7 @@ class FilmFilter:
 
 class FilteredSums:
     """Weighted sums of samples over a rectangle of the frame plus the filter's margin:
-    ``rgb`` (height + 2n, width + 2n, 3) and ``weight`` (height + 2n, width + 2n), float64,
+    ``rgb`` (height + 2n, width + 2n, 3), ``alpha`` and ``weight`` (height + 2n, width + 2n), float64,
     index [n + y, n + x] for the rectangle's pixel (x, y). Samples of the rectangle's own pixels
     only; the margin holds what they splat onto the neighbours' pixels."""
 
@@ -87,37 +87,42 @@ class FilteredSums:
         self.x0, self.y0, self.width, self.height = x0, y0, width, height
         m = film_filter.margin
         self.rgb = np.zeros((height + 2 * m, width + 2 * m, 3))
+        self.alpha = np.zeros((height + 2 * m, width + 2 * m))
         self.weight = np.zeros((height + 2 * m, width + 2 * m))
         self.seconds = 0.0  # spent splatting (the tile's ``filter_s``)
 
     def add_rows(self, first_row: int, rgb: np.ndarray, spp: int, offsets: np.ndarray,
-                 keep: np.ndarray | None = None) -> None:
+                 keep: np.ndarray | None = None, alpha: np.ndarray | None = None) -> None:
         """Splat ``spp`` samples of each pixel of the rectangle's rows from ``first_row`` on
         (``rgb`` (pixels * spp, 3) ordered by pixel, row-major; ``offsets`` (pixels * spp, 2)
-        their sub-pixel positions), or of them those ``keep`` (pixels, spp) marks."""
+        their sub-pixel positions; ``alpha`` (pixels * spp,) theirs, 1 if not given), or of them
+        those ``keep`` (pixels, spp) marks."""
         start_time = time.perf_counter()
         try:
-            self._add_rows(first_row, rgb, spp, offsets, keep)
+            self._add_rows(first_row, rgb, spp, offsets, keep, alpha)
         finally:
             self.seconds += time.perf_counter() - start_time
 
-    def _add_rows(self, first_row, rgb, spp, offsets, keep) -> None:
+    def _add_rows(self, first_row, rgb, spp, offsets, keep, alpha) -> None:
         width, taps = self.width, self.filter.taps
         pixels = len(rgb) // spp
         rows = pixels // width
         if rows * width != pixels:
             raise ValueError(f"{pixels} pixels are not whole rows of {width}")
-        values = np.empty((pixels * spp, 4), np.float32 if not self.filter.box else np.float64)
+        # The values splatted: R, G, B, alpha and 1 (for the sum of weights).
+        values = np.empty((pixels * spp, 5), np.float32 if not self.filter.box else np.float64)
         values[:, :3] = rgb
-        values[:, 3] = 1.0
+        values[:, 3] = 1.0 if alpha is None else alpha
+        values[:, 4] = 1.0
         if keep is not None:
             values *= keep.reshape(-1, 1)
         if self.filter.box:  # one tap of weight 1: the pixel's own sum
-            sums = values.reshape(pixels, spp, 4).sum(axis=1).reshape(rows, width, 4)
+            sums = values.reshape(pixels, spp, 5).sum(axis=1).reshape(rows, width, 5)
             self.rgb[first_row:first_row + rows] += sums[..., :3]
-            self.weight[first_row:first_row + rows] += sums[..., 3]
+            self.alpha[first_row:first_row + rows] += sums[..., 3]
+            self.weight[first_row:first_row + rows] += sums[..., 4]
             return
-        patches = np.empty((pixels, taps * taps, 4), np.float32)  # [pixel, dy * taps + dx, channel]
+        patches = np.empty((pixels, taps * taps, 5), np.float32)  # [pixel, dy * taps + dx, channel]
         chunk = max(1, _WEIGHT_SAMPLES // spp)   # pixels whose weights are evaluated at once
         batch = max(1, _SPLAT_SAMPLES // spp)    # ... and splatted at once
         taps_2d = np.empty((taps * taps, batch * spp), np.float32)
@@ -130,20 +135,22 @@ class FilteredSums:
                 for dy in range(taps):   # wy * wx of every sample, one tap at a time (long loops)
                     for dx in range(taps):
                         np.multiply(w[1, dy, at], w[0, dx, at], out=taps_2d[dy * taps + dx, :n * spp])
-                # Per pixel (taps^2, spp) @ (spp, 4): each tap's weighted sums of the pixel's samples.
+                # Per pixel (taps^2, spp) @ (spp, 5): each tap's weighted sums of the pixel's samples.
                 patches[start:stop] = np.matmul(taps_2d[:, :n * spp].reshape(taps * taps, n, spp).transpose(1, 0, 2),
-                                                values[start * spp:stop * spp].reshape(n, spp, 4))
-        patches = patches.reshape(rows, width, taps, taps, 4)
+                                                values[start * spp:stop * spp].reshape(n, spp, 5))
+        patches = patches.reshape(rows, width, taps, taps, 5)
         # Tap (dy, dx) of the pixel at block row r, column c lands on block pixel (r + dy, c + dx)
         # (the block's index is the rectangle's shifted by the margin): one shifted add per tap.
         for dy in range(taps):
             for dx in range(taps):
                 target = (slice(first_row + dy, first_row + dy + rows), slice(dx, dx + width))
                 self.rgb[target] += patches[:, :, dy, dx, :3]
-                self.weight[target] += patches[:, :, dy, dx, 3]
+                self.alpha[target] += patches[:, :, dy, dx, 3]
+                self.weight[target] += patches[:, :, dy, dx, 4]
 
     def merge(self, other: "FilteredSums", scale: float = 1.0) -> None:
         self.rgb += scale * other.rgb
+        self.alpha += scale * other.alpha
         self.weight += scale * other.weight
 
     def interior(self) -> tuple[np.ndarray, np.ndarray]:
@@ -151,6 +158,10 @@ class FilteredSums:
         m = self.filter.margin
         window = (slice(m, m + self.height), slice(m, m + self.width))
         return self.rgb[window], self.weight[window]
+
+    def interior_alpha(self) -> np.ndarray:
+        m = self.filter.margin
+        return self.alpha[m:m + self.height, m:m + self.width]
 
 
 def develop(rgb_sum: np.ndarray, weight_sum: np.ndarray) -> np.ndarray:

@@ -239,7 +239,7 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
                 rgb = np.where(np.isfinite(out.rgb).all(axis=1, keepdims=True), out.rgb, 0.0)
                 lum = rgb @ LUMINANCE
                 lum_sum[band] += lum.reshape(-1, pass_spp).sum(axis=1)
-                sums.add_band(band.start, rgb, pass_spp, offsets=out.film_offset)
+                sums.add_band(band.start, rgb, pass_spp, offsets=out.film_offset, alpha=out.alpha)
                 if meter is not None:  # (lanes as the kernel numbers them: odd ones select as the scene)
                     lanes = np.arange(len(lum))
                     scene_lane = (lanes & 1) == 1
@@ -248,7 +248,7 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
                     # with the guide (an odd pass_spp gives every other pixel one more).
                     with_guide = ~scene_lane.reshape(-1, pass_spp)
                     keep = with_guide & (np.cumsum(with_guide, axis=1) <= pass_spp // 2)
-                    measured_with_guide.add_band(band.start, rgb, pass_spp, keep, out.film_offset)
+                    measured_with_guide.add_band(band.start, rgb, pass_spp, keep, out.film_offset, out.alpha)
                 world.add(*out.world_records)
                 if it_index == 0:
                     zero += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))

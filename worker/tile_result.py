@@ -17,7 +17,8 @@ from services.render_spec import Tile
 #: Tile timings that describe the frame, not the tile (every tile of a frame has the same: the film's filter and
 #: relay preset's decision, worker/frame_guide.py): whoever sums tile timings over a frame, or
 #: summarises its stats, takes these from one tile.
-FRAME_DECISION_KEYS = ("renders_as", "world_zero_ratio", "light_gain", "learning_spp_in_image", "film_filter")
+FRAME_DECISION_KEYS = ("renders_as", "world_zero_ratio", "light_gain", "learning_spp_in_image", "film_filter",
+                       "film_pixel_format", "film_component_format")
 
 
 @dataclass
@@ -35,6 +36,10 @@ class TileResult:
     rgb_sum: np.ndarray | None = None
     weight_sum: np.ndarray | None = None
     margin: int = 0
+    # The film's alpha (1 where the camera ray hit the scene): the tile's own estimate (height,
+    # width) and its weighted sums over the block, as rgb and rgb_sum. None: opaque.
+    alpha: np.ndarray | None = None
+    alpha_sum: np.ndarray | None = None
 
     def sums(self) -> tuple[np.ndarray, np.ndarray]:
         """(rgb_sum, weight_sum) as the compositor adds them."""
@@ -42,11 +47,21 @@ class TileResult:
             return self.rgb, np.ones(self.rgb.shape[:2], np.float32)
         return self.rgb_sum, self.weight_sum
 
+    def alpha_sums(self) -> np.ndarray:
+        """alpha's weighted sums over the block, as the compositor adds them (opaque: the weights)."""
+        if self.alpha_sum is not None:
+            return self.alpha_sum
+        if self.alpha is not None and self.rgb_sum is None:
+            return self.alpha
+        return self.sums()[1]
+
     def to_bytes(self) -> bytes:
         buffer = io.BytesIO()
         meta = {"tile": self.tile.__dict__, "regions": self.regions, "timings": self.timings,
                 "margin": self.margin}
         sums = {} if self.rgb_sum is None else {"rgb_sum": self.rgb_sum, "weight_sum": self.weight_sum}
+        sums.update({name: value for name, value in (("alpha", self.alpha), ("alpha_sum", self.alpha_sum))
+                     if value is not None})
         np.savez(buffer, rgb=self.rgb, spp=self.spp, variance=self.variance, **sums,
                  meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
         return buffer.getvalue()
@@ -55,8 +70,8 @@ class TileResult:
     def from_bytes(cls, data: bytes) -> "TileResult":
         with np.load(io.BytesIO(data)) as archive:
             meta = json.loads(archive["meta"].tobytes().decode())
-            sums = {"rgb_sum": archive["rgb_sum"], "weight_sum": archive["weight_sum"]} \
-                if "rgb_sum" in archive else {}
+            sums = {name: archive[name] for name in ("rgb_sum", "weight_sum", "alpha", "alpha_sum")
+                    if name in archive}
             return cls(tile=Tile(**meta["tile"]), rgb=archive["rgb"], spp=archive["spp"],
                        variance=archive["variance"], regions=meta["regions"], timings=meta["timings"],
                        margin=int(meta.get("margin", 0)), **sums)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from services.render_spec import RenderSpec, Tile, cropped_film_message
-from worker.accumulate import LUMINANCE, PixelSums, combine, combine_filtered
+from worker.accumulate import LUMINANCE, PixelSums, combine, combine_alpha, combine_filtered
 from worker.adaptive import decide, region_errors, region_mean_luminance
 from worker.guided_samples import draw_guided
 from worker.schedule import plan_iterations
@@ -135,6 +135,8 @@ class FrameRenderer:
         # The film's reconstruction filter: samples are weighed as Mitsuba's film would weigh them.
         from worker.film_filter import FilmFilter
         self.film_filter = FilmFilter.of_film(self.sensor.film())
+        from worker.film_format import FilmFormat
+        self.film_format = FilmFormat.of_film(self.sensor.film())  # the EXR's channels and their type
         self.max_depth = spec.max_depth if spec.max_depth is not None else (_scene_max_depth(self.scene) or 8)
         guiding = spec.guiding
         if spec.integrator == "path":
@@ -407,7 +409,7 @@ class FrameRenderer:
                 # Every iteration's pixels are summed, whether or not they reach the image:
                 # the per-sample error of each iteration is reported (and adaptive guiding
                 # compares them).
-                pixel_sums[it_index].add(out.rgb, pass_spp, out.film_offset)
+                pixel_sums[it_index].add(out.rgb, pass_spp, out.film_offset, out.alpha)
             if iteration.collect and forest is not None:
                 t0 = time.perf_counter()
                 forest.update()
@@ -454,13 +456,15 @@ class FrameRenderer:
         # pixels from them (its samples only; the frame's pixel also has its neighbours').
         if self.film_filter.box:
             rgb_sum, weight_sum = mean.reshape(h, w_, 3), np.ones((h, w_))
-            rgb_img = rgb_sum.astype(np.float32)
+            alpha_sum = combine_alpha(image_sums, image_mode, pixel_region, num_regions).reshape(h, w_)
+            rgb_img, alpha_img = rgb_sum.astype(np.float32), alpha_sum.astype(np.float32)
         else:
             from worker.film_filter import develop
-            rgb_sum, weight_sum = combine_filtered(image_sums, image_mode, pixel_region, num_regions, w_, h)
+            rgb_sum, alpha_sum, weight_sum = combine_filtered(image_sums, image_mode, pixel_region, num_regions, w_, h)
             m = self.film_filter.margin
             inside = (slice(m, m + h), slice(m, m + w_))
             rgb_img = develop(rgb_sum[inside], weight_sum[inside]).astype(np.float32)
+            alpha_img = develop(alpha_sum[inside][..., None], weight_sum[inside])[..., 0].astype(np.float32)
         # Each iteration's relative variance per sample in each region (mean over its pixels of
         # the per-sample variance, over the region's squared mean luminance in the image; see
         # worker/adaptive.py for why the region's mean): what one sample of that iteration's
@@ -515,6 +519,8 @@ class FrameRenderer:
         t_filter = sum(sums.filtered.seconds for sums in pixel_sums if sums.filtered is not None)
         timings = {"compile_s": t_compile, "render_s": t_render, "tree_s": t_tree, "world_guide_s": t_world,
                    "frame_guide_s": t_frame_guide, "filter_s": t_filter, "film_filter": self.film_filter.name,
+                   "film_pixel_format": self.film_format.pixel_format,
+                   "film_component_format": self.film_format.component_format,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
                    "samples": int(sum(it.spp for it in plan) * pixels)}
         timings.update(world_decision)
@@ -525,4 +531,4 @@ class FrameRenderer:
         return TileResult(tile=tile, rgb=rgb_img, spp=np.full((h, w_), spp_image, dtype=np.uint32),
                           variance=variance.reshape(h, w_).astype(np.float32), regions=regions, timings=timings,
                           rgb_sum=rgb_sum.astype(np.float32), weight_sum=weight_sum.astype(np.float32),
-                          margin=self.film_filter.margin)
+                          margin=self.film_filter.margin, alpha=alpha_img, alpha_sum=alpha_sum.astype(np.float32))

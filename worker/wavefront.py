@@ -32,6 +32,7 @@ class WavefrontOutput:
 
     rgb: np.ndarray          # (N, 3) float32: the sample's estimate (already weighted by 1/q)
     film_offset: np.ndarray  # (N, 2) float32: where in its pixel the sample was drawn, in [0, 1)^2
+    alpha: np.ndarray        # (N,) float32: 1 where the camera ray hit the scene, else 0 (the film's alpha)
     record: np.ndarray       # (N,) float32: tree record value (guided integrator only, else zeros)
     zero_path: np.ndarray    # (N,) bool: the full path brought back nothing
     nee_count: np.ndarray    # (N,) uint32: emitter samples taken
@@ -104,7 +105,8 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
     if hasattr(integrator, "sample_guided"):
         out = integrator.sample_guided(scene, sampler, ray, guided_u, guided_w, world, collect_world, True)
         L = out["L"] * ray_weight
-        base = (L[0], L[1], L[2], offset.x, offset.y,
+        alpha = dr.select(out["valid"], mi.Float(1.0), mi.Float(0.0))
+        base = (L[0], L[1], L[2], offset.x, offset.y, alpha,
                 out["record"], out["zero_path"], out["nee_count"], out["nee_zero"])
         if "world_index" in out:  # directional records (not kept for the light guide alone)
             base += (out["world_index"], out["world_L"], out["world_denom"], out["L_lum"],
@@ -112,9 +114,9 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
         if "light_index" in out:
             base += (out["light_index"], out["light_value"])
         return base
-    spec, _, _ = integrator.sample(scene, sampler, ray, None, True)
+    spec, valid, _ = integrator.sample(scene, sampler, ray, None, True)
     L = spec * ray_weight
-    return L[0], L[1], L[2], offset.x, offset.y
+    return L[0], L[1], L[2], offset.x, offset.y, dr.select(valid, mi.Float(1.0), mi.Float(0.0))
 
 
 class WavefrontInterrupted(RuntimeError):
@@ -213,16 +215,17 @@ class WavefrontTracer:
         # whose IR depends on the wavefront size, i.e. one more compile per tile size.
         rgb = np.stack([np.array(outputs[c]) for c in range(3)], axis=1)
         film_offset = np.stack([np.array(outputs[3]), np.array(outputs[4])], axis=1)
+        alpha = np.array(outputs[5])
         world_records = None
         if collect_world:
-            # Outputs after the 9 of every sample (RGB, offset, statistics): 6 directional records
-            # unless the frame learns the light guide alone (world.directions False), then 2 of the
-            # light guide's if it has one.
-            at = 9
+            # Outputs after the 10 of every sample (RGB, offset, alpha, statistics): 6 directional
+            # records unless the frame learns the light guide alone (world.directions False), then 2
+            # of the light guide's if it has one.
+            at = 10
             index, value, vertices = np.zeros(0, np.int64), np.zeros(0), 0
             if world.directions:
-                index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[9:15])
-                at = 15
+                index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[10:16])
+                at = 16
                 # A record: the radiance that arrived along the vertex's next direction, over the
                 # density it was drawn with: (L_final - L_vertex) / (lum(beta_next) p(w)); and the
                 # vertex's emitter sample, already a value.
@@ -239,7 +242,7 @@ class WavefrontTracer:
                 light_index, light_value = light_index[keep_light].astype(np.int64), light_value[keep_light]
             world_records = (index, value, vertices, light_index, light_value)
         if self.guided_capable:
-            record, zero_path, nee_count, nee_zero = (np.array(v) for v in outputs[5:9])
+            record, zero_path, nee_count, nee_zero = (np.array(v) for v in outputs[6:10])
         else:
             # The native integrator reports no statistics: zero counts (the runner reports None).
             record, zero_path = np.zeros(n, np.float32), np.zeros(n, bool)
@@ -250,7 +253,7 @@ class WavefrontTracer:
         # (cache_disk), which would hide per-tile recompiles on a second run.
         misses = [k for k in history if not k.get("cache_hit", False) or k.get("cache_disk", False)]
         compile_ms = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in misses)
-        return WavefrontOutput(rgb=rgb, film_offset=film_offset, record=record, zero_path=zero_path, nee_count=nee_count,
+        return WavefrontOutput(rgb=rgb, film_offset=film_offset, alpha=alpha, record=record, zero_path=zero_path, nee_count=nee_count,
                                nee_zero=nee_zero, kernel_s=time.perf_counter() - start,
                                compile_s=compile_ms / 1000.0, kernels_compiled=len(misses),
                                world_records=world_records)

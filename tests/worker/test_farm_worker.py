@@ -133,7 +133,8 @@ def test_two_frame_animation_gives_two_exrs_equal_to_a_one_process_render(farm, 
     assert job["tiles_done"] == job["tiles_total"] == 8
     for frame in (1, 2):
         channels, header = frame_pixels(farm, job, frame, tmp_path)
-        assert channels["RGB"].shape == (18, 32, 3) and channels["RGB"].dtype == np.float32
+        # (door-gap's film names no component_format: hdrfilm's default, half floats)
+        assert channels["RGB"].shape == (18, 32, 3) and channels["RGB"].dtype == np.float16
         assert channels["variance"].shape == (18, 32) and (channels["spp"] > 0).all()
         assert header["pssfarm_job"] == job["id"] and header["pssfarm_frame"] == frame
         assert json.loads(header["pssfarm_params"]) == {"frame": str(frame)}
@@ -152,7 +153,7 @@ def test_two_frame_animation_gives_two_exrs_equal_to_a_one_process_render(farm, 
     local = [renderer.render_tile(tile, seed_key=(record.seed, 2)) for tile in record.tiles(2)]
     rgb, spp, variance, _ = assemble_frame(32, 18, local)
     channels, _ = frame_pixels(farm, job, 2, tmp_path)
-    np.testing.assert_array_equal(channels["RGB"], rgb)
+    np.testing.assert_array_equal(channels["RGB"], rgb.astype(np.float16))
     np.testing.assert_array_equal(channels["variance"], variance)
     np.testing.assert_array_equal(channels["spp"], spp.astype(np.float32))
 
@@ -198,7 +199,7 @@ def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_rend
     local = [renderer.render_tile(tile, seed_key=(record.seed, 5)) for tile in record.tiles(5)]
     assert sum(res.timings["world_learnt_cells"] for res in local) > 0
     rgb, _, _, _ = assemble_frame(64, 36, local)
-    np.testing.assert_array_equal(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"], rgb)
+    np.testing.assert_array_equal(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"], rgb.astype(np.float16))
 
 
 def test_cancel_mid_job(farm):

@@ -307,9 +307,12 @@ class WorldGuide:
             "learning_mean": self.learning_image.mean, "learning_variance": self.learning_image.variance,
             "learning_count": np.int64(self.learning_image.count),
             "learning_sample_weight": np.float64(self.learning_image.sample_weight)}
+        if self.learning_image is not None and self.learning_image.alpha is not None:
+            image.update(learning_alpha=self.learning_image.alpha)
         if self.learning_image is not None and self.learning_image.filtered_rgb is not None:
             image.update(learning_filtered_rgb=self.learning_image.filtered_rgb,
-                         learning_filtered_weight=self.learning_image.filtered_weight)
+                         learning_filtered_weight=self.learning_image.filtered_weight,
+                         learning_filtered_alpha=self.learning_image.filtered_alpha)
         np.savez_compressed(buffer, records=np.int64(self.records), pays=np.bool_(self.pays),
                             directions=np.bool_(self.directions),
                             zero_ratio=np.float64(zero_ratio),
@@ -349,7 +352,9 @@ class WorldGuide:
                                                   int(blob["learning_count"]),
                                                   float(blob["learning_sample_weight"]),
                                                   blob["learning_filtered_rgb"] if "learning_filtered_rgb" in blob else None,
-                                                  blob["learning_filtered_weight"] if "learning_filtered_weight" in blob else None)
+                                                  blob["learning_filtered_weight"] if "learning_filtered_weight" in blob else None,
+                                                  blob["learning_alpha"] if "learning_alpha" in blob else None,
+                                                  blob["learning_filtered_alpha"] if "learning_filtered_alpha" in blob else None)
         self.build()
         return self
 
