@@ -6,6 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from services.imageio import COMPRESSIONS
 from services.jobs import FrameStatus, JobState, JobStatus, Priority, TileError, parse_frames
 from services.render_spec import RenderSpec
 
@@ -45,7 +46,7 @@ class JobCreate(RenderSpec):
                                                         description="per-frame overrides of params")
     half: bool | None = Field(None, description="true: the colour channels as half floats, false: float32; "
                                                 "default: the film's component_format (hdrfilm's float16)")
-    compression: Literal["none", "rle", "zips", "zip", "piz", "pxr24", "b44", "b44a", "dwaa", "dwab"] = Field(
+    compression: Literal[tuple(COMPRESSIONS)] = Field(  # type: ignore[valid-type]
         "zip", description="the EXR's compression (OpenEXR's names; pxr24, b44(a), dwaa/b are lossy)")
     priority: Priority = Priority.normal
     seed: str | None = Field(None, max_length=200,

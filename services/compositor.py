@@ -68,12 +68,13 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]) -> A
             raise AssemblyError(f"tile {t.index} ({t.width}x{t.height} at {t.x0},{t.y0}) lies outside "
                                 f"the {width}x{height} frame")
         tile_rgb_sum, tile_weight_sum = result.sums()
+        tile_alpha_sum = result.alpha_sums()
         shapes = {"rgb": (result.rgb.shape, (t.height, t.width, 3)),
                   "spp": (result.spp.shape, (t.height, t.width)),
                   "variance": (result.variance.shape, (t.height, t.width)),
                   "rgb_sum": (tile_rgb_sum.shape, (t.height + 2 * m, t.width + 2 * m, 3)),
                   "weight_sum": (tile_weight_sum.shape, (t.height + 2 * m, t.width + 2 * m)),
-                  "alpha_sum": (result.alpha_sums().shape, (t.height + 2 * m, t.width + 2 * m))}
+                  "alpha_sum": (tile_alpha_sum.shape, (t.height + 2 * m, t.width + 2 * m))}
         for name, (got, want) in shapes.items():
             if tuple(got) != want:
                 raise AssemblyError(f"tile {t.index}: {name} has shape {tuple(got)}, expected {want}")
@@ -84,7 +85,7 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]) -> A
         # (The tile's block starts m pixels before the tile: at (x0, y0) in the padded frame.)
         block = (slice(t.y0, t.y0 + t.height + 2 * m), slice(t.x0, t.x0 + t.width + 2 * m))
         rgb_sum[block] += tile_rgb_sum
-        alpha_sum[block] += result.alpha_sums()
+        alpha_sum[block] += tile_alpha_sum
         weight_sum[block] += tile_weight_sum
         spp[window] = result.spp
         variance[window] = result.variance
@@ -100,7 +101,7 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]) -> A
         raise AssemblyError(f"the tiles leave {missing} of {width * height} pixels of the frame uncovered")
     inside = (slice(m, m + height), slice(m, m + width))
     rgb = develop(rgb_sum[inside], weight_sum[inside]).astype(np.float32)
-    alpha = develop(alpha_sum[inside][..., None], weight_sum[inside])[..., 0].astype(np.float32)
+    alpha = develop(alpha_sum[inside], weight_sum[inside]).astype(np.float32)
     return AssembledFrame(rgb, spp, variance, rows, alpha)
 
 

@@ -209,9 +209,8 @@ class LearntImage:
             pool.merge(s)
         filtered_rgb = filtered_weight = filtered_alpha = None
         if first.filtered is not None:
-            filtered_rgb = sum(s.filtered.interior()[0] for s in iterations)
-            filtered_weight = sum(s.filtered.interior()[1] for s in iterations)
-            filtered_alpha = sum(s.filtered.interior_alpha() for s in iterations)
+            interiors = [s.filtered.interior() for s in iterations]
+            filtered_rgb, filtered_alpha, filtered_weight = (sum(parts) for parts in zip(*interiors))
         return cls(pool.mean(), pool.sample_variance(), pool.count, sample_weight, filtered_rgb, filtered_weight,
                    pool.alpha / max(pool.count, 1), filtered_alpha)
 

@@ -50,7 +50,7 @@ class FilmFilter:
         self.radius = 0.5 if rfilter is None else float(rfilter.radius())
         self.margin = 0 if self.box else math.ceil(self.radius - 0.5)
         # Mitsuba prints a filter as e.g. "GaussianFilter[stddev=0.50, radius=2.00]".
-        self.name = "box" if rfilter is None else str(rfilter).split("[")[0].strip()
+        self.name = "BoxFilter" if rfilter is None else str(rfilter).split("[")[0].strip()
 
     @classmethod
     def of_film(cls, film) -> "FilmFilter":
@@ -109,19 +109,14 @@ class FilteredSums:
         rows = pixels // width
         if rows * width != pixels:
             raise ValueError(f"{pixels} pixels are not whole rows of {width}")
-        # The values splatted: R, G, B, alpha and 1 (for the sum of weights).
-        values = np.empty((pixels * spp, 5), np.float32 if not self.filter.box else np.float64)
+        # The values splatted: R, G, B, alpha and 1 (for the sum of weights). (The box filter is one
+        # tap of weight 1; the farm keeps it out of here: PixelSums' own per-pixel sums are its image.)
+        values = np.empty((pixels * spp, 5), np.float32)
         values[:, :3] = rgb
         values[:, 3] = 1.0 if alpha is None else alpha
         values[:, 4] = 1.0
         if keep is not None:
             values *= keep.reshape(-1, 1)
-        if self.filter.box:  # one tap of weight 1: the pixel's own sum
-            sums = values.reshape(pixels, spp, 5).sum(axis=1).reshape(rows, width, 5)
-            self.rgb[first_row:first_row + rows] += sums[..., :3]
-            self.alpha[first_row:first_row + rows] += sums[..., 3]
-            self.weight[first_row:first_row + rows] += sums[..., 4]
-            return
         patches = np.empty((pixels, taps * taps, 5), np.float32)  # [pixel, dy * taps + dx, channel]
         chunk = max(1, _WEIGHT_SAMPLES // spp)   # pixels whose weights are evaluated at once
         batch = max(1, _SPLAT_SAMPLES // spp)    # ... and splatted at once
@@ -153,19 +148,18 @@ class FilteredSums:
         self.alpha += scale * other.alpha
         self.weight += scale * other.weight
 
-    def interior(self) -> tuple[np.ndarray, np.ndarray]:
-        """(rgb, weight) of the rectangle's own pixels (no margin)."""
+    def interior(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rgb, alpha, weight) of the rectangle's own pixels (no margin)."""
         m = self.filter.margin
         window = (slice(m, m + self.height), slice(m, m + self.width))
-        return self.rgb[window], self.weight[window]
-
-    def interior_alpha(self) -> np.ndarray:
-        m = self.filter.margin
-        return self.alpha[m:m + self.height, m:m + self.width]
+        return self.rgb[window], self.alpha[window], self.weight[window]
 
 
-def develop(rgb_sum: np.ndarray, weight_sum: np.ndarray) -> np.ndarray:
+def develop(value_sum: np.ndarray, weight_sum: np.ndarray) -> np.ndarray:
     """Pixel values from weighted sums, as Mitsuba develops a film: sum / weight, 0 where the
-    weight is 0."""
-    safe = np.where(weight_sum != 0.0, weight_sum, 1.0)
-    return np.where((weight_sum != 0.0)[..., None], rgb_sum / safe[..., None], 0.0)
+    weight is 0; ``value_sum`` is (H, W, channels) or (H, W) like ``weight_sum``."""
+    has = weight_sum != 0.0
+    safe = np.where(has, weight_sum, 1.0)
+    if value_sum.ndim > weight_sum.ndim:
+        has, safe = has[..., None], safe[..., None]
+    return np.where(has, value_sum / safe, 0.0)

@@ -134,9 +134,9 @@ class FrameRenderer:
             self._resize_film(film)
         # The film's reconstruction filter: samples are weighed as Mitsuba's film would weigh them.
         from worker.film_filter import FilmFilter
-        self.film_filter = FilmFilter.of_film(self.sensor.film())
+        self.film_filter = FilmFilter.of_film(film)
         from worker.film_format import FilmFormat
-        self.film_format = FilmFormat.of_film(self.sensor.film())  # the EXR's channels and their type
+        self.film_format = FilmFormat.of_film(film)  # the EXR's channels and their type
         self.max_depth = spec.max_depth if spec.max_depth is not None else (_scene_max_depth(self.scene) or 8)
         guiding = spec.guiding
         if spec.integrator == "path":
@@ -464,7 +464,7 @@ class FrameRenderer:
             m = self.film_filter.margin
             inside = (slice(m, m + h), slice(m, m + w_))
             rgb_img = develop(rgb_sum[inside], weight_sum[inside]).astype(np.float32)
-            alpha_img = develop(alpha_sum[inside][..., None], weight_sum[inside])[..., 0].astype(np.float32)
+            alpha_img = develop(alpha_sum[inside], weight_sum[inside]).astype(np.float32)
         # Each iteration's relative variance per sample in each region (mean over its pixels of
         # the per-sample variance, over the region's squared mean luminance in the image; see
         # worker/adaptive.py for why the region's mean): what one sample of that iteration's

@@ -71,7 +71,8 @@ def test_a_frame_composed_from_tiles_is_the_frame_splatted_whole(name):
     per_pixel_offsets = offsets.reshape(height, width, spp, 2)
     whole = FilteredSums(film_filter, 0, 0, width, height)
     whole.add_rows(0, rgb, spp, offsets)
-    expected = develop(*whole.interior())
+    whole_rgb, _, whole_weight = whole.interior()
+    expected = develop(whole_rgb, whole_weight)
 
     results = []
     for tile in split_tiles(width, height, 8):
