@@ -32,8 +32,8 @@ import time
 import numpy as np
 
 # Samples whose filter weights are evaluated in one Dr.Jit call, and whose taps are multiplied out
-# at once (small enough to stay in cache: 4M gaussian-filtered samples took 0.8 s as one batch,
-# 0.2 s in batches of 32K).
+# at once (small enough to stay in cache: multiplying out the taps of 4M gaussian-filtered samples
+# took 0.8 s as one batch, 0.2 s in batches of 32K, in a throw-away timing on random samples).
 _WEIGHT_SAMPLES = 1 << 19
 _SPLAT_SAMPLES = 1 << 15
 
