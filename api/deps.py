@@ -48,7 +48,8 @@ async def get_job(job_id: str, farm: FarmDep) -> JobState:
         # (Redis, synchronous: in the thread pool, the request's one hop there.)
         return await run_in_threadpool(farm.jobs.get, job_id)
     except JobNotFound:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, "Job not found") from None
+        raise HTTPException(status.HTTP_404_NOT_FOUND,
+                            f"no job {job_id!r} on this farm (GET /jobs, or `pssfarm jobs`, lists them)") from None
 
 
 JobDep = Annotated[JobState, Depends(get_job)]

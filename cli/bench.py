@@ -101,7 +101,10 @@ def reference(
     tile_size: TileOpt = 64,
     force: Annotated[bool, typer.Option("--force", help="render again even when cached")] = False,
 ) -> None:
-    """Render (or find in the cache) a high-spp reference with Mitsuba's native path integrator."""
+    """Render (or find in the cache) a high-spp reference with Mitsuba's native path integrator.
+
+    Example: pssfarm bench reference --scene ../shared/scenes/veach-ajar/scene.xml --res 160x90 --spp 16384
+    """
     from services.bench.reference import get_reference
 
     scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
@@ -139,7 +142,10 @@ def quality(
     seeds: Annotated[int, typer.Option("--seeds", help="independent ladders per method; reports the median "
                                                        "and range of each ratio to path")] = 1,
 ) -> None:
-    """Equal-time error (relMSE, MSE, MAPE) of each method against a reference; writes result.json and figures."""
+    """Equal-time error (relMSE, MSE, MAPE) of each method against a reference; writes result.json and figures.
+
+    Example: pssfarm bench quality --scene ../shared/scenes/veach-ajar/scene.xml --res 160x90 --seconds 30 --methods path,relay --seeds 3
+    """
     from rich.table import Table
 
     from services.bench.frames import base_spec, select_methods
@@ -198,7 +204,10 @@ def zero_radiance(
     max_depth: MaxDepthOpt = None,
     tile_size: TileOpt = 64,
 ) -> None:
-    """The paper's Table 1: zero-radiance path ratio against spp, unguided vs guided (paper protocol)."""
+    """The paper's Table 1: zero-radiance path ratio against spp, unguided vs guided (paper protocol).
+
+    Example: pssfarm bench zero-radiance --scene ../shared/scenes/veach-ajar/scene.xml
+    """
     from services.bench.frames import write_json
     from services.bench.zero_radiance import markdown_table, run_zero_radiance
 
@@ -232,7 +241,10 @@ def throughput(
                            "guided frame end to end; without it the farm overhead is 'not measured'")] = None,
     farm_token: Annotated[Optional[str], typer.Option("--farm-token", help="API token [PSSFARM_API_TOKEN]")] = None,
 ) -> None:
-    """Samples per second of path, unguided, guided and relay; tree and guide shares; kernels compiled; farm overhead."""
+    """Samples per second of path, unguided, guided and relay; tree and guide shares; kernels compiled; farm overhead.
+
+    Example: pssfarm bench throughput --scene ../shared/scenes/veach-ajar/scene.xml --res 320x180 --spp 64
+    """
     from rich.table import Table
 
     from services.bench.frames import base_spec, standard_method, write_json

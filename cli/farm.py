@@ -1,4 +1,5 @@
-"""The farm's commands: ``pssfarm api | worker | compositor | up | submit``.
+"""The farm's commands: ``pssfarm api | worker | compositor | up | submit`` (the user's other
+HTTP commands, jobs, status, watch and the rest, are ``cli.jobs``).
 
 Settings come from the environment (``PSSFARM_*``, see services.settings) and
 are read when a command starts; options on the command line win over them.
@@ -18,6 +19,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from cli.connection import ApiOption, TokenOption
 from cli.parsing import parse_params, parse_resolution
 from services.settings import get_settings
 
@@ -43,7 +45,10 @@ def _fail(message: str) -> None:
 
 def api(host: Annotated[Optional[str], typer.Option(help="bind address [PSSFARM_API_HOST]")] = None,
         port: Annotated[Optional[int], typer.Option(help="port [PSSFARM_API_PORT]")] = None) -> None:
-    """Serve the HTTP API (docs at /docs)."""
+    """Serve the HTTP API (docs at /docs).
+
+    Example: PSSFARM_API_TOKEN=secret PSSFARM_REDIS_URL=redis://127.0.0.1:6379/0 pssfarm api --port 8000
+    """
     import uvicorn
 
     from api.main import MissingToken, create_app
@@ -65,7 +70,10 @@ def worker(threads: Annotated[Optional[int], typer.Option(help="Dr.Jit threads, 
            cache_size: Annotated[int, typer.Option(help="loaded scenes kept")] = 4,
            grace: Annotated[float, typer.Option(help="seconds a stop waits for the current tile "
                                                      "before handing it back")] = 30.0) -> None:
-    """Render tiles from the queue until stopped (SIGTERM/Ctrl-C: finish or hand back the tile)."""
+    """Render tiles from the queue until stopped (SIGTERM/Ctrl-C: finish or hand back the tile).
+
+    Example: PSSFARM_REDIS_URL=redis://127.0.0.1:6379/0 pssfarm worker --threads 4
+    """
     settings = get_settings(**({"worker_threads": threads} if threads is not None else {}))
     # Before Mitsuba is imported: on Linux a thread's nice value is its own, and Dr.Jit's
     # rendering threads inherit it only from the thread that creates them.
@@ -91,7 +99,10 @@ def worker(threads: Annotated[Optional[int], typer.Option(help="Dr.Jit threads, 
 
 
 def compositor() -> None:
-    """Assemble finished frames into EXR, preview and stats files until stopped."""
+    """Assemble finished frames into EXR, preview and stats files until stopped.
+
+    Example: PSSFARM_REDIS_URL=redis://127.0.0.1:6379/0 pssfarm compositor
+    """
     from services.compositor_service import Compositor
     from services.farm import Farm, NoRedisConfigured
 
@@ -109,7 +120,10 @@ def compositor() -> None:
 def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
        worker_threads: Annotated[int, typer.Option(help="Dr.Jit threads per worker (0 = all cores)")] = 0,
        port: Annotated[Optional[int], typer.Option(help="API port [PSSFARM_API_PORT]")] = None) -> None:
-    """Run a whole farm on this machine (loopback only) until Ctrl-C."""
+    """Run a whole farm on this machine (loopback only) until Ctrl-C.
+
+    Example: pssfarm up --workers 2
+    """
     from services.stack import Stack, StackError
 
     settings = get_settings(**({"api_port": port} if port is not None else {}))
@@ -153,15 +167,17 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
            spec_json: Annotated[Optional[str], typer.Option("--spec", help="more spec fields as JSON")] = None,
            wait: Annotated[bool, typer.Option(help="follow the job with a progress bar")] = False,
            out: Annotated[Optional[Path], typer.Option(help="download the frames here (implies --wait)")] = None,
-           api_url: Annotated[Optional[str], typer.Option("--api", help="API URL [PSSFARM_API_HOST/PORT]")] = None,
-           token: Annotated[Optional[str], typer.Option(help="API token [PSSFARM_API_TOKEN]")] = None) -> None:
-    """Submit a job over HTTP; with --wait or --out, follow it and fetch its frames."""
-    from services.client import FarmAPIError, FarmClient
+           api_url: ApiOption = None, token: TokenOption = None) -> None:
+    """Submit a job over HTTP; with --wait or --out, follow it and fetch its frames.
 
-    settings = get_settings()
-    token = token or settings.api_token
-    if not token:
-        _fail("no API token: pass --token or set PSSFARM_API_TOKEN (pssfarm up prints it)")
+    Exits 0 when submitted (with --wait: when done), 1 if the job failed or was cancelled, 2 for a
+    bad spec (the API's message), 3 when the farm is unreachable.
+
+    Example: pssfarm submit scenes/door-gap/scene.xml --frames 1-24 --spp 256 --out frames/
+    """
+    from cli.connection import farm_client
+    from cli.jobs import _exit_for, watch_job
+
     spec: dict = json.loads(spec_json) if spec_json else {}
     spec["frames"] = frames
     options = {"spp": spp, "resolution": parse_resolution(resolution, "--resolution"), "max_depth": max_depth,
@@ -175,37 +191,25 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
         spec.setdefault("guiding", {})["enabled"] = guiding
     if param:
         spec.setdefault("params", {}).update(parse_params(param))
-    url = api_url or f"http://{settings.api_host}:{settings.api_port}"
-    with FarmClient(url, token) as client:
-        try:
-            job = client.submit(scene, spec)
-            typer.echo(f"job {job['id']}: {job['tiles_total']} tiles in {job['frames_total']} frames")
-            if wait or out:
-                job = follow(client, job)
-                if out:
-                    for path in client.download(job, out):
-                        typer.echo(f"  {path}")
-        except FarmAPIError as exc:
-            _fail(str(exc))
-    if job["status"] != "done" and (wait or out):
-        _fail(f"job {job['id']} {job['status']}: {job.get('error') or ''}")
+    with farm_client(api_url, token) as client:
+        job = client.submit(scene, spec)
+        typer.echo(f"job {job['id']}: {job['tiles_total']} tiles in {job['frames_total']} frames")
+        if wait or out:
+            job = follow(client, job)
+            if out:
+                for path in client.download(job, out):
+                    typer.echo(f"  {path}")
+    if wait or out:
+        _exit_for(job)
 
 
 def follow(client, job: dict) -> dict:
-    """A rich progress bar over a job's tiles until it ends; returns the final job."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    """Rich bars over a job (``cli.jobs.watch_job``) until it ends; returns the final job with
+    ``elapsed_s``, the seconds it was followed."""
+    from cli.jobs import watch_job
 
     started = time.monotonic()
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("tiles"), TimeElapsedColumn()) as bar:
-        task = bar.add_task(f"job {job['id']}", total=job["tiles_total"])
-
-        def update(event: dict) -> None:
-            bar.update(task, completed=event["tiles_done"],
-                       description=f"job {job['id']} {event['status']} "
-                                   f"({event['frames_done']}/{event['frames_total']} frames)")
-
-        final = client.wait(job["id"], update)
+    final = watch_job(client, job)
     final["elapsed_s"] = time.monotonic() - started
     return final
 

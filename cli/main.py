@@ -2,8 +2,8 @@
 
 Each group of commands lives in its own module and registers itself here:
 ``cli.render`` (local rendering), ``cli.bench``
-(benchmarks) and ``cli.farm`` (API, worker, compositor, the local
-stack, job submission). Heavy imports (Mitsuba) happen
+(benchmarks), ``cli.farm`` (API, worker, compositor, the local
+stack, job submission) and ``cli.jobs`` (jobs, status, cancel, fetch, workers, watch). Heavy imports (Mitsuba) happen
 inside the commands, so ``pssfarm --help`` is instant and reads no configuration.
 """
 
@@ -13,7 +13,9 @@ import typer
 
 app = typer.Typer(
     name="pssfarm",
-    help="A render farm for Mitsuba 3 scenes with primary sample space path guiding.",
+    help="A render farm for Mitsuba 3 scenes with primary sample space path guiding.\n\n"
+         "Exit codes: 0 ok, 1 the job failed or was cancelled, 2 usage (bad option or spec, unknown "
+         "job, refused token), 3 the farm is unreachable.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -32,6 +34,8 @@ def _register() -> None:
     bench.register(app)
     from cli import farm
     farm.register(app)
+    from cli import jobs
+    jobs.register(app)
 
 
 _register()

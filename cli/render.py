@@ -57,7 +57,10 @@ def render(
                                                   "dwaa or dwab")] = "zip",
     variant: Annotated[Optional[str], typer.Option(help="Mitsuba variant; default: $PSSFARM_VARIANT")] = None,
 ) -> None:
-    """Render frames of SCENE locally and write frame_NNNN.exr and stats.json into --out."""
+    """Render frames of SCENE locally and write frame_NNNN.exr and stats.json into --out.
+
+    Example: pssfarm render scenes/door-gap/scene.xml --frames 1-3 --spp 64 --res 320x180 --out out/
+    """
     from pydantic import ValidationError
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 

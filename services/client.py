@@ -1,4 +1,4 @@
-"""A small HTTP client of the farm API (httpx), used by ``pssfarm submit`` and the demo."""
+"""A small HTTP client of the farm API (httpx), used by the command line (``cli.farm``, ``cli.jobs``) and the demo."""
 
 from __future__ import annotations
 
@@ -60,6 +60,15 @@ class FarmClient:
         name, data = scene_upload(scene)
         response = self.http.post("/jobs", files={"scene": (name, data)}, data={"spec": json.dumps(spec)})
         return self._check(response).json()
+
+    def jobs(self, limit: int = 100, status: str | None = None) -> list[dict]:
+        """The newest jobs first (GET /jobs), each with its first frames."""
+        params = {"limit": limit, **({"status": status} if status else {})}
+        return self._check(self.http.get("/jobs", params=params)).json()
+
+    def workers(self) -> list[dict]:
+        """The live workers (GET /workers)."""
+        return self._check(self.http.get("/workers")).json()
 
     def job(self, job_id: str) -> dict:
         """The job with the first page of its frames (``frames_total`` counts them all)."""

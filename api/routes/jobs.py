@@ -197,8 +197,9 @@ def frame_stats(job: JobDep, farm: FarmDep, frame: int) -> dict:
             responses={200: {"content": {"text/event-stream": {}}}})
 def job_events(job: JobDep, farm: FarmDep) -> StreamingResponse:
     """Server-sent events: a ``progress`` event whenever the job changes, then one ``end`` event.
-    Each carries the job's counts (``frames_by_status`` among them) and, in ``frames``, the status
-    of every frame that changed since the previous event: all of them in the first."""
+    Each carries the job's counts (``frames_by_status`` among them), in ``frames`` the status of
+    every frame that changed since the previous event, and in ``tiles`` the [done, total] tiles of
+    every frame whose count changed: all of them in the first."""
     return StreamingResponse(_progress_events(farm, job.record.id), media_type="text/event-stream",
                              headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
@@ -208,21 +209,23 @@ async def _progress_events(farm: Farm, job_id: str, poll_s: float = 0.5,
     # Async, so a follower holds a thread only while it reads Redis, not while it waits.
     # Frame statuses go out as changes: a job of 10,000 frames sent all of them, 200 KB, with
     # every tile that finished.
-    last, last_sent, sent_frames = None, time.monotonic(), {}
+    last, last_sent, sent_frames, sent_tiles = None, time.monotonic(), {}, {}
     while True:
         state = await anyio.to_thread.run_sync(farm.jobs.get, job_id)
         frames = {str(f.frame): f.status.value for f in state.frames}
+        tiles = {str(f.frame): [f.tiles_done, f.tiles_total] for f in state.frames}
         counts = {"id": job_id, "status": state.status.value, "tiles_done": state.tiles_done,
                   "tiles_total": state.tiles_total, "frames_done": state.frames_done,
                   "frames_total": len(frames), "frames_by_status": state.frames_by_status(),
                   "error": state.error}
         changed = {k: v for k, v in frames.items() if sent_frames.get(k) != v}
-        payload = {**counts, "frames": changed}
-        if counts != last or changed:
+        changed_tiles = {k: v for k, v in tiles.items() if sent_tiles.get(k) != v}
+        payload = {**counts, "frames": changed, "tiles": changed_tiles}
+        if counts != last or changed or changed_tiles:
             yield f"event: progress\ndata: {json.dumps(payload)}\n\n"
-            last, last_sent, sent_frames = counts, time.monotonic(), frames
+            last, last_sent, sent_frames, sent_tiles = counts, time.monotonic(), frames, tiles
         if not state.status.active:
-            yield f"event: end\ndata: {json.dumps({**counts, 'frames': {}})}\n\n"
+            yield f"event: end\ndata: {json.dumps({**counts, 'frames': {}, 'tiles': {}})}\n\n"
             return
         if time.monotonic() - last_sent > keepalive_s:
             yield ": keep-alive\n\n"

@@ -270,9 +270,11 @@ def test_a_job_of_ten_thousand_frames_lists_its_frames_a_page_at_a_time(api):
             assert other.post(f"/jobs/{job['id']}/cancel").status_code == 200
         rest = [line for line in lines if line]
     assert len(first["frames"]) == 10_000 and first["frames_total"] == 10_000
+    assert len(first["tiles"]) == 10_000 and first["tiles"]["1"][0] == 0  # [done, total] of every frame
+    assert first["tiles"]["1"][1] == job["tiles_total"] // 10_000
     assert rest[0] == "event: progress" and rest[2] == "event: end"
     after, end = (json.loads(line.removeprefix("data: ")) for line in (rest[1], rest[3]))
-    assert after["status"] == "cancelled" and after["frames"] == {} and len(rest[1]) < 1000
+    assert after["status"] == "cancelled" and after["frames"] == {} and after["tiles"] == {} and len(rest[1]) < 1000
     assert end["frames"] == {} and sum(end["frames_by_status"].values()) == 10_000
 
 

@@ -1,0 +1,126 @@
+"""The user's HTTP commands against a real local farm (`pssfarm up`: API, Redis, a worker, the
+compositor): jobs, status, watch, fetch, workers, cancel, and their exit codes (0 ok, 1 the job
+failed or was cancelled, 2 usage, 3 farm unreachable), each a real child process."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from services.imageio import read_exr
+from tests.conftest import child_env, free_port, pssfarm, start_up
+from tests.worker.render_helpers import SCENES
+
+DOOR = str(SCENES / "door-gap" / "scene.xml")
+
+
+@pytest.fixture(scope="module")
+def farm_up(tmp_path_factory):
+    up = start_up(tmp_path_factory.mktemp("farm"), workers=1)
+    yield up
+    up.stop()
+
+
+def run(up, *args, token: str | None = None, timeout: float = 180) -> subprocess.CompletedProcess:
+    """`pssfarm ARGS --api URL --token TOKEN` as a user runs it; stdout and stderr kept apart."""
+    return subprocess.run(pssfarm(*args, "--api", up.url, "--token", token or up.token), env=child_env(),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_a_job_is_listed_watched_inspected_and_fetched(farm_up, tmp_path):
+    empty = run(farm_up, "jobs")
+    assert empty.returncode == 0 and "no jobs" in empty.stdout, empty.stderr
+    submitted = run(farm_up, "submit", DOOR, "--frames", "1-2", "--spp", "4", "--resolution", "32x18",
+                    "--tile-size", "16", "--param", "max_depth=4")
+    assert submitted.returncode == 0, submitted.stderr
+    job_id = submitted.stdout.split()[1].rstrip(":")
+
+    watched = run(farm_up, "watch", job_id)
+    assert watched.returncode == 0, watched.stderr
+    assert f"job {job_id} done: 2 of 2 frames done" in watched.stdout
+
+    listed = run(farm_up, "jobs")
+    assert listed.returncode == 0
+    row = next(line for line in listed.stdout.splitlines() if job_id in line)
+    assert "done" in row and "2/2" in row and "8/8 (100%)" in row  # 2 frames x 4 tiles of 16 px
+    assert job_id in run(farm_up, "jobs", "--status", "done").stdout
+    assert "no jobs running" in run(farm_up, "jobs", "--status", "running").stdout
+
+    status = run(farm_up, "status", job_id)
+    assert status.returncode == 0, status.stderr
+    assert "4 spp, 32x18, tiles 16px" in status.stdout and "8/8 tiles (100%)" in status.stdout
+    frame_rows = [line.split() for line in status.stdout.splitlines() if line.split()[:1] in (["1"], ["2"])]
+    assert [r[:3] for r in frame_rows] == [["1", "done", "4/4"], ["2", "done", "4/4"]]
+
+    out = tmp_path / "frames"
+    fetched = run(farm_up, "fetch", job_id, "--out", str(out))
+    assert fetched.returncode == 0, fetched.stderr
+    assert f"2 of 2 frames in {out}" in fetched.stdout
+    for frame in (1, 2):
+        channels, header = read_exr(out / f"frame_{frame:04d}.exr")
+        assert channels["RGB"].shape == (18, 32, 3) and np.isfinite(channels["RGB"]).all()
+        assert header["pssfarm_frame"] == frame
+        assert (out / f"frame_{frame:04d}.preview.png").stat().st_size > 0
+        assert (out / f"frame_{frame:04d}.stats.json").stat().st_size > 0
+
+    workers = run(farm_up, "workers")
+    assert workers.returncode == 0
+    assert any(line.split()[2:3] == ["idle"] for line in workers.stdout.splitlines()[1:]), workers.stdout
+
+
+def test_a_cancelled_job_exits_1_and_mistakes_say_what_to_do(farm_up, tmp_path):
+    # Big enough that it is still queued or running when cancelled.
+    submitted = run(farm_up, "submit", DOOR, "--frames", "1-40", "--spp", "64", "--resolution", "64x36",
+                    "--tile-size", "16")
+    assert submitted.returncode == 0, submitted.stderr
+    job_id = submitted.stdout.split()[1].rstrip(":")
+    cancelled = run(farm_up, "cancel", job_id)
+    assert cancelled.returncode == 0, cancelled.stderr
+    assert cancelled.stdout.startswith(f"job {job_id} cancelled: ")
+    for command in ("status", "watch"):
+        after = run(farm_up, command, job_id)
+        assert after.returncode == 1, (command, after.stdout, after.stderr)
+        assert f"error: job {job_id} cancelled" in after.stderr
+    fetched = run(farm_up, "fetch", job_id, "--out", str(tmp_path))
+    assert fetched.returncode == 1 and "cancelled" in fetched.stderr  # (after fetching what it finished)
+
+    again = run(farm_up, "cancel", job_id)
+    assert again.returncode == 2 and "HTTP 409" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+    unknown = run(farm_up, "status", "no-such-job")
+    assert unknown.returncode == 2 and "no job 'no-such-job' on this farm" in unknown.stderr
+    refused = run(farm_up, "jobs", token="wrong-token")
+    assert refused.returncode == 2 and "HTTP 401" in refused.stderr and "--token" in refused.stderr
+    bad_status = run(farm_up, "jobs", "--status", "finished")
+    assert bad_status.returncode == 2 and "use queued, running, done, failed or cancelled" in bad_status.stderr
+
+
+def test_an_unreachable_farm_exits_3_with_what_to_do():
+    nothing = f"http://127.0.0.1:{free_port()}"
+    started = time.monotonic()
+    for args in (["jobs"], ["status", "abc"], ["workers"], ["cancel", "abc"], ["submit", DOOR]):
+        result = subprocess.run(pssfarm(*args, "--api", nothing, "--token", "t"), env=child_env(),
+                                capture_output=True, text=True, timeout=60)
+        assert result.returncode == 3, (args, result.stderr)
+        assert result.stderr.startswith(f"error: cannot reach the farm at {nothing}")
+        assert "pssfarm up" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert time.monotonic() - started < 60
+    no_token = subprocess.run(pssfarm("jobs", "--api", nothing), env=child_env(), capture_output=True, text=True,
+                              timeout=60)
+    assert no_token.returncode == 2 and "PSSFARM_API_TOKEN" in no_token.stderr
+
+
+def test_every_command_says_how_it_is_used_in_its_help():
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    runner = CliRunner()
+    commands = [[c.name or c.callback.__name__] for c in app.registered_commands]
+    commands += [["bench", c.name] for group in app.registered_groups for c in group.typer_instance.registered_commands]
+    assert len(commands) >= 15
+    for command in commands:
+        result = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "200"})
+        assert result.exit_code == 0 and "Example: " in result.output and "pssfarm " in result.output, command
