@@ -95,6 +95,7 @@ class FramePublic(BaseModel):
     exr: str | None = None
     preview: str | None = None
     stats: str | None = None
+    denoised_preview: str | None = Field(None, description="the denoised layer's preview (jobs with denoise)")
 
 
 class SceneInfoPublic(BaseModel):
@@ -149,6 +150,8 @@ class JobPublic(BaseModel):
             if f.status == FrameStatus.done:
                 base = f"/jobs/{record.id}/frames/{f.frame}"
                 urls = {"exr": f"{base}.exr", "preview": f"{base}/preview.png", "stats": f"{base}/stats"}
+                if record.spec.denoise:
+                    urls["denoised_preview"] = f"{base}/denoised.png"
             frames.append(FramePublic(frame=f.frame, status=f.status, width=width, height=height,
                                       tiles_done=f.tiles_done, tiles_total=f.tiles_total, **urls))
         return cls(

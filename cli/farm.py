@@ -164,6 +164,10 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
            compression: Annotated[Optional[str], typer.Option(help="EXR compression (zip by default; none, rle, "
                                                                    "zips, piz, pxr24, b44, b44a, dwaa, dwab)")] = None,
            seed: Annotated[Optional[str], typer.Option(help="noise seed (default: the job id)")] = None,
+           aov: Annotated[Optional[list[str]], typer.Option("--aov", help="first-hit channel as an EXR layer "
+                                                              "(repeatable): albedo, normal, geo_normal, depth, "
+                                                              "position, uv")] = None,
+           denoise: Annotated[bool, typer.Option(help="also write a layer denoised by Open Image Denoise")] = False,
            spec_json: Annotated[Optional[str], typer.Option("--spec", help="more spec fields as JSON")] = None,
            wait: Annotated[bool, typer.Option(help="follow the job with a progress bar")] = False,
            out: Annotated[Optional[Path], typer.Option(help="download the frames here (implies --wait)")] = None,
@@ -187,6 +191,10 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
         spec["half"] = True
     if compression is not None:
         spec["compression"] = compression
+    if aov:
+        spec["aovs"] = list(aov)
+    if denoise:
+        spec["denoise"] = True
     if guiding is not None:
         spec.setdefault("guiding", {})["enabled"] = guiding
     if param:

@@ -149,7 +149,7 @@ def fetch(job_id: JobArgument,
           out: Annotated[Path, typer.Option(help="folder for the frames' EXR, preview and stats files")] = Path("."),
           wait: Annotated[bool, typer.Option(help="follow the job to its end first")] = False,
           api: ApiOption = None, token: TokenOption = None) -> None:
-    """Download every finished frame of a job (EXR, preview PNG, stats JSON) into --out.
+    """Download every finished frame of a job (EXR, preview PNG, stats JSON, denoised preview) into --out.
 
     Frames still rendering are left for a later fetch (or pass --wait). Exits 1 if the job failed
     or was cancelled, after fetching the frames it finished.
@@ -163,7 +163,7 @@ def fetch(job_id: JobArgument,
         written = client.download(job, out)
     for path in written:
         typer.echo(f"  {path}")
-    frames = len(written) // 3
+    frames = sum(1 for path in written if path.suffix == ".exr")
     typer.echo(f"job {job['id']} {job['status']}: {frames} of {job['frames_total']} frames in {out}")
     if job["status"] in ("queued", "running"):
         typer.echo(f"  the other {job['frames_total'] - job['frames_done']} frames are not done yet: "

@@ -55,6 +55,10 @@ def render(
                                             "component_format)")] = False,
     compression: Annotated[str, typer.Option(help="EXR compression: none, rle, zips, zip, piz, pxr24, b44, b44a, "
                                                   "dwaa or dwab")] = "zip",
+    aov: Annotated[list[str], typer.Option("--aov", help="first-hit channel written as an EXR layer (repeatable): "
+                                                        "albedo, normal, geo_normal, depth, position, uv")] = [],  # noqa: B006
+    aov_spp: Annotated[Optional[int], typer.Option(help="samples per pixel of the AOVs (default: min(spp, 32))")] = None,
+    denoise: Annotated[bool, typer.Option(help="also write a layer denoised by Open Image Denoise")] = False,
     variant: Annotated[Optional[str], typer.Option(help="Mitsuba variant; default: $PSSFARM_VARIANT")] = None,
 ) -> None:
     """Render frames of SCENE locally and write frame_NNNN.exr and stats.json into --out.
@@ -86,7 +90,7 @@ def render(
         frame_list = parse_frames(frames) if frames else [None]
         spec = RenderSpec(
             spp=spp, resolution=parse_resolution(res), integrator=integrator, max_depth=max_depth,
-            tile_size=tile_size,
+            tile_size=tile_size, aovs=aov, aov_spp=aov_spp, denoise=denoise,
             guiding=GuidingSpec(preset=preset, enabled=not no_guiding, nee_first_bounce=not no_nee_first_bounce,
                                 **guiding_fields))
     except (ValidationError, ValueError) as exc:
@@ -125,7 +129,8 @@ def render(
                           "pssfarm_guiding": spec.guiding.model_dump(mode="json"),
                           "pssfarm_preset": spec.guiding.preset if spec.guided else "none"}
             paths = write_frame(out, number, rgb, spp_img, variance, rows, attributes, half=True if half else None,
-                                compression=compression, alpha=assembled.alpha)
+                                compression=compression, alpha=assembled.alpha, aovs=assembled.aovs,
+                                denoise=spec.denoise)
             run["frames"].append({"frame": number, "exr": paths.exr.name, "seconds": seconds,
                                   "width": renderer.width, "height": renderer.height, **summarize(rows)})
     run["seconds"] = time.perf_counter() - started

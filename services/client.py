@@ -113,7 +113,8 @@ class FarmClient:
         return self.job(job_id)
 
     def download(self, job: dict, out_dir: str | Path) -> list[Path]:
-        """Write every done frame's EXR, preview and stats into ``out_dir``; returns the paths."""
+        """Write every done frame's EXR, preview, stats (and denoised preview) into ``out_dir``;
+        returns the paths."""
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         written = []
@@ -121,8 +122,11 @@ class FarmClient:
             if frame["status"] != "done":
                 continue
             stem = f"frame_{frame['frame']:04d}"
-            for url, name in ((frame["exr"], f"{stem}.exr"), (frame["preview"], f"{stem}.preview.png"),
-                              (frame["stats"], f"{stem}.stats.json")):
+            files = [(frame["exr"], f"{stem}.exr"), (frame["preview"], f"{stem}.preview.png"),
+                     (frame["stats"], f"{stem}.stats.json")]
+            if frame.get("denoised_preview"):
+                files.append((frame["denoised_preview"], f"{stem}.denoised.png"))
+            for url, name in files:
                 path = out_dir / name
                 path.write_bytes(self._check(self.http.get(url)).content)
                 written.append(path)

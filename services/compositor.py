@@ -25,13 +25,16 @@ from worker.tile_result import FRAME_DECISION_KEYS, TileResult
 
 class AssembledFrame(tuple):
     """``(rgb, spp, variance, stats_rows)``, as :func:`assemble_frame` always returned, and the
-    frame's ``alpha`` (H, W) float32 (the film's alpha channel) as an attribute."""
+    frame's ``alpha`` (H, W) float32 (the film's alpha channel) and ``aovs`` (EXR channel name ->
+    (H, W) float32, in the tiles' order; empty without AOVs) as attributes."""
 
     alpha: np.ndarray
+    aovs: dict[str, np.ndarray]
 
-    def __new__(cls, rgb, spp, variance, rows, alpha):
+    def __new__(cls, rgb, spp, variance, rows, alpha, aovs=None):
         frame = super().__new__(cls, (rgb, spp, variance, rows))
         frame.alpha = alpha
+        frame.aovs = aovs or {}
         return frame
 
 
@@ -62,6 +65,13 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]) -> A
     variance = np.zeros((height, width), np.float32)
     covered = np.zeros((height, width), bool)
     rows: list[dict] = []
+    # The AOVs (worker/aov_pass.py): every tile has the same channels, or none has.
+    aov_layouts = {tuple(result.aov_channels or ()) for result in tile_results}
+    if len(aov_layouts) > 1:
+        raise AssemblyError(f"the tiles carry different AOVs {sorted(aov_layouts)}")
+    aov_channels = list(aov_layouts.pop()) if aov_layouts else []
+    aov_sum = np.zeros((height + 2 * m, width + 2 * m, len(aov_channels))) if aov_channels else None
+    aov_weight_sum = np.zeros((height + 2 * m, width + 2 * m)) if aov_channels else None
     for result in sorted(tile_results, key=lambda r: r.tile.index):
         t = result.tile
         if t.x0 < 0 or t.y0 < 0 or t.x0 + t.width > width or t.y0 + t.height > height:
@@ -75,6 +85,9 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]) -> A
                   "rgb_sum": (tile_rgb_sum.shape, (t.height + 2 * m, t.width + 2 * m, 3)),
                   "weight_sum": (tile_weight_sum.shape, (t.height + 2 * m, t.width + 2 * m)),
                   "alpha_sum": (tile_alpha_sum.shape, (t.height + 2 * m, t.width + 2 * m))}
+        if aov_channels:
+            shapes["aov_sum"] = (result.aov_sum.shape, (t.height + 2 * m, t.width + 2 * m, len(aov_channels)))
+            shapes["aov_weight_sum"] = (result.aov_weight_sum.shape, (t.height + 2 * m, t.width + 2 * m))
         for name, (got, want) in shapes.items():
             if tuple(got) != want:
                 raise AssemblyError(f"tile {t.index}: {name} has shape {tuple(got)}, expected {want}")
@@ -87,6 +100,9 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]) -> A
         rgb_sum[block] += tile_rgb_sum
         alpha_sum[block] += tile_alpha_sum
         weight_sum[block] += tile_weight_sum
+        if aov_channels:
+            aov_sum[block] += result.aov_sum
+            aov_weight_sum[block] += result.aov_weight_sum
         spp[window] = result.spp
         variance[window] = result.variance
 
@@ -102,7 +118,11 @@ def assemble_frame(width: int, height: int, tile_results: list[TileResult]) -> A
     inside = (slice(m, m + height), slice(m, m + width))
     rgb = develop(rgb_sum[inside], weight_sum[inside]).astype(np.float32)
     alpha = develop(alpha_sum[inside], weight_sum[inside]).astype(np.float32)
-    return AssembledFrame(rgb, spp, variance, rows, alpha)
+    aovs = {}
+    if aov_channels:
+        developed = develop(aov_sum[inside], aov_weight_sum[inside]).astype(np.float32)
+        aovs = {name: developed[..., k] for k, name in enumerate(aov_channels)}
+    return AssembledFrame(rgb, spp, variance, rows, alpha, aovs)
 
 
 @dataclass(frozen=True)
@@ -110,13 +130,15 @@ class FramePaths:
     exr: Path
     preview: Path
     stats: Path
+    denoised_preview: Path  # written only for a job that asks for denoising
 
 
 def frame_paths(out_dir: str | Path, frame: int) -> FramePaths:
     """The files of one frame in a job's (or a local render's) output folder."""
     out_dir = Path(out_dir)
     stem = f"frame_{frame:04d}"
-    return FramePaths(out_dir / f"{stem}.exr", out_dir / f"{stem}.preview.png", out_dir / f"{stem}.stats.json")
+    return FramePaths(out_dir / f"{stem}.exr", out_dir / f"{stem}.preview.png", out_dir / f"{stem}.stats.json",
+                      out_dir / f"{stem}.denoised.png")
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -156,13 +178,17 @@ def summarize(rows: list[dict]) -> dict:
 
 def write_frame(out_dir: str | Path, frame: int, rgb: np.ndarray, spp: np.ndarray, variance: np.ndarray,
                 rows: list[dict], attributes: dict | None = None, half: bool | None = None,
-                compression: str = "zip", alpha: np.ndarray | None = None) -> FramePaths:
+                compression: str = "zip", alpha: np.ndarray | None = None,
+                aovs: dict[str, np.ndarray] | None = None, denoise: bool = False) -> FramePaths:
     """Write a frame's EXR, preview and stats into ``out_dir``; returns their paths. The EXR's
     header gets ``attributes`` and the render's provenance: the software (``pssfarm_software``)
     and, where its tiles said, the film's reconstruction filter (``pssfarm_film_filter``). Its
     channels are the film's ``pixel_format`` (with ``alpha``), its type the film's
     ``component_format`` unless ``half`` says (True: half floats, False: float32), as the tiles
-    reported them (worker.film_format; rgb in float32 where they did not)."""
+    reported them (worker.film_format; rgb in float32 where they did not). ``aovs`` (channel name
+    -> (H, W)) become layers of the EXR; with ``denoise`` the beauty denoised with the albedo and
+    normal AOVs (services/denoise.py) is the ``denoised`` layer and has a preview of its own, and
+    the stats' summary says how long it took (``denoise_s``)."""
     paths = frame_paths(out_dir, frame)
     summary = summarize(rows)
     attributes = {"pssfarm_software": software(), **(attributes or {})}
@@ -170,9 +196,17 @@ def write_frame(out_dir: str | Path, frame: int, rgb: np.ndarray, spp: np.ndarra
         attributes["pssfarm_film_filter"] = summary["film_filter"]
     if half is None:
         half = summary.get("film_component_format") == "float16"
+    layers = dict(aovs or {})
+    denoised = None
+    if denoise:
+        from services.denoise import denoise as run_denoiser
+        denoised, summary["denoise_s"] = run_denoiser(rgb, layers)
+        layers.update({f"denoised.{c}": denoised[..., k] for k, c in enumerate("RGB")})
     write_exr(paths.exr, rgb, variance, spp, attributes=attributes, half=half, compression=compression,
-              alpha=alpha, pixel_format=summary.get("film_pixel_format", "rgb"))
+              alpha=alpha, pixel_format=summary.get("film_pixel_format", "rgb"), layers=layers)
     write_preview_png(paths.preview, rgb)
+    if denoised is not None:
+        write_preview_png(paths.denoised_preview, denoised)
     document = {"frame": frame, "width": int(rgb.shape[1]), "height": int(rgb.shape[0]),
                 "attributes": attributes or {}, "summary": summary, "rows": rows}
     tmp = paths.stats.with_suffix(".tmp")

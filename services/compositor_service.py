@@ -154,4 +154,5 @@ class Compositor:
             "pssfarm_wall_time_s": float(time.time() - (state.started_at or record.created_at)),
         }
         write_frame(job_dir(self.farm.settings.data_dir, record.id), frame, rgb, spp, variance, rows,
-                    attributes=attributes, half=record.half, compression=record.compression, alpha=assembled.alpha)
+                    attributes=attributes, half=record.half, compression=record.compression, alpha=assembled.alpha,
+                    aovs=assembled.aovs, denoise=spec.denoise)

@@ -41,10 +41,15 @@ def software() -> str:
 
 def write_exr(path: str | Path, rgb: np.ndarray, variance: np.ndarray, spp: np.ndarray,
               attributes: dict | None = None, half: bool = False, compression: str = "zip",
-              alpha: np.ndarray | None = None, pixel_format: str = "rgb") -> None:
+              alpha: np.ndarray | None = None, pixel_format: str = "rgb",
+              layers: dict[str, np.ndarray] | None = None) -> None:
     """Write a frame. ``rgb`` (linear sRGB) is (H, W, 3); ``variance``, ``spp`` and ``alpha``
     (None: opaque) are (H, W); ``pixel_format`` one of worker.film_format.CHANNELS' names
-    decides the colour channels; ``compression`` one of :data:`COMPRESSIONS`."""
+    decides the colour channels; ``compression`` one of :data:`COMPRESSIONS`. ``layers`` maps
+    more channels, named ``layer.channel`` as OpenEXR's layers are (``albedo.R``, ``depth.Z``,
+    ``denoised.G``), to (H, W) arrays: in the colour channels' type, except the AOVs that keep
+    float32 (``services.render_spec.AOVS``: depth, position)."""
+    from services.render_spec import AOVS
     from worker.film_format import CHANNELS, film_channels
 
     rgb = np.asarray(rgb)
@@ -65,6 +70,14 @@ def write_exr(path: str | Path, rgb: np.ndarray, variance: np.ndarray, spp: np.n
         "variance": np.ascontiguousarray(variance, dtype=np.float32),
         "spp": np.ascontiguousarray(spp, dtype=np.float32),
     })
+    for name, values in (layers or {}).items():
+        layer = name.split(".", 1)[0]
+        if "." not in name or name in channels:
+            raise ValueError(f"layer channel {name!r} must be 'layer.channel' and not one of {sorted(channels)}")
+        if np.shape(values) != np.shape(rgb)[:2]:
+            raise ValueError(f"layer channel {name!r} is {np.shape(values)}, the frame {np.shape(rgb)[:2]}")
+        keeps_float32 = layer in AOVS and AOVS[layer].float32
+        channels[name] = np.ascontiguousarray(values, dtype=np.float32 if keeps_float32 else dtype)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.exr")
@@ -73,16 +86,23 @@ def write_exr(path: str | Path, rgb: np.ndarray, variance: np.ndarray, spp: np.n
 
 
 def read_exr(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
-    """Channels by name (``R``, ``G``, ``B`` are also returned stacked as ``RGB``) and the header."""
+    """Channels by name (``R``, ``G``, ``B`` are also returned stacked as ``RGB``, a layer's
+    ``albedo.R``, ``albedo.G``, ``albedo.B`` also as ``albedo``) and the header."""
     with OpenEXR.File(str(path)) as exr:
         channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
         header = dict(exr.header())
-    # The OpenEXR 3 binding groups R, G, B (and A) into one "RGB" ("RGBA") channel on reading;
-    # give both views.
-    for grouped in [name for name, values in channels.items() if len(name) > 1 and name.isupper()
-                    and values.ndim == 3 and values.shape[-1] == len(name)]:
-        for index, name in enumerate(grouped):
-            channels.setdefault(name, channels[grouped][..., index])
+    # The OpenEXR 3 binding groups R, G, B (and A) into one "RGB" ("RGBA") channel on reading, and
+    # a layer's (albedo.R, albedo.G, albedo.B) into one "albedo"; give both views.
+    for grouped in [name for name, values in channels.items() if values.ndim == 3]:
+        values = channels[grouped]
+        if len(grouped) > 1 and grouped.isupper() and values.shape[-1] == len(grouped):
+            names = list(grouped)
+        elif values.shape[-1] in (3, 4):
+            names = [f"{grouped}.{c}" for c in "RGBA"[:values.shape[-1]]]
+        else:
+            continue
+        for index, name in enumerate(names):
+            channels.setdefault(name, values[..., index])
     if {"R", "G", "B"} <= channels.keys():
         channels.setdefault("RGB", np.stack([channels["R"], channels["G"], channels["B"]], axis=-1))
     return channels, header

@@ -213,6 +213,31 @@ class GuidingSpec(BaseModel):
         return self.guided_bounces * self.dims_per_bounce
 
 
+@dataclass(frozen=True)
+class AovKind:
+    """A first-hit channel a job may ask for (``RenderSpec.aovs``): Mitsuba's ``aov`` type, the
+    EXR channels of its layer, and whether it keeps float32 whatever the film's component format
+    (a depth or a position in half floats keeps 3 significant digits)."""
+
+    mitsuba_type: str
+    channels: str
+    float32: bool = False
+
+
+#: The AOVs by the names a job uses; the EXR layer is the name, its channels ``name.R`` etc.
+AOVS: dict[str, AovKind] = {
+    "albedo": AovKind("albedo", "RGB"),
+    "normal": AovKind("sh_normal", "XYZ"),        # the shading normal, world space
+    "geo_normal": AovKind("geo_normal", "XYZ"),
+    "depth": AovKind("depth", "Z", float32=True),  # distance along the camera ray (0: no hit)
+    "position": AovKind("position", "XYZ", float32=True),
+    "uv": AovKind("uv", "UV"),
+}
+
+#: What the denoiser reads besides the beauty (Open Image Denoise's auxiliary images).
+DENOISE_AOVS = ("albedo", "normal")
+
+
 class RenderSpec(BaseModel):
     """How to render one frame of a scene."""
 
@@ -229,12 +254,33 @@ class RenderSpec(BaseModel):
     integrator: Literal["pss_guided", "path"] = "pss_guided"
     tile_size: int = Field(64, ge=8, le=1024, description="queued tile edge in pixels")
     guiding: GuidingSpec = Field(default_factory=GuidingSpec)
+    aovs: list[Literal[tuple(AOVS)]] = Field(  # type: ignore[valid-type]
+        default_factory=list, description="first-hit channels written as layers of the EXR (albedo, normal, "
+                                          "geo_normal, depth, position, uv), weighed by the film's filter")
+    aov_spp: int | None = Field(None, ge=1, le=1 << 20, description="samples per pixel of the AOVs; default: "
+                                                                    "the smaller of spp and 32")
+    denoise: bool = Field(False, description="also write a layer denoised by Intel Open Image Denoise with the "
+                                             "albedo and normal AOVs (rendered for it if not asked for); the "
+                                             "noisy beauty stays")
 
     @model_validator(mode="after")
     def _check(self) -> "RenderSpec":
         if self.resolution is not None and (min(self.resolution) < 1 or max(self.resolution) > 16384):
             raise ValueError(f"resolution {self.resolution} is out of range: use 1..16384 pixels per side")
+        if len(set(self.aovs)) != len(self.aovs):
+            raise ValueError(f"aovs {self.aovs} names one more than once")
         return self
+
+    @property
+    def rendered_aovs(self) -> list[str]:
+        """The AOVs the tiles render: those asked for, and the denoiser's."""
+        extra = [name for name in DENOISE_AOVS if self.denoise and name not in self.aovs]
+        return list(self.aovs) + extra
+
+    @property
+    def aov_samples(self) -> int:
+        """Samples per pixel of the AOVs."""
+        return self.aov_spp if self.aov_spp is not None else min(self.spp, 32)
 
     @property
     def guided(self) -> bool:

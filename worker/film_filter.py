@@ -104,11 +104,7 @@ class FilteredSums:
             self.seconds += time.perf_counter() - start_time
 
     def _add_rows(self, first_row, rgb, spp, offsets, keep, alpha) -> None:
-        width, taps = self.width, self.filter.taps
         pixels = len(rgb) // spp
-        rows = pixels // width
-        if rows * width != pixels:
-            raise ValueError(f"{pixels} pixels are not whole rows of {width}")
         # The values splatted: R, G, B, alpha and 1 (for the sum of weights). (The box filter is one
         # tap of weight 1; the farm keeps it out of here: PixelSums' own per-pixel sums are its image.)
         values = np.empty((pixels * spp, 5), np.float32)
@@ -117,28 +113,13 @@ class FilteredSums:
         values[:, 4] = 1.0
         if keep is not None:
             values *= keep.reshape(-1, 1)
-        patches = np.empty((pixels, taps * taps, 5), np.float32)  # [pixel, dy * taps + dx, channel]
-        chunk = max(1, _WEIGHT_SAMPLES // spp)   # pixels whose weights are evaluated at once
-        batch = max(1, _SPLAT_SAMPLES // spp)    # ... and splatted at once
-        taps_2d = np.empty((taps * taps, batch * spp), np.float32)
-        for chunk_start in range(0, pixels, chunk):
-            chunk_stop = min(chunk_start + chunk, pixels)
-            w = self.filter.weights(offsets[chunk_start * spp:chunk_stop * spp])
-            for start in range(chunk_start, chunk_stop, batch):
-                stop = min(start + batch, chunk_stop)
-                n, at = stop - start, slice((start - chunk_start) * spp, (stop - chunk_start) * spp)
-                for dy in range(taps):   # wy * wx of every sample, one tap at a time (long loops)
-                    for dx in range(taps):
-                        np.multiply(w[1, dy, at], w[0, dx, at], out=taps_2d[dy * taps + dx, :n * spp])
-                # Per pixel (taps^2, spp) @ (spp, 5): each tap's weighted sums of the pixel's samples.
-                patches[start:stop] = np.matmul(taps_2d[:, :n * spp].reshape(taps * taps, n, spp).transpose(1, 0, 2),
-                                                values[start * spp:stop * spp].reshape(n, spp, 5))
-        patches = patches.reshape(rows, width, taps, taps, 5)
+        patches = splat_patches(self.filter, values, spp, offsets, self.width)
+        rows, taps = patches.shape[0], self.filter.taps
         # Tap (dy, dx) of the pixel at block row r, column c lands on block pixel (r + dy, c + dx)
         # (the block's index is the rectangle's shifted by the margin): one shifted add per tap.
         for dy in range(taps):
             for dx in range(taps):
-                target = (slice(first_row + dy, first_row + dy + rows), slice(dx, dx + width))
+                target = (slice(first_row + dy, first_row + dy + rows), slice(dx, dx + self.width))
                 self.rgb[target] += patches[:, :, dy, dx, :3]
                 self.alpha[target] += patches[:, :, dy, dx, 3]
                 self.weight[target] += patches[:, :, dy, dx, 4]
@@ -153,6 +134,64 @@ class FilteredSums:
         m = self.filter.margin
         window = (slice(m, m + self.height), slice(m, m + self.width))
         return self.rgb[window], self.alpha[window], self.weight[window]
+
+
+def splat_patches(film_filter: FilmFilter, values: np.ndarray, spp: int, offsets: np.ndarray,
+                  width: int) -> np.ndarray:
+    """What ``spp`` samples of each pixel of whole rows ``width`` wide bring to the pixels around
+    it: (rows, width, taps, taps, channels) float32, tap (dy, dx) the filter-weighted sum of the
+    pixel's ``values`` (pixels * spp, channels), ordered by pixel, for the pixel dy - margin rows
+    and dx - margin columns away. ``offsets`` (pixels * spp, 2) are the samples' sub-pixel
+    positions."""
+    taps, channels = film_filter.taps, values.shape[1]
+    pixels = len(values) // spp
+    rows = pixels // width
+    if rows * width != pixels:
+        raise ValueError(f"{pixels} pixels are not whole rows of {width}")
+    patches = np.empty((pixels, taps * taps, channels), np.float32)  # [pixel, dy * taps + dx, channel]
+    chunk = max(1, _WEIGHT_SAMPLES // spp)   # pixels whose weights are evaluated at once
+    batch = max(1, _SPLAT_SAMPLES // spp)    # ... and splatted at once
+    taps_2d = np.empty((taps * taps, batch * spp), np.float32)
+    for chunk_start in range(0, pixels, chunk):
+        chunk_stop = min(chunk_start + chunk, pixels)
+        w = film_filter.weights(offsets[chunk_start * spp:chunk_stop * spp])
+        for start in range(chunk_start, chunk_stop, batch):
+            stop = min(start + batch, chunk_stop)
+            n, at = stop - start, slice((start - chunk_start) * spp, (stop - chunk_start) * spp)
+            for dy in range(taps):   # wy * wx of every sample, one tap at a time (long loops)
+                for dx in range(taps):
+                    np.multiply(w[1, dy, at], w[0, dx, at], out=taps_2d[dy * taps + dx, :n * spp])
+            # Per pixel (taps^2, spp) @ (spp, channels): each tap's weighted sums of the pixel's samples.
+            patches[start:stop] = np.matmul(taps_2d[:, :n * spp].reshape(taps * taps, n, spp).transpose(1, 0, 2),
+                                            values[start * spp:stop * spp].reshape(n, spp, channels))
+    return patches.reshape(rows, width, taps, taps, channels)
+
+
+class ChannelSums:
+    """Filter-weighted sums of any channels over a rectangle and the filter's margin, as
+    :class:`FilteredSums` keeps the beauty's: ``values`` (height + 2n, width + 2n, channels) and
+    ``weight`` (height + 2n, width + 2n), float64 (the AOVs, worker/aov_pass.py)."""
+
+    def __init__(self, film_filter: FilmFilter, width: int, height: int, channels: int):
+        self.filter, self.width, self.height = film_filter, width, height
+        m = film_filter.margin
+        self.values = np.zeros((height + 2 * m, width + 2 * m, channels))
+        self.weight = np.zeros((height + 2 * m, width + 2 * m))
+
+    def add_rows(self, first_row: int, values: np.ndarray, spp: int, offsets: np.ndarray) -> None:
+        """Splat ``spp`` samples (``values`` (pixels * spp, channels), by pixel, row-major) of each
+        pixel of the rectangle's rows from ``first_row`` on."""
+        channels = values.shape[1]
+        with_one = np.empty((len(values), channels + 1), np.float32)
+        with_one[:, :channels] = values
+        with_one[:, channels] = 1.0
+        patches = splat_patches(self.filter, with_one, spp, offsets, self.width)
+        rows, taps = patches.shape[0], self.filter.taps
+        for dy in range(taps):
+            for dx in range(taps):
+                target = (slice(first_row + dy, first_row + dy + rows), slice(dx, dx + self.width))
+                self.values[target] += patches[:, :, dy, dx, :channels]
+                self.weight[target] += patches[:, :, dy, dx, channels]
 
 
 def develop(value_sum: np.ndarray, weight_sum: np.ndarray) -> np.ndarray:

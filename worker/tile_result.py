@@ -40,6 +40,12 @@ class TileResult:
     # width) and its weighted sums over the block, as rgb and rgb_sum. None: opaque.
     alpha: np.ndarray | None = None
     alpha_sum: np.ndarray | None = None
+    # The AOVs (worker/aov_pass.py): their EXR channel names, their filter-weighted sums over the
+    # block (height + 2 margin, width + 2 margin, channels) and the sums of their weights (their
+    # own samples, not the beauty's). None: the job asked for none.
+    aov_channels: list[str] | None = None
+    aov_sum: np.ndarray | None = None
+    aov_weight_sum: np.ndarray | None = None
 
     def sums(self) -> tuple[np.ndarray, np.ndarray]:
         """(rgb_sum, weight_sum) as the compositor adds them."""
@@ -58,9 +64,10 @@ class TileResult:
     def to_bytes(self) -> bytes:
         buffer = io.BytesIO()
         meta = {"tile": self.tile.__dict__, "regions": self.regions, "timings": self.timings,
-                "margin": self.margin}
+                "margin": self.margin, "aov_channels": self.aov_channels}
         sums = {} if self.rgb_sum is None else {"rgb_sum": self.rgb_sum, "weight_sum": self.weight_sum}
-        sums.update({name: value for name, value in (("alpha", self.alpha), ("alpha_sum", self.alpha_sum))
+        sums.update({name: value for name, value in (("alpha", self.alpha), ("alpha_sum", self.alpha_sum),
+                                                     ("aov_sum", self.aov_sum), ("aov_weight_sum", self.aov_weight_sum))
                      if value is not None})
         np.savez(buffer, rgb=self.rgb, spp=self.spp, variance=self.variance, **sums,
                  meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
@@ -70,8 +77,8 @@ class TileResult:
     def from_bytes(cls, data: bytes) -> "TileResult":
         with np.load(io.BytesIO(data)) as archive:
             meta = json.loads(archive["meta"].tobytes().decode())
-            sums = {name: archive[name] for name in ("rgb_sum", "weight_sum", "alpha", "alpha_sum")
-                    if name in archive}
+            sums = {name: archive[name] for name in ("rgb_sum", "weight_sum", "alpha", "alpha_sum", "aov_sum",
+                                                     "aov_weight_sum") if name in archive}
             return cls(tile=Tile(**meta["tile"]), rgb=archive["rgb"], spp=archive["spp"],
                        variance=archive["variance"], regions=meta["regions"], timings=meta["timings"],
-                       margin=int(meta.get("margin", 0)), **sums)
+                       margin=int(meta.get("margin", 0)), aov_channels=meta.get("aov_channels"), **sums)

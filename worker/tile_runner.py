@@ -163,6 +163,12 @@ class FrameRenderer:
                                       (self.width, self.height), freeze=freeze)
         self._freeze = freeze
         self._path_tracer = None  # adaptive guiding's fallback, built on first use
+        # The tiles' first-hit channels (worker/aov_pass.py), only where the job asks for them.
+        self.aov_pass = None
+        if spec.rendered_aovs:
+            from worker.aov_pass import AovPass
+            self.aov_pass = AovPass(mi, self.scene, self.sensor, self.sampler, (self.width, self.height),
+                                    spec.rendered_aovs, self.film_filter, freeze=freeze)
         self._frame_guides: dict = {}  # (seed key, spp) -> the frame's WorldGuide (world_scope frame)
 
     def _resize_film(self, film) -> None:
@@ -203,7 +209,7 @@ class FrameRenderer:
 
     def _set_interrupt(self, check) -> None:
         # (a path tracer made inside the block copies the check from self.tracer)
-        for tracer in (self.tracer, self._path_tracer):
+        for tracer in (self.tracer, self._path_tracer, self.aov_pass.tracer if self.aov_pass else None):
             if tracer is not None:
                 tracer.interrupt = check
 
@@ -515,10 +521,18 @@ class FrameRenderer:
             }
             regions.append(region)
 
+        # The AOVs: their own pass, after the beauty's (worker/aov_pass.py).
+        aov_sums, t_aov = None, 0.0
+        if self.aov_pass is not None:
+            t0 = time.perf_counter()
+            aov_sums = self.aov_pass.render(tile, spec.aov_samples, seed_key)
+            t_aov = time.perf_counter() - t0
+
         # The film filter's splat (none with the box filter; the learning pass's is in frame_guide_s).
         t_filter = sum(sums.filtered.seconds for sums in pixel_sums if sums.filtered is not None)
         timings = {"compile_s": t_compile, "render_s": t_render, "tree_s": t_tree, "world_guide_s": t_world,
-                   "frame_guide_s": t_frame_guide, "filter_s": t_filter, "film_filter": self.film_filter.name,
+                   "frame_guide_s": t_frame_guide, "filter_s": t_filter, "aov_s": t_aov,
+                   "film_filter": self.film_filter.name,
                    "film_pixel_format": self.film_format.pixel_format,
                    "film_component_format": self.film_format.component_format,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
@@ -531,4 +545,7 @@ class FrameRenderer:
         return TileResult(tile=tile, rgb=rgb_img, spp=np.full((h, w_), spp_image, dtype=np.uint32),
                           variance=variance.reshape(h, w_).astype(np.float32), regions=regions, timings=timings,
                           rgb_sum=rgb_sum.astype(np.float32), weight_sum=weight_sum.astype(np.float32),
-                          margin=self.film_filter.margin, alpha=alpha_img, alpha_sum=alpha_sum.astype(np.float32))
+                          margin=self.film_filter.margin, alpha=alpha_img, alpha_sum=alpha_sum.astype(np.float32),
+                          **({} if aov_sums is None else {
+                              "aov_channels": self.aov_pass.channels, "aov_sum": aov_sums.values.astype(np.float32),
+                              "aov_weight_sum": aov_sums.weight.astype(np.float32)}))

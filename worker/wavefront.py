@@ -41,6 +41,7 @@ class WavefrontOutput:
     compile_s: float         # of which: kernel compilation (codegen + back end)
     kernels_compiled: int    # kernels new to this process (compiled or loaded from the disk cache)
     world_records: tuple | None = None  # (index, value, vertices, light index, light value): WorldGuide.add
+    aovs: np.ndarray | None = None      # (N, channels) float32: Mitsuba's ``aov`` integrator's channels
 
 
 log = logging.getLogger("pssfarm.worker")
@@ -114,9 +115,10 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
         if "light_index" in out:
             base += (out["light_index"], out["light_value"])
         return base
-    spec, valid, _ = integrator.sample(scene, sampler, ray, None, True)
+    spec, valid, aovs = integrator.sample(scene, sampler, ray, None, True)
     L = spec * ray_weight
-    return L[0], L[1], L[2], offset.x, offset.y, dr.select(valid, mi.Float(1.0), mi.Float(0.0))
+    # (Mitsuba's ``aov`` integrator returns its first-hit channels in ``aovs``; ``path`` none.)
+    return (L[0], L[1], L[2], offset.x, offset.y, dr.select(valid, mi.Float(1.0), mi.Float(0.0)), *aovs)
 
 
 class WavefrontInterrupted(RuntimeError):
@@ -247,6 +249,9 @@ class WavefrontTracer:
             # The native integrator reports no statistics: zero counts (the runner reports None).
             record, zero_path = np.zeros(n, np.float32), np.zeros(n, bool)
             nee_count, nee_zero = np.zeros(n, np.uint32), np.zeros(n, np.uint32)
+        aovs = None
+        if not self.guided_capable and len(outputs) > 6:
+            aovs = np.stack([np.array(v) for v in outputs[6:]], axis=1)
 
         history = dr.kernel_history((dr.KernelType.JIT,))
         # A kernel new to this process: compiled now, or loaded from Dr.Jit's disk cache
@@ -256,4 +261,4 @@ class WavefrontTracer:
         return WavefrontOutput(rgb=rgb, film_offset=film_offset, alpha=alpha, record=record, zero_path=zero_path, nee_count=nee_count,
                                nee_zero=nee_zero, kernel_s=time.perf_counter() - start,
                                compile_s=compile_ms / 1000.0, kernels_compiled=len(misses),
-                               world_records=world_records)
+                               world_records=world_records, aovs=aovs)

@@ -175,7 +175,8 @@ def _frame_file(job, farm: Farm, frame: int, which: str):
 @router.get("/{job_id}/frames/{frame}.exr", response_class=FileResponse,
             responses={200: {"content": {"image/x-exr": {}}}})
 def frame_exr(job: JobDep, farm: FarmDep, frame: int):
-    """The frame as OpenEXR: R, G, B, variance and spp, with the job's settings in the header."""
+    """The frame as OpenEXR: the film's colour channels, variance and spp, the job's AOV layers and
+    denoised layer, with the job's settings in the header."""
     path = _frame_file(job, farm, frame, "exr")
     return FileResponse(path, media_type="image/x-exr", filename=path.name)
 
@@ -185,6 +186,15 @@ def frame_exr(job: JobDep, farm: FarmDep, frame: int):
 def frame_preview(job: JobDep, farm: FarmDep, frame: int):
     """A tonemapped 8-bit sRGB preview of the frame."""
     return FileResponse(_frame_file(job, farm, frame, "preview"), media_type="image/png")
+
+
+@router.get("/{job_id}/frames/{frame}/denoised.png", response_class=FileResponse,
+            responses={200: {"content": {"image/png": {}}}})
+def frame_denoised_preview(job: JobDep, farm: FarmDep, frame: int):
+    """The preview of the frame's denoised layer (a job with ``denoise``)."""
+    if not job.record.spec.denoise:
+        raise HTTPException(404, f"job {job.record.id} was not denoised (its spec has denoise false)")
+    return FileResponse(_frame_file(job, farm, frame, "denoised_preview"), media_type="image/png")
 
 
 @router.get("/{job_id}/frames/{frame}/stats")

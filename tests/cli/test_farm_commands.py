@@ -34,7 +34,7 @@ def test_a_job_is_listed_watched_inspected_and_fetched(farm_up, tmp_path):
     empty = run(farm_up, "jobs")
     assert empty.returncode == 0 and "no jobs" in empty.stdout, empty.stderr
     submitted = run(farm_up, "submit", DOOR, "--frames", "1-2", "--spp", "4", "--resolution", "32x18",
-                    "--tile-size", "16", "--param", "max_depth=4")
+                    "--tile-size", "16", "--param", "max_depth=4", "--aov", "depth", "--denoise")
     assert submitted.returncode == 0, submitted.stderr
     job_id = submitted.stdout.split()[1].rstrip(":")
 
@@ -63,6 +63,10 @@ def test_a_job_is_listed_watched_inspected_and_fetched(farm_up, tmp_path):
         channels, header = read_exr(out / f"frame_{frame:04d}.exr")
         assert channels["RGB"].shape == (18, 32, 3) and np.isfinite(channels["RGB"]).all()
         assert header["pssfarm_frame"] == frame
+        # The AOV asked for, and the denoiser's albedo and normal, as layers; the denoised beauty.
+        assert {"depth.Z", "albedo.R", "normal.Z", "denoised.R"} <= channels.keys()
+        assert channels["depth.Z"].dtype == np.float32 and channels["depth.Z"].max() > 0
+        assert (out / f"frame_{frame:04d}.denoised.png").stat().st_size > 0
         assert (out / f"frame_{frame:04d}.preview.png").stat().st_size > 0
         assert (out / f"frame_{frame:04d}.stats.json").stat().st_size > 0
 
