@@ -183,3 +183,5 @@ class WorkerPublic(BaseModel):
     frame: int | None = None
     tile: int | None = None
     tile_started_at: float | None = None
+    samples_done: int = Field(0, description="samples of the tiles it rendered that were accepted")
+    render_seconds: float = Field(0.0, description="seconds those tiles took")

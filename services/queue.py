@@ -175,8 +175,19 @@ redis.call('HSET', KEYS[1], 'heartbeat_at', ARGV[5])
 return 'ok'
 """)
 
+#: Upper bounds (seconds) of the accepted tiles' render-time histogram (``pssfarm_tile_duration_seconds``
+#: in /metrics): each accepted tile adds 1 to the counter of the first bound it does not exceed.
+TILE_SECONDS_BUCKETS = (0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 25.0, 60.0, 120.0, 300.0, 600.0)
+
+
+def tile_seconds_bucket(seconds: float) -> str:
+    """The histogram bucket a tile of ``seconds`` counts in: its upper bound, or "+Inf"."""
+    return next((f"{bound:g}" for bound in TILE_SECONDS_BUCKETS if seconds <= bound), "+Inf")
+
+
 # KEYS: job, tile state, frame done set, tile result, counters, stream, frame stream
-# ARGV: worker, frame, tile, token, now, group, message id, data, tiles in frame, render seconds, job id
+# ARGV: worker, frame, tile, token, now, group, message id, data, tiles in frame, render seconds, job id,
+#       the render seconds' histogram bucket (TILE_SECONDS_BUCKETS)
 _SUBMIT = lua(_ACK + """
 if not active(redis.call('HGET', KEYS[1], 'status')) then
   ack(KEYS[6], ARGV[6], ARGV[7])
@@ -196,6 +207,7 @@ redis.call('HINCRBY', KEYS[1], 'tiles_done', 1)
 redis.call('HINCRBY', KEYS[1], 'frame:' .. ARGV[2] .. ':tiles_done', 1)
 redis.call('HINCRBY', KEYS[5], 'tiles_done', 1)
 redis.call('HINCRBYFLOAT', KEYS[5], 'tile_seconds', ARGV[10])
+redis.call('HINCRBY', KEYS[5], 'tile_seconds_le:' .. ARGV[12], 1)
 ack(KEYS[6], ARGV[6], ARGV[7])
 if redis.call('SCARD', KEYS[3]) == tonumber(ARGV[9]) then
   redis.call('HSET', KEYS[1], 'frame:' .. ARGV[2] .. ':status', '$frame_compositing')
@@ -372,7 +384,8 @@ class TaskQueue:
                   keys.tile_result(task.job_id, task.frame, task.tile.index),
                   keys.COUNTERS, task.stream, keys.FRAME_STREAM],
             args=[consumer, task.frame, task.tile.index, token, time.time(), keys.WORKER_GROUP,
-                  task.message_id, data, task.tiles_in_frame, float(tile_seconds), task.job_id])
+                  task.message_id, data, task.tiles_in_frame, float(tile_seconds), task.job_id,
+                  tile_seconds_bucket(tile_seconds)])
         return SubmitOutcome(outcome)
 
     def fail(self, task: Task, token: str, consumer: str, error: str, permanent: bool = False) -> FailOutcome:

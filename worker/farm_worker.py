@@ -78,6 +78,8 @@ class FarmWorker:
         self._status_checked_at = 0.0
         self._current_since = 0.0
         self._tiles_done = 0
+        self._samples_done = 0      # samples of its accepted tiles (their timings say)
+        self._render_seconds = 0.0  # ... and the seconds they took: the heartbeat's samples per second
         self._started_at = time.time()
         self._stop_signals = 0
         from worker.shared_frame_guide import SharedFrameGuides
@@ -157,6 +159,8 @@ class FarmWorker:
             outcome = self._submit(task, token, result.to_bytes(), seconds)
             if outcome == SubmitOutcome.accepted:
                 self._tiles_done += 1
+                self._samples_done += int(result.timings.get("samples", 0))
+                self._render_seconds += seconds
             log.info("job %s frame %d tile %d: %s in %.2f s%s", task.job_id, task.frame, task.tile.index,
                      outcome.value, seconds, " (taken over)" if task.reclaimed else "")
         finally:
@@ -278,7 +282,8 @@ class FarmWorker:
             current, since = self._current, self._current_since
         state = {"name": self.name, "host": socket.gethostname(), "pid": os.getpid(), "status": status,
                  "variant": self.farm.settings.variant, "threads": self.threads,
-                 "tiles_done": self._tiles_done, "started_at": self._started_at, "last_seen": time.time()}
+                 "tiles_done": self._tiles_done, "samples_done": self._samples_done,
+                 "render_seconds": self._render_seconds, "started_at": self._started_at, "last_seen": time.time()}
         if current is not None:
             task, _ = current
             state.update(job=task.job_id, frame=task.frame, tile=task.tile.index, tile_started_at=since)

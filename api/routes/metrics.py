@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Request, Response
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_latest
-from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily
 
 from api.deps import FarmDep, require_token
 from api.routes.workers import live_workers
 from services import keys
 from services.farm import Farm
 from services.jobs import LANES, JobStatus
+from services.queue import TILE_SECONDS_BUCKETS
 
 router = APIRouter(tags=["metrics"], dependencies=[Depends(require_token)])
 
@@ -38,6 +39,13 @@ class FarmCollector:
         counters = r.hgetall(keys.COUNTERS)
         for name, doc in COUNTERS.items():
             yield CounterMetricFamily(f"pssfarm_{name}", doc, value=float(counters.get(name, 0)))
+        # Accepted tiles' render seconds as a histogram (cumulative buckets, as Prometheus wants them).
+        buckets, running = [], 0
+        for bound in [f"{b:g}" for b in TILE_SECONDS_BUCKETS] + ["+Inf"]:
+            running += int(counters.get(f"tile_seconds_le:{bound}", 0))
+            buckets.append((bound, running))
+        yield HistogramMetricFamily("pssfarm_tile_duration_seconds", "Render seconds of accepted tiles",
+                                    buckets=buckets, sum_value=float(counters.get("tile_seconds", 0)))
 
         ids = r.zrevrange(keys.JOB_INDEX, 0, JOBS_COUNTED - 1)
         with r.pipeline(transaction=False) as pipe:
@@ -66,6 +74,13 @@ class FarmCollector:
         for status in ("idle", "rendering", "stopping"):
             workers.add_metric([status], sum(1 for w in alive if w.get("status") == status))
         yield workers
+        # Each live worker's samples per second over the tiles it rendered (its heartbeat says).
+        rate = GaugeMetricFamily("pssfarm_worker_samples_per_second",
+                                 "Samples per second of each live worker, over its accepted tiles", labels=["worker"])
+        for w in alive:
+            if w.get("render_seconds"):
+                rate.add_metric([w["name"]], float(w.get("samples_done", 0)) / float(w["render_seconds"]))
+        yield rate
 
 
 @router.get("/metrics", response_class=Response)

@@ -74,6 +74,23 @@ def test_a_job_is_listed_watched_inspected_and_fetched(farm_up, tmp_path):
     assert workers.returncode == 0
     assert any(line.split()[2:3] == ["idle"] for line in workers.stdout.splitlines()[1:]), workers.stdout
 
+    # What an operator graphs: the tiles' render seconds as a histogram, samples/s per worker.
+    import httpx
+    deadline = time.monotonic() + 10
+    while True:
+        text = httpx.get(f"{farm_up.url}/metrics", headers={"Authorization": f"Bearer {farm_up.token}"}).text
+        values = {line.rsplit(" ", 1)[0]: float(line.rsplit(" ", 1)[1]) for line in text.splitlines()
+                  if line and not line.startswith("#")}
+        rates = [v for k, v in values.items() if k.startswith("pssfarm_worker_samples_per_second{")]
+        if rates or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)  # (the worker's next heartbeat carries its counts)
+    assert values["pssfarm_tile_duration_seconds_count"] == 8 == values['pssfarm_tile_duration_seconds_bucket{le="+Inf"}']
+    assert 0 < values["pssfarm_tile_duration_seconds_sum"] == values["pssfarm_tile_seconds_total"]
+    buckets = [v for k, v in values.items() if k.startswith("pssfarm_tile_duration_seconds_bucket")]
+    assert buckets == sorted(buckets)  # cumulative
+    assert rates and rates[0] > 0, text
+
 
 def test_a_cancelled_job_exits_1_and_mistakes_say_what_to_do(farm_up, tmp_path):
     # Big enough that it is still queued or running when cancelled.
