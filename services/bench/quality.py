@@ -204,7 +204,11 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
             entry["seeds"] = [{"seed": k, "relmse": per_seed[k][name]["relmse"],
                                "relmse_at_budget": per_seed[k][name]["relmse_at_budget"],
                                "spp": per_seed[k][name]["spp"], "time_s": per_seed[k][name]["time_s"],
-                               "vs_path": ratios[k]} for k in range(seeds)]
+                               "vs_path": ratios[k],
+                               # (spp, relMSE) of each rung: the ladders' common rungs compare seeds
+                               # at equal spp (how far a ladder climbs depends on the machine's speed)
+                               "rungs": [[r["spp"], r["relmse"]] for r in per_seed[k][name]["rungs"]]}
+                              for k in range(seeds)]
             entry["relmse_at_budget_median"] = float(np.median([per_seed[k][name]["relmse_at_budget"]
                                                                 for k in range(seeds)]))
             entry["vs_path_median"] = float(np.median(valid)) if valid else None

@@ -97,10 +97,11 @@ def test_quality_with_seeds_reports_median_and_range(data_dir, tmp_path):
     ratios = [s["vs_path"] for s in relay["seeds"]]
     assert relay["vs_path_median"] == pytest.approx(sorted(ratios)[0] / 2 + sorted(ratios)[1] / 2)
     assert relay["vs_path_min"] == min(ratios) and relay["vs_path_max"] == max(ratios)
-    # Two seeds really are two ladders: different images, so different errors at the same spp
-    # (the errors at T alone could differ through the timings).
+    # Two seeds really are two ladders: different images, so different errors at the same spp: at
+    # their first rung (how far each climbs within T depends on the machine's load; under load
+    # one seed's ladder stopped a rung earlier than the other's).
     first, second = relay["seeds"]
-    assert first["spp"] == second["spp"] and first["relmse"] != second["relmse"]
+    assert first["rungs"][0][0] == second["rungs"][0][0] and first["rungs"][0][1] != second["rungs"][0][1]
     assert finite(doc["reference"]["noise_relmse"]) and "relmse_minus_reference_noise" in relay
     assert "median of 2" in result.output
 
