@@ -188,6 +188,51 @@ def test_a_confined_load_refuses_files_outside_the_upload(tmp_path):
         FrameRenderer(upload / "scene.xml", RenderSpec(), {"mesh": "mesh.ply"}, confine_to=upload)
 
 
+class TraceLog:
+    """Wraps a tracer's ``trace`` to count its calls and keep a digest of each one's inputs and
+    outputs, so that two renders that should be the same bits can say where they parted: the
+    first wavefront whose inputs differ (something on the host: a guide, the numbers drawn) or
+    whose outputs differ for the same inputs (the kernel). (The relay case of the test below
+    failed twice in full clean runs, 2026-12-17, and never alone; the log is what the next
+    failure will tell.)"""
+
+    def __init__(self, tracer):
+        self.calls = 0
+        self.entries: list = []
+        original = tracer.trace
+
+        def logged_trace(*args, **kwargs):
+            self.calls += 1
+            out = original(*args, **kwargs)
+            self.entries.append({"position": args[:6], "inputs": [self.digest(a) for a in args[6:]],
+                                 "options": {k: self.digest(v) for k, v in kwargs.items()},
+                                 "rgb": self.digest(out.rgb), "offsets": self.digest(out.film_offset),
+                                 "records": self.digest(out.world_records)})
+            return out
+
+        tracer.trace = logged_trace
+
+    @classmethod
+    def digest(cls, value):
+        import hashlib
+
+        if isinstance(value, np.ndarray):
+            return hashlib.sha1(np.ascontiguousarray(value).tobytes()).hexdigest()[:12]
+        if isinstance(value, tuple):
+            return tuple(cls.digest(v) for v in value)
+        if hasattr(value, "prob"):  # a world guide's kernel arrays
+            return tuple(cls.digest(getattr(value, name, None))
+                         for name in ("prob", "threshold", "alias", "cell_alpha", "cell_radiance"))
+        return None if value is None else repr(value)[:60]
+
+    def first_difference(self, before: list) -> str:
+        for index, (a, b) in enumerate(zip(before, self.entries)):
+            if a != b:
+                parts = [key for key in a if a[key] != b[key]]
+                return f"wavefront {index} of {len(before)} differs in {parts}: before {a}, now {b}"
+        return f"every one of {len(before)} wavefronts ({len(self.entries)} now) had the same inputs and outputs"
+
+
 @pytest.mark.parametrize("preset", ["farm", "relay"])
 def test_an_interrupted_tile_stops_before_its_next_wavefront_and_the_renderer_renders_on(preset):
     """FrameRenderer.interruptible: the check runs before every wavefront (the relay's frame
@@ -199,16 +244,9 @@ def test_an_interrupted_tile_stops_before_its_next_wavefront_and_the_renderer_re
                       guiding=GuidingSpec(preset=preset, collect_iterations=4, collect_fraction=0.5))
     renderer = FrameRenderer(DOOR, spec)
     tile = Tile(0, 0, 0, 32, 32)
-    launches = []
-    original = renderer.tracer.trace
-
-    def counting_trace(*args, **kwargs):
-        launches.append(1)
-        return original(*args, **kwargs)
-
-    renderer.tracer.trace = counting_trace
+    log = TraceLog(renderer.tracer)
     clean = renderer.render_tile(tile, ("interrupt", 0))
-    wavefronts = len(launches)
+    clean_entries, wavefronts = list(log.entries), log.calls
     assert wavefronts >= 5  # four collection passes and the render pass, at least
     checks = []
 
@@ -216,13 +254,14 @@ def test_an_interrupted_tile_stops_before_its_next_wavefront_and_the_renderer_re
         checks.append(1)
         return len(checks) >= 3
 
-    launches.clear()
+    log.calls = 0
     renderer._frame_guides.clear()  # (the relay learns its frame guide again, interruptibly)
     with renderer.interruptible(stop_at_the_third):
         with pytest.raises(WavefrontInterrupted):
             renderer.render_tile(tile, ("interrupt", 0))
-    assert len(checks) == 3 and len(launches) == 3  # (the wrapper counts calls; the third launched nothing)
+    assert len(checks) == 3 and log.calls == 3  # (the wrapper counts calls; the third launched nothing)
     assert renderer.tracer.interrupt is None
     renderer._frame_guides.clear()
+    log.entries.clear()
     again = renderer.render_tile(tile, ("interrupt", 0))
-    assert again.rgb.tobytes() == clean.rgb.tobytes()
+    assert again.rgb.tobytes() == clean.rgb.tobytes(), log.first_difference(clean_entries)
