@@ -25,8 +25,9 @@ from services.settings import get_settings
 
 
 def _logging(verbose: bool = False) -> None:
-    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    from services.logs import configure
+
+    configure(get_settings().log_format, verbose)
     _stacks_on_usr1()
 
 

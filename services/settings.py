@@ -50,6 +50,8 @@ class Settings(BaseSettings):
     # submission (the compositor sweeps every scene_gc_interval_s).
     scene_grace_s: float = Field(3600.0, ge=0)
     scene_gc_interval_s: float = Field(300.0, gt=0)
+    # The farm processes' log lines: text, or one JSON object per line (services/logs.py).
+    log_format: Literal["text", "json"] = "text"
 
     @field_validator("redis_url")
     @classmethod

@@ -36,6 +36,7 @@ import redis
 from services import keys
 from services.farm import Farm
 from services.jobs import JobRecord
+from services.logs import tile_fields
 from services.queue import ClaimOutcome, HeartbeatOutcome, SubmitOutcome, Task
 from worker.tile_result import TileResult
 
@@ -129,7 +130,7 @@ class FarmWorker:
         outcome, value = self.queue.claim(task, self.name)
         if outcome != ClaimOutcome.ok:
             log.info("job %s frame %d tile %d: %s (%s)", task.job_id, task.frame, task.tile.index,
-                     outcome.value, value)
+                     outcome.value, value, extra=tile_fields(task))
             return
         token = value
         with self._lock:
@@ -142,18 +143,20 @@ class FarmWorker:
             except WavefrontInterrupted:
                 outcome = self.queue.abandon(task)
                 log.info("job %s frame %d tile %d: stopped mid-render (%s)", task.job_id, task.frame,
-                         task.tile.index, "the job ended" if outcome == "inactive" else "taken over")
+                         task.tile.index, "the job ended" if outcome == "inactive" else "taken over",
+                         extra=tile_fields(task))
                 return
             except (PermanentTaskError, SceneError) as exc:
-                log.error("job %s frame %d: %s", task.job_id, task.frame, exc)
+                log.error("job %s frame %d: %s", task.job_id, task.frame, exc, extra=tile_fields(task))
                 self.queue.fail(task, token, self.name, str(exc), permanent=True)
                 return
             except redis.RedisError:
                 raise
             except Exception as exc:  # noqa: BLE001 - a render failure is a failed attempt, with its text
-                log.exception("job %s frame %d tile %d failed", task.job_id, task.frame, task.tile.index)
+                log.exception("job %s frame %d tile %d failed", task.job_id, task.frame, task.tile.index,
+                              extra=tile_fields(task))
                 outcome = self.queue.fail(task, token, self.name, _describe(exc))
-                log.info("tile %d: %s", task.tile.index, outcome.value)
+                log.info("tile %d: %s", task.tile.index, outcome.value, extra=tile_fields(task))
                 return
             seconds = float(result.timings.get("total_s", time.perf_counter() - started))
             outcome = self._submit(task, token, result.to_bytes(), seconds)
@@ -162,7 +165,7 @@ class FarmWorker:
                 self._samples_done += int(result.timings.get("samples", 0))
                 self._render_seconds += seconds
             log.info("job %s frame %d tile %d: %s in %.2f s%s", task.job_id, task.frame, task.tile.index,
-                     outcome.value, seconds, " (taken over)" if task.reclaimed else "")
+                     outcome.value, seconds, " (taken over)" if task.reclaimed else "", extra=tile_fields(task))
         finally:
             with self._lock:
                 self._current = None

@@ -19,7 +19,7 @@ DOOR = str(SCENES / "door-gap" / "scene.xml")
 
 @pytest.fixture(scope="module")
 def farm_up(tmp_path_factory):
-    up = start_up(tmp_path_factory.mktemp("farm"), workers=1)
+    up = start_up(tmp_path_factory.mktemp("farm"), workers=1, PSSFARM_LOG_FORMAT="json")
     yield up
     up.stop()
 
@@ -69,6 +69,14 @@ def test_a_job_is_listed_watched_inspected_and_fetched(farm_up, tmp_path):
         assert (out / f"frame_{frame:04d}.denoised.png").stat().st_size > 0
         assert (out / f"frame_{frame:04d}.preview.png").stat().st_size > 0
         assert (out / f"frame_{frame:04d}.stats.json").stat().st_size > 0
+
+    # Structured logs (PSSFARM_LOG_FORMAT=json): the worker's lines about a tile carry its ids.
+    import json
+    records = [json.loads(line) for line in farm_up.log.read_text().splitlines() if line.startswith("{")]
+    accepted = [r for r in records if r.get("job") == job_id and "accepted" in r["message"]]
+    assert sorted((r["frame"], r["tile"]) for r in accepted) == [(f, t) for f in (1, 2) for t in range(4)]
+    assert all(r["level"] == "INFO" and r["logger"] == "pssfarm.worker" and r["time"].endswith("+00:00")
+               for r in accepted)
 
     workers = run(farm_up, "workers")
     assert workers.returncode == 0
