@@ -80,15 +80,15 @@ class FilteredSums:
     """Weighted sums of samples over a rectangle of the frame plus the filter's margin:
     ``rgb`` (height + 2n, width + 2n, 3), ``alpha`` and ``weight`` (height + 2n, width + 2n), float64,
     index [n + y, n + x] for the rectangle's pixel (x, y). Samples of the rectangle's own pixels
-    only; the margin holds what they splat onto the neighbours' pixels."""
+    only; the margin holds what they splat onto the neighbours' pixels. (The beauty's
+    :class:`ChannelSums`: ``rgb`` and ``alpha`` are views of its four channels.)"""
 
     def __init__(self, film_filter: FilmFilter, x0: int, y0: int, width: int, height: int):
         self.filter = film_filter
         self.x0, self.y0, self.width, self.height = x0, y0, width, height
-        m = film_filter.margin
-        self.rgb = np.zeros((height + 2 * m, width + 2 * m, 3))
-        self.alpha = np.zeros((height + 2 * m, width + 2 * m))
-        self.weight = np.zeros((height + 2 * m, width + 2 * m))
+        self._sums = ChannelSums(film_filter, width, height, 4)  # R, G, B, alpha
+        self.rgb, self.alpha = self._sums.values[..., :3], self._sums.values[..., 3]
+        self.weight = self._sums.weight
         self.seconds = 0.0  # spent splatting (the tile's ``filter_s``)
 
     def add_rows(self, first_row: int, rgb: np.ndarray, spp: int, offsets: np.ndarray,
@@ -96,33 +96,16 @@ class FilteredSums:
         """Splat ``spp`` samples of each pixel of the rectangle's rows from ``first_row`` on
         (``rgb`` (pixels * spp, 3) ordered by pixel, row-major; ``offsets`` (pixels * spp, 2)
         their sub-pixel positions; ``alpha`` (pixels * spp,) theirs, 1 if not given), or of them
-        those ``keep`` (pixels, spp) marks."""
+        those ``keep`` (pixels, spp) marks. (The box filter is one tap of weight 1; the farm
+        keeps it out of here: PixelSums' own per-pixel sums are its image.)"""
         start_time = time.perf_counter()
         try:
-            self._add_rows(first_row, rgb, spp, offsets, keep, alpha)
+            values = np.empty((len(rgb), 4), np.float32)
+            values[:, :3] = rgb
+            values[:, 3] = 1.0 if alpha is None else alpha
+            self._sums.add_rows(first_row, values, spp, offsets, keep)
         finally:
             self.seconds += time.perf_counter() - start_time
-
-    def _add_rows(self, first_row, rgb, spp, offsets, keep, alpha) -> None:
-        pixels = len(rgb) // spp
-        # The values splatted: R, G, B, alpha and 1 (for the sum of weights). (The box filter is one
-        # tap of weight 1; the farm keeps it out of here: PixelSums' own per-pixel sums are its image.)
-        values = np.empty((pixels * spp, 5), np.float32)
-        values[:, :3] = rgb
-        values[:, 3] = 1.0 if alpha is None else alpha
-        values[:, 4] = 1.0
-        if keep is not None:
-            values *= keep.reshape(-1, 1)
-        patches = splat_patches(self.filter, values, spp, offsets, self.width)
-        rows, taps = patches.shape[0], self.filter.taps
-        # Tap (dy, dx) of the pixel at block row r, column c lands on block pixel (r + dy, c + dx)
-        # (the block's index is the rectangle's shifted by the margin): one shifted add per tap.
-        for dy in range(taps):
-            for dx in range(taps):
-                target = (slice(first_row + dy, first_row + dy + rows), slice(dx, dx + self.width))
-                self.rgb[target] += patches[:, :, dy, dx, :3]
-                self.alpha[target] += patches[:, :, dy, dx, 3]
-                self.weight[target] += patches[:, :, dy, dx, 4]
 
     def merge(self, other: "FilteredSums", scale: float = 1.0) -> None:
         self.rgb += scale * other.rgb
@@ -168,9 +151,9 @@ def splat_patches(film_filter: FilmFilter, values: np.ndarray, spp: int, offsets
 
 
 class ChannelSums:
-    """Filter-weighted sums of any channels over a rectangle and the filter's margin, as
-    :class:`FilteredSums` keeps the beauty's: ``values`` (height + 2n, width + 2n, channels) and
-    ``weight`` (height + 2n, width + 2n), float64 (the AOVs, worker/aov_pass.py)."""
+    """Filter-weighted sums of any channels over a rectangle and the filter's margin (the beauty's
+    in :class:`FilteredSums`, the AOVs' in worker/aov_pass.py): ``values`` (height + 2n, width +
+    2n, channels) and ``weight`` (height + 2n, width + 2n), float64."""
 
     def __init__(self, film_filter: FilmFilter, width: int, height: int, channels: int):
         self.filter, self.width, self.height = film_filter, width, height
@@ -178,15 +161,21 @@ class ChannelSums:
         self.values = np.zeros((height + 2 * m, width + 2 * m, channels))
         self.weight = np.zeros((height + 2 * m, width + 2 * m))
 
-    def add_rows(self, first_row: int, values: np.ndarray, spp: int, offsets: np.ndarray) -> None:
+    def add_rows(self, first_row: int, values: np.ndarray, spp: int, offsets: np.ndarray,
+                 keep: np.ndarray | None = None) -> None:
         """Splat ``spp`` samples (``values`` (pixels * spp, channels), by pixel, row-major) of each
-        pixel of the rectangle's rows from ``first_row`` on."""
+        pixel of the rectangle's rows from ``first_row`` on, or of them those ``keep`` (pixels,
+        spp) marks."""
         channels = values.shape[1]
-        with_one = np.empty((len(values), channels + 1), np.float32)
+        with_one = np.empty((len(values), channels + 1), np.float32)  # the values and 1, for the weights
         with_one[:, :channels] = values
         with_one[:, channels] = 1.0
+        if keep is not None:
+            with_one *= keep.reshape(-1, 1)
         patches = splat_patches(self.filter, with_one, spp, offsets, self.width)
         rows, taps = patches.shape[0], self.filter.taps
+        # Tap (dy, dx) of the pixel at block row r, column c lands on block pixel (r + dy, c + dx)
+        # (the block's index is the rectangle's shifted by the margin): one shifted add per tap.
         for dy in range(taps):
             for dx in range(taps):
                 target = (slice(first_row + dy, first_row + dy + rows), slice(dx, dx + self.width))
