@@ -23,7 +23,9 @@ def denoise(rgb: np.ndarray, aovs: dict[str, np.ndarray]) -> tuple[np.ndarray, f
     ``albedo.R/G/B`` and ``normal.X/Y/Z`` channels (``compositor.AssembledFrame.aovs``)."""
     import pyoidn
 
-    names = ("albedo.R", "albedo.G", "albedo.B", "normal.X", "normal.Y", "normal.Z")
+    from services.render_spec import DENOISE_AOVS, aov_channel_names
+
+    names = aov_channel_names(DENOISE_AOVS)  # albedo.R, .G, .B, normal.X, .Y, .Z
     missing = [name for name in names if name not in aovs]
     if missing:
         raise DenoiseError(f"denoising needs the albedo and normal AOVs; the frame lacks {', '.join(missing)}")

@@ -238,6 +238,11 @@ AOVS: dict[str, AovKind] = {
 DENOISE_AOVS = ("albedo", "normal")
 
 
+def aov_channel_names(names) -> list[str]:
+    """The EXR channels of the AOVs ``names``, in order: ``albedo.R``, ``albedo.G``, ..., ``depth.Z``."""
+    return [f"{name}.{channel}" for name in names for channel in AOVS[name].channels]
+
+
 class RenderSpec(BaseModel):
     """How to render one frame of a scene."""
 

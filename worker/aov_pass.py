@@ -14,15 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.render_spec import AOVS, Tile
+from services.render_spec import AOVS, Tile, aov_channel_names
 
 # Samples per wavefront: a tile's AOV pass goes in bands of rows of at most this many.
 MAX_AOV_WAVEFRONT = 1 << 21
-
-
-def channel_names(names: list[str]) -> list[str]:
-    """The EXR channels of the AOVs ``names``, in order: ``albedo.R``, ``albedo.G``, ..., ``depth.Z``."""
-    return [f"{name}.{channel}" for name in names for channel in AOVS[name].channels]
 
 
 class AovPass:
@@ -33,7 +28,7 @@ class AovPass:
         from worker.wavefront import WavefrontTracer
 
         self.names = list(names)
-        self.channels = channel_names(self.names)
+        self.channels = aov_channel_names(self.names)
         self.film_filter = film_filter
         self.integrator = mi.load_dict({"type": "aov",
                                         "aovs": ",".join(f"{n}:{AOVS[n].mitsuba_type}" for n in self.names)})
