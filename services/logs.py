@@ -37,10 +37,11 @@ class TextFormatter(logging.Formatter):
     def __init__(self):
         super().__init__("%(asctime)s %(name)s %(levelname)s %(message)s")
 
-    def format(self, record: logging.LogRecord) -> str:
+    def formatMessage(self, record: logging.LogRecord) -> str:
         ids = " ".join(f"{key}={getattr(record, key)}" for key in TILE_FIELDS if hasattr(record, key))
-        line = super().format(record)
-        return line if not ids else line.replace(record.getMessage(), f"[{ids}] {record.getMessage()}", 1)
+        if ids:  # (on a copy: other handlers see the record as it was)
+            record = logging.makeLogRecord({**record.__dict__, "message": f"[{ids}] {record.message}"})
+        return super().formatMessage(record)
 
 
 def configure(log_format: str = "text", verbose: bool = False) -> None:

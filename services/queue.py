@@ -178,11 +178,14 @@ return 'ok'
 #: Upper bounds (seconds) of the accepted tiles' render-time histogram (``pssfarm_tile_duration_seconds``
 #: in /metrics): each accepted tile adds 1 to the counter of the first bound it does not exceed.
 TILE_SECONDS_BUCKETS = (0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 25.0, 60.0, 120.0, 300.0, 600.0)
+#: Their labels ("le" in Prometheus' terms; the counters' field names), the last one unbounded.
+TILE_SECONDS_LABELS = tuple(f"{bound:g}" for bound in TILE_SECONDS_BUCKETS) + ("+Inf",)
 
 
 def tile_seconds_bucket(seconds: float) -> str:
-    """The histogram bucket a tile of ``seconds`` counts in: its upper bound, or "+Inf"."""
-    return next((f"{bound:g}" for bound in TILE_SECONDS_BUCKETS if seconds <= bound), "+Inf")
+    """The histogram bucket a tile of ``seconds`` counts in: its upper bound's label, or "+Inf"."""
+    return next((label for bound, label in zip(TILE_SECONDS_BUCKETS, TILE_SECONDS_LABELS) if seconds <= bound),
+                TILE_SECONDS_LABELS[-1])
 
 
 # KEYS: job, tile state, frame done set, tile result, counters, stream, frame stream

@@ -11,7 +11,7 @@ from api.routes.workers import live_workers
 from services import keys
 from services.farm import Farm
 from services.jobs import LANES, JobStatus
-from services.queue import TILE_SECONDS_BUCKETS
+from services.queue import TILE_SECONDS_LABELS
 
 router = APIRouter(tags=["metrics"], dependencies=[Depends(require_token)])
 
@@ -41,7 +41,7 @@ class FarmCollector:
             yield CounterMetricFamily(f"pssfarm_{name}", doc, value=float(counters.get(name, 0)))
         # Accepted tiles' render seconds as a histogram (cumulative buckets, as Prometheus wants them).
         buckets, running = [], 0
-        for bound in [f"{b:g}" for b in TILE_SECONDS_BUCKETS] + ["+Inf"]:
+        for bound in TILE_SECONDS_LABELS:
             running += int(counters.get(f"tile_seconds_le:{bound}", 0))
             buckets.append((bound, running))
         yield HistogramMetricFamily("pssfarm_tile_duration_seconds", "Render seconds of accepted tiles",
