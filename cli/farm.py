@@ -19,7 +19,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.connection import ApiOption, TokenOption
+from cli.connection import ApiOption, TokenOption, fail
 from cli.parsing import parse_params, parse_resolution
 from services.settings import get_settings
 
@@ -39,11 +39,6 @@ def _stacks_on_usr1() -> None:
     faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
-def _fail(message: str) -> None:
-    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
-    raise typer.Exit(2)
-
-
 def api(host: Annotated[Optional[str], typer.Option(help="bind address [PSSFARM_API_HOST]")] = None,
         port: Annotated[Optional[int], typer.Option(help="port [PSSFARM_API_PORT]")] = None) -> None:
     """Serve the HTTP API (docs at /docs).
@@ -61,7 +56,7 @@ def api(host: Annotated[Optional[str], typer.Option(help="bind address [PSSFARM_
     try:
         app = create_app(settings)
     except (MissingToken, NoRedisConfigured) as exc:
-        _fail(str(exc))
+        fail(str(exc))
     uvicorn.run(app, host=settings.api_host, port=settings.api_port, log_level="info")
 
 
@@ -89,14 +84,14 @@ def worker(threads: Annotated[Optional[int], typer.Option(help="Dr.Jit threads, 
     try:
         farm = Farm.from_settings(settings)
     except NoRedisConfigured as exc:
-        _fail(str(exc))
+        fail(str(exc))
     farm_worker = FarmWorker(farm, name=name, threads=settings.worker_threads, cache_size=cache_size,
                              grace_s=grace)
     handle_stop_signals(farm_worker)
     try:
         farm_worker.run()
     except VariantError as exc:
-        _fail(str(exc))
+        fail(str(exc))
 
 
 def compositor() -> None:
@@ -111,7 +106,7 @@ def compositor() -> None:
     try:
         farm = Farm.from_settings(get_settings())
     except NoRedisConfigured as exc:
-        _fail(str(exc))
+        fail(str(exc))
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
@@ -129,7 +124,7 @@ def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
 
     settings = get_settings(**({"api_port": port} if port is not None else {}))
     if settings.api_host not in ("127.0.0.1", "localhost", "::1"):
-        _fail(f"pssfarm up serves on loopback only, not PSSFARM_API_HOST={settings.api_host}; "
+        fail(f"pssfarm up serves on loopback only, not PSSFARM_API_HOST={settings.api_host}; "
               "run `pssfarm api` behind your own proxy to serve a network")
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
@@ -144,7 +139,7 @@ def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
         stack.supervise(stop)  # a process that dies is started again, with backoff, until Ctrl-C
     except StackError as exc:
         stack.stop()
-        _fail(str(exc))
+        fail(str(exc))
     stack.stop()
     typer.echo("pssfarm stopped")
 
@@ -181,7 +176,7 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
     Example: pssfarm submit scenes/door-gap/scene.xml --frames 1-24 --spp 256 --out frames/
     """
     from cli.connection import farm_client
-    from cli.jobs import _exit_for, watch_job
+    from cli.jobs import exit_if_failed
 
     spec: dict = json.loads(spec_json) if spec_json else {}
     spec["frames"] = frames
@@ -209,7 +204,7 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
                 for path in client.download(job, out):
                     typer.echo(f"  {path}")
     if wait or out:
-        _exit_for(job)
+        exit_if_failed(job)
 
 
 def follow(client, job: dict) -> dict:

@@ -16,11 +16,13 @@ from typing import Annotated, Optional
 import typer
 
 from cli.connection import EXIT_JOB_FAILED, ApiOption, TokenOption, fail, farm_client
+from services.jobs import JobStatus
 
 JobArgument = Annotated[str, typer.Argument(help="the job's id (`pssfarm jobs` lists them)")]
 JsonOption = Annotated[bool, typer.Option("--json", help="print the API's JSON instead of a table")]
+STATUS_FRAMES = 20  # frames `status` lists without --frames
 
-JOB_STATUSES = ("queued", "running", "done", "failed", "cancelled")
+JOB_STATUSES = tuple(status.value for status in JobStatus)
 STATUS_COLOURS = {"queued": "cyan", "running": "yellow", "rendering": "yellow", "compositing": "magenta",
                   "done": "green", "failed": "red", "cancelled": "bright_black"}
 
@@ -47,7 +49,7 @@ def age(seconds: float) -> str:
     return f"{seconds // 86400}d{seconds % 86400 // 3600:02d}h"
 
 
-def _exit_for(job: dict) -> None:
+def exit_if_failed(job: dict) -> None:
     """Exit 1 with the job's error when it failed or was cancelled."""
     if job["status"] in ("failed", "cancelled"):
         reason = f": {job['error']}" if job.get("error") else ""
@@ -66,7 +68,7 @@ def jobs(status: Annotated[Optional[str], typer.Option(help="only jobs in this s
     from rich.table import Table
 
     if status is not None and status not in JOB_STATUSES:
-        fail(f"--status {status!r} is not a job status; use queued, running, done, failed or cancelled")
+        fail(f"--status {status!r} is not a job status; use {', '.join(JOB_STATUSES[:-1])} or {JOB_STATUSES[-1]}")
     with farm_client(api, token) as client:
         listed = client.jobs(limit=limit, status=status)
     if as_json:
@@ -88,7 +90,7 @@ def jobs(status: Annotated[Optional[str], typer.Option(help="only jobs in this s
 
 
 def status(job_id: JobArgument, all_frames: Annotated[bool, typer.Option("--frames", help="list every frame "
-                                                                         "(default: the first 20)")] = False,
+                                                                         f"(default: the first {STATUS_FRAMES})")] = False,
            as_json: JsonOption = False, api: ApiOption = None, token: TokenOption = None) -> None:
     """One job: its spec, progress, frames and the newest tile errors. Exits 1 if it failed or was cancelled.
 
@@ -97,11 +99,11 @@ def status(job_id: JobArgument, all_frames: Annotated[bool, typer.Option("--fram
     from rich.table import Table
 
     with farm_client(api, token) as client:
-        job = client.job(job_id)
+        job = client.job(job_id, frames_limit=STATUS_FRAMES)
         frames = list(client.frames(job_id)) if all_frames else job["frames"]
     if as_json:
         typer.echo(json.dumps({**job, "frames": frames}, indent=2))
-        _exit_for(job)
+        exit_if_failed(job)
         return
     console = _console()
     spec = job["spec"]
@@ -131,7 +133,7 @@ def status(job_id: JobArgument, all_frames: Annotated[bool, typer.Option("--fram
     for error in job.get("errors", [])[:5]:
         console.print(f"  [red]tile error[/] frame {error['frame']} tile {error['tile']} "
                       f"(attempt {error['attempt']}, {error['worker']}): {error['error']}")
-    _exit_for(job)
+    exit_if_failed(job)
 
 
 def cancel(job_id: JobArgument, api: ApiOption = None, token: TokenOption = None) -> None:
@@ -168,7 +170,7 @@ def fetch(job_id: JobArgument,
     if job["status"] in ("queued", "running"):
         typer.echo(f"  the other {job['frames_total'] - job['frames_done']} frames are not done yet: "
                    "fetch again later, or add --wait")
-    _exit_for(job)
+    exit_if_failed(job)
 
 
 def workers(as_json: JsonOption = False, api: ApiOption = None, token: TokenOption = None) -> None:
@@ -212,7 +214,7 @@ def watch(job_id: JobArgument,
     with farm_client(api, token) as client:
         job = watch_job(client, client.job(job_id), bars)
     typer.echo(f"job {job['id']} {job['status']}: {job['frames_done']} of {job['frames_total']} frames done")
-    _exit_for(job)
+    exit_if_failed(job)
 
 
 def watch_job(client, job: dict, bars: int = 8) -> dict:
@@ -223,8 +225,10 @@ def watch_job(client, job: dict, bars: int = 8) -> dict:
     are tiles per second times the frame's samples per tile (width x height x spp / tiles)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+    # Samples per tile of each frame (of those in the job's first page; the others as their mean).
     spp = job["spec"]["spp"]
-    sizes = {str(f["frame"]): (f["width"], f["height"]) for f in job["frames"]}
+    per_tile = {str(f["frame"]): f["width"] * f["height"] * spp / max(f["tiles_total"], 1) for f in job["frames"]}
+    typical_per_tile = sum(per_tile.values()) / max(len(per_tile), 1)
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("tiles"),
                TextColumn("{task.fields[rate]}"), TimeRemainingColumn())
     with Progress(*columns, transient=False) as progress:
@@ -233,19 +237,10 @@ def watch_job(client, job: dict, bars: int = 8) -> dict:
         tiles: dict[str, list] = {}    # frame -> [done, total], from the events
         statuses: dict[str, str] = {}
 
-        def samples_per_tile(frame: str) -> float:
-            width, height = sizes.get(frame) or sizes.get(next(iter(sizes), ""), (0, 0))
-            done_total = tiles.get(frame, [0, 1])
-            return width * height * spp / max(done_total[1], 1)
-
-        def rate(task_id: int, frame: str | None) -> str:
+        def rate(task_id: int, samples_per_tile: float) -> str:
             task = next((t for t in progress.tasks if t.id == task_id), None)
-            speed = task.speed if task is not None else None
-            if not speed:
-                return ""
-            per_tile = samples_per_tile(frame) if frame else (
-                sum(samples_per_tile(f) * t[1] for f, t in tiles.items()) / max(sum(t[1] for t in tiles.values()), 1))
-            return f"{speed * per_tile / 1e6:.2f} M samples/s"
+            speed = task.speed if task is not None else None  # tiles per second, rich's estimate
+            return f"{speed * samples_per_tile / 1e6:.2f} M samples/s" if speed else ""
 
         def update(event: dict) -> None:
             statuses.update(event.get("frames", {}))
@@ -253,7 +248,7 @@ def watch_job(client, job: dict, bars: int = 8) -> dict:
             progress.update(total, completed=event["tiles_done"],
                             description=f"job {event['id']} {event['status']} "
                                         f"({event['frames_done']}/{event['frames_total']} frames)")
-            progress.update(total, rate=rate(total, None))
+            progress.update(total, rate=rate(total, typical_per_tile))
             for frame, task_id in list(shown.items()):
                 if statuses.get(frame) in ("done", "failed"):
                     progress.remove_task(task_id)
@@ -267,7 +262,7 @@ def watch_job(client, job: dict, bars: int = 8) -> dict:
                 done, count = tiles.get(frame, [0, 1])
                 progress.update(task_id, completed=done, total=count,
                                 description=f"  frame {frame} {statuses.get(frame, '')}")
-                progress.update(task_id, rate=rate(task_id, frame))
+                progress.update(task_id, rate=rate(task_id, per_tile.get(frame, typical_per_tile)))
 
         return client.wait(job["id"], update)
 

@@ -70,9 +70,11 @@ class FarmClient:
         """The live workers (GET /workers)."""
         return self._check(self.http.get("/workers")).json()
 
-    def job(self, job_id: str) -> dict:
-        """The job with the first page of its frames (``frames_total`` counts them all)."""
-        return self._check(self.http.get(f"/jobs/{job_id}")).json()
+    def job(self, job_id: str, frames_limit: int | None = None) -> dict:
+        """The job with the first page of its frames (``frames_limit`` of them, else the API's
+        page; ``frames_total`` counts them all)."""
+        params = {} if frames_limit is None else {"frames_limit": frames_limit}
+        return self._check(self.http.get(f"/jobs/{job_id}", params=params)).json()
 
     def frames(self, job_id: str) -> Iterator[dict]:
         """Every frame of the job, page by page (GET /jobs/{id}?frames_offset=...)."""

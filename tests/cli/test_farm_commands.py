@@ -113,6 +113,10 @@ def test_a_cancelled_job_exits_1_and_mistakes_say_what_to_do(farm_up, tmp_path):
         after = run(farm_up, command, job_id)
         assert after.returncode == 1, (command, after.stdout, after.stderr)
         assert f"error: job {job_id} cancelled" in after.stderr
+    # `status` lists the first 20 of the 40 frames unless asked for all.
+    assert "... 20 more frames (--frames lists them all)" in run(farm_up, "status", job_id).stdout
+    every = run(farm_up, "status", job_id, "--frames").stdout
+    assert "more frames" not in every and sum(line.split()[:1] == ["40"] for line in every.splitlines()) == 1
     fetched = run(farm_up, "fetch", job_id, "--out", str(tmp_path))
     assert fetched.returncode == 1 and "cancelled" in fetched.stderr  # (after fetching what it finished)
 
