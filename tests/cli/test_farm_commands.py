@@ -97,6 +97,7 @@ def test_a_job_is_listed_watched_inspected_and_fetched(farm_up, tmp_path):
     assert 0 < values["pssfarm_tile_duration_seconds_sum"] == values["pssfarm_tile_seconds_total"]
     buckets = [v for k, v in values.items() if k.startswith("pssfarm_tile_duration_seconds_bucket")]
     assert buckets == sorted(buckets)  # cumulative
+    assert values['pssfarm_tile_duration_seconds_bucket{le="600"}'] == 8  # (tiny tiles: none took 10 minutes)
     assert rates and rates[0] > 0, text
 
 

@@ -173,3 +173,11 @@ def test_higher_priority_lanes_are_served_first(farm):
     farm.jobs.create(high, farm.queue)
     assert farm.queue.next_task("w1", block_ms=10).job_id == high.id
     assert farm.queue.next_task("w1", block_ms=10).job_id == low.id
+
+
+def test_a_tile_counts_in_the_first_histogram_bucket_it_does_not_exceed():
+    from services.queue import TILE_SECONDS_LABELS, tile_seconds_bucket
+
+    assert [tile_seconds_bucket(s) for s in (0.0, 0.1, 0.11, 7.0, 600.0, 600.5)] == \
+        ["0.1", "0.1", "0.25", "10", "600", "+Inf"]
+    assert TILE_SECONDS_LABELS[0] == "0.1" and TILE_SECONDS_LABELS[-1] == "+Inf"

@@ -58,17 +58,18 @@ def render_frame(scene, spec, tile_size, seed_key=("aov", 1)):
 
 def test_aovs_through_tiles_are_mitsubas_aov_film(tmp_path):
     """albedo, normal and depth of four 8x8 tiles (with margins) and of one 16x16 tile against
-    ``mi.render`` of Mitsuba's ``aov`` integrator with the same film (8192 spp): every pixel
-    within 4% of each channel's range across the edge (measured: 1.2-1.5%; at 1024 spp the edge's
-    position noise is about 1.5%); the same samples through a box filter miss by 12%."""
+    ``mi.render`` of Mitsuba's ``aov`` integrator with the same film (16384 spp): every pixel
+    within 1.2% of each channel's range across the edge (measured: 0.7%, the noise of 4096 spp;
+    the samples splatted as if at their pixel's centre missed by 1.7-2.4%); the same samples
+    through a box filter miss by 12%."""
     scene = edge_scene(tmp_path)
     kinds = "albedo:albedo,normal:sh_normal,depth:depth"
     reference = np.array(mi.render(mi.load_file(str(scene)), integrator=mi.load_dict({"type": "aov", "aovs": kinds}),
-                                   spp=8192, seed=3))
+                                   spp=16384, seed=3))
     names = ["albedo.R", "albedo.G", "albedo.B", "normal.X", "normal.Y", "normal.Z", "depth.Z"]
     contrast = reference.max(axis=(0, 1)) - reference.min(axis=(0, 1))
     assert contrast[0] > 0.5 and contrast[6] > 1.0  # the edge is in the frame: albedo 0.8 | 0.1, depth 9 | 11
-    spec = RenderSpec(spp=16, aovs=["albedo", "normal", "depth"], aov_spp=1024, guiding=GuidingSpec(enabled=False))
+    spec = RenderSpec(spp=16, aovs=["albedo", "normal", "depth"], aov_spp=4096, guiding=GuidingSpec(enabled=False))
     for tile_size in (8, 16):
         renderer, results = render_frame(scene, spec, tile_size)
         assert renderer.film_filter.margin >= 1
@@ -76,7 +77,7 @@ def test_aovs_through_tiles_are_mitsubas_aov_film(tmp_path):
         assert list(frame.aovs) == names
         for k, name in enumerate(names):
             error = np.abs(frame.aovs[name] - reference[..., k])
-            assert error.max() <= 0.04 * max(contrast[k], 0.01), (tile_size, name, error.max())
+            assert error.max() <= 0.012 * max(contrast[k], 0.01), (tile_size, name, error.max())
     # The same samples with a box filter are another image: the filter is what made them match.
     box = render_frame(edge_scene(tmp_path, "box"), spec, 8)[1]
     box_albedo = assemble_frame(16, 16, box).aovs["albedo.R"]
