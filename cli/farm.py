@@ -153,6 +153,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
            tile_size: Annotated[Optional[int], typer.Option()] = None,
            integrator: Annotated[Optional[str], typer.Option(help="pss_guided or path")] = None,
            guiding: Annotated[Optional[bool], typer.Option("--guiding/--no-guiding")] = None,
+           reuse: Annotated[Optional[str], typer.Option(help="previous_frame: an animation's frames reuse the "
+                                                             "world guide of their group's first frame")] = None,
            param: Annotated[Optional[list[str]], typer.Option(help="scene parameter NAME=VALUE (repeatable)")] = None,
            priority: Annotated[Optional[str], typer.Option(help="high, normal or low")] = None,
            half: Annotated[bool, typer.Option(help="half-float colour channels in the EXR (default: the film's "
@@ -193,6 +195,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
         spec["denoise"] = True
     if guiding is not None:
         spec.setdefault("guiding", {})["enabled"] = guiding
+    if reuse is not None:
+        spec.setdefault("guiding", {})["reuse"] = reuse
     if param:
         spec.setdefault("params", {}).update(parse_params(param))
     with farm_client(api_url, token) as client:

@@ -47,6 +47,9 @@ def render(
                                                         help="the relay's world-space guide after the PSS bounces")] = None,
     world_scope: Annotated[Optional[str], typer.Option(help="world guide learnt per tile, or per frame (one "
                                                             "learning pass over the frame, shared by its tiles)")] = None,
+    reuse: Annotated[Optional[str], typer.Option(help="previous_frame: each frame reuses the world guide of "
+                                                      "its group's first frame (GuidingSpec.reuse_frames), "
+                                                      "refreshed over the frame")] = None,
     no_nee_first_bounce: Annotated[bool, typer.Option("--no-nee-first-bounce",
                                                       help="the paper's protocol: no NEE at the first vertex")] = False,
     param: Annotated[list[str], typer.Option("--param", "-p", help="scene <default> KEY=VALUE")] = [],  # noqa: B006
@@ -70,6 +73,7 @@ def render(
 
     from services.compositor import assemble_frame, summarize, write_frame
     from services.jobs import parse_frames
+    from services.render_spec import reuse_key_frame
     from services.render_spec import RenderSpec, split_tiles
     from services.settings import get_settings
 
@@ -84,7 +88,7 @@ def render(
     given = {"guide_prob": guide_prob, "guided_bounces": guided_bounces, "combine": combine, "adaptive": adaptive,
              "adaptive_cost": adaptive_cost, "split_threshold": split_threshold, "split_on": split_on,
              "collect_fraction": collect_fraction, "region_size": region_size, "world_guide": world_guide,
-             "world_scope": world_scope}
+             "world_scope": world_scope, "reuse": reuse}
     guiding_fields = {k: v for k, v in given.items() if v is not None}
     try:
         frame_list = parse_frames(frames) if frames else [None]
@@ -117,9 +121,17 @@ def render(
             number = 0 if frame is None else frame
             task = bar.add_task(f"frame {number:04d}", total=len(tiles))
             t0 = time.perf_counter()
+            frame_guide = None
+            if renderer.frame_scoped_world and spec.guiding.reuse != "none" and frame is not None:
+                # The group's key frame renders first (frames go in order) and keeps its guide.
+                key = reuse_key_frame(frame_list, frame, spec.guiding.reuse_frames)
+                if key == frame:
+                    frame_guide = key_guide = renderer.frame_guide((job, number), key_frame=True)
+                else:
+                    frame_guide = renderer.reused_frame_guide((job, number), key_guide)
             results = []
             for tile in tiles:
-                results.append(renderer.render_tile(tile, (job, number)))
+                results.append(renderer.render_tile(tile, (job, number), frame_guide=frame_guide))
                 bar.advance(task)
             assembled = assemble_frame(renderer.width, renderer.height, results)
             rgb, spp_img, variance, rows = assembled

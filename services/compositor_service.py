@@ -122,6 +122,8 @@ class Compositor:
                              args=[frame, time.time(), keys.COMPOSITOR_GROUP, message_id, frames])
         if record is not None:
             jobs.purge_tiles(record, [frame])
+            if outcome == "job_done":
+                jobs.purge_reused_guides(record)
         log.info("job %s frame %d: %s", job_id, frame, outcome)
 
     def _write(self, record: JobRecord, frame: int) -> None:

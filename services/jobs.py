@@ -26,7 +26,7 @@ import redis
 from pydantic import BaseModel, Field
 
 from services import keys
-from services.render_spec import RenderSpec, Tile, split_tiles, tile_count
+from services.render_spec import RenderSpec, Tile, reuse_key_frames, split_tiles, tile_count
 
 MAX_FRAMES = 10_000
 #: The largest frame number: frames go into the EXR header as a 32-bit signed int.
@@ -304,13 +304,29 @@ class JobStore:
         self._fail(keys=[keys.job(job_id)], args=[message, time.time(), "" if frame is None else frame])
 
     def purge_tiles(self, record: JobRecord, frames: list[int] | None = None) -> None:
-        """Delete the per-tile keys (states, results) of frames that will not be composited."""
+        """Delete the per-tile keys (states, results) of frames that will not be composited, and
+        their world guides; a frame whose guide other frames reuse (``GuidingSpec.reuse``) keeps
+        it until the whole job is purged (``frames`` None) or its TTL ends."""
+        keep_guides: set[int] = set()
+        guiding = record.spec.guiding
+        if frames is not None and guiding.reuse != "none":
+            keep_guides = set(reuse_key_frames(record.frames, guiding.reuse_frames))
         with self.r.pipeline(transaction=False) as pipe:
             for frame in record.frames if frames is None else frames:
-                pipe.delete(keys.frame_done(record.id, frame), keys.frame_guide(record.id, frame))
+                pipe.delete(keys.frame_done(record.id, frame))
+                if frame not in keep_guides:
+                    pipe.delete(keys.frame_guide(record.id, frame))
                 for index in range(record.tile_count(frame)):
                     pipe.delete(keys.tile_state(record.id, frame, index), keys.tile_result(record.id, frame, index))
             pipe.execute()
+
+    def purge_reused_guides(self, record: JobRecord) -> None:
+        """Delete the world guides that frames reused (their key frames', kept by
+        :meth:`purge_tiles`): called once the job's last frame is composited."""
+        guiding = record.spec.guiding
+        if guiding.reuse != "none":
+            key_frames = reuse_key_frames(record.frames, guiding.reuse_frames)
+            self.r.delete(*(keys.frame_guide(record.id, f) for f in key_frames))
 
     @staticmethod
     def _state(fields: dict[str, str], errors: list[TileError]) -> JobState:

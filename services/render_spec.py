@@ -6,6 +6,8 @@ will run, and so that a spec travels through Redis as JSON unchanged.
 
 from __future__ import annotations
 
+import bisect
+
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -160,6 +162,23 @@ class GuidingSpec(BaseModel):
                                            "share of spp (traced on top of the frame's spp; those close "
                                            "enough to the tiles' variance also reach the image: "
                                            "frame_guide.image_share)")
+    reuse: Literal["none", "previous_frame"] = Field(
+        "none", description="world_scope frame, an animation: a frame reuses the world guide of an earlier "
+                            "frame instead of learning its own (previous_frame: the first frame of its group "
+                            "of reuse_frames, refreshed by a short pass over this frame; "
+                            "worker/frame_guide.refresh_frame_guide); every frame stays bit-identical on "
+                            "any worker")
+    reuse_frames: int = Field(
+        8, ge=1, le=1 << 20, description="reuse: frames per group (in the job's frame order); the group's first "
+                                         "frame learns its guide, the others reuse it")
+    reuse_key_learn_fraction: float = Field(
+        0.5, gt=0.0, le=4.0, description="reuse: the learning pass of a group's key frame, as a share of spp "
+                                         "(its guide serves the group: learnt longer than a frame's own, "
+                                         "world_learn_fraction)")
+    reuse_refresh: float = Field(
+        0.0625, ge=0.0, le=1.0, description="reuse: samples per pixel of the refresh pass over a frame that "
+                                            "reuses a guide, as a share of spp (0: the key frame's guide as "
+                                            "it is)")
 
     @model_validator(mode="before")
     @classmethod
@@ -191,6 +210,9 @@ class GuidingSpec(BaseModel):
         if self.world_auto and self.world_guide and self.world_scope != "frame":
             raise ValueError("world_auto measures the frame's learning pass: it needs world_scope frame; "
                              "set world_scope to frame or world_auto to false")
+        if self.reuse != "none" and not (self.enabled and self.world_guide and self.world_scope == "frame"):
+            raise ValueError(f"reuse {self.reuse!r} reuses a frame's world guide: it needs world_guide on with "
+                             "world_scope frame (the relay preset); set reuse to none or use the relay preset")
         if not self.pss_trees and not self.world_guide and self.enabled:
             raise ValueError("pss_trees and world_guide are both off: nothing guides; set enabled to false "
                              "to render unguided")
@@ -300,6 +322,22 @@ def cropped_film_message(resolution: tuple[int, int], crop_size: tuple[int, int]
     return (f"resolution {resolution[0]}x{resolution[1]} cannot resize a film that renders a crop window "
             f"({crop_size[0]}x{crop_size[1]} at {crop_offset[0]},{crop_offset[1]} of {film_size[0]}x{film_size[1]}): "
             "leave resolution out, or remove the film's crop_offset_x/y and crop_width/height")
+
+
+def reuse_key_frame(frames: list[int], frame: int, group: int) -> int:
+    """The frame whose world guide ``frame`` reuses (``GuidingSpec.reuse``): the first of its
+    group, the job's frames in order cut into groups of ``group``. A function of the job alone,
+    so every worker picks the same key frame."""
+    ordered = sorted(frames)
+    position = bisect.bisect_left(ordered, frame)
+    if position == len(ordered) or ordered[position] != frame:
+        raise ValueError(f"frame {frame} is not one of the job's frames")
+    return ordered[position - position % group]
+
+
+def reuse_key_frames(frames: list[int], group: int) -> list[int]:
+    """Every key frame of :func:`reuse_key_frame`: the first of each group."""
+    return sorted(frames)[::group]
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ from services.farm import Farm
 from services.jobs import JobRecord
 from services.logs import tile_fields
 from services.queue import ClaimOutcome, HeartbeatOutcome, SubmitOutcome, Task
+from services.render_spec import reuse_key_frame
 from worker.tile_result import TileResult
 
 log = logging.getLogger("pssfarm.worker")
@@ -209,8 +210,31 @@ class FarmWorker:
         with renderer.interruptible(lambda: self._tile_called_off(task)):
             frame_guide = None
             if renderer.frame_scoped_world:  # every tile of the frame starts from the frame's guide
-                frame_guide = self.frame_guides.get(task.job_id, task.frame, renderer, seed_key)
+                frame_guide = self._frame_guide(record, task, renderer, seed_key)
             return renderer.render_tile(task.tile, seed_key=seed_key, frame_guide=frame_guide)
+
+    def _frame_guide(self, record: JobRecord, task: Task, renderer, seed_key: tuple):
+        """The frame's world guide: learnt by one worker and shared (worker.shared_frame_guide);
+        with ``reuse``, its group's key frame's, refreshed over this frame (worker/frame_guide.py)."""
+        guiding = renderer.spec.guiding
+        if guiding.reuse == "none":
+            return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key)
+        key = reuse_key_frame(record.frames, task.frame, guiding.reuse_frames)
+        key_seed = (record.seed, key)
+
+        def learn_key_guide():
+            # The key frame's own scene (its parameters may move things) learns it.
+            key_renderer = renderer if key == task.frame else self._renderer(
+                record, record.frame_spec(key), record.frame_params(key))
+            return key_renderer.frame_guide(key_seed, key_frame=True)
+
+        def key_guide():
+            return self.frame_guides.get(task.job_id, key, renderer, key_seed, learn=learn_key_guide)
+
+        if key == task.frame:
+            return key_guide()
+        return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key,
+                                     learn=lambda: renderer.reused_frame_guide(seed_key, key_guide()))
 
     def _tile_called_off(self, task: Task) -> bool:
         """Asked before each wavefront of the tile: has its job ended (cancelled, failed) or has

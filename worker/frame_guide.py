@@ -113,9 +113,10 @@ def learn_spp(spec_spp: int, fraction: float) -> int:
     return max(1, round(spec_spp * fraction))
 
 
-def learn_frame_guide(renderer, seed_key: tuple, spp: int):
+def learn_frame_guide(renderer, seed_key: tuple, spp: int, key_frame: bool = False):
     """The frame's world guide, learnt by ``renderer`` (a ``FrameRenderer``) from seeds of
-    ``seed_key``, at the learning share of ``spp``; returns the built ``WorldGuide``, with the
+    ``seed_key``, at the learning share of ``spp`` (``world_learn_fraction``; a ``key_frame``
+    whose guide other frames reuse, ``reuse_key_learn_fraction``); returns the built ``WorldGuide``, with the
     first iteration's ``zero_ratio``. With ``world_auto`` its ``pays`` says whether the frame
     uses it (the module docstring); one that does not is returned after that iteration. Its
     ``learning_image`` holds the learning samples that reach the image (:func:`image_share`).
@@ -125,10 +126,50 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int):
     learning time at 320x180).
     """
     traced = LearningSamples()
-    world = _learn(renderer, seed_key, spp, traced)
+    world = _learn(renderer, seed_key, spp, traced, key_frame)
     guiding = renderer.spec.guiding
     if guiding.learning_in_image:
         world.learning_image = LearntImage.pooled(*image_share(world, traced, guiding.directional_learning_weight))
+    return world
+
+
+def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_guide):
+    """This frame's world guide when it reuses ``key_guide``, the built guide of its key frame
+    (``GuidingSpec.reuse``): the key frame's records and decisions, refreshed by one learning
+    iteration over this frame at ``reuse_refresh`` of ``spp``, drawn from the key frame's guide.
+
+    The frame skips the learning pass (a quarter of its spp on top, with the doubling
+    iterations' host work), and its refresh samples are guided from the start, by a guide
+    learnt from a whole pass: they reach the image as a learnt frame's guided iterations do
+    (:func:`image_share`). The decisions (``pays``, lights only, ``light_gain``) are the key
+    frame's: a frame whose key renders without the guide does too, and learns nothing.
+    Unbiased as any frame guide is: it is fixed before the tiles draw from it, and a pure
+    function of (the key frame's guide, this frame's seeds), so every worker gets its bits.
+    """
+    guiding = renderer.spec.guiding
+    world = renderer.new_world_guide(key_guide.layout).seed_from(key_guide)
+    refresh_spp = learn_spp(spp, guiding.reuse_refresh) if guiding.reuse_refresh > 0 else 0
+    if not world.pays or refresh_spp == 0:
+        return world
+    width, height = renderer.width, renderer.height
+    # The guide-driven roulette compares a path with its region's mean: the key frame's, where
+    # its learning image covers a frame of this size (else Mitsuba's rule alone).
+    lane_pixel = None
+    learnt = key_guide.learning_image
+    if learnt is not None and len(learnt.mean) == width * height:
+        from worker.tile_runner import pixel_regions
+
+        pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
+        region_mean = region_mean_luminance(learnt.mean.astype(np.float64) @ LUMINANCE, pixel_region, num_regions)
+        lane_pixel = region_mean[pixel_region].astype(np.float32)
+    sums = renderer.new_pixel_sums(0, 0, width, height)
+    _trace_frame(renderer, world, world.arrays, tuple(seed_key) + ("world-refresh",), refresh_spp, lane_pixel,
+                 sums, np.zeros(width * height))
+    sums.count = refresh_spp
+    world.build()
+    if guiding.learning_in_image:
+        weight = guiding.directional_learning_weight if world.directions else 1.0
+        world.learning_image = LearntImage.pooled([sums], weight)
     return world
 
 
@@ -197,9 +238,9 @@ def image_share(world, traced: LearningSamples, directional_weight: float) -> tu
     return [sums for sums in chosen if sums is not None], weight
 
 
-def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
+def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_frame: bool = False):
     """:func:`learn_frame_guide`'s iterations; their samples go into ``traced``."""
-    from worker.tile_runner import MAX_RECORD_WAVEFRONT, derive_seed, pixel_regions, split_spp
+    from worker.tile_runner import pixel_regions, split_spp
 
     guiding = renderer.spec.guiding
     world = renderer.new_world_guide()
@@ -212,7 +253,8 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
     zero = np.zeros(3, dtype=np.int64)  # first iteration: zero paths, zero emitter samples, emitter samples
 
     meter = None  # the light guide's gain, measured on the lights-only iterations (LightGainMeter)
-    total = learn_spp(spp, guiding.world_learn_fraction)
+    # A key frame's guide serves its whole group (GuidingSpec.reuse): worth learning longer.
+    total = learn_spp(spp, guiding.reuse_key_learn_fraction if key_frame else guiding.world_learn_fraction)
     schedule = measured_schedule(total) if guiding.world_auto else learn_schedule(total)
     it_index = 0
     while it_index < len(schedule):  # (a while: the first iteration may shorten the schedule)
@@ -225,33 +267,21 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
         # The first iteration's zero ratio is measured with a shadow ray for every emitter
         # sample, as the thresholds were (pss_guided.shadow_test); the others skip the useless ones.
         arrays = replace(world.arrays, every_shadow_ray=True) if it_index == 0 else world.arrays
-        # Bands of rows x spp passes, each at most MAX_RECORD_WAVEFRONT samples.
-        spp_passes = max(1, math.ceil(width * iteration_spp / MAX_RECORD_WAVEFRONT))
-        for pass_index, pass_spp in enumerate(split_spp(iteration_spp, spp_passes)):
-            rows = max(1, MAX_RECORD_WAVEFRONT // (width * pass_spp))
-            for y0 in range(0, height, rows):
-                band = slice(y0 * width, min(y0 + rows, height) * width)
-                band_height = min(rows, height - y0)
-                seed = derive_seed(*seed_key, "world-learn", it_index, pass_index, y0)
-                out = renderer.tracer.trace(
-                    0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=arrays, collect_world=True,
-                    lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp))
-                rgb = np.where(np.isfinite(out.rgb).all(axis=1, keepdims=True), out.rgb, 0.0)
-                lum = rgb @ LUMINANCE
-                lum_sum[band] += lum.reshape(-1, pass_spp).sum(axis=1)
-                sums.add_band(band.start, rgb, pass_spp, offsets=out.film_offset, alpha=out.alpha)
-                if meter is not None:  # (lanes as the kernel numbers them: odd ones select as the scene)
-                    lanes = np.arange(len(lum))
-                    scene_lane = (lanes & 1) == 1
-                    meter.add_samples(band.start + lanes // pass_spp, lum, scene_lane)
-                    # The image takes the first pass_spp // 2 lanes of each pixel that selected
-                    # with the guide (an odd pass_spp gives every other pixel one more).
-                    with_guide = ~scene_lane.reshape(-1, pass_spp)
-                    keep = with_guide & (np.cumsum(with_guide, axis=1) <= pass_spp // 2)
-                    measured_with_guide.add_band(band.start, rgb, pass_spp, keep, out.film_offset, out.alpha)
-                world.add(*out.world_records)
-                if it_index == 0:
-                    zero += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))
+        def per_band(band, pass_spp, out, rgb, lum):
+            if meter is not None:  # (lanes as the kernel numbers them: odd ones select as the scene)
+                lanes = np.arange(len(lum))
+                scene_lane = (lanes & 1) == 1
+                meter.add_samples(band.start + lanes // pass_spp, lum, scene_lane)
+                # The image takes the first pass_spp // 2 lanes of each pixel that selected
+                # with the guide (an odd pass_spp gives every other pixel one more).
+                with_guide = ~scene_lane.reshape(-1, pass_spp)
+                keep = with_guide & (np.cumsum(with_guide, axis=1) <= pass_spp // 2)
+                measured_with_guide.add_band(band.start, rgb, pass_spp, keep, out.film_offset, out.alpha)
+            if it_index == 0:
+                zero[:] += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))
+
+        spp_passes = _trace_frame(renderer, world, arrays, seed_key + ("world-learn", it_index), iteration_spp,
+                                  lane_pixel, sums, lum_sum, per_band)
         samples_so_far += iteration_spp
         sums.count = iteration_spp
         traced.file(sums, first=it_index == 0, measuring=meter is not None)
@@ -291,3 +321,36 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples):
     if world.lights_only and world.light_gain is None:
         world.pays = False  # no iteration measured the light guide (1 or 2 spp of it: light_learn_min_spp set below 3)
     return world
+
+
+def _trace_frame(renderer, world, arrays, seed_tag: tuple, iteration_spp: int, lane_pixel, sums: PixelSums,
+                 lum_sum: np.ndarray, per_band=None) -> int:
+    """One learning iteration over the whole frame at ``iteration_spp``, drawn from ``arrays``
+    (the guide as built so far): its records go into ``world``, its samples into ``sums`` and
+    each pixel's summed luminance into ``lum_sum``; ``per_band(band, pass_spp, out, rgb, lum)``
+    sees every wavefront. Seeds come from ``seed_tag`` and the wavefront's place. Returns the
+    number of spp passes the iteration was split into.
+
+    Bands of whole rows x spp passes, each at most MAX_RECORD_WAVEFRONT samples: as few
+    wavefronts as the record buffers allow (a wavefront has a fixed cost of a few ms)."""
+    from worker.tile_runner import MAX_RECORD_WAVEFRONT, derive_seed, split_spp
+
+    width, height = renderer.width, renderer.height
+    spp_passes = max(1, math.ceil(width * iteration_spp / MAX_RECORD_WAVEFRONT))
+    for pass_index, pass_spp in enumerate(split_spp(iteration_spp, spp_passes)):
+        rows = max(1, MAX_RECORD_WAVEFRONT // (width * pass_spp))
+        for y0 in range(0, height, rows):
+            band = slice(y0 * width, min(y0 + rows, height) * width)
+            band_height = min(rows, height - y0)
+            seed = derive_seed(*seed_tag, pass_index, y0)
+            out = renderer.tracer.trace(
+                0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=arrays, collect_world=True,
+                lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp))
+            rgb = np.where(np.isfinite(out.rgb).all(axis=1, keepdims=True), out.rgb, 0.0)
+            lum = rgb @ LUMINANCE
+            lum_sum[band] += lum.reshape(-1, pass_spp).sum(axis=1)
+            sums.add_band(band.start, rgb, pass_spp, offsets=out.film_offset, alpha=out.alpha)
+            if per_band is not None:
+                per_band(band, pass_spp, out, rgb, lum)
+            world.add(*out.world_records)
+    return spp_passes

@@ -38,11 +38,13 @@ class SharedFrameGuides:
         self.r, self.name = client, worker_name
         self.lock_ttl_ms = max(int(lock_ttl_s * 1000), 1000)
         self.poll_s = poll_s
-        self._held_lock: str | None = None  # the lock this worker renews while it learns
+        self._held_locks: set[str] = set()  # the locks this worker renews while it learns
         self.learnt = self.loaded = 0       # counts, for tests and logs
 
-    def get(self, job_id: str, frame: int, renderer, seed_key: tuple):
-        """The frame's built WorldGuide for ``renderer`` (a FrameRenderer of the job's spec)."""
+    def get(self, job_id: str, frame: int, renderer, seed_key: tuple, learn=None):
+        """The frame's built WorldGuide for ``renderer`` (a FrameRenderer of the job's spec);
+        ``learn()`` makes it where no worker has (default: the frame's learning pass; a frame that
+        reuses a key frame's guide passes its refresh, GuidingSpec.reuse)."""
         guide = renderer.frame_guide(seed_key, learn=False)
         if guide is not None:
             return guide
@@ -50,14 +52,16 @@ class SharedFrameGuides:
         while True:
             blob = self.r.get(guide_key)
             if blob is not None:
-                guide = renderer.keep_frame_guide(seed_key, renderer.new_world_guide().load_bytes(blob))
+                guide = renderer.keep_frame_guide(seed_key, renderer.load_world_guide(blob))
                 self.loaded += 1
                 return guide
             if self.r.set(lock_key, self.name, nx=True, px=self.lock_ttl_ms):
-                self._held_lock = lock_key
+                # (A refresh holds its frame's lock while it gets the key frame's guide: a set.)
+                self._held_locks.add(lock_key)
                 try:
                     started = time.perf_counter()
-                    guide = renderer.frame_guide(seed_key)  # learnt, and kept by the renderer
+                    guide = renderer.frame_guide(seed_key) if learn is None else learn()
+                    renderer.keep_frame_guide(seed_key, guide)
                     blob = guide.to_bytes()
                     self.r.set(guide_key, blob, ex=GUIDE_TTL_S)
                     self.learnt += 1
@@ -67,7 +71,7 @@ class SharedFrameGuides:
                              "?" if guide.zero_ratio is None else f"{guide.zero_ratio:.2f}",
                              "used" if guide.pays else "not needed")
                 finally:
-                    self._held_lock = None
+                    self._held_locks.discard(lock_key)
                     if self.r.get(lock_key) == self.name.encode():
                         self.r.delete(lock_key)
                 return guide
@@ -77,6 +81,5 @@ class SharedFrameGuides:
 
     def renew(self) -> None:
         """Keep this worker's learning lock alive (called from the heartbeat thread)."""
-        lock_key = self._held_lock
-        if lock_key is not None:
+        for lock_key in list(self._held_locks):
             self.r.pexpire(lock_key, self.lock_ttl_ms)

@@ -233,12 +233,13 @@ class FrameRenderer:
         return PixelSums(width * height, FilteredSums(self.film_filter, x0, y0, width, height))
 
     # ------------------------------------------------------------------
-    def new_world_guide(self):
-        """An empty world guide over this scene's grid, with the spec's settings."""
+    def new_world_guide(self, layout=None):
+        """An empty world guide over this scene's grid (or ``layout``: a reused key frame's, whose
+        scene box may differ a little from this frame's), with the spec's settings."""
         from worker.guiding.world_guide import ORIENTATIONS, WorldGuide
 
         guiding = self.spec.guiding
-        return WorldGuide(self.world_layout, capacity=guiding.world_cells * ORIENTATIONS,
+        return WorldGuide(layout or self.world_layout, capacity=guiding.world_cells * ORIENTATIONS,
                           resolution=guiding.world_resolution, alpha=guiding.world_alpha,
                           min_records=guiding.world_min_records, light_prob=self.light_prob,
                           light_mix=guiding.light_mix)
@@ -248,16 +249,35 @@ class FrameRenderer:
         """True when every tile starts from its frame's world guide (``world_scope`` frame)."""
         return self.world_layout is not None and self.spec.guiding.world_scope == "frame"
 
-    def frame_guide(self, seed_key: tuple, spp: int | None = None, learn: bool = True):
+    def frame_guide(self, seed_key: tuple, spp: int | None = None, learn: bool = True, key_frame: bool = False):
         """The frame's world guide (worker/frame_guide.py): the one kept for (seed_key, spp), else
         learnt now and kept (the tiles of a frame come one after another); with ``learn`` False,
-        None when none is kept."""
+        None when none is kept. A ``key_frame``'s guide (GuidingSpec.reuse) learns longer."""
         from worker.frame_guide import learn_frame_guide
 
         key = (tuple(seed_key), self.spec.spp if spp is None else int(spp))
         guide = self._frame_guides.get(key)
         if guide is None and learn:
-            guide = self.keep_frame_guide(seed_key, learn_frame_guide(self, seed_key, key[1]), key[1])
+            guide = self.keep_frame_guide(seed_key, learn_frame_guide(self, seed_key, key[1], key_frame), key[1])
+        return guide
+
+    def load_world_guide(self, blob: bytes):
+        """A world guide from its bytes (``WorldGuide.to_bytes``, e.g. the farm's cache), on the
+        grid it was learnt on."""
+        from worker.guiding.world_guide import WorldGuide
+
+        return self.new_world_guide(WorldGuide.layout_in(blob)).load_bytes(blob)
+
+    def reused_frame_guide(self, seed_key: tuple, key_guide, spp: int | None = None):
+        """This frame's world guide seeded by ``key_guide``, its key frame's (GuidingSpec.reuse;
+        worker/frame_guide.refresh_frame_guide), kept as the frame's guide like a learnt one."""
+        from worker.frame_guide import refresh_frame_guide
+
+        budget = self.spec.spp if spp is None else int(spp)
+        key = (tuple(seed_key), budget)
+        guide = self._frame_guides.get(key)
+        if guide is None:
+            guide = self.keep_frame_guide(seed_key, refresh_frame_guide(self, seed_key, budget, key_guide), budget)
         return guide
 
     def keep_frame_guide(self, seed_key: tuple, guide, spp: int | None = None):
@@ -290,7 +310,9 @@ class FrameRenderer:
         native_path = False  # world_auto found nothing to guide: Mitsuba's path renders the tile
         if self.frame_scoped_world:
             t0 = time.perf_counter()
-            world = frame_world = frame_guide if frame_guide is not None else self.frame_guide(seed_key, budget)
+            # (Without the job's frames, a frame that reuses guides is its own group's key frame.)
+            world = frame_world = frame_guide if frame_guide is not None else self.frame_guide(
+                seed_key, budget, key_frame=guiding.reuse != "none")
             t_frame_guide = time.perf_counter() - t0  # learning, when this tile was the frame's first
             zero_ratio = world.zero_ratio
             if not world.pays:
@@ -306,6 +328,8 @@ class FrameRenderer:
                 world_decision = {"renders_as": renders_as, "world_zero_ratio": zero_ratio}
                 if frame_world.light_gain is not None:
                     world_decision["light_gain"] = frame_world.light_gain
+            if guiding.reuse != "none":  # drawn from its key frame's guide (refreshed), or its own
+                world_decision["world_guide_reused"] = frame_world.reused
         elif self.world_layout is not None:
             world = self.new_world_guide()
         plan = plan_iterations(budget, guiding if guided else None)

@@ -202,6 +202,44 @@ def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_rend
     np.testing.assert_array_equal(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"], rgb.astype(np.float16))
 
 
+def test_frames_that_reuse_a_key_frames_guide_give_the_pixels_of_a_one_process_render(farm, tmp_path):
+    # reuse previous_frame with groups of 2: frame 1 learns the guide frame 2 reuses (refreshed
+    # over frame 2), frame 3 learns its own. Two workers; each guide is made once in the farm and
+    # every guide is gone from Redis when the job is done.
+    guiding = {"world_cells": 8, "world_min_records": 4, "world_auto": False, "reuse": "previous_frame",
+               "reuse_frames": 2}
+    spec = {"frames": "1-3", "spp": 16, "resolution": [32, 18], "tile_size": 16, "seed": "reuse",
+            "guiding": guiding}
+    farm.start_worker()
+    farm.start_worker()
+    wait_until(lambda: len(farm.live_workers()) == 2, 30, farm, "two workers")
+    job = finish(farm, farm.client.submit(DOOR_GAP, spec))
+    assert job["status"] == "done", (job, farm.log_tail())
+    logs = "".join(log.read_text() for log in set(farm.logs) if log.exists())
+    for frame in (1, 2, 3):
+        assert logs.count(f"job {job['id']} frame {frame}: learnt the frame's world guide") == 1, farm.log_tail()
+    r = redis.Redis.from_url(farm.redis_url)
+    assert not any(r.exists(keys.frame_guide(job["id"], f)) for f in (1, 2, 3))
+    reused = {f: farm.client.http.get(f"/jobs/{job['id']}/frames/{f}/stats").json()["summary"]["world_guide_reused"]
+              for f in (1, 2, 3)}
+    assert reused == {1: False, 2: True, 3: False}
+
+    from worker.tile_runner import FrameRenderer
+
+    record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
+    key_guide = None
+    for frame in (1, 2, 3):
+        renderer = FrameRenderer(DOOR_GAP, record.frame_spec(frame), record.frame_params(frame))
+        seed_key = (record.seed, frame)
+        if frame in (1, 3):
+            guide = key_guide = renderer.frame_guide(seed_key, key_frame=True)
+        else:
+            guide = renderer.reused_frame_guide(seed_key, key_guide)
+        local = [renderer.render_tile(tile, seed_key=seed_key, frame_guide=guide) for tile in record.tiles(frame)]
+        rgb, _, _, _ = assemble_frame(32, 18, local)
+        np.testing.assert_array_equal(frame_pixels(farm, job, frame, tmp_path)[0]["RGB"], rgb.astype(np.float16))
+
+
 def test_cancel_mid_job(farm):
     farm.start_worker()
     job = farm.client.submit(DOOR_GAP, {"frames": "1-6", "spp": 64, "resolution": [64, 36], "tile_size": 16})

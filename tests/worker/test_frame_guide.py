@@ -215,3 +215,79 @@ def test_a_frame_where_hardly_any_sample_misses_the_light_renders_with_mitsubas_
                                    rtol=1e-5, atol=1e-7)
         assert ours.timings["renders_as"] == "path"
         assert {it["sampler"] for region in ours.regions for it in region["iterations"]} == {"path"}
+
+
+# ------------------------------------------------------------ reuse across frames ---
+def test_a_frames_key_frame_is_the_first_of_its_group_in_the_jobs_order():
+    from services.render_spec import reuse_key_frame, reuse_key_frames
+
+    frames = [7, 1, 2, 3, 4, 5, 10]  # as a job may list them; groups follow the sorted order
+    assert [reuse_key_frame(frames, f, 3) for f in sorted(frames)] == [1, 1, 1, 4, 4, 4, 10]
+    assert reuse_key_frames(frames, 3) == [1, 4, 10]
+    assert [reuse_key_frame(frames, f, 1) for f in sorted(frames)] == sorted(frames)
+    with pytest.raises(ValueError, match="frame 6 is not one of the job's frames"):
+        reuse_key_frame(frames, 6, 3)
+
+
+def test_reuse_needs_the_frames_world_guide():
+    with pytest.raises(ValueError, match="reuse 'previous_frame' reuses a frame's world guide"):
+        GuidingSpec(preset="farm", reuse="previous_frame")
+    with pytest.raises(ValueError, match="world_scope frame"):
+        GuidingSpec(preset="relay", world_scope="tile", reuse="previous_frame")
+    assert GuidingSpec(reuse="previous_frame").reuse_frames == 8
+
+
+def reuse_renderer(frame: int, **guiding):
+    spec = RenderSpec(spp=16, resolution=(32, 18), tile_size=16,
+                      guiding=FRAME_GUIDING.model_copy(update={"reuse": "previous_frame", **guiding}))
+    return FrameRenderer(DOOR_GAP, spec, {"frame": str(frame)})
+
+
+def test_a_reused_guide_is_its_key_frames_refreshed_over_the_frame_with_the_same_bits_on_any_worker():
+    from worker.frame_guide import refresh_frame_guide
+
+    key_renderer, renderer = reuse_renderer(4), reuse_renderer(5)
+    key = learn_frame_guide(key_renderer, ("seed", 4), 16, key_frame=True)
+    own = learn_frame_guide(key_renderer, ("seed", 4), 16)
+    assert key.records > own.records  # a key frame learns longer (reuse_key_learn_fraction 1/2, not 1/4)
+    assert key.pays and key.learning_image is not None
+
+    reused = refresh_frame_guide(renderer, ("seed", 5), 16, key)
+    again = refresh_frame_guide(renderer, ("seed", 5), 16, key)
+    # A worker that read the key frame's guide from Redis gets the same guide, and the same tiles.
+    shipped_key = renderer.load_world_guide(key.to_bytes())
+    from_bytes = refresh_frame_guide(renderer, ("seed", 5), 16, shipped_key)
+    for other in (again, from_bytes):
+        np.testing.assert_array_equal(other.arrays.prob, reused.arrays.prob)
+        np.testing.assert_array_equal(other.learning_image.mean, reused.learning_image.mean)
+    # The key frame's records, and the refresh's on top of them; the decision is the key frame's.
+    assert reused.records > key.records and reused.pays == key.pays and reused.zero_ratio == key.zero_ratio
+    for name in key.STATE_FIELDS:
+        assert (getattr(reused, name) >= getattr(key, name)).all()
+    # Only this frame's samples reach its image: the refresh's 1 spp (1/16 of 16), never the key's.
+    assert reused.learning_image.count == learn_spp(16, 0.0625) == 1
+    assert key.learning_image.count > 1
+    for tile in split_tiles(32, 18, 16):
+        a = renderer.render_tile(tile, ("seed", 5), frame_guide=reused)
+        b = renderer.render_tile(tile, ("seed", 5), frame_guide=from_bytes)
+        np.testing.assert_array_equal(a.rgb, b.rgb)
+        assert a.regions == b.regions
+    # The key frame's guide is read, never changed.
+    np.testing.assert_array_equal(shipped_key.arrays.prob, key.arrays.prob)
+
+    # Without a refresh the frame draws from the key frame's guide as it is, with none of its pixels.
+    bare = refresh_frame_guide(reuse_renderer(5, reuse_refresh=0.0), ("seed", 5), 16, key)
+    np.testing.assert_array_equal(bare.arrays.prob, key.arrays.prob)
+    assert bare.records == key.records and bare.learning_image is None
+
+
+def test_a_guide_of_another_layout_or_scene_is_refused_when_seeding():
+    from worker.guiding.world_guide import GridLayout
+
+    renderer = reuse_renderer(5)
+    key = learn_frame_guide(renderer, ("seed", 5), 16, key_frame=True)
+    other = renderer.new_world_guide(GridLayout((0, 0, 0), (1, 1, 1), (1, 1, 1)))
+    with pytest.raises(ValueError, match="make this guide on the key frame's layout"):
+        other.seed_from(key)
+    # The guide's bytes name the grid it was learnt on: a frame whose scene box moved seeds on it.
+    assert renderer.new_world_guide().layout_in(key.to_bytes()) == key.layout

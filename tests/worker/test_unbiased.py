@@ -73,3 +73,28 @@ def test_agrees_with_native_path(scene, res, params, guiding):
     if guiding.enabled and guiding.world_guide and results[0].timings.get("renders_as", "relay") == "relay":
         # ... and so did the world guide: cells learnt a distribution.
         assert sum(res.timings["world_learnt_cells"] for res in results) > 0
+
+
+def test_a_frame_that_reuses_another_frames_guide_agrees_with_native_path():
+    # door-gap's door swings with `frame`: frame 6 draws from frame 3's guide (its key frame,
+    # GuidingSpec.reuse), refreshed over frame 6. Any fixed guide keeps the estimator unbiased.
+    from tests.worker.render_helpers import SCENES
+    from worker.tile_runner import FrameRenderer
+    from services.render_spec import split_tiles
+
+    scene, res, spp = SCENES / "door-gap" / "scene.xml", (64, 36), 512
+    native_rgb, native_var, _ = _native(scene, res, {"frame": "6"}, spp)
+    spec = RenderSpec(spp=spp, resolution=res, tile_size=32, guiding=GuidingSpec(
+        world_cells=8, world_min_records=4, world_auto=False, reuse="previous_frame"))
+    key_guide = FrameRenderer(scene, spec, {"frame": "3"}).frame_guide(("ours", 3), key_frame=True)
+    renderer = FrameRenderer(scene, spec, {"frame": "6"})
+    guide = renderer.reused_frame_guide(("ours", 6), key_guide)
+    assert guide.learnt_cells > 0 and guide.records > key_guide.records
+    rgb, var = np.zeros((36, 64, 3)), np.zeros((36, 64))
+    for tile in split_tiles(64, 36, 32):
+        result = renderer.render_tile(tile, ("ours", 6), frame_guide=guide)
+        rgb[tile.y0:tile.y0 + tile.height, tile.x0:tile.x0 + tile.width] = result.rgb
+        var[tile.y0:tile.y0 + tile.height, tile.x0:tile.x0 + tile.width] = result.variance
+    assert np.isfinite(rgb).all()
+    z = block_z_scores(rgb, var, native_rgb, native_var, block=16)
+    assert np.abs(z).max() < Z_MAX, f"block z-scores {np.round(z, 2)}"

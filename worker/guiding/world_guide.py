@@ -284,6 +284,8 @@ class WorldGuide:
         # ... and the learning samples that reach the image (worker.accumulate.LearntImage, or
         # None): they travel with the guide to every tile of the frame.
         self.learning_image = None
+        # True for a frame's guide seeded by its key frame's (seed_from, GuidingSpec.reuse).
+        self.reused = False
 
     @property
     def lights_only(self) -> bool:
@@ -313,12 +315,55 @@ class WorldGuide:
             image.update(learning_filtered_rgb=self.learning_image.filtered_rgb,
                          learning_filtered_weight=self.learning_image.filtered_weight,
                          learning_filtered_alpha=self.learning_image.filtered_alpha)
-        np.savez_compressed(buffer, records=np.int64(self.records), pays=np.bool_(self.pays),
+        layout = {"bbox_min": np.asarray(self.layout.bbox_min), "bbox_max": np.asarray(self.layout.bbox_max),
+                  "dims": np.asarray(self.layout.dims, dtype=np.int64)}
+        np.savez_compressed(buffer, records=np.int64(self.records), pays=np.bool_(self.pays), **layout,
+                            reused=np.bool_(self.reused),
                             directions=np.bool_(self.directions),
                             zero_ratio=np.float64(zero_ratio),
                             light_gain=np.float64(math.nan if self.light_gain is None else self.light_gain), **lights, **image,
                             **{name: getattr(self, name) for name in self.STATE_FIELDS})
         return buffer.getvalue()
+
+    @staticmethod
+    def layout_in(data: bytes) -> GridLayout | None:
+        """The grid layout a :meth:`to_bytes` blob was learnt on (None in a blob older than the
+        layout's field): a reused key frame's guide keeps its own cells (GuidingSpec.reuse)."""
+        import io
+
+        with np.load(io.BytesIO(data)) as blob:
+            if "dims" not in blob:
+                return None
+            return GridLayout(tuple(float(v) for v in blob["bbox_min"]), tuple(float(v) for v in blob["bbox_max"]),
+                              tuple(int(v) for v in blob["dims"]))
+
+    def seed_from(self, key: "WorldGuide") -> "WorldGuide":
+        """This empty guide with the records and decisions of ``key``, another frame's guide
+        (GuidingSpec.reuse), built; its learning image stays None (``key``'s pixels are another
+        frame's). Same layout, capacity and emitters required: make this guide on ``key.layout``."""
+        if self.records:
+            raise ValueError("seed_from needs an empty guide")
+        if self.layout != key.layout:
+            raise ValueError(f"the key frame's guide has the grid {key.layout}, this one {self.layout}: "
+                             "make this guide on the key frame's layout")
+        owners = [(self, key, name) for name in self.STATE_FIELDS]
+        if (self.lights is None) != (key.lights is None):
+            raise ValueError("the key frame's guide and this frame's differ in their light guide: the frames "
+                             "have different emitters")
+        if self.lights is not None:
+            owners += [(self.lights, key.lights, name) for name in self.lights.STATE_FIELDS]
+        for mine, theirs, name in owners:
+            if getattr(theirs, name).shape != getattr(mine, name).shape:
+                raise ValueError(f"world guide state {name} has shape {getattr(theirs, name).shape} in the key "
+                                 f"frame, {getattr(mine, name).shape} here: the frames' scenes differ")
+        for mine, theirs, name in owners:
+            setattr(mine, name, getattr(theirs, name).copy())
+        self.records = key.records
+        self.pays, self.directions = key.pays, key.directions
+        self.zero_ratio, self.light_gain = key.zero_ratio, key.light_gain
+        self.reused = True
+        self.build()
+        return self
 
     def load_bytes(self, data: bytes) -> "WorldGuide":
         """Replace this guide's records with those of :meth:`to_bytes` and build; same layout and
@@ -340,6 +385,7 @@ class WorldGuide:
             self.records = int(blob["records"])
             self.pays = bool(blob["pays"])
             self.directions = bool(blob["directions"])
+            self.reused = bool(blob["reused"]) if "reused" in blob else False
             zero_ratio = float(blob["zero_ratio"])
             self.zero_ratio = None if math.isnan(zero_ratio) else zero_ratio
             light_gain = float(blob["light_gain"]) if "light_gain" in blob else math.nan
