@@ -286,6 +286,11 @@ class RenderSpec(BaseModel):
                                           "geo_normal, depth, position, uv), weighed by the film's filter")
     aov_spp: int | None = Field(None, ge=1, le=1 << 20, description="samples per pixel of the AOVs; default: "
                                                                     "the smaller of spp and 32")
+    background_spp: int | None = Field(
+        16, ge=1, le=1 << 20, description="samples per pixel of a tile whose camera rays cannot reach the "
+                                          "scene's bounding box (only the environment; pinhole cameras; "
+                                          "worker/scene_features.py), if fewer than spp; null: such tiles "
+                                          "render at spp like the others")
     denoise: bool = Field(False, description="also write a layer denoised by Intel Open Image Denoise with the "
                                              "albedo and normal AOVs (rendered for it if not asked for); the "
                                              "noisy beauty stays")

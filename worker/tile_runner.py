@@ -132,6 +132,9 @@ class FrameRenderer:
         else:
             self.width, self.height = spec.resolution
             self._resize_film(film)
+        # What the scene can use (after the resize: the camera's projection follows the film).
+        from worker.scene_features import probe
+        self.features = probe(mi, self.scene, self.sensor)
         # The film's reconstruction filter: samples are weighed as Mitsuba's film would weigh them.
         from worker.film_filter import FilmFilter
         self.film_filter = FilmFilter.of_film(film)
@@ -246,8 +249,23 @@ class FrameRenderer:
 
     @property
     def frame_scoped_world(self) -> bool:
-        """True when every tile starts from its frame's world guide (``world_scope`` frame)."""
-        return self.world_layout is not None and self.spec.guiding.world_scope == "frame"
+        """True when every tile starts from its frame's world guide (``world_scope`` frame) and
+        the scene has something to guide (worker/scene_features.py)."""
+        return (self.world_layout is not None and self.spec.guiding.world_scope == "frame"
+                and not self.features.nothing_to_guide)
+
+    def background_only(self, tile: Tile) -> bool:
+        """True when none of the tile's camera rays can reach the scene's box (a pinhole camera's
+        frustum test, worker/scene_features.py) and the spec renders such tiles at
+        ``background_spp``."""
+        features = self.features
+        if self.spec.background_spp is None or features.camera_origin is None:
+            return False
+        from worker.scene_features import corner_directions, frustum_misses_box
+
+        dirs = corner_directions(self.mi, self.sensor, self.width, self.height, tile.x0, tile.y0,
+                                 tile.width, tile.height)
+        return frustum_misses_box(features.camera_origin, dirs, features.box_corners)
 
     def frame_guide(self, seed_key: tuple, spp: int | None = None, learn: bool = True, key_frame: bool = False):
         """The frame's world guide (worker/frame_guide.py): the one kept for (seed_key, spp), else
@@ -303,12 +321,21 @@ class FrameRenderer:
         if tile.x0 < 0 or tile.y0 < 0 or tile.x0 + tile.width > self.width or tile.y0 + tile.height > self.height:
             raise SceneError(f"tile {tile} lies outside the {self.width}x{self.height} frame")
         guided = spec.guided
+        # Work the scene cannot use (worker/scene_features.py): a frame with nothing to guide, or
+        # a tile whose rays can only see the background, renders with Mitsuba's path, the latter
+        # at background_spp.
+        background = self.background_only(tile)
+        if background:
+            budget = min(budget, spec.background_spp)
+        skip_guiding = guided and (background or self.features.nothing_to_guide)
 
         forest = world = frame_world = None
         t_frame_guide = 0.0
         world_decision = {}
-        native_path = False  # world_auto found nothing to guide: Mitsuba's path renders the tile
-        if self.frame_scoped_world:
+        native_path = skip_guiding  # (also: world_auto found nothing to guide) Mitsuba's path renders the tile
+        if skip_guiding:
+            guided = False
+        elif self.frame_scoped_world:
             t0 = time.perf_counter()
             # (Without the job's frames, a frame that reuses guides is its own group's key frame.)
             world = frame_world = frame_guide if frame_guide is not None else self.frame_guide(
@@ -330,8 +357,10 @@ class FrameRenderer:
                     world_decision["light_gain"] = frame_world.light_gain
             if guiding.reuse != "none":  # drawn from its key frame's guide (refreshed), or its own
                 world_decision["world_guide_reused"] = frame_world.reused
-        elif self.world_layout is not None:
+        elif self.world_layout is not None and guided:
             world = self.new_world_guide()
+        if self.features.skips:
+            world_decision["scene_skips"] = self.features.skips
         plan = plan_iterations(budget, guiding if guided else None)
 
         # Guiding regions: R x R pixel squares of the tile, row-major; one tree each.
@@ -560,7 +589,7 @@ class FrameRenderer:
                    "film_pixel_format": self.film_format.pixel_format,
                    "film_component_format": self.film_format.component_format,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
-                   "samples": int(sum(it.spp for it in plan) * pixels)}
+                   "samples": int(sum(it.spp for it in plan) * pixels), "background_only": background}
         timings.update(world_decision)
         if world is not None:  # counts, in the same flat dict (the compositor sums what it knows)
             # (A frame's guide counts its records once, in the frame's own timings, not per tile.)

@@ -192,7 +192,10 @@ def render_frame(renderer, spp: int, seed_key: tuple, progress=None, description
                 timings[key] = value
             else:
                 timings[key] = timings.get(key, 0) + value
-    expected = renderer.width * renderer.height * int(spp)
+    # (Tiles that see only the background render fewer samples: RenderSpec.background_spp.)
+    expected = sum(r.tile.width * r.tile.height * (min(int(spp), renderer.spec.background_spp)
+                                                    if r.timings.get("background_only") else int(spp))
+                   for r in results)
     if timings.get("samples", expected) != expected:
         raise RuntimeError(f"the tile runner traced {timings['samples']} samples, expected {expected} "
                            f"({spp} spp): render_tile did not honour its spp argument")

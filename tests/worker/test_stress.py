@@ -51,6 +51,9 @@ def test_hostile_scenes_stay_finite(tmp_path, name, max_depth):
     assert np.isfinite(rgb).all() and np.isfinite(var).all()
     assert (rgb >= 0).all() and (var >= 0).all()
     for res in results:
+        if name == "all-black":  # no emitter: nothing to guide, Mitsuba's path (worker/scene_features.py)
+            assert res.timings["scene_skips"] == ["guiding and NEE: the scene has no emitter"]
+            continue
         for region in res.regions:
             assert region["nonfinite"] == 0
             assert region["max_guided_weight"] <= 1.0 / (1.0 - guiding.guide_prob) + 1e-6
