@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from services.bench.frames import base_spec, open_renderer  # noqa: E402
 from services.compositor import assemble_frame  # noqa: E402
 from services.jobs import parse_frames  # noqa: E402
-from services.render_spec import GuidingSpec, reuse_key_frame, split_tiles  # noqa: E402
+from services.render_spec import GuidingSpec, reuse_key_frame, reuse_key_frames, split_tiles  # noqa: E402
 
 
 def render(renderer, frame: int, seed: int, frame_guide_of) -> tuple[np.ndarray, float]:
@@ -54,26 +54,35 @@ def main() -> None:
     reuse_spec = base.model_copy(update={"guiding": GuidingSpec(reuse="previous_frame", **overrides)})
     group = reuse_spec.guiding.reuse_frames
     print(f"{scene} {res[0]}x{res[1]} {spp} spp, frames {frames[0]}-{frames[-1]}, {seeds} seeds, "
-          f"reuse: {reuse_spec.guiding.model_dump(include={'reuse_frames', 'reuse_key_learn_fraction', 'reuse_refresh'})}",
+          f"reuse: {reuse_spec.guiding.model_dump(include={'reuse_frames', 'reuse_key', 'reuse_key_learn_fraction', 'reuse_refresh'})}",
           flush=True)
 
-    key_guides: dict = {}  # (key frame, seed) -> its guide, as the group's first frame learnt it
+    # Every key frame's guide first, learnt by the key frame's own scene; its learning time is
+    # counted in the key frame's time (its group's frames only read it).
+    from worker.frame_guide import learn_frame_guide, refresh_frame_guide
+    key_guides: dict = {}   # (key frame, seed) -> its guide
+    key_learn_s: dict = {}  # ... and the seconds it took
+    for key in reuse_key_frames(frames, group, reuse_spec.guiding.reuse_key):
+        key_renderer = open_renderer(scene, reuse_spec, {"frame": str(key)}, "llvm_ad_rgb", 0)
+        learn_frame_guide(key_renderer, ("warm", key), spp, key_frame=True)  # kernels compiled first
+        for seed in range(seeds):
+            start = time.perf_counter()
+            key_guides[(key, seed)] = learn_frame_guide(key_renderer, ("reuse-bench", seed, key), spp, key_frame=True)
+            key_learn_s[(key, seed)] = time.perf_counter() - start
+        del key_renderer
     rows = []
     for frame in frames:
         params = {"frame": str(frame)}
         own = open_renderer(scene, own_spec, params, "llvm_ad_rgb", 0)
         reused = open_renderer(scene, reuse_spec, params, "llvm_ad_rgb", 0)
-        key = reuse_key_frame(frames, frame, group)
+        key = reuse_key_frame(frames, frame, group, reuse_spec.guiding.reuse_key)
 
         def own_guide(renderer, seed_key):
-            from worker.frame_guide import learn_frame_guide
             return learn_frame_guide(renderer, seed_key, spp)
 
         def reused_guide(renderer, seed_key, seed=None):
-            from worker.frame_guide import learn_frame_guide, refresh_frame_guide
             if key == frame:
-                guide = key_guides[(key, seed)] = learn_frame_guide(renderer, seed_key, spp, key_frame=True)
-                return guide
+                return key_guides[(key, seed)]
             return refresh_frame_guide(renderer, seed_key, spp, key_guides[(key, seed)])
 
         render(own, frame, -1, own_guide)  # warm: kernels compiled before any timing
@@ -83,6 +92,8 @@ def main() -> None:
             for name, renderer, guide_of in (("own", own, own_guide),
                                              ("reuse", reused, lambda r, k, s=seed: reused_guide(r, k, s))):
                 rgb, t = render(renderer, frame, seed, guide_of)
+                if name == "reuse" and key == frame:
+                    t += key_learn_s[(key, seed)]
                 images[name].append(rgb)
                 seconds[name].append(t)
         pooled = np.mean([np.mean(v, axis=0) for v in images.values()], axis=0)

@@ -107,6 +107,7 @@ def render(
 
     run = {"scene": str(scene), "spec": spec.model_dump(mode="json"), "params": params, "frames": []}
     started = time.perf_counter()
+    key_guides: dict = {}  # reuse: the current group's key frame -> its world guide
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()) as bar:
         for frame in frame_list:
             frame_params = dict(params) if frame is None else {**params, "frame": str(frame)}
@@ -123,12 +124,15 @@ def render(
             t0 = time.perf_counter()
             frame_guide = None
             if renderer.frame_scoped_world and spec.guiding.reuse != "none" and frame is not None:
-                # The group's key frame renders first (frames go in order) and keeps its guide.
-                key = reuse_key_frame(frame_list, frame, spec.guiding.reuse_frames)
-                if key == frame:
-                    frame_guide = key_guide = renderer.frame_guide((job, number), key_frame=True)
-                else:
-                    frame_guide = renderer.reused_frame_guide((job, number), key_guide)
+                guiding = spec.guiding
+                key = reuse_key_frame(frame_list, frame, guiding.reuse_frames, guiding.reuse_key)
+                if key not in key_guides:  # learnt by the key frame's own scene, as a worker would
+                    key_renderer = renderer if key == frame else FrameRenderer(
+                        scene, spec, {**params, "frame": str(key)}, variant=variant or settings.variant,
+                        threads=settings.worker_threads)
+                    key_guides = {key: key_renderer.frame_guide((job, key), key_frame=True)}  # one group at a time
+                frame_guide = key_guides[key] if key == frame else renderer.reused_frame_guide((job, number),
+                                                                                             key_guides[key])
             results = []
             for tile in tiles:
                 results.append(renderer.render_tile(tile, (job, number), frame_guide=frame_guide))

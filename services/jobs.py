@@ -310,7 +310,7 @@ class JobStore:
         keep_guides: set[int] = set()
         guiding = record.spec.guiding
         if frames is not None and guiding.reuse != "none":
-            keep_guides = set(reuse_key_frames(record.frames, guiding.reuse_frames))
+            keep_guides = set(reuse_key_frames(record.frames, guiding.reuse_frames, guiding.reuse_key))
         with self.r.pipeline(transaction=False) as pipe:
             for frame in record.frames if frames is None else frames:
                 pipe.delete(keys.frame_done(record.id, frame))
@@ -325,7 +325,7 @@ class JobStore:
         :meth:`purge_tiles`): called once the job's last frame is composited."""
         guiding = record.spec.guiding
         if guiding.reuse != "none":
-            key_frames = reuse_key_frames(record.frames, guiding.reuse_frames)
+            key_frames = reuse_key_frames(record.frames, guiding.reuse_frames, guiding.reuse_key)
             self.r.delete(*(keys.frame_guide(record.id, f) for f in key_frames))
 
     @staticmethod

@@ -171,6 +171,8 @@ class GuidingSpec(BaseModel):
     reuse_frames: int = Field(
         8, ge=1, le=1 << 20, description="reuse: frames per group (in the job's frame order); the group's first "
                                          "frame learns its guide, the others reuse it")
+    reuse_key: Literal["first", "middle"] = Field(
+        "first", description="reuse: which frame of a group learns the guide the others reuse")
     reuse_key_learn_fraction: float = Field(
         0.5, gt=0.0, le=4.0, description="reuse: the learning pass of a group's key frame, as a share of spp "
                                          "(its guide serves the group: learnt longer than a frame's own, "
@@ -329,20 +331,31 @@ def cropped_film_message(resolution: tuple[int, int], crop_size: tuple[int, int]
             "leave resolution out, or remove the film's crop_offset_x/y and crop_width/height")
 
 
-def reuse_key_frame(frames: list[int], frame: int, group: int) -> int:
-    """The frame whose world guide ``frame`` reuses (``GuidingSpec.reuse``): the first of its
-    group, the job's frames in order cut into groups of ``group``. A function of the job alone,
-    so every worker picks the same key frame."""
+def reuse_key_frame(frames: list[int], frame: int, group: int, key: str = "first") -> int:
+    """The frame whose world guide ``frame`` reuses (``GuidingSpec.reuse``): the job's frames in
+    order cut into groups of ``group``, the ``key`` ("first" or "middle") of its group. A
+    function of the job alone, so every worker picks the same key frame."""
     ordered = sorted(frames)
     position = bisect.bisect_left(ordered, frame)
     if position == len(ordered) or ordered[position] != frame:
         raise ValueError(f"frame {frame} is not one of the job's frames")
-    return ordered[position - position % group]
+    start = position - position % group
+    return ordered[start + _key_offset(len(ordered) - start, group, key)]
 
 
-def reuse_key_frames(frames: list[int], group: int) -> list[int]:
-    """Every key frame of :func:`reuse_key_frame`: the first of each group."""
-    return sorted(frames)[::group]
+def reuse_key_frames(frames: list[int], group: int, key: str = "first") -> list[int]:
+    """Every key frame of :func:`reuse_key_frame`, one per group."""
+    ordered = sorted(frames)
+    return [ordered[start + _key_offset(len(ordered) - start, group, key)] for start in range(0, len(ordered), group)]
+
+
+def _key_offset(left: int, group: int, key: str) -> int:
+    """Where the key frame sits in a group of min(group, left) frames."""
+    if key == "first":
+        return 0
+    if key == "middle":  # (the frames it serves are at most half a group away)
+        return (min(group, left) - 1) // 2
+    raise ValueError(f"reuse_key {key!r}: use first or middle")
 
 
 @dataclass(frozen=True)

@@ -219,7 +219,7 @@ class FarmWorker:
         guiding = renderer.spec.guiding
         if guiding.reuse == "none":
             return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key)
-        key = reuse_key_frame(record.frames, task.frame, guiding.reuse_frames)
+        key = reuse_key_frame(record.frames, task.frame, guiding.reuse_frames, guiding.reuse_key)
         key_seed = (record.seed, key)
 
         def learn_key_guide():

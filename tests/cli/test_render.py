@@ -84,6 +84,8 @@ def test_bad_input_exits_2_with_a_message(tmp_path):
         (["render", DOOR, "--adaptive-cost", "0.5"], "adaptive_cost"),
         (["render", DOOR, "--preset", "fast"], "'farm', 'paper' or 'relay'"),
         (["render", DOOR, "--compression", "lzw"], "choose from none, rle"),
+        (["render", DOOR, "--reuse", "always"], "'none' or 'previous_frame'"),
+        (["render", DOOR, "--reuse", "previous_frame", "--preset", "farm"], "reuses a frame's world guide"),
     ]
     for args, message in cases:
         result = runner.invoke(app, args + ["--out", str(tmp_path)])
@@ -100,3 +102,25 @@ def test_render_failure_exits_1(tmp_path):
     result = runner.invoke(app, ["render", str(cropped), "--res", "64x64", "--out", str(tmp_path)])
     assert result.exit_code == 1
     assert "cannot resize a film that renders a crop window" in result.output
+
+
+def test_an_animation_reuses_its_key_frames_guide_with_the_pixels_of_the_farms_renderer(tmp_path):
+    from services.compositor import assemble_frame
+    from services.render_spec import GuidingSpec, RenderSpec, split_tiles
+    from worker.tile_runner import FrameRenderer
+
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "16", "--frames", "3-5",
+                                 "--tile-size", "16", "--reuse", "previous_frame", "--out", str(out), "--job", "anim"])
+    assert result.exit_code == 0, result.output
+    stats = json.loads((out / "stats.json").read_text())
+    assert [f["world_guide_reused"] for f in stats["frames"]] == [False, True, True]
+    # Frame 5 as a worker renders it: frame 3's key guide, refreshed over frame 5.
+    spec = RenderSpec(spp=16, resolution=(32, 18), tile_size=16, guiding=GuidingSpec(reuse="previous_frame"))
+    key = FrameRenderer(DOOR, spec, {"frame": "3"}).frame_guide(("anim", 3), key_frame=True)
+    renderer = FrameRenderer(DOOR, spec, {"frame": "5"})
+    guide = renderer.reused_frame_guide(("anim", 5), key)
+    tiles = [renderer.render_tile(t, ("anim", 5), frame_guide=guide) for t in split_tiles(32, 18, 16)]
+    rgb = assemble_frame(32, 18, tiles)[0]
+    channels, _ = read_exr(out / "frame_0005.exr")
+    np.testing.assert_array_equal(channels["RGB"], rgb.astype(channels["RGB"].dtype))

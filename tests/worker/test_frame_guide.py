@@ -291,3 +291,12 @@ def test_a_guide_of_another_layout_or_scene_is_refused_when_seeding():
         other.seed_from(key)
     # The guide's bytes name the grid it was learnt on: a frame whose scene box moved seeds on it.
     assert renderer.new_world_guide().layout_in(key.to_bytes()) == key.layout
+
+
+def test_a_groups_key_frame_may_be_its_middle_one():
+    from services.render_spec import reuse_key_frame, reuse_key_frames
+
+    frames = list(range(1, 11))
+    assert [reuse_key_frame(frames, f, 4, "middle") for f in frames] == [2, 2, 2, 2, 6, 6, 6, 6, 9, 9]
+    assert reuse_key_frames(frames, 4, "middle") == [2, 6, 9]
+    assert reuse_key_frames(frames, 4) == [1, 5, 9]
