@@ -96,6 +96,7 @@ class FramePublic(BaseModel):
     preview: str | None = None
     stats: str | None = None
     denoised_preview: str | None = Field(None, description="the denoised layer's preview (jobs with denoise)")
+    spp_map: str | None = Field(None, description="a heat map of each pixel's samples (jobs with noise_threshold)")
 
 
 class SceneInfoPublic(BaseModel):
@@ -152,6 +153,8 @@ class JobPublic(BaseModel):
                 urls = {"exr": f"{base}.exr", "preview": f"{base}/preview.png", "stats": f"{base}/stats"}
                 if record.spec.denoise:
                     urls["denoised_preview"] = f"{base}/denoised.png"
+                if record.spec.noise_threshold is not None:
+                    urls["spp_map"] = f"{base}/spp.png"
             frames.append(FramePublic(frame=f.frame, status=f.status, width=width, height=height,
                                       tiles_done=f.tiles_done, tiles_total=f.tiles_total, **urls))
         return cls(

@@ -153,6 +153,10 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
            tile_size: Annotated[Optional[int], typer.Option()] = None,
            integrator: Annotated[Optional[str], typer.Option(help="pss_guided or path")] = None,
            guiding: Annotated[Optional[bool], typer.Option("--guiding/--no-guiding")] = None,
+           noise_threshold: Annotated[Optional[float], typer.Option(
+               help="adaptive sampling: a 16x16 region stops below this relative standard error (e.g. 0.02)")] = None,
+           min_spp: Annotated[Optional[int], typer.Option(help="adaptive sampling: samples per pixel before the "
+                                                               "first stop")] = None,
            reuse: Annotated[Optional[str], typer.Option(help="previous_frame: an animation's frames reuse the "
                                                              "world guide of their group's first frame")] = None,
            param: Annotated[Optional[list[str]], typer.Option(help="scene parameter NAME=VALUE (repeatable)")] = None,
@@ -183,7 +187,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
     spec: dict = json.loads(spec_json) if spec_json else {}
     spec["frames"] = frames
     options = {"spp": spp, "resolution": parse_resolution(resolution, "--resolution"), "max_depth": max_depth,
-               "tile_size": tile_size, "integrator": integrator, "priority": priority, "seed": seed}
+               "tile_size": tile_size, "integrator": integrator, "priority": priority, "seed": seed,
+               "noise_threshold": noise_threshold, "min_spp": min_spp}
     spec.update({k: v for k, v in options.items() if v is not None})
     if half:
         spec["half"] = True

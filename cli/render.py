@@ -47,6 +47,11 @@ def render(
                                                         help="the relay's world-space guide after the PSS bounces")] = None,
     world_scope: Annotated[Optional[str], typer.Option(help="world guide learnt per tile, or per frame (one "
                                                             "learning pass over the frame, shared by its tiles)")] = None,
+    noise_threshold: Annotated[Optional[float], typer.Option(help="adaptive sampling: a 16x16 region stops once "
+                                                                  "its relative standard error is below this "
+                                                                  "(e.g. 0.02); --spp is then the most a pixel gets")] = None,
+    min_spp: Annotated[Optional[int], typer.Option(help="adaptive sampling: samples per pixel before the first "
+                                                        "stop (default: spp/16, at least 16)")] = None,
     reuse: Annotated[Optional[str], typer.Option(help="previous_frame: each frame reuses the world guide of "
                                                       "its group's first frame (GuidingSpec.reuse_frames), "
                                                       "refreshed over the frame")] = None,
@@ -94,7 +99,8 @@ def render(
         frame_list = parse_frames(frames) if frames else [None]
         spec = RenderSpec(
             spp=spp, resolution=parse_resolution(res), integrator=integrator, max_depth=max_depth,
-            tile_size=tile_size, aovs=aov, aov_spp=aov_spp, denoise=denoise,
+            tile_size=tile_size, aovs=aov, aov_spp=aov_spp, denoise=denoise, noise_threshold=noise_threshold,
+            min_spp=min_spp,
             guiding=GuidingSpec(preset=preset, enabled=not no_guiding, nee_first_bounce=not no_nee_first_bounce,
                                 **guiding_fields))
     except (ValidationError, ValueError) as exc:
@@ -146,7 +152,7 @@ def render(
                           "pssfarm_preset": spec.guiding.preset if spec.guided else "none"}
             paths = write_frame(out, number, rgb, spp_img, variance, rows, attributes, half=True if half else None,
                                 compression=compression, alpha=assembled.alpha, aovs=assembled.aovs,
-                                denoise=spec.denoise)
+                                denoise=spec.denoise, adaptive=spec.noise_threshold is not None)
             run["frames"].append({"frame": number, "exr": paths.exr.name, "seconds": seconds,
                                   "width": renderer.width, "height": renderer.height, **summarize(rows)})
     run["seconds"] = time.perf_counter() - started

@@ -128,6 +128,8 @@ class FarmClient:
                      (frame["stats"], f"{stem}.stats.json")]
             if frame.get("denoised_preview"):
                 files.append((frame["denoised_preview"], f"{stem}.denoised.png"))
+            if frame.get("spp_map"):
+                files.append((frame["spp_map"], f"{stem}.spp.png"))
             for url, name in files:
                 path = out_dir / name
                 path.write_bytes(self._check(self.http.get(url)).content)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.imageio import software, write_exr, write_preview_png
+from services.imageio import software, write_exr, write_heatmap_png, write_preview_png
 from worker.film_filter import develop
 from worker.tile_result import FRAME_DECISION_KEYS, TileResult
 
@@ -131,6 +131,7 @@ class FramePaths:
     preview: Path
     stats: Path
     denoised_preview: Path  # written only for a job that asks for denoising
+    spp_map: Path  # a heat map of each pixel's samples, written only for adaptive sampling
 
 
 def frame_paths(out_dir: str | Path, frame: int) -> FramePaths:
@@ -138,7 +139,7 @@ def frame_paths(out_dir: str | Path, frame: int) -> FramePaths:
     out_dir = Path(out_dir)
     stem = f"frame_{frame:04d}"
     return FramePaths(out_dir / f"{stem}.exr", out_dir / f"{stem}.preview.png", out_dir / f"{stem}.stats.json",
-                      out_dir / f"{stem}.denoised.png")
+                      out_dir / f"{stem}.denoised.png", out_dir / f"{stem}.spp.png")
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -181,7 +182,8 @@ def summarize(rows: list[dict]) -> dict:
 def write_frame(out_dir: str | Path, frame: int, rgb: np.ndarray, spp: np.ndarray, variance: np.ndarray,
                 rows: list[dict], attributes: dict | None = None, half: bool | None = None,
                 compression: str = "zip", alpha: np.ndarray | None = None,
-                aovs: dict[str, np.ndarray] | None = None, denoise: bool = False) -> FramePaths:
+                aovs: dict[str, np.ndarray] | None = None, denoise: bool = False,
+                adaptive: bool = False) -> FramePaths:
     """Write a frame's EXR, preview and stats into ``out_dir``; returns their paths. The EXR's
     header gets ``attributes`` and the render's provenance: the software (``pssfarm_software``)
     and, where its tiles said, the film's reconstruction filter (``pssfarm_film_filter``). Its
@@ -190,7 +192,8 @@ def write_frame(out_dir: str | Path, frame: int, rgb: np.ndarray, spp: np.ndarra
     reported them (worker.film_format; rgb in float32 where they did not). ``aovs`` (channel name
     -> (H, W)) become layers of the EXR; with ``denoise`` the beauty denoised with the albedo and
     normal AOVs (services/denoise.py) is the ``denoised`` layer and has a preview of its own, and
-    the stats' summary says how long it took (``denoise_s``)."""
+    the stats' summary says how long it took (``denoise_s``). The summary has the spp each pixel
+    got (min, mean, max); with ``adaptive`` (noise_threshold) a heat map of it is written too."""
     paths = frame_paths(out_dir, frame)
     summary = summarize(rows)
     attributes = {"pssfarm_software": software(), **(attributes or {})}
@@ -207,6 +210,9 @@ def write_frame(out_dir: str | Path, frame: int, rgb: np.ndarray, spp: np.ndarra
     write_exr(paths.exr, rgb, variance, spp, attributes=attributes, half=half, compression=compression,
               alpha=alpha, pixel_format=summary.get("film_pixel_format", "rgb"), layers=layers)
     write_preview_png(paths.preview, rgb)
+    summary.update(spp_min=int(spp.min()), spp_mean=float(spp.mean()), spp_max=int(spp.max()))
+    if adaptive:
+        write_heatmap_png(paths.spp_map, spp)
     if denoised is not None:
         write_preview_png(paths.denoised_preview, denoised)
     document = {"frame": frame, "width": int(rgb.shape[1]), "height": int(rgb.shape[0]),

@@ -157,4 +157,4 @@ class Compositor:
         }
         write_frame(job_dir(self.farm.settings.data_dir, record.id), frame, rgb, spp, variance, rows,
                     attributes=attributes, half=record.half, compression=record.compression, alpha=assembled.alpha,
-                    aovs=assembled.aovs, denoise=spec.denoise)
+                    aovs=assembled.aovs, denoise=spec.denoise, adaptive=spec.noise_threshold is not None)

@@ -120,6 +120,30 @@ def tonemap(rgb: np.ndarray, exposure: float | None = None) -> np.ndarray:
     return (srgb * 255 + 0.5).astype(np.uint8)
 
 
+#: A perceptual ramp (dark blue -> purple -> orange -> pale yellow, after matplotlib's "magma").
+HEATMAP_RAMP = np.array([[0, 0, 4], [81, 18, 124], [183, 55, 121], [252, 137, 97], [252, 253, 191]], dtype=np.float64)
+
+
+def heatmap(values: np.ndarray) -> np.ndarray:
+    """(H, W) values -> (H, W, 3) uint8 colours of :data:`HEATMAP_RAMP`, its ends at the values'
+    minimum and maximum (one colour if they are all equal)."""
+    values = np.asarray(values, dtype=np.float64)
+    low, high = float(values.min()), float(values.max())
+    t = (values - low) / (high - low) if high > low else np.zeros_like(values)
+    position = t * (len(HEATMAP_RAMP) - 1)
+    index = np.minimum(position.astype(int), len(HEATMAP_RAMP) - 2)
+    frac = (position - index)[..., None]
+    colour = HEATMAP_RAMP[index] * (1 - frac) + HEATMAP_RAMP[index + 1] * frac
+    return (colour + 0.5).astype(np.uint8)
+
+
+def write_heatmap_png(path: str | Path, values: np.ndarray) -> None:
+    """A heat map of (H, W) values as a PNG (the spp of adaptive sampling)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(heatmap(values)).save(path)
+
+
 def write_preview_png(path: str | Path, rgb: np.ndarray, exposure: float | None = None) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

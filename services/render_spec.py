@@ -288,6 +288,16 @@ class RenderSpec(BaseModel):
                                           "geo_normal, depth, position, uv), weighed by the film's filter")
     aov_spp: int | None = Field(None, ge=1, le=1 << 20, description="samples per pixel of the AOVs; default: "
                                                                     "the smaller of spp and 32")
+    noise_threshold: float | None = Field(
+        None, gt=0.0, le=1.0, description="adaptive sampling: a guiding region (16x16 pixels) stops taking "
+                                          "samples once its estimated relative standard error is below this "
+                                          "(e.g. 0.02); spp is then the most a pixel gets, min_spp the "
+                                          "fewest; null: every pixel gets spp (worker/tile_runner.py)")
+    min_spp: int | None = Field(
+        None, ge=2, le=1 << 20, description="adaptive sampling: samples per pixel of the render iteration "
+                                            "before the first stop decision (every pixel also has the "
+                                            "collection's and learning's, sized from spp); default: a "
+                                            "sixteenth of spp, at least 16 (at most spp)")
     background_spp: int | None = Field(
         16, ge=1, le=1 << 20, description="samples per pixel of a tile whose camera rays cannot reach the "
                                           "scene's bounding box (only the environment; pinhole cameras; "
@@ -301,6 +311,11 @@ class RenderSpec(BaseModel):
     def _check(self) -> "RenderSpec":
         if self.resolution is not None and (min(self.resolution) < 1 or max(self.resolution) > 16384):
             raise ValueError(f"resolution {self.resolution} is out of range: use 1..16384 pixels per side")
+        if self.noise_threshold is not None and self.guiding.combine == "inverse_variance":
+            raise ValueError("noise_threshold gives pixels their own sample counts, which combine "
+                             "inverse_variance cannot weigh: use combine all or last")
+        if self.min_spp is not None and self.min_spp > self.spp:
+            raise ValueError(f"min_spp {self.min_spp} is above spp {self.spp}: spp is the most a pixel gets")
         if len(set(self.aovs)) != len(self.aovs):
             raise ValueError(f"aovs {self.aovs} names one more than once")
         return self
@@ -310,6 +325,11 @@ class RenderSpec(BaseModel):
         """The AOVs the tiles render: those asked for, and the denoiser's."""
         extra = [name for name in DENOISE_AOVS if self.denoise and name not in self.aovs]
         return list(self.aovs) + extra
+
+    @property
+    def adaptive_min_spp(self) -> int:
+        """Samples per pixel every pixel gets before adaptive sampling may stop it."""
+        return min(self.spp, self.min_spp if self.min_spp is not None else max(16, self.spp // 16))
 
     @property
     def aov_samples(self) -> int:

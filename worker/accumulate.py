@@ -43,7 +43,10 @@ class PixelSums:
         # None for the box filter (then the per-pixel sums are the image's).
         self.filtered = filtered
         self.lum_sq = np.zeros(pixels)
-        self.count = 0  # samples per pixel (every pixel gets the same number)
+        self.count = 0  # samples per pixel (every pixel gets the same number) ...
+        # ... and per pixel, the samples adaptive sampling added beyond it (None: none did;
+        # RenderSpec.noise_threshold, worker/tile_runner.py).
+        self.extra: np.ndarray | None = None
         # What one of these samples weighs against one of the tile's own under combine "all"
         # (below 1: the samples of a frame's learning pass that are noisier than the tile's).
         self.sample_weight = 1.0
@@ -77,8 +80,24 @@ class PixelSums:
         self.alpha[band] += alpha.sum(axis=1)
         self.lum_sq[band] += (lum * lum).sum(axis=1)
 
+    def add_extra_band(self, first_pixel: int, rgb: np.ndarray, spp: int, keep: np.ndarray,
+                       offsets: np.ndarray | None = None, alpha: np.ndarray | None = None) -> None:
+        """:meth:`add_band` for samples only some pixels get (adaptive sampling): ``keep``
+        (pixels, spp) marks them, and each pixel's own count grows by its kept samples."""
+        self.add_band(first_pixel, rgb, spp, keep, offsets, alpha)
+        if self.extra is None:
+            self.extra = np.zeros(len(self.lum_sq), dtype=np.int64)
+        self.extra[first_pixel:first_pixel + len(keep)] += keep.sum(axis=1)
+
+    @property
+    def pixel_count(self):
+        """Samples per pixel: :attr:`count`, or an array (P,) where adaptive sampling added some."""
+        return self.count if self.extra is None else self.count + self.extra
+
     def merge(self, other: "PixelSums") -> None:
         """Add another set of samples of the same pixels (the two become one)."""
+        if other.extra is not None:
+            self.extra = other.extra.copy() if self.extra is None else self.extra + other.extra
         self.rgb += other.rgb
         self.alpha += other.alpha
         self.lum_sq += other.lum_sq
@@ -87,15 +106,17 @@ class PixelSums:
             self.filtered.merge(other.filtered)
 
     def mean(self) -> np.ndarray:
+        if self.extra is not None:
+            return self.rgb / np.maximum(self.pixel_count, 1)[:, None]
         return self.rgb / max(self.count, 1)
 
     def sample_variance(self) -> np.ndarray:
         """Unbiased per-sample variance of the luminance, per pixel (0 with fewer than 2 samples)."""
-        n = self.count
-        if n < 2:
+        n = self.pixel_count
+        if np.max(n) < 2:
             return np.zeros_like(self.lum_sq)
         mean_lum = self.mean() @ LUMINANCE
-        return np.maximum(self.lum_sq - n * mean_lum ** 2, 0.0) / (n - 1)
+        return np.where(n >= 2, np.maximum(self.lum_sq - n * mean_lum ** 2, 0.0) / np.maximum(n - 1, 1), 0.0)
 
 
 def iteration_weights(iterations: list[PixelSums], mode: str, pixel_region: np.ndarray,
@@ -106,9 +127,13 @@ def iteration_weights(iterations: list[PixelSums], mode: str, pixel_region: np.n
         return [iterations[-1]], np.ones((1, len(pixel_region)))
     if mode == "all":
         # Fixed weights, whatever the samples: the combination stays unbiased.
-        weights = np.array([[s.count * s.sample_weight] for s in used],
-                           dtype=np.float64).repeat(len(pixel_region), axis=1)
+        # (Per pixel where adaptive sampling gave pixels their own counts.)
+        weights = np.array([np.broadcast_to(np.asarray(s.pixel_count, dtype=np.float64) * s.sample_weight,
+                                            (len(pixel_region),)) for s in used])
     elif mode == "inverse_variance":
+        if any(s.extra is not None for s in used):
+            raise ValueError("combine inverse_variance weighs whole iterations: it cannot take adaptive "
+                             "sampling's per-pixel counts (RenderSpec.noise_threshold)")
         weights = []
         for s in used:
             var = s.sample_variance()
@@ -128,12 +153,13 @@ def iteration_weights(iterations: list[PixelSums], mode: str, pixel_region: np.n
 
 def combine(iterations: list[PixelSums], mode: str,
             pixel_region: np.ndarray, num_regions: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """(rgb mean (P,3), variance of the mean (P,), samples in the image) from the iterations,
-    in schedule order (the last one is the render iteration)."""
+    """(rgb mean (P,3), variance of the mean (P,), samples in the image: a number, or per
+    pixel (P,) after adaptive sampling) from the iterations, in schedule order (the last one is
+    the render iteration)."""
     used, weights = iteration_weights(iterations, mode, pixel_region, num_regions)
     if len(used) == 1:
         final = used[0]
-        return final.mean(), final.sample_variance() / max(final.count, 1), final.count
+        return final.mean(), final.sample_variance() / np.maximum(final.pixel_count, 1), final.pixel_count
     mean = sum(w[:, None] * s.mean() for w, s in zip(weights, used))
     # A set of one sample per pixel (the frame's one learning sample of a frame that renders
     # without its guide) has no sample variance of its own: it gets the others' (the same
@@ -141,14 +167,14 @@ def combine(iterations: list[PixelSums], mode: str,
     per_sample = [s.sample_variance() if s.count >= 2 else None for s in used]
     measured = [(v, s.count - 1) for v, s in zip(per_sample, used) if v is not None]
     others = sum(v * dof for v, dof in measured) / sum(dof for _, dof in measured) if measured else 0.0
-    variance = sum(w ** 2 * (others if v is None else v) / s.count for w, v, s in zip(weights, per_sample, used))
-    return mean, variance, sum(s.count for s in used)
+    variance = sum(w ** 2 * (others if v is None else v) / s.pixel_count for w, v, s in zip(weights, per_sample, used))
+    return mean, variance, sum(s.pixel_count for s in used)
 
 
 def combine_alpha(iterations: list[PixelSums], mode: str, pixel_region: np.ndarray, num_regions: int) -> np.ndarray:
     """Each pixel's alpha (P,): its iterations' mean alphas with the weights of :func:`combine`."""
     used, weights = iteration_weights(iterations, mode, pixel_region, num_regions)
-    return sum(w * s.alpha / max(s.count, 1) for w, s in zip(weights, used))
+    return sum(w * s.alpha / np.maximum(s.pixel_count, 1) for w, s in zip(weights, used))
 
 
 def combine_filtered(iterations: list[PixelSums], mode: str, pixel_region: np.ndarray, num_regions: int,
@@ -166,7 +192,7 @@ def combine_filtered(iterations: list[PixelSums], mode: str, pixel_region: np.nd
     alpha = np.zeros((height + 2 * margin, width + 2 * margin))
     weight = np.zeros((height + 2 * margin, width + 2 * margin))
     for w, s in zip(weights, used):
-        per_sample = (w / s.count)[nearest]
+        per_sample = (w / s.pixel_count)[nearest]
         rgb += per_sample[..., None] * s.filtered.rgb
         alpha += per_sample * s.filtered.alpha
         weight += per_sample * s.filtered.weight

@@ -393,6 +393,9 @@ class FrameRenderer:
 
         # A frame world_auto sends to Mitsuba's path renders every iteration with it.
         frame_tracer = self.path_tracer() if native_path else self.tracer
+        # Adaptive sampling (worker/adaptive_sampling.py): not for a tile of background only.
+        adaptive_sampling = spec.noise_threshold is not None and not background
+        adaptive_result, t_adaptive = None, 0.0
         for it_index, iteration in enumerate(plan):
             tracer, use_trees, use_world = frame_tracer, use_trees_spec, world is not None
             if adaptive and iteration.final:
@@ -411,8 +414,14 @@ class FrameRenderer:
             # 2.977) for 10% of the time (BENCHMARKS.md).
             collect_world = use_world and iteration.collect and not self.frame_scoped_world
             limit = MAX_RECORD_WAVEFRONT if collect_world else MAX_WAVEFRONT
-            passes = max(1, math.ceil(pixels * iteration.spp / limit))
-            for pass_index, pass_spp in enumerate(split_spp(iteration.spp, passes)):
+            # Adaptive sampling: the render iteration first gives every pixel min_spp samples (its
+            # own: the error estimate needs its variance), then adaptive passes give the rest to
+            # the regions still too noisy (below).
+            first_spp = iteration.spp
+            if adaptive_sampling and iteration.final:
+                first_spp = min(iteration.spp, spec.adaptive_min_spp)
+            passes = max(1, math.ceil(pixels * first_spp / limit))
+            for pass_index, pass_spp in enumerate(split_spp(first_spp, passes)):
                 if pass_spp == 0:
                     continue
                 seed = derive_seed(*seed_key, tile.index, it_index, pass_index)
@@ -469,6 +478,45 @@ class FrameRenderer:
                 # the per-sample error of each iteration is reported (and adaptive guiding
                 # compares them).
                 pixel_sums[it_index].add(out.rgb, pass_spp, out.film_offset, out.alpha)
+            if adaptive_sampling and iteration.final and iteration.spp > first_spp:
+                t0 = time.perf_counter()
+                region_pixel = region_so_far if use_world and it_index > 0 else None
+
+                def trace_region(x0, y0, w, h, n, wavefront, r):
+                    """Region r's rectangle, n samples a pixel, drawn as the iteration's own."""
+                    nonlocal t_compile, t_render, kernels, t_tree
+                    count = w * h * n
+                    seed = derive_seed(*seed_key, tile.index, it_index, "adaptive", wavefront)
+                    u = w_guided = None
+                    if use_trees:
+                        t1 = time.perf_counter()
+                        u, w_guided = draw_guided(forest, np.full(count, r, dtype=pixel_region.dtype), guiding.dims,
+                                                  guiding.guide_prob, seed, guided_trees)
+                        max_weight[r] = max(max_weight[r], float(w_guided.max()))
+                        t_tree += time.perf_counter() - t1
+                    lane_alpha = None
+                    if use_world and guided_trees is not None:
+                        lane_alpha = np.full(count, float(guided_trees[r]), np.float32)
+                    lane_pixel = None if region_pixel is None else np.full(count, np.float32(region_pixel[r]))
+                    out = tracer.trace(tile.x0 + x0, tile.y0 + y0, w, h, n, seed & 0xFFFFFFFF, u, w_guided,
+                                       world.arrays if use_world else None, lane_alpha, False, lane_pixel)
+                    t_compile += out.compile_s
+                    t_render += out.kernel_s - out.compile_s
+                    kernels += out.kernels_compiled
+                    bad = ~(np.isfinite(out.rgb).all(axis=1) & np.isfinite(out.record))
+                    out.rgb[bad] = 0.0
+                    nonfinite[r] += int(bad.sum())
+                    counts["samples"][r] += count
+                    counts["zero"][r] += int(out.zero_path.sum())
+                    counts["nee"][r] += int(out.nee_count.sum())
+                    counts["nee_zero"][r] += int(out.nee_zero.sum())
+                    return out
+
+                from worker.adaptive_sampling import sample_adaptively
+                adaptive_result = sample_adaptively(
+                    pixel_sums[it_index], iteration.spp - first_spp, tile.width, tile.height, R, pixel_region,
+                    num_regions, spec.noise_threshold, trace_region, MAX_WAVEFRONT)
+                t_adaptive += time.perf_counter() - t0
             if iteration.collect and forest is not None:
                 t0 = time.perf_counter()
                 forest.update()
@@ -564,6 +612,11 @@ class FrameRenderer:
                 "nonfinite": int(nonfinite[r]),
                 "max_guided_weight": float(max_weight[r]) if guided else None,
                 "tree": forest.stats(r) if forest is not None else None,
+                # Adaptive sampling: samples per pixel the region took beyond min_spp, and the
+                # relative standard error it stopped at (worker/adaptive_sampling.py).
+                "adaptive_sampling": None if adaptive_result is None else {
+                    "added_spp": int(adaptive_result.added_spp[r]),
+                    "relative_error": float(adaptive_result.relative_error[r])},
                 # Adaptive guiding: the measured relative variance per sample (summed over the
                 # region's pixels) of the uniform and the guided collection iteration, and
                 # whether the region kept its tree (worker/adaptive.py).
@@ -589,13 +642,17 @@ class FrameRenderer:
                    "film_pixel_format": self.film_format.pixel_format,
                    "film_component_format": self.film_format.component_format,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
-                   "samples": int(sum(it.spp for it in plan) * pixels), "background_only": background}
+                   "samples": int(sum(int(c["samples"].sum()) for _, c, _, _ in iteration_stats)),
+                   "background_only": background}
+        if adaptive_result is not None:
+            timings.update(adaptive_s=t_adaptive, adaptive_passes=adaptive_result.passes)
         timings.update(world_decision)
         if world is not None:  # counts, in the same flat dict (the compositor sums what it knows)
             # (A frame's guide counts its records once, in the frame's own timings, not per tile.)
             timings.update(world_records=0 if self.frame_scoped_world else int(world.records),
                            world_learnt_cells=world.learnt_cells)
-        return TileResult(tile=tile, rgb=rgb_img, spp=np.full((h, w_), spp_image, dtype=np.uint32),
+        spp_pixels = np.broadcast_to(np.asarray(spp_image, dtype=np.uint32), (h * w_,)).reshape(h, w_)
+        return TileResult(tile=tile, rgb=rgb_img, spp=spp_pixels.copy(),
                           variance=variance.reshape(h, w_).astype(np.float32), regions=regions, timings=timings,
                           rgb_sum=rgb_sum.astype(np.float32), weight_sum=weight_sum.astype(np.float32),
                           margin=self.film_filter.margin, alpha=alpha_img, alpha_sum=alpha_sum.astype(np.float32),

@@ -197,6 +197,15 @@ def frame_denoised_preview(job: JobDep, farm: FarmDep, frame: int):
     return FileResponse(_frame_file(job, farm, frame, "denoised_preview"), media_type="image/png")
 
 
+@router.get("/{job_id}/frames/{frame}/spp.png", response_class=FileResponse,
+            responses={200: {"content": {"image/png": {}}}})
+def frame_spp_map(job: JobDep, farm: FarmDep, frame: int):
+    """A heat map of the samples each pixel got (a job with ``noise_threshold``)."""
+    if job.record.spec.noise_threshold is None:
+        raise HTTPException(404, f"job {job.record.id} sampled every pixel alike (its spec has no noise_threshold)")
+    return FileResponse(_frame_file(job, farm, frame, "spp_map"), media_type="image/png")
+
+
 @router.get("/{job_id}/frames/{frame}/stats")
 def frame_stats(job: JobDep, farm: FarmDep, frame: int) -> dict:
     """The frame's statistics: one row per (tile, guiding region), plus a summary."""

@@ -196,7 +196,7 @@ def render_frame(renderer, spp: int, seed_key: tuple, progress=None, description
     expected = sum(r.tile.width * r.tile.height * (min(int(spp), renderer.spec.background_spp)
                                                     if r.timings.get("background_only") else int(spp))
                    for r in results)
-    if timings.get("samples", expected) != expected:
+    if renderer.spec.noise_threshold is None and timings.get("samples", expected) != expected:
         raise RuntimeError(f"the tile runner traced {timings['samples']} samples, expected {expected} "
                            f"({spp} spp): render_tile did not honour its spp argument")
     return FrameRender(rgb, spp_img, variance, results, wall, timings)

@@ -1,0 +1,109 @@
+"""Adaptive sampling (``RenderSpec.noise_threshold``): samples go where the noise is.
+
+A tile's render iteration first gives every pixel ``min_spp`` samples (with the iterations
+before it); then, in passes, each guiding region (16x16 pixels) whose estimated relative
+standard error of its pixels' means is above the threshold gets as many samples again per pixel
+as it has (doubling), until it falls below the threshold or its pixels reach ``spp``. Regions
+that stopped take no more samples, so a flat wall stops early and a caustic takes the budget.
+
+**The error estimate.** For region r of pixels p with n_p samples, per-sample luminance
+variance s_p^2 and mean luminance m_r over the region,
+
+    e_r^2 = mean_p(s_p^2 / n_p) / (m_r^2 + 0.01)
+
+the relMSE that the region's pixels would have against their expectation (relMSE's 0.01 keeps
+black regions from looking infinitely noisy), so a threshold t aims at a relMSE of about t^2.
+
+**What the estimate of a pixel is, and its bias.** Every pass draws from the same sampler (the
+render iteration's trees and guide, fixed before the iteration), so each sample is an unbiased
+estimate of the pixel; the pixel is the mean of all of them (count weights, as ``combine`` all).
+The decision to take a pass uses only passes already taken, but the number of samples N is a
+stopping time, and the mean of a sample of random size N is not exactly unbiased: a region whose
+first samples happened to miss a rare bright path looks smooth and stops, one that caught it
+looks noisy and is diluted by more samples. The bias is of the order of the noise at stopping
+(below the threshold by construction) and falls as 1/N; ``tests/worker/test_adaptive_sampling.py``
+measures it against Mitsuba's ``path`` in the mean, and BENCHMARKS.md on real scenes. A strictly
+unbiased variant (decisions from a separate pilot whose samples are then discarded) would pay
+the pilot's samples in every region; Cycles and Arnold make the same choice as here.
+
+Decisions depend on samples only (never time or the worker), so a tile is bit-identical on any
+worker.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from worker.accumulate import LUMINANCE, PixelSums
+from worker.adaptive import RELMSE_EPSILON, region_mean_luminance
+
+
+def region_relative_error(sums: PixelSums, pixel_region: np.ndarray, num_regions: int) -> np.ndarray:
+    """e_r (module docstring) of each region from one iteration's samples."""
+    counts = np.maximum(np.broadcast_to(sums.pixel_count, (len(pixel_region),)), 1)
+    variance_of_mean = sums.sample_variance() / counts
+    pixels = np.maximum(np.bincount(pixel_region, minlength=num_regions), 1)
+    mean_variance = np.bincount(pixel_region, weights=variance_of_mean, minlength=num_regions) / pixels
+    region_mean = region_mean_luminance(sums.mean() @ LUMINANCE, pixel_region, num_regions)
+    return np.sqrt(mean_variance / (region_mean ** 2 + RELMSE_EPSILON))
+
+
+@dataclass
+class AdaptiveResult:
+    """What the passes did: samples per pixel each region got beyond the first ones, the error
+    each region ended with, and how many passes there were."""
+
+    added_spp: np.ndarray       # (regions,) int
+    relative_error: np.ndarray  # (regions,) e_r after the last pass
+    passes: int
+
+
+def sample_adaptively(sums: PixelSums, budget: int, tile_width: int, tile_height: int, region_size: int,
+                      pixel_region: np.ndarray, num_regions: int, threshold: float, trace,
+                      max_samples: int) -> AdaptiveResult:
+    """Add up to ``budget`` samples per pixel to ``sums`` (a tile's render iteration), region by
+    region, while a region's error is above ``threshold``. ``trace(x0, y0, w, h, spp, wavefront,
+    r)`` traces a rectangle of the tile (tile coordinates) for region r and returns its samples
+    (``WavefrontOutput``: ordered by pixel, ``spp`` each); ``wavefront`` numbers the calls (for
+    seeds), each at most ``max_samples`` samples."""
+    regions_x = -(-tile_width // region_size)
+    added = np.zeros(num_regions, dtype=np.int64)
+    taken = 0  # samples per pixel every still-active region has been given by the passes
+    error = region_relative_error(sums, pixel_region, num_regions)
+    passes = wavefronts = 0
+    while taken < budget:
+        active = np.flatnonzero(error > threshold)
+        if not len(active):
+            break
+        spp = min(sums.count + taken, budget - taken)  # doubling
+        for r in active:
+            ry, rx = divmod(int(r), regions_x)
+            x0, y0 = rx * region_size, ry * region_size
+            w, h = min(region_size, tile_width - x0), min(region_size, tile_height - y0)
+            left = spp
+            while left > 0:
+                chunk = min(left, max(1, max_samples // (w * h)))
+                out = trace(x0, y0, w, h, chunk, wavefronts, int(r))
+                wavefronts += 1
+                _add_rectangle(sums, out, x0, y0, w, h, chunk, tile_width)
+                left -= chunk
+            added[r] += spp
+        taken += spp
+        passes += 1
+        error = region_relative_error(sums, pixel_region, num_regions)
+    return AdaptiveResult(added, error, passes)
+
+
+def _add_rectangle(sums: PixelSums, out, x0: int, y0: int, w: int, h: int, spp: int, tile_width: int) -> None:
+    """A rectangle's samples into whole rows of the tile, its other pixels kept out."""
+    band_pixels = (np.arange(h)[:, None] * tile_width + x0 + np.arange(w)[None, :]).ravel()
+    samples = (band_pixels[:, None] * spp + np.arange(spp)[None, :]).ravel()
+    rgb = np.zeros((h * tile_width * spp, 3))
+    offsets = np.zeros((h * tile_width * spp, 2), dtype=np.float32)
+    alpha = np.zeros(h * tile_width * spp, dtype=np.float32)
+    rgb[samples], offsets[samples], alpha[samples] = out.rgb, out.film_offset, out.alpha
+    keep = np.zeros((h * tile_width, spp), dtype=bool)
+    keep[band_pixels] = True
+    sums.add_extra_band(y0 * tile_width, rgb, spp, keep, offsets, alpha)
