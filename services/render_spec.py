@@ -164,19 +164,24 @@ class GuidingSpec(BaseModel):
                                            "frame_guide.image_share)")
     reuse: Literal["none", "previous_frame"] = Field(
         "none", description="world_scope frame, an animation: a frame reuses the world guide of an earlier "
-                            "frame instead of learning its own (previous_frame: the first frame of its group "
+                            "frame instead of learning its own (previous_frame: the key frame of its group "
                             "of reuse_frames, refreshed by a short pass over this frame; "
                             "worker/frame_guide.refresh_frame_guide); every frame stays bit-identical on "
                             "any worker")
     reuse_frames: int = Field(
-        8, ge=1, le=1 << 20, description="reuse: frames per group (in the job's frame order); the group's first "
-                                         "frame learns its guide, the others reuse it")
+        8, ge=1, le=1 << 20, description="reuse: frames per group (in the job's frame order); the group's key "
+                                         "frame (reuse_key) learns its guide, the others reuse it")
     reuse_key: Literal["first", "middle"] = Field(
-        "first", description="reuse: which frame of a group learns the guide the others reuse")
+        "middle", description="reuse: which frame of a group learns the guide the others reuse (middle: "
+                              "the frames it serves are at most half a group away; door-gap 160x90, 24 frames, "
+                              "3 seeds: a median gain of 1.20 for the reused frames against 1.13 with the first; "
+                              "BENCHMARKS.md)")
     reuse_key_learn_fraction: float = Field(
-        0.5, gt=0.0, le=4.0, description="reuse: the learning pass of a group's key frame, as a share of spp "
+        1.0, gt=0.0, le=4.0, description="reuse: the learning pass of a group's key frame, as a share of spp "
                                          "(its guide serves the group: learnt longer than a frame's own, "
-                                         "world_learn_fraction)")
+                                         "world_learn_fraction; door-gap, 24 frames: the reused frames' median "
+                                         "gain 1.26 with 1, 1.20 with 1/2, the whole animation's 1.16 with "
+                                         "either: BENCHMARKS.md)")
     reuse_refresh: float = Field(
         0.0625, ge=0.0, le=1.0, description="reuse: samples per pixel of the refresh pass over a frame that "
                                             "reuses a guide, as a share of spp (0: the key frame's guide as "
@@ -326,10 +331,11 @@ class RenderSpec(BaseModel):
         extra = [name for name in DENOISE_AOVS if self.denoise and name not in self.aovs]
         return list(self.aovs) + extra
 
-    @property
-    def adaptive_min_spp(self) -> int:
-        """Samples per pixel every pixel gets before adaptive sampling may stop it."""
-        return min(self.spp, self.min_spp if self.min_spp is not None else max(16, self.spp // 16))
+    def adaptive_min_spp(self, spp: int | None = None) -> int:
+        """Samples per pixel of the render iteration before adaptive sampling may stop a pixel,
+        for a budget of ``spp`` (default: the spec's)."""
+        spp = self.spp if spp is None else int(spp)
+        return min(spp, self.min_spp if self.min_spp is not None else max(16, spp // 16))
 
     @property
     def aov_samples(self) -> int:

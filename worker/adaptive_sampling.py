@@ -9,10 +9,13 @@ that stopped take no more samples, so a flat wall stops early and a caustic take
 **The error estimate.** For region r of pixels p with n_p samples, per-sample luminance
 variance s_p^2 and mean luminance m_r over the region,
 
-    e_r^2 = mean_p(s_p^2 / n_p) / (m_r^2 + 0.01)
+    e_r^2 = mean_p( (s_p^2 / n_p) / (m_p^2 + 0.01) )
 
-the relMSE that the region's pixels would have against their expectation (relMSE's 0.01 keeps
-black regions from looking infinitely noisy), so a threshold t aims at a relMSE of about t^2.
+with m_p the pixel's mean luminance so far: the relMSE that the region's pixels would have
+against their expectation (relMSE's own 0.01 keeps black pixels from looking infinitely noisy),
+so a threshold t aims at a relMSE of about t^2. (Over the region's mean instead, a region of
+dark and bright pixels stopped while its dark ones were still noisy: on mitsuba-matpreview the
+frame's relMSE at 237 spp per pixel on average was 1.2x a fixed 256 spp frame's.)
 
 **What the estimate of a pixel is, and its bias.** Every pass draws from the same sampler (the
 render iteration's trees and guide, fixed before the iteration), so each sample is an unbiased
@@ -37,17 +40,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from worker.accumulate import LUMINANCE, PixelSums
-from worker.adaptive import RELMSE_EPSILON, region_mean_luminance
+from worker.adaptive import RELMSE_EPSILON
 
 
 def region_relative_error(sums: PixelSums, pixel_region: np.ndarray, num_regions: int) -> np.ndarray:
     """e_r (module docstring) of each region from one iteration's samples."""
     counts = np.maximum(np.broadcast_to(sums.pixel_count, (len(pixel_region),)), 1)
     variance_of_mean = sums.sample_variance() / counts
+    relative = variance_of_mean / ((sums.mean() @ LUMINANCE) ** 2 + RELMSE_EPSILON)
     pixels = np.maximum(np.bincount(pixel_region, minlength=num_regions), 1)
-    mean_variance = np.bincount(pixel_region, weights=variance_of_mean, minlength=num_regions) / pixels
-    region_mean = region_mean_luminance(sums.mean() @ LUMINANCE, pixel_region, num_regions)
-    return np.sqrt(mean_variance / (region_mean ** 2 + RELMSE_EPSILON))
+    return np.sqrt(np.bincount(pixel_region, weights=relative, minlength=num_regions) / pixels)
 
 
 @dataclass
@@ -64,8 +66,8 @@ def sample_adaptively(sums: PixelSums, budget: int, tile_width: int, tile_height
                       pixel_region: np.ndarray, num_regions: int, threshold: float, trace,
                       max_samples: int) -> AdaptiveResult:
     """Add up to ``budget`` samples per pixel to ``sums`` (a tile's render iteration), region by
-    region, while a region's error is above ``threshold``. ``trace(x0, y0, w, h, spp, wavefront,
-    r)`` traces a rectangle of the tile (tile coordinates) for region r and returns its samples
+    region, while a region's error is above ``threshold``. ``trace(x0, y0, w, h, spp, wavefront)``
+    traces a rectangle of the tile (tile coordinates) and returns its samples
     (``WavefrontOutput``: ordered by pixel, ``spp`` each); ``wavefront`` numbers the calls (for
     seeds), each at most ``max_samples`` samples."""
     regions_x = -(-tile_width // region_size)
@@ -73,23 +75,29 @@ def sample_adaptively(sums: PixelSums, budget: int, tile_width: int, tile_height
     taken = 0  # samples per pixel every still-active region has been given by the passes
     error = region_relative_error(sums, pixel_region, num_regions)
     passes = wavefronts = 0
+    regions_y = -(-tile_height // region_size)
     while taken < budget:
-        active = np.flatnonzero(error > threshold)
-        if not len(active):
+        active = error > threshold
+        if not active.any():
             break
         spp = min(sums.count + taken, budget - taken)  # doubling
-        for r in active:
-            ry, rx = divmod(int(r), regions_x)
-            x0, y0 = rx * region_size, ry * region_size
-            w, h = min(region_size, tile_width - x0), min(region_size, tile_height - y0)
+        # One wavefront per row of regions, over the span from its first active region to its
+        # last (a region of 16 x 16 pixels alone makes too small a wavefront: on matpreview they
+        # cost 1.6x a fixed frame's time per sample); the regions inside a span take the pass too.
+        rows = active.reshape(regions_y, regions_x)
+        for ry in np.flatnonzero(rows.any(axis=1)):
+            columns = np.flatnonzero(rows[ry])
+            x0, y0 = int(columns[0]) * region_size, int(ry) * region_size
+            w = min(tile_width, (int(columns[-1]) + 1) * region_size) - x0
+            h = min(region_size, tile_height - y0)
             left = spp
             while left > 0:
                 chunk = min(left, max(1, max_samples // (w * h)))
-                out = trace(x0, y0, w, h, chunk, wavefronts, int(r))
+                out = trace(x0, y0, w, h, chunk, wavefronts)
                 wavefronts += 1
                 _add_rectangle(sums, out, x0, y0, w, h, chunk, tile_width)
                 left -= chunk
-            added[r] += spp
+            added[ry * regions_x + columns[0]: ry * regions_x + columns[-1] + 1] += spp
         taken += spp
         passes += 1
         error = region_relative_error(sums, pixel_region, num_regions)

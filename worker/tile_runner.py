@@ -419,7 +419,7 @@ class FrameRenderer:
             # the regions still too noisy (below).
             first_spp = iteration.spp
             if adaptive_sampling and iteration.final:
-                first_spp = min(iteration.spp, spec.adaptive_min_spp)
+                first_spp = min(iteration.spp, spec.adaptive_min_spp(budget))
             passes = max(1, math.ceil(pixels * first_spp / limit))
             for pass_index, pass_spp in enumerate(split_spp(first_spp, passes)):
                 if pass_spp == 0:
@@ -482,22 +482,24 @@ class FrameRenderer:
                 t0 = time.perf_counter()
                 region_pixel = region_so_far if use_world and it_index > 0 else None
 
-                def trace_region(x0, y0, w, h, n, wavefront, r):
-                    """Region r's rectangle, n samples a pixel, drawn as the iteration's own."""
+                def trace_rectangle(x0, y0, w, h, n, wavefront):
+                    """n samples a pixel of a rectangle of the tile, drawn as the iteration's own."""
                     nonlocal t_compile, t_render, kernels, t_tree
                     count = w * h * n
                     seed = derive_seed(*seed_key, tile.index, it_index, "adaptive", wavefront)
+                    rect_region = pixel_region.reshape(tile.height, tile.width)[y0:y0 + h, x0:x0 + w].ravel()
+                    lane_region = np.repeat(rect_region, n)
                     u = w_guided = None
                     if use_trees:
                         t1 = time.perf_counter()
-                        u, w_guided = draw_guided(forest, np.full(count, r, dtype=pixel_region.dtype), guiding.dims,
-                                                  guiding.guide_prob, seed, guided_trees)
-                        max_weight[r] = max(max_weight[r], float(w_guided.max()))
+                        u, w_guided = draw_guided(forest, lane_region, guiding.dims, guiding.guide_prob, seed,
+                                                  guided_trees)
+                        np.maximum.at(max_weight, rect_region, w_guided.reshape(w * h, n).max(axis=1))
                         t_tree += time.perf_counter() - t1
                     lane_alpha = None
                     if use_world and guided_trees is not None:
-                        lane_alpha = np.full(count, float(guided_trees[r]), np.float32)
-                    lane_pixel = None if region_pixel is None else np.full(count, np.float32(region_pixel[r]))
+                        lane_alpha = guided_trees[lane_region].astype(np.float32)
+                    lane_pixel = None if region_pixel is None else region_pixel[lane_region].astype(np.float32)
                     out = tracer.trace(tile.x0 + x0, tile.y0 + y0, w, h, n, seed & 0xFFFFFFFF, u, w_guided,
                                        world.arrays if use_world else None, lane_alpha, False, lane_pixel)
                     t_compile += out.compile_s
@@ -505,17 +507,20 @@ class FrameRenderer:
                     kernels += out.kernels_compiled
                     bad = ~(np.isfinite(out.rgb).all(axis=1) & np.isfinite(out.record))
                     out.rgb[bad] = 0.0
-                    nonfinite[r] += int(bad.sum())
-                    counts["samples"][r] += count
-                    counts["zero"][r] += int(out.zero_path.sum())
-                    counts["nee"][r] += int(out.nee_count.sum())
-                    counts["nee_zero"][r] += int(out.nee_zero.sum())
+                    nonfinite[:] += np.bincount(lane_region[bad], minlength=num_regions)
+
+                    def region_sum(values):
+                        return np.bincount(lane_region, weights=values, minlength=num_regions).astype(np.int64)
+                    counts["samples"] += np.bincount(lane_region, minlength=num_regions)
+                    counts["zero"] += region_sum(out.zero_path)
+                    counts["nee"] += region_sum(out.nee_count)
+                    counts["nee_zero"] += region_sum(out.nee_zero)
                     return out
 
                 from worker.adaptive_sampling import sample_adaptively
                 adaptive_result = sample_adaptively(
                     pixel_sums[it_index], iteration.spp - first_spp, tile.width, tile.height, R, pixel_region,
-                    num_regions, spec.noise_threshold, trace_region, MAX_WAVEFRONT)
+                    num_regions, spec.noise_threshold, trace_rectangle, MAX_WAVEFRONT)
                 t_adaptive += time.perf_counter() - t0
             if iteration.collect and forest is not None:
                 t0 = time.perf_counter()

@@ -114,10 +114,11 @@ def test_an_animation_reuses_its_key_frames_guide_with_the_pixels_of_the_farms_r
                                  "--tile-size", "16", "--reuse", "previous_frame", "--out", str(out), "--job", "anim"])
     assert result.exit_code == 0, result.output
     stats = json.loads((out / "stats.json").read_text())
-    assert [f["world_guide_reused"] for f in stats["frames"]] == [False, True, True]
-    # Frame 5 as a worker renders it: frame 3's key guide, refreshed over frame 5.
+    # One group of three frames, its key frame the middle one (learnt before frame 3 renders).
+    assert [f["world_guide_reused"] for f in stats["frames"]] == [True, False, True]
+    # Frame 5 as a worker renders it: frame 4's key guide, refreshed over frame 5.
     spec = RenderSpec(spp=16, resolution=(32, 18), tile_size=16, guiding=GuidingSpec(reuse="previous_frame"))
-    key = FrameRenderer(DOOR, spec, {"frame": "3"}).frame_guide(("anim", 3), key_frame=True)
+    key = FrameRenderer(DOOR, spec, {"frame": "4"}).frame_guide(("anim", 4), key_frame=True)
     renderer = FrameRenderer(DOOR, spec, {"frame": "5"})
     guide = renderer.reused_frame_guide(("anim", 5), key)
     tiles = [renderer.render_tile(t, ("anim", 5), frame_guide=guide) for t in split_tiles(32, 18, 16)]

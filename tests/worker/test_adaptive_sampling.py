@@ -32,7 +32,8 @@ SCENE = """<scene version="3.0.0">
 
 def test_the_relative_error_of_a_region_has_known_answers():
     # Two regions of two pixels, 4 samples each: region 0 flat (error 0), region 1's pixels
-    # alternate 0 and 2 in luminance (mean 1, per-sample variance 4/3, of the mean 1/3).
+    # alternate 0 and 2 in luminance (mean 1, per-sample variance 4/3, of the mean 1/3),
+    # relative to each pixel's mean squared (1) plus relMSE's 0.01.
     sums = PixelSums(4)
     grey = np.ones(3)
     samples = np.array([grey] * 8 + [0 * grey, 2 * grey] * 4)
@@ -97,5 +98,6 @@ def test_adaptive_sampling_settings_are_checked():
         RenderSpec(noise_threshold=0.05, guiding=GuidingSpec(combine="inverse_variance"))
     with pytest.raises(ValueError, match="min_spp 128 is above spp 64"):
         RenderSpec(spp=64, min_spp=128, noise_threshold=0.05)
-    assert RenderSpec(spp=1024, noise_threshold=0.05).adaptive_min_spp == 64
-    assert RenderSpec(spp=8, noise_threshold=0.05).adaptive_min_spp == 8
+    assert RenderSpec(spp=1024, noise_threshold=0.05).adaptive_min_spp() == 64
+    assert RenderSpec(spp=8, noise_threshold=0.05).adaptive_min_spp() == 8
+    assert RenderSpec(spp=1, noise_threshold=0.05).adaptive_min_spp(512) == 32  # a benchmark's own budget

@@ -249,7 +249,7 @@ def test_a_reused_guide_is_its_key_frames_refreshed_over_the_frame_with_the_same
     key_renderer, renderer = reuse_renderer(4), reuse_renderer(5)
     key = learn_frame_guide(key_renderer, ("seed", 4), 16, key_frame=True)
     own = learn_frame_guide(key_renderer, ("seed", 4), 16)
-    assert key.records > own.records  # a key frame learns longer (reuse_key_learn_fraction 1/2, not 1/4)
+    assert key.records > own.records  # a key frame learns longer (reuse_key_learn_fraction 1, not 1/4)
     assert key.pays and key.learning_image is not None
 
     reused = refresh_frame_guide(renderer, ("seed", 5), 16, key)
