@@ -240,6 +240,26 @@ def test_frames_that_reuse_a_key_frames_guide_give_the_pixels_of_a_one_process_r
         np.testing.assert_array_equal(frame_pixels(farm, job, frame, tmp_path)[0]["RGB"], rgb.astype(np.float16))
 
 
+def test_an_adaptively_sampled_job_serves_its_spp_heat_map(farm, tmp_path):
+    # noise_threshold: the frame's pixels get their own sample counts (the EXR's spp channel),
+    # its summary says how many, and a heat map of them is served beside the preview.
+    farm.start_worker()
+    spec = {"frames": [5], "spp": 128, "min_spp": 16, "noise_threshold": 0.12, "resolution": [64, 36],
+            "tile_size": 32, "seed": "adaptive"}
+    job = finish(farm, farm.client.submit(DOOR_GAP, spec))
+    assert job["status"] == "done", (job, farm.log_tail())
+    frame = farm.client.job(job["id"])["frames"][0]
+    heat = farm.client.http.get(frame["spp_map"])
+    assert heat.status_code == 200 and heat.headers["content-type"] == "image/png"
+    channels, _ = frame_pixels(farm, job, 5, tmp_path)
+    summary = farm.client.http.get(f"/jobs/{job['id']}/frames/5/stats").json()["summary"]
+    assert summary["spp_min"] == channels["spp"].min() < channels["spp"].max() == summary["spp_max"]
+    # A job without it has no heat map: 404 with the reason.
+    plain = finish(farm, farm.client.submit(DOOR_GAP, {**spec, "noise_threshold": None, "min_spp": None, "spp": 8}))
+    missing = farm.client.http.get(f"/jobs/{plain['id']}/frames/5/spp.png")
+    assert missing.status_code == 404 and "no noise_threshold" in missing.json()["detail"]
+
+
 def test_cancel_mid_job(farm):
     farm.start_worker()
     job = farm.client.submit(DOOR_GAP, {"frames": "1-6", "spp": 64, "resolution": [64, 36], "tile_size": 16})
