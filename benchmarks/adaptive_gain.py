@@ -22,8 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, open_renderer, render_frame  # noqa: E402
-from services.bench.metrics import reference_noise_relmse, relmse  # noqa: E402
+from benchmarks.lib.frames import base_spec, open_renderer, render_frame  # noqa: E402
+from benchmarks.lib.metrics import reference_noise_relmse, relmse  # noqa: E402
 from services.imageio import read_exr  # noqa: E402
 from services.render_spec import GuidingSpec  # noqa: E402
 

@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, open_renderer, render_frame  # noqa: E402
+from benchmarks.lib.frames import base_spec, open_renderer, render_frame  # noqa: E402
 from services.render_spec import GuidingSpec  # noqa: E402
 from worker.accumulate import LUMINANCE  # noqa: E402
 

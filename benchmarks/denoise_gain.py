@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cli.parsing import parse_params, parse_resolution  # noqa: E402
-from services.bench.metrics import relmse  # noqa: E402
+from benchmarks.lib.metrics import relmse  # noqa: E402
 from services.compositor import assemble_frame  # noqa: E402
 from services.denoise import denoise  # noqa: E402
 from services.imageio import read_exr  # noqa: E402

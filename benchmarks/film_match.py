@@ -5,7 +5,7 @@
 Renders a reference with ``mi.render`` (the scene's own film: its size from the KEY=VALUE scene
 parameters, its reconstruction filter), then SEEDS (environment, default 3) frames at SPP each
 of ``mi.render`` and of the farm's Mitsuba ``path`` through its tiles (``pssfarm render
---integrator path``: services.bench.frames.render_frame), and prints each frame's relMSE against
+--integrator path``: benchmarks.lib.frames.render_frame), and prints each frame's relMSE against
 the reference and the ratio of the medians (farm / Mitsuba): 1 when the farm weighs samples as
 Mitsuba's film does; a box filter on a scene that asks for another misses by the filter's bias.
 """
@@ -22,8 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, open_renderer, render_frame, standard_method  # noqa: E402
-from services.bench.metrics import relmse  # noqa: E402
+from benchmarks.lib.frames import base_spec, open_renderer, render_frame, standard_method  # noqa: E402
+from benchmarks.lib.metrics import relmse  # noqa: E402
 from cli.parsing import parse_params  # noqa: E402
 
 SEEDS = int(os.environ.get("SEEDS", "3"))

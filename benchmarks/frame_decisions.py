@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, open_renderer, standard_method  # noqa: E402
+from benchmarks.lib.frames import base_spec, open_renderer, standard_method  # noqa: E402
 from worker.frame_guide import learn_frame_guide  # noqa: E402
 
 

@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/frame_timings.py ../shared/scenes/cornell-box/scene.xml 128x128 256 \\
         'path;relay;rr1:{"preset":"relay","world_rr":1}'
 
-Methods are separated by ';': a standard method name (services.bench.frames.STANDARD_METHODS) or
+Methods are separated by ';': a standard method name (benchmarks.lib.frames.STANDARD_METHODS) or
 a ``NAME:JSON`` variant as ``bench quality --variant`` takes. Each method's scene is loaded
 once, one frame is rendered to warm it (compiles), then two seeded frames are timed; each line
 prints the wall time and the summed tile timings (render_s: kernels, tree_s: PSS trees,
@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, open_renderer, parse_variant, render_frame, standard_method  # noqa: E402
+from benchmarks.lib.frames import base_spec, open_renderer, parse_variant, render_frame, standard_method  # noqa: E402
 
 
 def main() -> None:

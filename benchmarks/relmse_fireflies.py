@@ -26,9 +26,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
-from services.bench.metrics import EPSILON, mape  # noqa: E402
-from services.bench.reference import get_reference  # noqa: E402
+from benchmarks.lib.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
+from benchmarks.lib.metrics import EPSILON, mape  # noqa: E402
+from benchmarks.lib.reference import get_reference  # noqa: E402
 
 EVENT = 1.0  # relative squared error of one pixel in one seed's frame that counts as a firefly
 

@@ -23,8 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
-from services.bench.metrics import mape, relmse  # noqa: E402
+from benchmarks.lib.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
+from benchmarks.lib.metrics import mape, relmse  # noqa: E402
 from cli.parsing import parse_params  # noqa: E402
 from services.imageio import read_exr  # noqa: E402
 

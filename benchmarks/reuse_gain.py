@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from services.bench.frames import base_spec, open_renderer  # noqa: E402
+from benchmarks.lib.frames import base_spec, open_renderer  # noqa: E402
 from services.compositor import assemble_frame  # noqa: E402
 from services.jobs import parse_frames  # noqa: E402
 from services.render_spec import GuidingSpec, reuse_key_frame, reuse_key_frames, split_tiles  # noqa: E402

@@ -1,7 +1,7 @@
 """``pssfarm bench reference | quality | zero-radiance | throughput``: the benchmarks (see BENCHMARKS.md).
 
 The commands parse options, draw rich progress bars and print tables; the work
-is in ``services.bench`` (one module per benchmark). Bad input exits with code 2
+is in ``benchmarks.lib`` (one module per benchmark). Bad input exits with code 2
 and a line that says how to fix it. Settings (variant, threads, data folder)
 come from the environment like every other command (``PSSFARM_*``).
 """
@@ -59,7 +59,7 @@ def _progress():
 
 def _run(work):
     """Run ``work()``; bad input (BenchError) becomes a usage error (exit 2), a Mitsuba failure exit 1."""
-    from services.bench.frames import BenchError
+    from benchmarks.lib.frames import BenchError
     from worker.mitsuba_env import VariantError
 
     try:
@@ -105,7 +105,7 @@ def reference(
 
     Example: pssfarm bench reference --scene ../shared/scenes/veach-ajar/scene.xml --res 160x90 --spp 16384
     """
-    from services.bench.reference import get_reference
+    from benchmarks.lib.reference import get_reference
 
     scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     if spp < 1:
@@ -148,9 +148,9 @@ def quality(
     """
     from rich.table import Table
 
-    from services.bench.frames import base_spec, select_methods
-    from services.bench.quality import run_quality
-    from services.bench.reference import get_reference
+    from benchmarks.lib.frames import base_spec, select_methods
+    from benchmarks.lib.quality import run_quality
+    from benchmarks.lib.reference import get_reference
 
     scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     if seconds <= 0:
@@ -208,8 +208,8 @@ def zero_radiance(
 
     Example: pssfarm bench zero-radiance --scene ../shared/scenes/veach-ajar/scene.xml
     """
-    from services.bench.frames import write_json
-    from services.bench.zero_radiance import markdown_table, run_zero_radiance
+    from benchmarks.lib.frames import write_json
+    from benchmarks.lib.zero_radiance import markdown_table, run_zero_radiance
 
     scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     spp_values = _int_list(spp_list, "--spp-list")
@@ -247,8 +247,8 @@ def throughput(
     """
     from rich.table import Table
 
-    from services.bench.frames import base_spec, standard_method, write_json
-    from services.bench.throughput import farm_job_spec, measure_farm, not_measured, run_throughput
+    from benchmarks.lib.frames import base_spec, standard_method, write_json
+    from benchmarks.lib.throughput import farm_job_spec, measure_farm, not_measured, run_throughput
 
     scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     if spp < 1 or repeats < 1:

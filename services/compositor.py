@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from services.imageio import software, write_exr, write_heatmap_png, write_preview_png
-from worker.film_filter import develop
-from worker.tile_result import FRAME_DECISION_KEYS, TileResult
+from services.tile_result import FRAME_DECISION_KEYS, TileResult, develop
 
 
 class AssembledFrame(tuple):
@@ -189,7 +188,7 @@ def write_frame(out_dir: str | Path, frame: int, rgb: np.ndarray, spp: np.ndarra
     and, where its tiles said, the film's reconstruction filter (``pssfarm_film_filter``). Its
     channels are the film's ``pixel_format`` (with ``alpha``), its type the film's
     ``component_format`` unless ``half`` says (True: half floats, False: float32), as the tiles
-    reported them (worker.film_format; rgb in float32 where they did not). ``aovs`` (channel name
+    reported them (services.film_format; rgb in float32 where they did not). ``aovs`` (channel name
     -> (H, W)) become layers of the EXR; with ``denoise`` the beauty denoised with the albedo and
     normal AOVs (services/denoise.py) is the ``denoised`` layer and has a preview of its own, and
     the stats' summary says how long it took (``denoise_s``). The summary has the spp each pixel

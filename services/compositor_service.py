@@ -24,7 +24,7 @@ from services.compositor import assemble_frame, write_frame
 from services.farm import Farm, job_dir
 from services.jobs import JobRecord, JobStatus, lua
 from services.queue import ensure_group
-from worker.tile_result import TileResult
+from services.tile_result import TileResult
 
 log = logging.getLogger("pssfarm.compositor")
 

@@ -1,7 +1,7 @@
 """Reading and writing frames: OpenEXR (the product) and a tonemapped PNG preview.
 
 A frame EXR holds the film's colour channels (R, G, B by default; with its ``pixel_format``
-R, G, B, A or Y (A) or X, Y, Z (A): worker.film_format) in float32, or half when asked, ``variance``
+R, G, B, A or Y (A) or X, Y, Z (A): services.film_format) in float32, or half when asked, ``variance``
 (the variance of each pixel's mean, from its own samples) and ``spp`` (samples
 that reached the pixel), plus pssfarm header attributes (job id, frame, spp,
 guiding settings as JSON, render time, the software that rendered it), ZIP-compressed unless
@@ -44,13 +44,13 @@ def write_exr(path: str | Path, rgb: np.ndarray, variance: np.ndarray, spp: np.n
               alpha: np.ndarray | None = None, pixel_format: str = "rgb",
               layers: dict[str, np.ndarray] | None = None) -> None:
     """Write a frame. ``rgb`` (linear sRGB) is (H, W, 3); ``variance``, ``spp`` and ``alpha``
-    (None: opaque) are (H, W); ``pixel_format`` one of worker.film_format.CHANNELS' names
+    (None: opaque) are (H, W); ``pixel_format`` one of services.film_format.CHANNELS' names
     decides the colour channels; ``compression`` one of :data:`COMPRESSIONS`. ``layers`` maps
     more channels, named ``layer.channel`` as OpenEXR's layers are (``albedo.R``, ``depth.Z``,
     ``denoised.G``), to (H, W) arrays: in the colour channels' type, except the AOVs that keep
     float32 (``services.render_spec.AOVS``: depth, position)."""
     from services.render_spec import AOVS
-    from worker.film_format import CHANNELS, film_channels
+    from services.film_format import CHANNELS, film_channels
 
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:

@@ -39,7 +39,7 @@ from services.jobs import JobRecord
 from services.logs import tile_fields
 from services.queue import ClaimOutcome, HeartbeatOutcome, SubmitOutcome, Task
 from services.render_spec import reuse_key_frame
-from worker.tile_result import TileResult
+from services.tile_result import TileResult
 
 log = logging.getLogger("pssfarm.worker")
 

@@ -31,6 +31,8 @@ import time
 
 import numpy as np
 
+from services.tile_result import develop  # noqa: F401 - the film's development lives with the wire format
+
 # Samples whose filter weights are evaluated in one Dr.Jit call, and whose taps are multiplied out
 # at once (small enough to stay in cache: multiplying out the taps of 4M gaussian-filtered samples
 # took 0.8 s as one batch, 0.2 s in batches of 32K, in a throw-away timing on random samples).
@@ -181,13 +183,3 @@ class ChannelSums:
                 target = (slice(first_row + dy, first_row + dy + rows), slice(dx, dx + self.width))
                 self.values[target] += patches[:, :, dy, dx, :channels]
                 self.weight[target] += patches[:, :, dy, dx, channels]
-
-
-def develop(value_sum: np.ndarray, weight_sum: np.ndarray) -> np.ndarray:
-    """Pixel values from weighted sums, as Mitsuba develops a film: sum / weight, 0 where the
-    weight is 0; ``value_sum`` is (H, W, channels) or (H, W) like ``weight_sum``."""
-    has = weight_sum != 0.0
-    safe = np.where(has, weight_sum, 1.0)
-    if value_sum.ndim > weight_sum.ndim:
-        has, safe = has[..., None], safe[..., None]
-    return np.where(has, value_sum / safe, 0.0)

@@ -34,7 +34,7 @@ from worker.accumulate import LUMINANCE, PixelSums, combine, combine_alpha, comb
 from worker.adaptive import decide, region_errors, region_mean_luminance
 from worker.guided_samples import draw_guided
 from worker.schedule import plan_iterations
-from worker.tile_result import TileResult
+from services.tile_result import TileResult
 
 # Largest wavefront traced at once (samples); bigger tiles * spp go in passes.
 MAX_WAVEFRONT = 1 << 22
@@ -138,7 +138,7 @@ class FrameRenderer:
         # The film's reconstruction filter: samples are weighed as Mitsuba's film would weigh them.
         from worker.film_filter import FilmFilter
         self.film_filter = FilmFilter.of_film(film)
-        from worker.film_format import FilmFormat
+        from services.film_format import FilmFormat
         self.film_format = FilmFormat.of_film(film)  # the EXR's channels and their type
         self.max_depth = spec.max_depth if spec.max_depth is not None else (_scene_max_depth(self.scene) or 8)
         guiding = spec.guiding

@@ -8,7 +8,7 @@ import numpy as np
 
 from services.jobs import JobRecord, SceneRef, new_job_id
 from services.render_spec import RenderSpec, Tile
-from worker.tile_result import TileResult
+from services.tile_result import TileResult
 
 
 def make_record(frames=(1,), size=(32, 18), tile_size=16, priority="normal", **spec) -> JobRecord:

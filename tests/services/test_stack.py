@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from services import keys
-from services.bench.throughput import farm_job_spec, measure_farm
+from benchmarks.lib.throughput import farm_job_spec, measure_farm
 from services.client import FarmClient
 from services.render_spec import RenderSpec
 from tests.conftest import child_env, free_port, pssfarm, start_up

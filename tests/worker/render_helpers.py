@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.bench.metrics import relmse  # noqa: F401 - re-exported for the tests
+from benchmarks.lib.metrics import relmse  # noqa: F401 - re-exported for the tests
 from services.render_spec import RenderSpec, split_tiles
 from worker.accumulate import LUMINANCE
 from worker.tile_runner import FrameRenderer

@@ -9,13 +9,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.bench.metrics import relmse
+from benchmarks.lib.metrics import relmse
 from services.compositor import assemble_frame, write_frame
 from services.imageio import read_exr
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from tests.worker.render_helpers import SCENES
 from worker.mitsuba_env import init_mitsuba
-from worker.tile_result import TileResult
+from services.tile_result import TileResult
 from worker.tile_runner import FrameRenderer
 
 mi = init_mitsuba("llvm_ad_rgb", 0)

@@ -12,7 +12,7 @@ import pytest
 from services.compositor import assemble_frame
 from services.render_spec import GuidingSpec, RenderSpec, Tile, split_tiles
 from worker.mitsuba_env import init_mitsuba
-from worker.tile_result import TileResult
+from services.tile_result import TileResult
 
 mi = init_mitsuba("llvm_ad_rgb", 0)
 

@@ -86,7 +86,7 @@ def test_a_resolution_renders_the_scene_as_if_its_film_had_that_size():
     (within 30%); the square view squeezed into 2:1 would miss by far more."""
     import mitsuba as mi
 
-    from services.bench.metrics import relmse
+    from benchmarks.lib.metrics import relmse
 
     direct = SCENES / "direct" / "scene.xml"
     renderer = FrameRenderer(direct, RenderSpec(resolution=(32, 16), spp=256, tile_size=8, integrator="path",

@@ -8,7 +8,7 @@ and NEE sub-paths. Reported: the rendering (final) iteration of the guided frame
 the whole unguided frame (its only iteration), and for context the guided frame's
 first collection iteration (still uniform: it should match unguided). Each is the
 sample-weighted mean over the 16x16 guiding regions
-(:func:`services.bench.metrics.region_ratio`).
+(:func:`benchmarks.lib.metrics.region_ratio`).
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from __future__ import annotations
 import datetime as _dt
 from pathlib import Path
 
-from services.bench import metrics
-from services.bench.frames import BenchError, base_spec, machine_info, open_renderer, render_frame
+from benchmarks.lib import metrics
+from benchmarks.lib.frames import BenchError, base_spec, machine_info, open_renderer, render_frame
 
 SCHEMA = "pssfarm.bench.zero_radiance/1"
 DEFAULT_SPP = (64, 128, 256, 512, 1024, 2048, 4096)

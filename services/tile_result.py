@@ -83,3 +83,13 @@ class TileResult:
             return cls(tile=Tile(**meta["tile"]), rgb=archive["rgb"], spp=archive["spp"],
                        variance=archive["variance"], regions=meta["regions"], timings=meta["timings"],
                        margin=int(meta.get("margin", 0)), aov_channels=meta.get("aov_channels"), **sums)
+
+
+def develop(value_sum: np.ndarray, weight_sum: np.ndarray) -> np.ndarray:
+    """Pixel values from weighted sums, as Mitsuba develops a film: sum / weight, 0 where the
+    weight is 0; ``value_sum`` is (H, W, channels) or (H, W) like ``weight_sum``."""
+    has = weight_sum != 0.0
+    safe = np.where(has, weight_sum, 1.0)
+    if value_sum.ndim > weight_sum.ndim:
+        has, safe = has[..., None], safe[..., None]
+    return np.where(has, value_sum / safe, 0.0)

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
-from worker.tile_result import FRAME_DECISION_KEYS
+from services.tile_result import FRAME_DECISION_KEYS
 
 STANDARD_METHODS = ("path", "unguided", "guided", "unguided_nonee1", "guided_nonee1", "farm", "relay")
 THROUGHPUT_METHODS = ("path", "unguided", "guided", "relay")

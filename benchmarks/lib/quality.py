@@ -18,7 +18,7 @@ of a shared machine hits every method's rung alike. For each method:
 The curve is [[time_s, relmse], ...] over the rungs. The error at exactly T
 (``relmse_at_budget``) is the last rung's, moved to T as an unbiased method's error
 moves: its own part (above the reference's noise) falls as 1/time
-(:func:`services.bench.metrics.unbiased_at`). (Until 2026-12-16 it used the slope
+(:func:`benchmarks.lib.metrics.unbiased_at`). (Until 2026-12-16 it used the slope
 between the last two rungs, clipped to [-2, 0]: on a machine where the budget falls
 between two rungs that slope's noise moved one seed's ratio 1.4-2.4; ``slope`` is
 still reported.) ``spp``, ``time_s``,
@@ -33,11 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-from services.bench import metrics
-from services.bench.frames import BenchError, Method, machine_info, open_renderer, render_frame, write_json
-from services.bench.reference import Reference
+from benchmarks.lib import metrics
+from benchmarks.lib.frames import BenchError, Method, machine_info, open_renderer, render_frame, write_json
+from benchmarks.lib.reference import Reference
 from services.imageio import write_exr
-from worker.tile_result import FRAME_DECISION_KEYS
+from services.tile_result import FRAME_DECISION_KEYS
 
 SCHEMA = "pssfarm.bench.quality/1"
 GROWTH = 2  # spp factor between rungs
@@ -124,7 +124,7 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
     (``vs_path_median``, ``vs_path_min``, ``vs_path_max``): one ladder's ratio moves by 10-25%
     on a shared 2-core machine, the median of K moves much less.
     """
-    from services.bench import plots as figures
+    from benchmarks.lib import plots as figures
 
     if seconds <= 0:
         raise BenchError(f"--seconds {seconds}: give a positive budget, e.g. --seconds 30")

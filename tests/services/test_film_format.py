@@ -12,7 +12,7 @@ from worker.mitsuba_env import init_mitsuba
 
 mi = init_mitsuba("llvm_ad_rgb", 0)
 
-from worker.film_format import FilmFormat  # noqa: E402
+from services.film_format import FilmFormat  # noqa: E402
 
 SPHERE = """<scene version="3.0.0">
     <integrator type="path"><integer name="max_depth" value="3"/></integrator>

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.bench import metrics
+from benchmarks.lib import metrics
 from services.imageio import tonemap
 
 

@@ -28,7 +28,7 @@ import statistics
 import time
 from pathlib import Path
 
-from services.bench.frames import (THROUGHPUT_METHODS, BenchError, base_spec, machine_info, open_renderer,
+from benchmarks.lib.frames import (THROUGHPUT_METHODS, BenchError, base_spec, machine_info, open_renderer,
                                    render_frame, standard_method)
 
 SCHEMA = "pssfarm.bench.throughput/1"

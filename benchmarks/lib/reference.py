@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.bench.frames import base_spec, open_renderer, render_frame, standard_method
+from benchmarks.lib.frames import base_spec, open_renderer, render_frame, standard_method
 from services.imageio import read_exr, write_exr
 
 REFERENCE_SEED = ("bench-reference", 0)  # no method's rung uses this job key
