@@ -112,6 +112,12 @@ def wait_until(predicate, timeout_s: float, farm: E2EFarm, what: str):
     pytest.fail(f"timed out waiting for {what}\n{farm.log_tail()}")
 
 
+def start_two_workers(farm: E2EFarm) -> None:
+    farm.start_worker()
+    farm.start_worker()
+    wait_until(lambda: len(farm.live_workers()) == 2, 30, farm, "two workers")
+
+
 def finish(farm: E2EFarm, job: dict, timeout_s: float = 90) -> dict:
     wait_until(lambda: farm.client.job(job["id"])["status"] not in ("queued", "running"), timeout_s, farm,
                f"job {job['id']} to end")
@@ -182,9 +188,7 @@ def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_rend
     guiding = {"preset": "relay", "world_scope": "frame", "world_cells": 8, "world_min_records": 4}
     spec = {"frames": [5], "spp": 16, "resolution": [64, 36], "tile_size": 16, "seed": "shared-guide",
             "guiding": guiding}
-    farm.start_worker()
-    farm.start_worker()
-    wait_until(lambda: len(farm.live_workers()) == 2, 30, farm, "two workers")
+    start_two_workers(farm)
     job = finish(farm, farm.client.submit(DOOR_GAP, spec))
     assert job["status"] == "done", (job, farm.log_tail())
     learnt = f"job {job['id']} frame 5: learnt the frame's world guide"
@@ -210,9 +214,7 @@ def test_frames_that_reuse_a_key_frames_guide_give_the_pixels_of_a_one_process_r
                "reuse_frames": 2}
     spec = {"frames": "1-3", "spp": 16, "resolution": [32, 18], "tile_size": 16, "seed": "reuse",
             "guiding": guiding}
-    farm.start_worker()
-    farm.start_worker()
-    wait_until(lambda: len(farm.live_workers()) == 2, 30, farm, "two workers")
+    start_two_workers(farm)
     job = finish(farm, farm.client.submit(DOOR_GAP, spec))
     assert job["status"] == "done", (job, farm.log_tail())
     logs = "".join(log.read_text() for log in set(farm.logs) if log.exists())
