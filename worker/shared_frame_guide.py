@@ -60,8 +60,11 @@ class SharedFrameGuides:
                 self._held_locks.add(lock_key)
                 try:
                     started = time.perf_counter()
-                    guide = renderer.frame_guide(seed_key) if learn is None else learn()
-                    renderer.keep_frame_guide(seed_key, guide)
+                    # (renderer.frame_guide keeps what it learns; another learner's guide is kept here)
+                    if learn is None:
+                        guide = renderer.frame_guide(seed_key)
+                    else:
+                        guide = renderer.keep_frame_guide(seed_key, learn())
                     blob = guide.to_bytes()
                     self.r.set(guide_key, blob, ex=GUIDE_TTL_S)
                     self.learnt += 1

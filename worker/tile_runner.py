@@ -420,50 +420,56 @@ class FrameRenderer:
             first_spp = iteration.spp
             if adaptive_sampling and iteration.final:
                 first_spp = min(iteration.spp, spec.adaptive_min_spp(budget))
+
+            def trace_rectangle(x0: int, y0: int, w: int, h: int, n: int, seed: int):
+                """n samples a pixel of a rectangle of the tile (tile coordinates; the whole tile
+                in the iteration's own passes, a row of regions in adaptive sampling's), drawn with
+                this iteration's sampler. NaN/Inf estimates are replaced by 0 and counted, never
+                written or recorded; the per-region counts are added. Returns (the trace's output,
+                each sample's region, the guided numbers or None)."""
+                nonlocal t_compile, t_render, kernels, t_tree
+                rect_region = pixel_region if (w, h) == (tile.width, tile.height) else \
+                    pixel_region.reshape(tile.height, tile.width)[y0:y0 + h, x0:x0 + w].ravel()
+                # Samples are ordered by pixel: per-pixel sums are row sums of (pixels, n) views.
+                lane_region = np.repeat(rect_region, n)
+                u = w_guided = None
+                if use_trees:
+                    t0 = time.perf_counter()
+                    u, w_guided = draw_guided(forest, lane_region, guiding.dims, guiding.guide_prob, seed,
+                                              guided_trees)
+                    np.maximum.at(max_weight, rect_region, w_guided.reshape(len(rect_region), n).max(axis=1))
+                    t_tree += time.perf_counter() - t0
+                lane_alpha = None
+                if use_world and guided_trees is not None:  # adaptive: regions that did not gain
+                    lane_alpha = guided_trees[lane_region].astype(np.float32)
+                elif use_world and adaptive and it_index == 0:
+                    # Adaptive guiding measures the uniform first iteration against a guided one:
+                    # a guide learnt before the tile (world_scope frame) sits this one out.
+                    lane_alpha = np.zeros(len(lane_region), np.float32)
+                lane_pixel = None
+                if use_world and it_index > 0:  # guide-driven Russian roulette: the region's mean so far
+                    lane_pixel = region_so_far[lane_region].astype(np.float32)
+                out = tracer.trace(tile.x0 + x0, tile.y0 + y0, w, h, n, seed & 0xFFFFFFFF, u, w_guided,
+                                   world.arrays if use_world else None, lane_alpha, collect_world, lane_pixel)
+                t_compile += out.compile_s
+                t_render += out.kernel_s - out.compile_s
+                kernels += out.kernels_compiled
+                bad = ~(np.isfinite(out.rgb).all(axis=1) & np.isfinite(out.record))
+                if bad.any():
+                    out.rgb[bad] = 0.0
+                    out.record[bad] = 0.0
+                    nonfinite[:] += np.bincount(lane_region[bad], minlength=num_regions)
+                counts["samples"] += n * np.bincount(rect_region, minlength=num_regions)
+                for name, values in (("zero", out.zero_path), ("nee", out.nee_count), ("nee_zero", out.nee_zero)):
+                    counts[name] += np.bincount(lane_region, weights=values, minlength=num_regions).astype(np.int64)
+                return out, lane_region, u
+
             passes = max(1, math.ceil(pixels * first_spp / limit))
             for pass_index, pass_spp in enumerate(split_spp(first_spp, passes)):
                 if pass_spp == 0:
                     continue
                 seed = derive_seed(*seed_key, tile.index, it_index, pass_index)
-                # Samples are ordered by pixel: per-pixel sums are row sums of (pixels, spp) views,
-                # and per-region sums are bincounts over pixels (much cheaper than over samples).
-                tree_ids = np.repeat(pixel_region, pass_spp)
-
-                u = w = None
-                if use_trees:
-                    t0 = time.perf_counter()
-                    u, w = draw_guided(forest, tree_ids, guiding.dims, guiding.guide_prob, seed, guided_trees)
-                    np.maximum.at(max_weight, pixel_region, w.reshape(pixels, pass_spp).max(axis=1))
-                    t_tree += time.perf_counter() - t0
-
-                lane_alpha = None
-                if use_world and guided_trees is not None:  # adaptive: regions that did not gain
-                    lane_alpha = np.repeat(guided_trees[pixel_region].astype(np.float32), pass_spp)
-                elif use_world and adaptive and it_index == 0:
-                    # Adaptive guiding measures the uniform first iteration against a guided one:
-                    # a guide learnt before the tile (world_scope frame) sits this one out.
-                    lane_alpha = np.zeros(pixels * pass_spp, np.float32)
-                lane_pixel = None
-                if use_world and it_index > 0:  # guide-driven Russian roulette: the region's mean so far
-                    lane_pixel = np.repeat(region_so_far[pixel_region].astype(np.float32), pass_spp)
-                out = tracer.trace(tile.x0, tile.y0, tile.width, tile.height, pass_spp,
-                                   seed & 0xFFFFFFFF, u, w, world.arrays if use_world else None,
-                                   lane_alpha, collect_world, lane_pixel)
-                t_compile += out.compile_s
-                t_render += out.kernel_s - out.compile_s
-                kernels += out.kernels_compiled
-
-                # NaN/Inf estimates are replaced by 0 and counted, never written or recorded.
-                bad = ~(np.isfinite(out.rgb).all(axis=1) & np.isfinite(out.record))
-                if bad.any():
-                    out.rgb[bad] = 0.0
-                    out.record[bad] = 0.0
-                    nonfinite += np.bincount(tree_ids[bad], minlength=num_regions)
-
-                counts["samples"] += pass_spp * region_pixels
-                counts["zero"] += per_region(out.zero_path, pass_spp).astype(np.int64)
-                counts["nee"] += per_region(out.nee_count, pass_spp).astype(np.int64)
-                counts["nee_zero"] += per_region(out.nee_zero, pass_spp).astype(np.int64)
+                out, tree_ids, u = trace_rectangle(0, 0, tile.width, tile.height, pass_spp, seed)
 
                 if iteration.collect and forest is not None:
                     t0 = time.perf_counter()
@@ -480,47 +486,15 @@ class FrameRenderer:
                 pixel_sums[it_index].add(out.rgb, pass_spp, out.film_offset, out.alpha)
             if adaptive_sampling and iteration.final and iteration.spp > first_spp:
                 t0 = time.perf_counter()
-                region_pixel = region_so_far if use_world and it_index > 0 else None
 
-                def trace_rectangle(x0, y0, w, h, n, wavefront):
-                    """n samples a pixel of a rectangle of the tile, drawn as the iteration's own."""
-                    nonlocal t_compile, t_render, kernels, t_tree
-                    count = w * h * n
+                def trace_adaptive(x0, y0, w, h, n, wavefront):
                     seed = derive_seed(*seed_key, tile.index, it_index, "adaptive", wavefront)
-                    rect_region = pixel_region.reshape(tile.height, tile.width)[y0:y0 + h, x0:x0 + w].ravel()
-                    lane_region = np.repeat(rect_region, n)
-                    u = w_guided = None
-                    if use_trees:
-                        t1 = time.perf_counter()
-                        u, w_guided = draw_guided(forest, lane_region, guiding.dims, guiding.guide_prob, seed,
-                                                  guided_trees)
-                        np.maximum.at(max_weight, rect_region, w_guided.reshape(w * h, n).max(axis=1))
-                        t_tree += time.perf_counter() - t1
-                    lane_alpha = None
-                    if use_world and guided_trees is not None:
-                        lane_alpha = guided_trees[lane_region].astype(np.float32)
-                    lane_pixel = None if region_pixel is None else region_pixel[lane_region].astype(np.float32)
-                    out = tracer.trace(tile.x0 + x0, tile.y0 + y0, w, h, n, seed & 0xFFFFFFFF, u, w_guided,
-                                       world.arrays if use_world else None, lane_alpha, False, lane_pixel)
-                    t_compile += out.compile_s
-                    t_render += out.kernel_s - out.compile_s
-                    kernels += out.kernels_compiled
-                    bad = ~(np.isfinite(out.rgb).all(axis=1) & np.isfinite(out.record))
-                    out.rgb[bad] = 0.0
-                    nonfinite[:] += np.bincount(lane_region[bad], minlength=num_regions)
-
-                    def region_sum(values):
-                        return np.bincount(lane_region, weights=values, minlength=num_regions).astype(np.int64)
-                    counts["samples"] += np.bincount(lane_region, minlength=num_regions)
-                    counts["zero"] += region_sum(out.zero_path)
-                    counts["nee"] += region_sum(out.nee_count)
-                    counts["nee_zero"] += region_sum(out.nee_zero)
-                    return out
+                    return trace_rectangle(x0, y0, w, h, n, seed)[0]
 
                 from worker.adaptive_sampling import sample_adaptively
                 adaptive_result = sample_adaptively(
                     pixel_sums[it_index], iteration.spp - first_spp, tile.width, tile.height, R, pixel_region,
-                    num_regions, spec.noise_threshold, trace_rectangle, MAX_WAVEFRONT)
+                    num_regions, spec.noise_threshold, trace_adaptive, MAX_WAVEFRONT)
                 t_adaptive += time.perf_counter() - t0
             if iteration.collect and forest is not None:
                 t0 = time.perf_counter()
