@@ -45,3 +45,25 @@ def test_cancel_only_active_jobs(farm):
         farm.jobs.get("nope")
     assert [s.record.id for s in farm.jobs.list()] == [record.id]
     assert farm.jobs.list(status=JobStatus.running) == []
+
+
+def test_a_key_frames_guide_outlives_its_frame_until_the_job_ends(farm):
+    # reuse: frames 1-4 in groups of 2, key frames 1 and 3 (the first of each). Compositing a
+    # frame purges its own guide, but not a key frame's, which its group's frames still read;
+    # the job's end purges those.
+    from services import keys
+    from services.render_spec import GuidingSpec
+
+    record = make_record(frames=(1, 2, 3, 4), guiding=GuidingSpec(reuse="previous_frame", reuse_frames=2,
+                                                                  reuse_key="first"))
+    for frame in record.frames:
+        farm.redis.set(keys.frame_guide(record.id, frame), "guide")
+    farm.jobs.purge_tiles(record, [1, 2])
+    assert [farm.redis.exists(keys.frame_guide(record.id, f)) for f in (1, 2, 3, 4)] == [1, 0, 1, 1]
+    farm.jobs.purge_reused_guides(record)
+    assert [farm.redis.exists(keys.frame_guide(record.id, f)) for f in (1, 2, 3, 4)] == [0, 0, 0, 1]
+    # Without reuse a frame's guide goes with its frame.
+    plain = make_record(frames=(1, 2))
+    farm.redis.set(keys.frame_guide(plain.id, 1), "guide")
+    farm.jobs.purge_tiles(plain, [1])
+    assert not farm.redis.exists(keys.frame_guide(plain.id, 1))

@@ -97,5 +97,8 @@ def test_a_scene_without_emitters_skips_guiding_and_is_black(tmp_path):
         '<emitter type="constant"><rgb name="radiance" value="0.25, 0.5, 0.75"/></emitter>', ""))
     renderer = FrameRenderer(path, RenderSpec(spp=8, tile_size=32))
     assert renderer.features.emitters == 0 and renderer.features.skips == ["guiding and NEE: the scene has no emitter"]
+    assert renderer.features.nothing_to_guide and not renderer.frame_scoped_world
     result = renderer.render_tile(split_tiles(96, 64, 32)[1], ("dark", 0))
     assert (result.rgb == 0).all()
+    assert result.timings["frame_guide_s"] == 0.0  # no learning pass
+    assert all(region["iterations"][-1]["sampler"] == "path" for region in result.regions)
