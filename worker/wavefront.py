@@ -150,7 +150,6 @@ class WavefrontTracer:
         # 64 recordings and printed it once per re-recording).
         self._body = dr.freeze(_trace_body, limit=RECORDINGS, warn_after=1 << 30) if freeze else _trace_body
         self._emitter_table = None  # the light guide's view of the scene's emitters, read on first use
-        self._lambertian_table = None  # which BSDFs the world guide's vertices evaluate without a call
         # A callable asked before every wavefront launch (FrameRenderer.interruptible): True
         # stops the work with WavefrontInterrupted, so a cancelled job's tile ends within one pass.
         self.interrupt = None
@@ -185,11 +184,8 @@ class WavefrontTracer:
             if world.lights is not None and self._emitter_table is None:
                 from worker.integrators.light_guide_kernel import EmitterTable
                 self._emitter_table = EmitterTable.of(self.scene)
-            if self._lambertian_table is None:
-                from worker.integrators.world_guide_kernel import LambertianTable
-                self._lambertian_table = LambertianTable.of(self.scene)
             world_inputs = kernel_inputs(world, alpha, pixel, host_buffers, _jit_float, _jit_uint,
-                                         self._emitter_table, self._lambertian_table)
+                                         self._emitter_table)
         collect_world = bool(collect_world and world is not None)
         args = (self.scene, self.sensor, self.integrator, self.sampler, n, _opaque_u32(seed), _opaque_u32(spp),
                 _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),

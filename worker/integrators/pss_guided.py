@@ -42,11 +42,6 @@ Primary sample space guided path tracer (``pss_guided``)
  * - world_record_depths
    - |int|
    - K: world-guide records are kept for the first K vertices of a path (Default: 4)
- * - lambertian_shortcut
-   - |bool|
-   - At a Lambertian vertex whose direction came from the world guide, take f and the BSDF
-     density there from the BSDF sample already taken instead of a second BSDF call (the same
-     pixels to float rounding; off for tests and timings) (Default: true)
  * - every_shadow_ray
    - |bool|
    - Cast NEE's shadow ray for every emitter sample, as Mitsuba's ``path`` does, instead of only
@@ -224,7 +219,6 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         self.world_resolution = props.get("world_resolution", 16)
         self.world_record_depths = props.get("world_record_depths", 4)
         self.every_shadow_ray = props.get("every_shadow_ray", False)
-        self.lambertian_shortcut = props.get("lambertian_shortcut", True)
         if self.max_depth < 0 and self.max_depth != -1:
             raise ValueError("max_depth must be -1 (infinite) or >= 0")
         if self.dims_per_bounce not in (2, 3):
@@ -387,18 +381,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
                     mixed = alpha > 0.0
                     pick_guide = mixed & (u_sel < alpha)
                     d_guide = wg.sample(world, cell, u_dir, R, pick_guide)
-                    d_guide_local = si.to_local(d_guide)
-                    # A Lambertian BSDF's f and density at the guide's direction follow from the
-                    # BSDF sample taken above (its weight is the albedo): no second BSDF call.
-                    lambert = mi.Bool(False)
-                    if dr.hint(self.lambertian_shortcut, mode="scalar"):
-                        lambert = wg.lambertian(world, bsdf, pick_guide)
-                    f_guide, pdf_bsdf_guide = bsdf.eval_pdf(bsdf_ctx, si, d_guide_local, pick_guide & ~lambert)
-                    if dr.hint(self.lambertian_shortcut, mode="scalar"):
-                        f_lambert, pdf_lambert = wg.lambertian_eval_pdf(
-                            si, d_guide_local, bsdf_weight, mi.has_flag(flags, mi.BSDFFlags.BackSide))
-                        f_guide = dr.select(lambert, f_lambert, f_guide)
-                        pdf_bsdf_guide = dr.select(lambert, pdf_lambert, pdf_bsdf_guide)
+                    f_guide, pdf_bsdf_guide = bsdf.eval_pdf(bsdf_ctx, si, si.to_local(d_guide), pick_guide)
 
                     # NEE is weighed against the mixture's density at the emitter direction.
                     bsdf_pdf_em = dr.select(mixed, alpha * wg.pdf(world, cell, ds.d, R, mixed & active_em)

@@ -8,8 +8,6 @@ scalars (:func:`kernel_inputs`), all of fixed size, so one frozen kernel serves 
 from __future__ import annotations
 
 import math
-import re
-from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
@@ -19,58 +17,18 @@ INV_FOUR_PI = 1.0 / (4.0 * math.pi)
 INV_TWO_PI = 1.0 / (2.0 * math.pi)
 
 
-@dataclass(frozen=True)
-class LambertianTable:
-    """Which of a scene's BSDFs are Lambertian, by Dr.Jit registry id (as a BSDF pointer array
-    holds them): Mitsuba's ``diffuse``, alone or on both sides of a ``twosided``. For these the
-    kernel knows f and the BSDF's density in any direction from the BSDF sample it already took
-    (f cos = albedo |cos| / pi on the side the path arrived on, the sample's weight being the
-    albedo), so a direction drawn from the world guide needs no second BSDF call.
-
-    Anything else (a bump or normal map, which tilts the frame; a blend, whose sample weight is
-    one component's albedo; a mask; a plastic) is evaluated by Mitsuba, as before."""
-
-    of_id: np.ndarray   # (largest id + 1,) uint32: 1 for a Lambertian BSDF, 0 otherwise and for id 0
-
-    @staticmethod
-    def is_lambertian(bsdf) -> bool:
-        name = bsdf.class_name()
-        if name == "SmoothDiffuse":
-            return True
-        if name == "TwoSidedBRDF":
-            # The nested BSDFs are only visible in the description: "brdf[0] = SmoothDiffuse[...".
-            sides = re.findall(r"brdf\[\d\] = (\w+)\[", str(bsdf))
-            return len(sides) == 2 and all(side == "SmoothDiffuse" for side in sides)
-        return False
-
-    @classmethod
-    def of(cls, scene) -> "LambertianTable":
-        bsdfs = [shape.bsdf() for shape in scene.shapes() if shape.bsdf() is not None]
-        ids = [int(dr.reinterpret_array(mi.UInt32, mi.BSDFPtr(bsdf))[0]) for bsdf in bsdfs]
-        of_id = np.zeros(max(ids, default=0) + 1, dtype=np.uint32)
-        for bsdf_id, bsdf in zip(ids, bsdfs):
-            of_id[bsdf_id] = 1 if cls.is_lambertian(bsdf) else 0
-        return cls(of_id)
-
-
 def kernel_inputs(arrays, lane_alpha: np.ndarray, lane_pixel: np.ndarray, keep_alive: list, to_float,
-                  to_uint, emitters=None, lambertian: LambertianTable | None = None) -> dict:
+                  to_uint, emitters=None) -> dict:
     """The dict ``pss_guided.sample_guided(world=...)`` reads: guide arrays and the grid layout,
     and the light guide's (``worker.integrators.light_guide_kernel``, with the scene's
-    ``EmitterTable`` ``emitters``) when the guide has one; ``lambertian`` (the scene's
-    :class:`LambertianTable`) lets Lambertian vertices skip the guide direction's BSDF call."""
+    ``EmitterTable`` ``emitters``) when the guide has one."""
     layout = arrays.layout
-    shortcut = {}
-    if lambertian is not None:
-        shortcut = {"lambertian_of_id": to_uint(lambertian.of_id, keep_alive),
-                    "lambertian_ids_max": len(lambertian.of_id) - 1}
     lights = {}
     if arrays.lights is not None:
         from worker.integrators.light_guide_kernel import kernel_inputs as light_inputs
         lights = light_inputs(emitters, arrays.lights, keep_alive, to_float, to_uint)
     return {
         **lights,
-        **shortcut,
         "directions": bool(arrays.directions),
         "compare_lights": bool(arrays.compare_lights),
         "every_shadow_ray": bool(arrays.every_shadow_ray),
@@ -149,26 +107,6 @@ def sample(world: dict, cell: mi.UInt32, u: mi.Point2f, resolution: int, active)
     r = dr.safe_sqrt(1.0 - z * z)
     s, c = dr.sincos(phi)
     return mi.Vector3f(r * c, r * s, z)
-
-
-def lambertian(world: dict, bsdf: mi.BSDFPtr, active) -> mi.Bool:
-    """Whether each lane's BSDF is Lambertian (:class:`LambertianTable`); False without the table."""
-    if "lambertian_of_id" not in world:
-        return mi.Bool(False)
-    ids = dr.minimum(dr.reinterpret_array(mi.UInt32, bsdf), world["lambertian_ids_max"])
-    return dr.gather(mi.UInt32, world["lambertian_of_id"], ids, active) == 1
-
-
-def lambertian_eval_pdf(si: mi.SurfaceInteraction3f, wo_local: mi.Vector3f, albedo: mi.Spectrum, two_sided,
-                        ) -> tuple[mi.Spectrum, mi.Float]:
-    """(f cos, pdf) of a Lambertian BSDF towards ``wo_local``, as Mitsuba's ``diffuse`` (and a
-    ``twosided`` of it) evaluates them: albedo |cos_o| / pi and |cos_o| / pi where wo is on the
-    side wi arrived from (a one-sided BSDF: only its front), else 0. ``albedo``: the weight of a
-    BSDF sample taken at the same vertex (0 where it failed, e.g. wi behind a one-sided BSDF)."""
-    cos_i, cos_o = si.wi.z, wo_local.z
-    same_side = (cos_i * cos_o > 0.0) & (two_sided | (cos_i > 0.0))
-    pdf = dr.select(same_side, dr.abs(cos_o) * dr.inv_pi, 0.0)
-    return albedo * pdf, pdf
 
 
 def alpha(world: dict, cell: mi.UInt32, active) -> mi.Float:
