@@ -179,6 +179,7 @@ class WorkerPublic(BaseModel):
     status: str = Field(description="idle, rendering, stopping or stopped")
     variant: str
     threads: int
+    cores: int | None = Field(None, description="the host's CPU count (a worker of threads 0 uses them all)")
     tiles_done: int
     started_at: float
     last_seen: float

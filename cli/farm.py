@@ -159,6 +159,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
                                                                "first stop")] = None,
            reuse: Annotated[Optional[str], typer.Option(help="previous_frame: an animation's frames reuse the "
                                                              "world guide of their group's first frame")] = None,
+           time_limit: Annotated[Optional[float], typer.Option(
+               help="seconds per frame: each frame renders at the spp that fits (--spp is then the most)")] = None,
            param: Annotated[Optional[list[str]], typer.Option(help="scene parameter NAME=VALUE (repeatable)")] = None,
            priority: Annotated[Optional[str], typer.Option(help="high, normal or low")] = None,
            half: Annotated[bool, typer.Option(help="half-float colour channels in the EXR (default: the film's "
@@ -188,7 +190,7 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
     spec["frames"] = frames
     options = {"spp": spp, "resolution": parse_resolution(resolution, "--resolution"), "max_depth": max_depth,
                "tile_size": tile_size, "integrator": integrator, "priority": priority, "seed": seed,
-               "noise_threshold": noise_threshold, "min_spp": min_spp}
+               "noise_threshold": noise_threshold, "min_spp": min_spp, "time_limit_s": time_limit}
     spec.update({k: v for k, v in options.items() if v is not None})
     if half:
         spec["half"] = True

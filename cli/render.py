@@ -52,6 +52,8 @@ def render(
                                                                   "(e.g. 0.02); --spp is then the most a pixel gets")] = None,
     min_spp: Annotated[Optional[int], typer.Option(help="adaptive sampling: samples per pixel before the first "
                                                         "stop (default: spp/16, at least 16)")] = None,
+    time_limit: Annotated[Optional[float], typer.Option(help="seconds per frame: each frame renders at the spp "
+                                                             "that fits in it here (--spp is then the most)")] = None,
     reuse: Annotated[Optional[str], typer.Option(help="previous_frame: each frame reuses the world guide of "
                                                       "its group's first frame (GuidingSpec.reuse_frames), "
                                                       "refreshed over the frame")] = None,
@@ -100,7 +102,7 @@ def render(
         spec = RenderSpec(
             spp=spp, resolution=parse_resolution(res), integrator=integrator, max_depth=max_depth,
             tile_size=tile_size, aovs=aov, aov_spp=aov_spp, denoise=denoise, noise_threshold=noise_threshold,
-            min_spp=min_spp,
+            min_spp=min_spp, time_limit_s=time_limit,
             guiding=GuidingSpec(preset=preset, enabled=not no_guiding, nee_first_bounce=not no_nee_first_bounce,
                                 **guiding_fields))
     except (ValidationError, ValueError) as exc:
@@ -128,6 +130,13 @@ def render(
             number = 0 if frame is None else frame
             task = bar.add_task(f"frame {number:04d}", total=len(tiles))
             t0 = time.perf_counter()
+            plan = frame_spp = learn_budget = None
+            if spec.time_limit_s is not None:  # one process: the pilot's speed is the frame's
+                from worker.frame_budget import plan_frame
+                bar.update(task, description=f"frame {number:04d} (pilot)")
+                plan = plan_frame(renderer, (job, number), spec.time_limit_s, 1.0, t0)
+                frame_spp, learn_budget = plan.spp, plan.learn_budget
+                bar.update(task, description=f"frame {number:04d} ({plan.spp} spp)")
             frame_guide = None
             if renderer.frame_scoped_world and spec.guiding.reuse != "none" and frame is not None:
                 guiding = spec.guiding
@@ -139,17 +148,25 @@ def render(
                     key_guides = {key: key_renderer.frame_guide((job, key), key_frame=True)}  # one group at a time
                 frame_guide = key_guides[key] if key == frame else renderer.reused_frame_guide((job, number),
                                                                                              key_guides[key])
+            if plan is not None and renderer.frame_scoped_world:  # learnt by the plan, at its budget
+                frame_guide = renderer.frame_guide((job, number), learn_budget)
             results = []
             for tile in tiles:
-                results.append(renderer.render_tile(tile, (job, number), frame_guide=frame_guide))
+                result = renderer.render_tile(tile, (job, number), spp=frame_spp, frame_guide=frame_guide)
+                if plan is not None:
+                    result.timings.update(plan.timings())
+                results.append(result)
                 bar.advance(task)
             assembled = assemble_frame(renderer.width, renderer.height, results)
             rgb, spp_img, variance, rows = assembled
             seconds = time.perf_counter() - t0
-            attributes = {"pssfarm_job": job, "pssfarm_frame": number, "pssfarm_spp": spec.spp,
+            attributes = {"pssfarm_job": job, "pssfarm_frame": number,
+                          "pssfarm_spp": spec.spp if plan is None else plan.spp,
                           "pssfarm_integrator": spec.integrator, "pssfarm_render_time_s": seconds,
                           "pssfarm_guiding": spec.guiding.model_dump(mode="json"),
                           "pssfarm_preset": spec.guiding.preset if spec.guided else "none"}
+            if plan is not None:
+                attributes["pssfarm_time_limit_s"] = plan.limit_s
             paths = write_frame(out, number, rgb, spp_img, variance, rows, attributes, half=True if half else None,
                                 compression=compression, alpha=assembled.alpha, aovs=assembled.aovs,
                                 denoise=spec.denoise, adaptive=spec.noise_threshold is not None)

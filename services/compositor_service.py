@@ -155,6 +155,10 @@ class Compositor:
             "pssfarm_render_time_s": float(sum(r.timings.get("total_s", 0.0) for r in results)),
             "pssfarm_wall_time_s": float(time.time() - (state.started_at or record.created_at)),
         }
+        planned = {r.timings["planned_spp"] for r in results if "planned_spp" in r.timings}
+        if spec.time_limit_s is not None and planned:
+            # The frame's spp came from its time budget (worker/frame_budget.py): what it decided.
+            attributes.update(pssfarm_spp=max(planned), pssfarm_time_limit_s=spec.time_limit_s)
         write_frame(job_dir(self.farm.settings.data_dir, record.id), frame, rgb, spp, variance, rows,
                     attributes=attributes, half=record.half, compression=record.compression, alpha=assembled.alpha,
                     aovs=assembled.aovs, denoise=spec.denoise, adaptive=spec.noise_threshold is not None)

@@ -6,11 +6,13 @@ the queue, and a binary one for scene blobs and tile results.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import redis
 
+from services import keys
 from services.jobs import JobStore
 from services.queue import TaskQueue
 from services.scene_store import SceneStore
@@ -60,3 +62,16 @@ class Farm:
     def close(self) -> None:
         self.redis.close()
         self.redis_bin.close()
+
+
+def live_workers(client: redis.Redis) -> list[dict]:
+    """The published states of the workers whose heartbeat is recent (``FarmWorker._publish``);
+    names whose state expired are dropped from the index. ``client``: a text client."""
+    names = sorted(client.smembers(keys.WORKER_INDEX))
+    if not names:
+        return []
+    states = client.mget([keys.worker(n) for n in names])
+    dead = [n for n, s in zip(names, states) if s is None]
+    if dead:
+        client.srem(keys.WORKER_INDEX, *dead)
+    return [json.loads(s) for s in states if s is not None]

@@ -67,6 +67,17 @@ def frame_guide_lock(job_id: str, frame: int) -> str:
     return f"{PREFIX}:job:{job_id}:frame:{frame}:world-guide:lock"
 
 
+def frame_plan(job_id: str, frame: int) -> str:
+    """String: a frame's time-budget plan (``worker.frame_budget.FramePlan`` JSON: the spp every
+    tile of the frame renders at), made once by one worker (``RenderSpec.time_limit_s``)."""
+    return f"{PREFIX}:job:{job_id}:frame:{frame}:plan"
+
+
+def frame_plan_lock(job_id: str, frame: int) -> str:
+    """String: the name of the worker making the frame's plan; expires unless renewed."""
+    return f"{PREFIX}:job:{job_id}:frame:{frame}:plan:lock"
+
+
 # ---------------------------------------------------------------- scenes ---
 def scene(sha256: str) -> str:
     """Hash: an uploaded scene, content-addressed: ``data`` (bytes), ``kind`` (zip|xml), ``entry``,

@@ -308,6 +308,11 @@ class RenderSpec(BaseModel):
                                           "scene's bounding box (only the environment; pinhole cameras; "
                                           "worker/scene_features.py), if fewer than spp; null: such tiles "
                                           "render at spp like the others")
+    time_limit_s: float | None = Field(
+        None, gt=0.0, le=7 * 86400.0, description="a time budget per frame, in seconds: the frame renders "
+                                                   "at the spp that fits it (spp is then the most it gets), "
+                                                   "chosen once per frame from pilot renders and the farm's "
+                                                   "live workers (worker/frame_budget.py); null: spp")
     denoise: bool = Field(False, description="also write a layer denoised by Intel Open Image Denoise with the "
                                              "albedo and normal AOVs (rendered for it if not asked for); the "
                                              "noisy beauty stays")
@@ -319,6 +324,12 @@ class RenderSpec(BaseModel):
         if self.noise_threshold is not None and self.guiding.combine == "inverse_variance":
             raise ValueError("noise_threshold gives pixels their own sample counts, which combine "
                              "inverse_variance cannot weigh: use combine all or last")
+        if self.time_limit_s is not None and self.noise_threshold is not None:
+            raise ValueError("time_limit_s and noise_threshold both decide how many samples a frame takes: "
+                             "give one of them")
+        if self.time_limit_s is not None and self.guiding.reuse != "none":
+            raise ValueError("time_limit_s with guiding.reuse is not supported yet (a reused frame's key frame "
+                             "would need its own budget first): drop one of them")
         if self.min_spp is not None and self.min_spp > self.spp:
             raise ValueError(f"min_spp {self.min_spp} is above spp {self.spp}: spp is the most a pixel gets")
         if len(set(self.aovs)) != len(self.aovs):
@@ -337,10 +348,9 @@ class RenderSpec(BaseModel):
         spp = self.spp if spp is None else int(spp)
         return min(spp, self.min_spp if self.min_spp is not None else max(16, spp // 16))
 
-    @property
-    def aov_samples(self) -> int:
-        """Samples per pixel of the AOVs."""
-        return self.aov_spp if self.aov_spp is not None else min(self.spp, 32)
+    def aov_samples(self, spp: int | None = None) -> int:
+        """Samples per pixel of the AOVs of a frame of ``spp`` (default: the spec's)."""
+        return self.aov_spp if self.aov_spp is not None else min(self.spp if spp is None else int(spp), 32)
 
     @property
     def guided(self) -> bool:

@@ -208,17 +208,49 @@ class FarmWorker:
                 f"{task.frame_width}x{task.frame_height}; set spec.resolution explicitly")
         seed_key = (record.seed, task.frame)
         with renderer.interruptible(lambda: self._tile_called_off(task)):
+            plan = None
+            if spec.time_limit_s is not None:  # the frame's spp, decided once (worker/frame_budget.py)
+                plan = self._frame_plan(record, task, renderer, seed_key)
+            spp, learn_budget = (None, None) if plan is None else (plan.spp, plan.learn_budget)
             frame_guide = None
             if renderer.frame_scoped_world:  # every tile of the frame starts from the frame's guide
-                frame_guide = self._frame_guide(record, task, renderer, seed_key)
-            return renderer.render_tile(task.tile, seed_key=seed_key, frame_guide=frame_guide)
+                frame_guide = self._frame_guide(record, task, renderer, seed_key, learn_budget)
+            result = renderer.render_tile(task.tile, seed_key=seed_key, spp=spp, frame_guide=frame_guide)
+        if plan is not None:
+            result.timings.update(plan.timings())
+        return result
 
-    def _frame_guide(self, record: JobRecord, task: Task, renderer, seed_key: tuple):
+    def _frame_plan(self, record: JobRecord, task: Task, renderer, seed_key: tuple):
+        """The frame's time-budget plan: made by the first worker to get here (the pilot and the
+        frame's learning pass render on this worker, the others wait), read by every other tile."""
+        from services.farm import live_workers
+        from worker.frame_budget import parallelism, plan_frame
+
+        def make_plan():
+            # The frame's clock starts when this worker claimed the tile (time.time() then).
+            started = time.perf_counter() - (time.time() - self._current_since)
+            own = self._state("rendering")
+            workers = live_workers(self.farm.redis) or [own]
+            if not any(w.get("name") == self.name for w in workers):
+                workers.append(own)
+            plan = plan_frame(renderer, seed_key, renderer.spec.time_limit_s, parallelism(workers, own), started,
+                              learn=lambda budget: self._frame_guide(record, task, renderer, seed_key, budget))
+            log.info("job %s frame %d: %d spp fit in %.1f s (guide budget %s, parallelism %.2f, predicted %.1f s; "
+                     "pilot rungs %s)", task.job_id, task.frame, plan.spp, plan.limit_s, plan.learn_budget,
+                     plan.parallelism, plan.predicted_s,
+                     ", ".join(f"{r.spp} spp {r.serial_s:.2f} + {r.parallel_s:.2f} s" for r in plan.rungs),
+                     extra=tile_fields(task))
+            return plan
+
+        return self.frame_guides.plan(task.job_id, task.frame, make_plan)
+
+    def _frame_guide(self, record: JobRecord, task: Task, renderer, seed_key: tuple, spp: int | None = None):
         """The frame's world guide: learnt by one worker and shared (worker.shared_frame_guide);
-        with ``reuse``, its group's key frame's, refreshed over this frame (worker/frame_guide.py)."""
+        with ``reuse``, its group's key frame's, refreshed over this frame (worker/frame_guide.py).
+        ``spp``: the guide's budget where a time limit decided it (never with reuse: RenderSpec)."""
         guiding = renderer.spec.guiding
         if guiding.reuse == "none":
-            return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key)
+            return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key, spp=spp)
         key = reuse_key_frame(record.frames, task.frame, guiding.reuse_frames, guiding.reuse_key)
         key_seed = (record.seed, key)
 
@@ -304,16 +336,21 @@ class FarmWorker:
             if self._beat_stop.wait(self.heartbeat_s):
                 return
 
-    def _publish(self, status: str) -> None:
+    def _state(self, status: str) -> dict:
+        """What ``GET /workers`` shows of this worker (and time budgets count: host, cores, threads)."""
         with self._lock:
             current, since = self._current, self._current_since
         state = {"name": self.name, "host": socket.gethostname(), "pid": os.getpid(), "status": status,
-                 "variant": self.farm.settings.variant, "threads": self.threads,
+                 "variant": self.farm.settings.variant, "threads": self.threads, "cores": os.cpu_count() or 1,
                  "tiles_done": self._tiles_done, "samples_done": self._samples_done,
                  "render_seconds": self._render_seconds, "started_at": self._started_at, "last_seen": time.time()}
         if current is not None:
             task, _ = current
             state.update(job=task.job_id, frame=task.frame, tile=task.tile.index, tile_started_at=since)
+        return state
+
+    def _publish(self, status: str) -> None:
+        state = self._state(status)
         ttl = max(int(self.heartbeat_s * 4), 5)
         with self.farm.redis.pipeline(transaction=False) as pipe:
             pipe.set(keys.worker(self.name), json.dumps(state), ex=ttl)

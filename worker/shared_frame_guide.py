@@ -12,6 +12,10 @@ learning it once per worker:
    for the guide, and take the learning over if the lock expires (its worker died).
 
 Nothing here decides a pixel: a missing or evicted guide is learnt again, identically.
+
+A frame's time-budget plan (``RenderSpec.time_limit_s``, worker/frame_budget.py) is shared the
+same way (``keys.frame_plan``): one worker pilots the frame and decides its spp; the others read
+it. Unlike a guide it does depend on the machine, so it is made once and then only read.
 """
 
 from __future__ import annotations
@@ -41,45 +45,69 @@ class SharedFrameGuides:
         self._held_locks: set[str] = set()  # the locks this worker renews while it learns
         self.learnt = self.loaded = 0       # counts, for tests and logs
 
-    def get(self, job_id: str, frame: int, renderer, seed_key: tuple, learn=None):
-        """The frame's built WorldGuide for ``renderer`` (a FrameRenderer of the job's spec);
-        ``learn()`` makes it where no worker has (default: the frame's learning pass; a frame that
-        reuses a key frame's guide passes its refresh, GuidingSpec.reuse)."""
-        guide = renderer.frame_guide(seed_key, learn=False)
+    def get(self, job_id: str, frame: int, renderer, seed_key: tuple, learn=None, spp: int | None = None):
+        """The frame's built WorldGuide for ``renderer`` (a FrameRenderer of the job's spec) at a
+        frame budget of ``spp`` (default: the spec's); ``learn()`` makes it where no worker has
+        (default: the frame's learning pass; a frame that reuses a key frame's guide passes its
+        refresh, GuidingSpec.reuse)."""
+        guide = renderer.frame_guide(seed_key, spp, learn=False)
         if guide is not None:
             return guide
-        guide_key, lock_key = keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame)
+        made = []
+
+        def make() -> bytes:
+            started = time.perf_counter()
+            # (renderer.frame_guide keeps what it learns; another learner's guide is kept here)
+            if learn is None:
+                guide = renderer.frame_guide(seed_key, spp)
+            else:
+                guide = renderer.keep_frame_guide(seed_key, learn(), spp)
+            blob = guide.to_bytes()
+            made.append(guide)
+            self.learnt += 1
+            log.info("job %s frame %d: learnt the frame's world guide in %.2f s (%d cells, %d kB; "
+                     "zero-radiance ratio %s: %s)", job_id, frame, time.perf_counter() - started,
+                     guide.learnt_cells, len(blob) // 1024,
+                     "?" if guide.zero_ratio is None else f"{guide.zero_ratio:.2f}",
+                     "used" if guide.pays else "not needed")
+            return blob
+
+        blob = self._once(keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame), make)
+        if made:
+            return made[0]
+        self.loaded += 1
+        return renderer.keep_frame_guide(seed_key, renderer.load_world_guide(blob), spp)
+
+    def plan(self, job_id: str, frame: int, make_plan):
+        """The frame's time-budget plan (worker.frame_budget.FramePlan): the one in Redis, else
+        ``make_plan()``'s, made by the one worker that wins the lock (the others wait for it)."""
+        from worker.frame_budget import FramePlan
+
+        blob = self._once(keys.frame_plan(job_id, frame), keys.frame_plan_lock(job_id, frame),
+                          lambda: make_plan().to_json())
+        return FramePlan.from_json(blob)
+
+    def _once(self, value_key: str, lock_key: str, make) -> bytes:
+        """The bytes at ``value_key``: read, or made by ``make()`` under ``lock_key`` and stored, by
+        exactly one worker at a time; a worker that loses the lock waits for the value, and takes
+        the making over if the lock expires (its maker died)."""
         while True:
-            blob = self.r.get(guide_key)
+            blob = self.r.get(value_key)
             if blob is not None:
-                guide = renderer.keep_frame_guide(seed_key, renderer.load_world_guide(blob))
-                self.loaded += 1
-                return guide
+                return blob
             if self.r.set(lock_key, self.name, nx=True, px=self.lock_ttl_ms):
                 # (A refresh holds its frame's lock while it gets the key frame's guide: a set.)
                 self._held_locks.add(lock_key)
                 try:
-                    started = time.perf_counter()
-                    # (renderer.frame_guide keeps what it learns; another learner's guide is kept here)
-                    if learn is None:
-                        guide = renderer.frame_guide(seed_key)
-                    else:
-                        guide = renderer.keep_frame_guide(seed_key, learn())
-                    blob = guide.to_bytes()
-                    self.r.set(guide_key, blob, ex=GUIDE_TTL_S)
-                    self.learnt += 1
-                    log.info("job %s frame %d: learnt the frame's world guide in %.2f s (%d cells, %d kB; "
-                             "zero-radiance ratio %s: %s)", job_id, frame, time.perf_counter() - started,
-                             guide.learnt_cells, len(blob) // 1024,
-                             "?" if guide.zero_ratio is None else f"{guide.zero_ratio:.2f}",
-                             "used" if guide.pays else "not needed")
+                    blob = make()
+                    self.r.set(value_key, blob, ex=GUIDE_TTL_S)
+                    return blob
                 finally:
                     self._held_locks.discard(lock_key)
                     if self.r.get(lock_key) == self.name.encode():
                         self.r.delete(lock_key)
-                return guide
-            # Another worker learns it: wait for its guide. (A stop request meanwhile hands the
-            # tile back after the worker's grace period, as during a render.)
+            # Another worker makes it: wait for it. (A stop request meanwhile hands the tile back
+            # after the worker's grace period, as during a render.)
             time.sleep(self.poll_s)
 
     def renew(self) -> None:

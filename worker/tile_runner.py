@@ -318,6 +318,7 @@ class FrameRenderer:
         budget = spec.spp if spp is None else int(spp)
         if budget < 1:
             raise ValueError(f"spp must be >= 1, got {spp}")
+        frame_budget = budget  # the frame's (a background tile takes fewer; its AOVs do not)
         if tile.x0 < 0 or tile.y0 < 0 or tile.x0 + tile.width > self.width or tile.y0 + tile.height > self.height:
             raise SceneError(f"tile {tile} lies outside the {self.width}x{self.height} frame")
         guided = spec.guided
@@ -610,7 +611,7 @@ class FrameRenderer:
         aov_sums, t_aov = None, 0.0
         if self.aov_pass is not None:
             t0 = time.perf_counter()
-            aov_sums = self.aov_pass.render(tile, spec.aov_samples, seed_key)
+            aov_sums = self.aov_pass.render(tile, spec.aov_samples(frame_budget), seed_key)
             t_aov = time.perf_counter() - t0
 
         # The film filter's splat (none with the box filter; the learning pass's is in frame_guide_s).

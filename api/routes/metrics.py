@@ -7,7 +7,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_l
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily
 
 from api.deps import FarmDep, require_token
-from api.routes.workers import live_workers
+from services.farm import live_workers
 from services import keys
 from services.farm import Farm
 from services.jobs import LANES, JobStatus

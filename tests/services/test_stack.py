@@ -131,3 +131,37 @@ def test_up_starts_again_a_worker_and_the_redis_that_died_and_the_job_completes(
         assert farm.stop(60) == 0
     for frame in (1, 2, 3):
         assert (tmp_path / "data" / "jobs" / job["id"] / f"frame_{frame:04d}.exr").is_file()
+
+
+#: The time limit of the frame below, and how far from it the frame may end (issue #13's target).
+TIME_LIMIT_S = 30.0
+TIME_TOLERANCE = 0.10
+
+
+def test_a_time_limited_frame_ends_within_ten_percent_of_its_limit_on_up_with_two_workers(tmp_path):
+    """`pssfarm up --workers 2`: a one-frame job with ``time_limit_s`` (and an spp cap it cannot
+    reach) ends within 10% of its limit, counted from its first tile's claim to the frame written."""
+    farm = start_up(tmp_path, workers=2)
+    try:
+        with FarmClient(farm.url, farm.token) as client:
+            deadline = time.monotonic() + 60
+            while len(client.http.get("/workers").json()) < 2:
+                assert time.monotonic() < deadline, farm.log.read_text()[-3000:]
+                time.sleep(0.2)
+            job = client.submit(DOOR_GAP, {"frames": [5], "spp": 1 << 16, "resolution": [160, 90],
+                                           "tile_size": 32, "time_limit_s": TIME_LIMIT_S})
+            deadline = time.monotonic() + 4 * TIME_LIMIT_S
+            while (state := client.job(job["id"]))["status"] in ("queued", "running"):
+                assert time.monotonic() < deadline, farm.log.read_text()[-3000:]
+                time.sleep(0.2)
+            assert state["status"] == "done", state
+            took = state["finished_at"] - state["started_at"]
+            stats = client.http.get(f"/jobs/{job['id']}/frames/5/stats").json()
+            row = stats["rows"][0]
+            print(f"time limit {TIME_LIMIT_S} s: the frame took {took:.2f} s at {row['tile_planned_spp']} spp "
+                  f"(predicted {row['tile_plan_predicted_s']:.2f} s, planned after {row['tile_plan_after_s']:.2f} s)")
+            plan_line = next(line for line in farm.log.read_text().splitlines() if "spp fit in" in line)
+            print(plan_line)
+            assert abs(took - TIME_LIMIT_S) <= TIME_TOLERANCE * TIME_LIMIT_S, (took, plan_line)
+    finally:
+        assert farm.stop(60) == 0

@@ -134,7 +134,7 @@ def test_the_denoised_layer_has_less_error_than_the_noisy_beauty_and_the_beauty_
     reference = assemble_frame(64, 36, reference_tiles)[0]
 
     spec = RenderSpec(spp=16, resolution=(64, 36), denoise=True)
-    assert spec.rendered_aovs == ["albedo", "normal"] and spec.aov_samples == 16
+    assert spec.rendered_aovs == ["albedo", "normal"] and spec.aov_samples() == 16
     _, results = render_frame(door, spec, 32)
     frame = assemble_frame(64, 36, results)
     paths = write_frame(tmp_path / "out", 5, frame[0], frame[1], frame[2], frame[3], alpha=frame.alpha,

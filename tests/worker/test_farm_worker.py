@@ -206,6 +206,41 @@ def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_rend
     np.testing.assert_array_equal(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"], rgb.astype(np.float16))
 
 
+def test_a_time_limited_frame_is_planned_once_and_gives_the_pixels_of_its_plan(farm, tmp_path):
+    # time_limit_s: one of the two workers pilots the frame and decides its spp (and its guide's
+    # budget); every tile renders at it, and the frame is what one process renders with that plan.
+    guiding = {"world_cells": 8, "world_min_records": 4, "world_auto": False}
+    spec = {"frames": [5], "spp": 4096, "resolution": [64, 36], "tile_size": 16, "seed": "budget",
+            "time_limit_s": 12, "guiding": guiding}
+    start_two_workers(farm)
+    job = finish(farm, farm.client.submit(DOOR_GAP, spec), timeout_s=120)
+    assert job["status"] == "done", (job, farm.log_tail())
+    planned = f"job {job['id']} frame 5: "
+    plan_lines = [line for log in set(farm.logs) if log.exists() for line in log.read_text().splitlines()
+                  if planned in line and "spp fit in 12.0 s" in line]
+    assert len(plan_lines) == 1, farm.log_tail()
+    assert "parallelism 2.00" in plan_lines[0]  # two workers of one thread each on this machine
+    assert redis.Redis.from_url(farm.redis_url).exists(keys.frame_plan(job["id"], 5)) == 0  # purged with the frame
+    stats = farm.client.http.get(f"/jobs/{job['id']}/frames/5/stats").json()
+    plans = {(row["tile_planned_spp"], row["tile_plan_learn_budget"]) for row in stats["rows"]}
+    assert len(plans) == 1, plans
+    spp, learn_budget = plans.pop()
+    assert 16 < spp < 4096 and learn_budget > 0
+    channels, header = frame_pixels(farm, job, 5, tmp_path)
+    assert header["pssfarm_spp"] == spp and header["pssfarm_time_limit_s"] == 12
+    assert (channels["spp"] >= spp).all()  # (the learning pass's samples are in the image too)
+
+    from worker.tile_runner import FrameRenderer
+
+    record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
+    renderer = FrameRenderer(DOOR_GAP, record.frame_spec(5), record.frame_params(5))
+    guide = renderer.frame_guide((record.seed, 5), learn_budget)
+    local = [renderer.render_tile(tile, seed_key=(record.seed, 5), spp=spp, frame_guide=guide)
+             for tile in record.tiles(5)]
+    rgb, _, _, _ = assemble_frame(64, 36, local)
+    np.testing.assert_array_equal(channels["RGB"], rgb.astype(np.float16))
+
+
 def test_frames_that_reuse_a_key_frames_guide_give_the_pixels_of_a_one_process_render(farm, tmp_path):
     # reuse previous_frame with groups of 2: frame 1 learns the guide frame 2 reuses (refreshed
     # over frame 2), frame 3 learns its own. Two workers; each guide is made once in the farm and
