@@ -13,7 +13,7 @@ measured.
 the farm does (the frame's learning pass, which one worker runs while the others wait, then
 every tile), at doubling budgets (rungs) from ``FIRST_RUNG_SPP``, seeded apart from the frame;
 nothing of it reaches the image. The first rung is rendered twice (compiling and recording the
-kernels) and counted once. Rungs stop before the next one (about twice the last) would take the
+kernels) and counted once. Rungs stop before the next one (as the rungs so far predict it) would take the
 pilot past ``PILOT_SHARE`` of the limit or be more than ``RUNG_SHARE_OF_FRAME`` of the frame's
 spp, and at ``LAST_RUNG_SPP``. Below 16 spp a
 tile collects nothing and renders unguided (worker/schedule.py), and per-iteration work (tree
@@ -119,7 +119,7 @@ def largest_spp(seconds: float, fixed: float, per_spp: float, cap: int) -> int:
     return max(1, min(cap, n))
 
 
-def pilot_rung(renderer, spp: int, seed_key: tuple, rung: int) -> Rung:
+def pilot_rung(renderer, spp: int, seed_key: tuple, rung: int, clock=time.perf_counter) -> Rung:
     """Render the whole frame at ``spp`` as the farm would (learning pass, then the tiles), seeded
     apart from the frame and from the other rungs (``rung``: its index); nothing of it is kept."""
     from services.render_spec import split_tiles
@@ -127,13 +127,13 @@ def pilot_rung(renderer, spp: int, seed_key: tuple, rung: int) -> Rung:
     pilot_key = ("pilot", rung, *seed_key)
     serial, guide = 0.0, None
     if renderer.frame_scoped_world:
-        t0 = time.perf_counter()
+        t0 = clock()
         guide = renderer.frame_guide(pilot_key, spp)
-        serial = time.perf_counter() - t0
-    t0 = time.perf_counter()
+        serial = clock() - t0
+    t0 = clock()
     for tile in split_tiles(renderer.width, renderer.height, renderer.spec.tile_size):
         renderer.render_tile(tile, pilot_key, spp=spp, frame_guide=guide)
-    return Rung(spp, serial, time.perf_counter() - t0)
+    return Rung(spp, serial, clock() - t0)
 
 
 def plan_frame(renderer, seed_key: tuple, limit_s: float, parallelism: float, started_at: float,
@@ -148,19 +148,20 @@ def plan_frame(renderer, seed_key: tuple, limit_s: float, parallelism: float, st
         return limit_s - (clock() - started_at) - FINISH_MARGIN_S
 
     spp = min(FIRST_RUNG_SPP, cap)
-    pilot_rung(renderer, spp, seed_key, 0)  # compiles and records the kernels: not counted
+    pilot_rung(renderer, spp, seed_key, 0, clock)  # compiles and records the kernels: not counted
     pilot_start = clock()
-    rungs = [pilot_rung(renderer, spp, seed_key, 1)]
+    rungs = [pilot_rung(renderer, spp, seed_key, 1, clock)]
     while 2 * spp <= min(cap, LAST_RUNG_SPP):
-        last = rungs[-1].serial_s + rungs[-1].parallel_s  # (the next rung takes about twice as long)
+        fixed, per_spp = _whole_frame_line(rungs, 1.0)
+        next_rung = fixed + per_spp * 2 * spp  # (twice the last one's time while there is only one)
         n = largest_spp(left(), *_whole_frame_line(rungs, parallelism), cap)
         # (The share of the frame binds from the third rung: one rung's line overestimates the cost
         # per spp, hence underestimates n, and two rungs are what the slope needs.)
         too_large = len(rungs) >= 2 and 2 * spp > n * RUNG_SHARE_OF_FRAME
-        if clock() - pilot_start + 2.2 * last > PILOT_SHARE * limit_s or too_large:
+        if clock() - pilot_start + 1.1 * next_rung > PILOT_SHARE * limit_s or too_large:
             break
         spp *= 2
-        rungs.append(pilot_rung(renderer, spp, seed_key, len(rungs) + 1))
+        rungs.append(pilot_rung(renderer, spp, seed_key, len(rungs) + 1, clock))
     a_p, b_p = line([(r.spp, r.parallel_s) for r in rungs])
 
     learn_budget = None

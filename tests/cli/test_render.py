@@ -86,6 +86,10 @@ def test_bad_input_exits_2_with_a_message(tmp_path):
         (["render", DOOR, "--compression", "lzw"], "choose from none, rle"),
         (["render", DOOR, "--reuse", "always"], "'none' or 'previous_frame'"),
         (["render", DOOR, "--reuse", "previous_frame", "--preset", "farm"], "reuses a frame's world guide"),
+        (["render", DOOR, "--time-limit", "0"], "time_limit_s"),
+        (["render", DOOR, "--time-limit", "10", "--noise-threshold", "0.1"], "give one of them"),
+        (["render", DOOR, "--time-limit", "10", "--frames", "1-2", "--reuse", "previous_frame"],
+         "time_limit_s with guiding.reuse"),
     ]
     for args, message in cases:
         result = runner.invoke(app, args + ["--out", str(tmp_path)])
@@ -125,3 +129,24 @@ def test_an_animation_reuses_its_key_frames_guide_with_the_pixels_of_the_farms_r
     rgb = assemble_frame(32, 18, tiles)[0]
     channels, _ = read_exr(out / "frame_0005.exr")
     np.testing.assert_array_equal(channels["RGB"], rgb.astype(channels["RGB"].dtype))
+
+
+def test_a_time_limited_frame_says_what_it_decided(tmp_path):
+    """--time-limit: the frame renders at the spp its plan chose (the EXR header and the spp
+    channel say it; the learning pass's samples come on top), and does not run past the limit."""
+    from services.imageio import read_exr
+
+    result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "100000", "--tile-size", "16",
+                                 "--time-limit", "8", "--param", "frame=5", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    channels, header = read_exr(tmp_path / "frame_0000.exr")
+    spp = header["pssfarm_spp"]
+    assert 16 <= spp < 100000 and header["pssfarm_time_limit_s"] == 8
+    assert (channels["spp"] >= spp).all()
+    stats = json.loads((tmp_path / "frame_0000.stats.json").read_text())
+    assert {row["tile_planned_spp"] for row in stats["rows"]} == {spp}
+    seconds = json.loads((tmp_path / "stats.json").read_text())["frames"][0]["seconds"]
+    # Not past the limit. (A 32x18 frame's time is mostly per-tile and per-iteration work, which
+    # the pilot's rungs cannot tell from the cost per spp: it may end well before; the 10% target
+    # is held on a 160x90 frame in tests/services/test_stack.py.)
+    assert seconds <= 1.2 * 8, seconds

@@ -39,6 +39,16 @@ def test_bad_guiding_input_says_what_is_wrong():
     assert GuidingSpec(preset="farm", collect_iterations=1, adaptive=False).collect_iterations == 1
 
 
+def test_a_time_limit_excludes_the_other_ways_of_deciding_samples():
+    assert RenderSpec(time_limit_s=60).time_limit_s == 60
+    with pytest.raises(ValidationError, match="greater than 0"):
+        RenderSpec(time_limit_s=0)
+    with pytest.raises(ValidationError, match="give one of them"):
+        RenderSpec(time_limit_s=60, noise_threshold=0.1)
+    with pytest.raises(ValidationError, match="time_limit_s with guiding.reuse"):
+        RenderSpec(time_limit_s=60, guiding=GuidingSpec(reuse="previous_frame"))
+
+
 def test_the_relay_preset_and_its_world_guide_rules():
     relay = GuidingSpec(preset="relay")
     assert relay.world_guide and relay.pss_trees and relay.guided_bounces == 1
