@@ -5,7 +5,7 @@
 Starts `pssfarm up --workers 2 --worker-threads 1` on loopback (its own Redis, data in a temporary
 folder), then for each limit in LIMITS (comma-separated seconds), REPEATS times, submits a one-frame
 job of SCENE at WxH with that ``time_limit_s`` (spp cap 65536, tile size 32; KEY=VALUE are scene
-parameters) and waits for it. Prints, per job, the frame's time from its first tile's claim to the
+parameters; ``frame=N`` renders frame N) and waits for it. Prints, per job, the frame's time from its first tile's claim to the
 frame written (the job's finished_at - started_at), its ratio to the limit, the spp the plan chose
 and the plan's own prediction; then per limit the median and range of the ratios.
 """
@@ -31,6 +31,7 @@ def main() -> None:
     limits = [float(v) for v in sys.argv[3].split(",")]
     repeats = int(sys.argv[4])
     params = dict(kv.split("=", 1) for kv in sys.argv[5:])
+    frame = int(params.pop("frame", 1))  # (the farm sets the scene's `frame` from the frame number)
     with tempfile.TemporaryDirectory() as folder:
         farm = start_up(Path(folder), workers=2)
         try:
@@ -40,7 +41,7 @@ def main() -> None:
                 for limit in limits:
                     ratios = []
                     for _ in range(repeats):
-                        job = client.submit(scene, {"frames": "1", "spp": 1 << 16, "resolution": res, "tile_size": 32,
+                        job = client.submit(scene, {"frames": str(frame), "spp": 1 << 16, "resolution": res, "tile_size": 32,
                                                     "time_limit_s": limit, "params": params})
                         while (state := client.job(job["id"]))["status"] in ("queued", "running"):
                             time.sleep(0.2)
@@ -48,7 +49,7 @@ def main() -> None:
                             print(f"job {job['id']}: {state['status']} {state.get('error')}")
                             continue
                         took = state["finished_at"] - state["started_at"]
-                        row = client.http.get(f"/jobs/{job['id']}/frames/1/stats").json()["rows"][0]
+                        row = client.http.get(f"/jobs/{job['id']}/frames/{frame}/stats").json()["rows"][0]
                         ratios.append(took / limit)
                         print(f"limit {limit:6.1f} s: took {took:6.2f} s ({took / limit:.3f}) at "
                               f"{row['tile_planned_spp']} spp, guide budget {row['tile_plan_learn_budget']}, "

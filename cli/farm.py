@@ -120,6 +120,7 @@ def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
 
     Example: pssfarm up --workers 2
     """
+    from services.settings import redact_url
     from services.stack import Stack, StackError
 
     settings = get_settings(**({"api_port": port} if port is not None else {}))
@@ -133,7 +134,7 @@ def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
     try:
         stack.start()
         typer.echo(f"pssfarm is up\n  API:   {stack.url}  (docs: {stack.url}/docs)\n  token: {stack.token}\n"
-                   f"  redis: {stack.redis.url if stack.redis else settings.redis_url}\n"
+                   f"  redis: {stack.redis.url if stack.redis else redact_url(settings.redis_url)}\n"
                    f"  export PSSFARM_API_TOKEN={stack.token}\nCtrl-C stops everything.", err=False)
         sys.stdout.flush()
         stack.supervise(stop)  # a process that dies is started again, with backoff, until Ctrl-C

@@ -63,6 +63,19 @@ class Settings(BaseSettings):
         return value
 
 
+def redact_url(url: str) -> str:
+    """``url`` with its password (if any) replaced by ``***``, for banners and logs."""
+    from urllib.parse import urlsplit, urlunsplit
+
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    user = parts.username or ""
+    host = parts.hostname or ""
+    netloc = f"{user}:***@{host}" + (f":{parts.port}" if parts.port else "")
+    return urlunsplit(parts._replace(netloc=netloc))
+
+
 def get_settings(**overrides) -> Settings:
     """Read the settings from the environment now; keyword arguments win over it."""
     return Settings(**overrides)

@@ -32,10 +32,13 @@ b = t / P, which overestimates b by the fixed costs, so a short limit ends early
 pilots' worth of cores its live workers bring: :func:`parallelism`):
 
 1. a frame with a frame guide (``world_scope`` frame) learns it first, at the budget N0 with
-   a_s + b_s N0 + (a_p + b_p N0) / W = the time left;
+   a_s + b_s N0 + (a_p + b_p N0) / W = the time left (less one rung); the last rung's tiles are rendered again,
+   drawn from that guide, and their time over the rung's scales a_p and b_p (``guide_factor``: a
+   guide learnt from more samples knows more cells and keeps more paths alive);
 2. the tiles' spp is the largest N with (a_p + b_p N) / W <= what is really left after that: the
-   limit less the time since the frame's first tile was claimed (pilot and learning included) and
-   ``FINISH_MARGIN_S`` for the last tile's trip to the compositor. 1 <= N <= the spec's spp.
+   ``AIM`` of the limit (the farm's own overheads, measured) less the time since the frame's first
+   tile was claimed (pilot and learning included) and ``FINISH_MARGIN_S`` for the last tile's trip
+   to the compositor. 1 <= N <= the spec's spp.
 
 What it does not know: other jobs' tiles on the same workers (the limit assumes the workers serve
 this frame) and load imbalance between workers (at most one tile's time at the end).
@@ -58,6 +61,13 @@ LAST_RUNG_SPP = 128
 RUNG_SHARE_OF_FRAME = 1 / 16
 #: Seconds kept for the last tile's submit and the compositor's assembly.
 FINISH_MARGIN_S = 0.5
+#: The share of the limit the plan aims at: on `pssfarm up` with two 1-thread workers on the 2-core
+#: VM, 60-s frames ended 3-6% after the plan's own prediction (workers sharing a host's cores run
+#: slower together than the pilot did alone; every tile's result goes through Redis).
+AIM = 0.96
+#: The lowest cost per spp a line may have, as a share of the last rung's average (a slope from
+#: two rungs 2x apart is noisy; on door-gap the true one was 0.78-0.86 of that average).
+MIN_SLOPE_SHARE = 0.75
 
 
 @dataclass(frozen=True)
@@ -77,6 +87,7 @@ class FramePlan:
     learn_budget: int | None  # the frame guide's budget (FrameRenderer.frame_guide(spp=)); None: no guide
     limit_s: float           # RenderSpec.time_limit_s
     parallelism: float       # W in the module docstring
+    guide_factor: float      # the last rung's tiles drawn from the frame's guide over from the pilot's
     planned_after_s: float   # seconds from the frame's first claim to the decision (pilot, learning)
     predicted_s: float       # when the frame should be done, counted from its first claim
     rungs: tuple[Rung, ...]  # the pilot's counted rungs
@@ -94,21 +105,22 @@ class FramePlan:
         """The plan as a tile's timing entries (stats.json, per tile)."""
         return {"time_limit_s": self.limit_s, "planned_spp": self.spp,
                 "plan_learn_budget": self.learn_budget or 0, "plan_pilot_spp": sum(r.spp for r in self.rungs),
+                "plan_guide_factor": self.guide_factor,
                 "plan_parallelism": self.parallelism, "plan_after_s": self.planned_after_s,
                 "plan_predicted_s": self.predicted_s}
 
 
 def line(points: list[tuple[int, float]]) -> tuple[float, float]:
     """(a, b) of t = a + b P through the last (P, t) point and the one at a quarter of its P (else
-    the first); one point: (0, t / P). a >= 0 and b > 0, else the proportional line through the
-    last point."""
+    the first), b at least ``MIN_SLOPE_SHARE`` of the last point's t / P; one point: (0, t / P).
+    a >= 0, else the proportional line through the last point."""
     p2, t2 = points[-1]
     base = [point for point in points[:-1] if point[0] * 4 == p2] or points[:1]
     p1, t1 = base[0]
     if p1 < p2:
-        b = (t2 - t1) / (p2 - p1)
-        a = t1 - b * p1
-        if b > 0 and a >= 0:
+        b = max((t2 - t1) / (p2 - p1), MIN_SLOPE_SHARE * t2 / p2)
+        a = t2 - b * p2
+        if a >= 0:
             return a, b
     return 0.0, max(t2, 1e-9) / p2
 
@@ -122,8 +134,6 @@ def largest_spp(seconds: float, fixed: float, per_spp: float, cap: int) -> int:
 def pilot_rung(renderer, spp: int, seed_key: tuple, rung: int, clock=time.perf_counter) -> Rung:
     """Render the whole frame at ``spp`` as the farm would (learning pass, then the tiles), seeded
     apart from the frame and from the other rungs (``rung``: its index); nothing of it is kept."""
-    from services.render_spec import split_tiles
-
     pilot_key = ("pilot", rung, *seed_key)
     serial, guide = 0.0, None
     if renderer.frame_scoped_world:
@@ -131,9 +141,15 @@ def pilot_rung(renderer, spp: int, seed_key: tuple, rung: int, clock=time.perf_c
         guide = renderer.frame_guide(pilot_key, spp)
         serial = clock() - t0
     t0 = clock()
-    for tile in split_tiles(renderer.width, renderer.height, renderer.spec.tile_size):
-        renderer.render_tile(tile, pilot_key, spp=spp, frame_guide=guide)
+    _render_tiles(renderer, spp, pilot_key, guide)
     return Rung(spp, serial, clock() - t0)
+
+
+def _render_tiles(renderer, spp: int, seed_key: tuple, guide) -> None:
+    from services.render_spec import split_tiles
+
+    for tile in split_tiles(renderer.width, renderer.height, renderer.spec.tile_size):
+        renderer.render_tile(tile, seed_key, spp=spp, frame_guide=guide)
 
 
 def plan_frame(renderer, seed_key: tuple, limit_s: float, parallelism: float, started_at: float,
@@ -145,7 +161,7 @@ def plan_frame(renderer, seed_key: tuple, limit_s: float, parallelism: float, st
     cap = renderer.spec.spp
 
     def left() -> float:
-        return limit_s - (clock() - started_at) - FINISH_MARGIN_S
+        return AIM * limit_s - (clock() - started_at) - FINISH_MARGIN_S
 
     spp = min(FIRST_RUNG_SPP, cap)
     pilot_rung(renderer, spp, seed_key, 0, clock)  # compiles and records the kernels: not counted
@@ -164,16 +180,24 @@ def plan_frame(renderer, seed_key: tuple, limit_s: float, parallelism: float, st
         rungs.append(pilot_rung(renderer, spp, seed_key, len(rungs) + 1, clock))
     a_p, b_p = line([(r.spp, r.parallel_s) for r in rungs])
 
-    learn_budget = None
+    learn_budget, guide_factor = None, 1.0
     if renderer.frame_scoped_world:
-        # 1. The frame's guide, at the budget whose learning and tiles fill the time left.
-        learn_budget = largest_spp(left(), *_whole_frame_line(rungs, parallelism), cap)
-        (learn or (lambda budget: renderer.frame_guide(seed_key, budget)))(learn_budget)
+        # 1. The frame's guide, at the budget whose learning and tiles fill the time left (less the
+        # rung rendered again below).
+        learn_budget = largest_spp(left() - rungs[-1].parallel_s, *_whole_frame_line(rungs, parallelism), cap)
+        guide = (learn or (lambda budget: renderer.frame_guide(seed_key, budget)))(learn_budget)
+        # The last rung's tiles again, drawn from the frame's own guide: a guide learnt from more
+        # samples knows more cells and keeps more paths alive, so its tiles cost more per sample.
+        last = rungs[-1]
+        t0 = clock()
+        _render_tiles(renderer, last.spp, ("pilot", len(rungs) + 1, *seed_key), guide)
+        guide_factor = (clock() - t0) / max(last.parallel_s, 1e-9)
+        a_p, b_p = a_p * guide_factor, b_p * guide_factor
     # 2. The tiles: what is really left.
     frame_spp = largest_spp(left() * parallelism, a_p, b_p, cap)
     planned_after = clock() - started_at
     return FramePlan(spp=frame_spp, learn_budget=learn_budget, limit_s=limit_s, parallelism=parallelism,
-                     planned_after_s=planned_after, predicted_s=planned_after + (a_p + b_p * frame_spp) / parallelism,
+                     guide_factor=guide_factor, planned_after_s=planned_after, predicted_s=planned_after + (a_p + b_p * frame_spp) / parallelism,
                      rungs=tuple(rungs))
 
 

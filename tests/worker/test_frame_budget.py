@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import pytest
 
 from services.render_spec import RenderSpec
-from worker.frame_budget import (FINISH_MARGIN_S, FIRST_RUNG_SPP, FramePlan, largest_spp, line, parallelism,
+from worker.frame_budget import (AIM, FINISH_MARGIN_S, FIRST_RUNG_SPP, FramePlan, largest_spp, line, parallelism,
                                  plan_frame)
 
 
@@ -59,8 +59,10 @@ class CostedRenderer:
 def test_line_through_the_last_rung_and_the_one_at_a_quarter_of_its_spp():
     # t = 1 + 0.5 P, with the middle point off the line (noise): it is not used.
     assert line([(16, 9.0), (32, 30.0), (64, 33.0)]) == pytest.approx((1.0, 0.5))
+    # A slope far below the last rung's average cost per spp is taken as noise: floored.
+    assert line([(16, 10.0), (32, 11.0)]) == pytest.approx((11.0 - 0.75 * 11.0, 0.75 * 11.0 / 32))
     assert line([(16, 9.0)]) == pytest.approx((0.0, 9.0 / 16))  # one rung: proportional
-    assert line([(16, 9.0), (32, 8.0)]) == pytest.approx((0.0, 8.0 / 32))  # a falling slope: proportional
+    assert line([(16, 9.0), (32, 8.0)]) == pytest.approx((2.0, 0.75 * 8.0 / 32))  # a falling slope: the floor
     assert largest_spp(10.0, 1.0, 0.5, 1000) == 18 and largest_spp(10.0, 1.0, 0.5, 7) == 7
     assert largest_spp(0.5, 1.0, 0.5, 1000) == 1  # never below 1
 
@@ -75,7 +77,8 @@ def test_the_plan_fills_the_limit_of_a_frame_of_known_cost(scoped, workers):
     # The frame: (learning) then its four tiles, spread over the workers.
     frame_s = 4 * (renderer.tile_fixed + renderer.tile_per_spp * plan.spp) / workers
     done_at = clock.now - started + frame_s
-    assert 60.0 - FINISH_MARGIN_S - 4 * renderer.tile_per_spp / workers <= done_at <= 60.0 - FINISH_MARGIN_S
+    aim = AIM * 60.0 - FINISH_MARGIN_S
+    assert aim - 4 * renderer.tile_per_spp / workers - 1e-9 <= done_at <= aim + 1e-9
     assert plan.predicted_s == pytest.approx(done_at)
     assert plan.rungs[0].spp == FIRST_RUNG_SPP and [r.spp for r in plan.rungs] == sorted({r.spp for r in plan.rungs})
     assert len(plan.rungs) >= 2 and plan.parallelism == workers
