@@ -13,28 +13,29 @@ measured.
 the farm does (the frame's learning pass, which one worker runs while the others wait, then
 every tile), at doubling budgets (rungs) from ``FIRST_RUNG_SPP``, seeded apart from the frame;
 nothing of it reaches the image. The first rung is rendered twice (compiling and recording the
-kernels) and counted once. Rungs stop before the next one (as the rungs so far predict it) would take the
-pilot past ``PILOT_SHARE`` of the limit or be more than ``RUNG_SHARE_OF_FRAME`` of the frame's
-spp, and at ``LAST_RUNG_SPP``. Below 16 spp a
-tile collects nothing and renders unguided (worker/schedule.py), and per-iteration work (tree
-builds, wavefront launches) weighs more the fewer samples it serves: door-gap 160x90 measured
-0.045 s per spp between rungs of 4 and 16 spp and 0.02-0.03 s at 250 spp, so no rung is smaller
-than 16. A rung's time splits into
+kernels) and counted once. Rungs stop before the next one (as the rungs so far predict it) would
+take the pilot past ``PILOT_SHARE`` of the limit or be more than ``RUNG_SHARE_OF_FRAME`` of the
+frame's spp, and at ``LAST_RUNG_SPP``. Below 16 spp a tile collects nothing and renders unguided
+(worker/schedule.py), and per-iteration work (tree builds, wavefront launches) weighs more the
+fewer samples it serves: door-gap 160x90 measured 0.045 s per spp between rungs of 4 and 16 spp
+and 0.02-0.03 s at 250 spp, so no rung is smaller than 16. A rung's time splits into
 
     serial(P)   = the learning pass at P spp (0 without a frame guide),
     parallel(P) = the tiles at P spp, summed (the farm spreads them over its workers),
 
 each fitted by a line a + b P through the last rung and the one at a quarter of its spp (the
-slope of two nearby rungs would carry their timing noise times the extrapolation; one rung:
-b = t / P, which overestimates b by the fixed costs, so a short limit ends early, not late).
+slope of two nearby rungs would carry their timing noise times the extrapolation), its slope at
+least ``MIN_SLOPE_SHARE`` of the last rung's t / P; one rung: b = t / P, which overestimates b by
+the fixed costs, so a short limit ends early, not late.
 
 **The decision**, in the order the frame needs it. With ``W`` the farm's parallelism (how many
 pilots' worth of cores its live workers bring: :func:`parallelism`):
 
 1. a frame with a frame guide (``world_scope`` frame) learns it first, at the budget N0 with
-   a_s + b_s N0 + (a_p + b_p N0) / W = the time left (less one rung); the last rung's tiles are rendered again,
-   drawn from that guide, and their time over the rung's scales a_p and b_p (``guide_factor``: a
-   guide learnt from more samples knows more cells and keeps more paths alive);
+   a_s + b_s N0 + (a_p + b_p N0) / W = the time left (less one rung); the last rung's tiles are
+   rendered again, drawn from that guide, and their time over the rung's scales a_p and b_p
+   (``guide_factor``: a guide learnt from more samples knows more cells and keeps more paths
+   alive; without it 60-s frames ended 3-18% late, BENCHMARKS.md);
 2. the tiles' spp is the largest N with (a_p + b_p N) / W <= what is really left after that: the
    ``AIM`` of the limit (the farm's own overheads, measured) less the time since the frame's first
    tile was claimed (pilot and learning included) and ``FINISH_MARGIN_S`` for the last tile's trip
@@ -197,8 +198,8 @@ def plan_frame(renderer, seed_key: tuple, limit_s: float, parallelism: float, st
     frame_spp = largest_spp(left() * parallelism, a_p, b_p, cap)
     planned_after = clock() - started_at
     return FramePlan(spp=frame_spp, learn_budget=learn_budget, limit_s=limit_s, parallelism=parallelism,
-                     guide_factor=guide_factor, planned_after_s=planned_after, predicted_s=planned_after + (a_p + b_p * frame_spp) / parallelism,
-                     rungs=tuple(rungs))
+                     guide_factor=guide_factor, planned_after_s=planned_after,
+                     predicted_s=planned_after + (a_p + b_p * frame_spp) / parallelism, rungs=tuple(rungs))
 
 
 def _whole_frame_line(rungs: list[Rung], parallelism: float) -> tuple[float, float]:
