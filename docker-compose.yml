@@ -85,6 +85,27 @@ services:
     deploy:
       replicas: ${PSSFARM_WORKERS:-1}
 
+  # GPU workers (cuda_ad_rgb, one NVIDIA GPU each; the NVIDIA Container Toolkit on the host). Off
+  # unless asked for: docker compose --profile gpu up --scale worker-gpu=2
+  worker-gpu:
+    <<: *farm
+    profiles: ["gpu"]
+    command: ["worker", "--grace", "50"]
+    environment:
+      <<: *farm-env
+      PSSFARM_VARIANT: cuda_ad_rgb
+      # OptiX, which Mitsuba's cuda variants trace with, is a driver library of the graphics capability.
+      NVIDIA_DRIVER_CAPABILITIES: compute,utility,graphics
+    stop_grace_period: 60s
+    healthcheck: *redis-healthcheck
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              count: 1
+              capabilities: [gpu]
+
 volumes:
   redis-data:
   farm-data:
