@@ -224,16 +224,16 @@ class FarmWorker:
         """The frame's time-budget plan: made by the first worker to get here (the pilot and the
         frame's learning pass render on this worker, the others wait), read by every other tile."""
         from services.farm import live_workers
-        from worker.frame_budget import parallelism, plan_frame
+        from worker.frame_budget import farm_parallelism, plan_frame
 
         def make_plan():
             # The frame's clock starts when this worker claimed the tile (time.time() then).
             started = time.perf_counter() - (time.time() - self._current_since)
             own = self._state("rendering")
-            workers = live_workers(self.farm.redis) or [own]
-            if not any(w.get("name") == self.name for w in workers):
+            workers = live_workers(self.farm.redis)
+            if not any(w.get("name") == self.name for w in workers):  # (before its first heartbeat)
                 workers.append(own)
-            plan = plan_frame(renderer, seed_key, renderer.spec.time_limit_s, parallelism(workers, own), started,
+            plan = plan_frame(renderer, seed_key, renderer.spec.time_limit_s, farm_parallelism(workers, own), started,
                               learn=lambda budget: self._frame_guide(record, task, renderer, seed_key, budget))
             log.info("job %s frame %d: %d spp fit in %.1f s (guide budget %s, parallelism %.2f, predicted %.1f s; "
                      "pilot rungs %s)", task.job_id, task.frame, plan.spp, plan.limit_s, plan.learn_budget,

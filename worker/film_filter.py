@@ -31,8 +31,6 @@ import time
 
 import numpy as np
 
-from services.tile_result import develop  # noqa: F401 - the film's development lives with the wire format
-
 # Samples whose filter weights are evaluated in one Dr.Jit call, and whose taps are multiplied out
 # at once (small enough to stay in cache: multiplying out the taps of 4M gaussian-filtered samples
 # took 0.8 s as one batch, 0.2 s in batches of 32K, in a throw-away timing on random samples).

@@ -29,7 +29,7 @@ least ``MIN_SLOPE_SHARE`` of the last rung's t / P; one rung: b = t / P, which o
 the fixed costs, so a short limit ends early, not late.
 
 **The decision**, in the order the frame needs it. With ``W`` the farm's parallelism (how many
-pilots' worth of cores its live workers bring: :func:`parallelism`):
+pilots' worth of cores its live workers bring: :func:`farm_parallelism`):
 
 1. a frame with a frame guide (``world_scope`` frame) learns it first, at the budget N0 with
    a_s + b_s N0 + (a_p + b_p N0) / W = the time left (less one rung); the last rung's tiles are
@@ -209,7 +209,7 @@ def _whole_frame_line(rungs: list[Rung], parallelism: float) -> tuple[float, flo
     return a_s + a_p / parallelism, b_s + b_p / parallelism
 
 
-def parallelism(workers: list[dict], planner: dict) -> float:
+def farm_parallelism(workers: list[dict], planner: dict) -> float:
     """W: how many times the planner's share of cores the live workers bring together.
 
     ``workers``: the live workers' published states (``FarmWorker._state``: ``host``, ``cores``,

@@ -34,7 +34,7 @@ from worker.accumulate import LUMINANCE, PixelSums, combine, combine_alpha, comb
 from worker.adaptive import decide, region_errors, region_mean_luminance
 from worker.guided_samples import draw_guided
 from worker.schedule import plan_iterations
-from services.tile_result import TileResult
+from services.tile_result import TileResult, develop
 
 # Largest wavefront traced at once (samples); bigger tiles * spp go in passes.
 MAX_WAVEFRONT = 1 << 22
@@ -546,7 +546,6 @@ class FrameRenderer:
             alpha_sum = combine_alpha(image_sums, image_mode, pixel_region, num_regions).reshape(h, w_)
             rgb_img, alpha_img = rgb_sum.astype(np.float32), alpha_sum.astype(np.float32)
         else:
-            from worker.film_filter import develop
             rgb_sum, alpha_sum, weight_sum = combine_filtered(image_sums, image_mode, pixel_region, num_regions, w_, h)
             m = self.film_filter.margin
             inside = (slice(m, m + h), slice(m, m + w_))

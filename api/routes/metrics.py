@@ -7,9 +7,8 @@ from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_l
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, HistogramMetricFamily
 
 from api.deps import FarmDep, require_token
-from services.farm import live_workers
 from services import keys
-from services.farm import Farm
+from services.farm import Farm, live_workers
 from services.jobs import LANES, JobStatus
 from services.queue import TILE_SECONDS_LABELS
 

@@ -16,7 +16,8 @@ from services.tile_result import TileResult
 
 mi = init_mitsuba("llvm_ad_rgb", 0)
 
-from worker.film_filter import FilmFilter, FilteredSums, develop  # noqa: E402
+from services.tile_result import develop  # noqa: E402
+from worker.film_filter import FilmFilter, FilteredSums  # noqa: E402
 from worker.frame_guide import learn_frame_guide  # noqa: E402
 from worker.tile_runner import FrameRenderer  # noqa: E402
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import pytest
 
 from services.render_spec import RenderSpec
-from worker.frame_budget import (AIM, FINISH_MARGIN_S, FIRST_RUNG_SPP, FramePlan, largest_spp, line, parallelism,
-                                 plan_frame)
+from worker.frame_budget import (AIM, FINISH_MARGIN_S, FIRST_RUNG_SPP, FramePlan, farm_parallelism, largest_spp,
+                                 line, plan_frame)
 
 
 class Clock:
@@ -116,8 +116,8 @@ def test_parallelism_counts_the_cores_workers_bring_not_the_workers():
         return {"host": host, "threads": threads, "cores": cores}
 
     one_thread = worker("a", 1)
-    assert parallelism([one_thread, worker("a", 1)], one_thread) == 2.0       # `up --worker-threads 1`, 2 cores
+    assert farm_parallelism([one_thread, worker("a", 1)], one_thread) == 2.0       # `up --worker-threads 1`, 2 cores
     all_cores = worker("a", 0)
-    assert parallelism([all_cores, worker("a", 0)], all_cores) == 1.0         # two all-core workers share 2 cores
-    assert parallelism([all_cores, worker("b", 0), worker("c", 0, 4)], all_cores) == 4.0  # 2 + 2 + 4 cores over 2
-    assert parallelism([one_thread], one_thread) == 1.0
+    assert farm_parallelism([all_cores, worker("a", 0)], all_cores) == 1.0         # two all-core workers share 2 cores
+    assert farm_parallelism([all_cores, worker("b", 0), worker("c", 0, 4)], all_cores) == 4.0  # 2 + 2 + 4 cores over 2
+    assert farm_parallelism([one_thread], one_thread) == 1.0
