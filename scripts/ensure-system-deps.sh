@@ -2,12 +2,14 @@
 # Installs the system packages pssfarm needs when they are missing (Debian 12):
 #   libllvm19     Dr.Jit's LLVM back end (llvm_ad_rgb); Debian's default LLVM 14/15 aborts Dr.Jit 1.5
 #   redis-server  the queue, for `pssfarm up`, the demo and the tests
+#   openssl       the certificates of the Redis-over-TLS test (tests/services/test_redis_tls.py)
 # As root it installs them with apt-get; otherwise it stops with a line naming what to install.
 set -euo pipefail
 
 missing=()
 [ -e /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 ] || ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || missing+=(libllvm19)
 command -v redis-server >/dev/null 2>&1 || missing+=(redis-server)
+command -v openssl >/dev/null 2>&1 || missing+=(openssl)
 
 [ ${#missing[@]} -eq 0 ] && exit 0
 

@@ -17,8 +17,9 @@ kernels) and counted once. Rungs stop before the next one (as the rungs so far p
 take the pilot past ``PILOT_SHARE`` of the limit or be more than ``RUNG_SHARE_OF_FRAME`` of the
 frame's spp, and at ``LAST_RUNG_SPP``. Below 16 spp a tile collects nothing and renders unguided
 (worker/schedule.py), and per-iteration work (tree builds, wavefront launches) weighs more the
-fewer samples it serves: door-gap 160x90 measured 0.045 s per spp between rungs of 4 and 16 spp
-and 0.02-0.03 s at 250 spp, so no rung is smaller than 16. A rung's time splits into
+fewer samples it serves: door-gap 160x90 read 0.045 s per spp between rungs of 4 and 16 spp
+and 0.02-0.03 s at 250 spp (throw-away timings of whole frames through ``pilot_rung``, 2 threads,
+not kept), so no rung is smaller than 16. A rung's time splits into
 
     serial(P)   = the learning pass at P spp (0 without a frame guide),
     parallel(P) = the tiles at P spp, summed (the farm spreads them over its workers),
@@ -55,7 +56,8 @@ from dataclasses import asdict, dataclass
 #: Share of the limit the pilot may spend (the warm rung not counted).
 PILOT_SHARE = 0.15
 #: The first rung's spp (the first at which a tile collects: worker/schedule.py); each next doubles
-#: it, up to the last: by 128 spp door-gap's cost per spp was that of 256 and 600.
+#: it, up to the last: by 128 spp door-gap 160x90's cost per spp was that of 256 and 600 (0.031 s;
+#: the same throw-away timings as the module docstring's).
 FIRST_RUNG_SPP = 16
 LAST_RUNG_SPP = 128
 #: A rung is at most this share of the frame's spp (the pilot of a long frame stays a few percent).
@@ -67,7 +69,8 @@ FINISH_MARGIN_S = 0.5
 #: slower together than the pilot did alone; every tile's result goes through Redis).
 AIM = 0.96
 #: The lowest cost per spp a line may have, as a share of the last rung's average (a slope from
-#: two rungs 2x apart is noisy; on door-gap the true one was 0.78-0.86 of that average).
+#: two rungs 2x apart is noisy; in those door-gap timings the slope at 128-256 spp was 0.78-0.86 of
+#: the 32- and 64-spp rungs' averages).
 MIN_SLOPE_SHARE = 0.75
 
 
