@@ -1,7 +1,7 @@
 """The pssfarm HTTP API: ``create_app(settings)`` builds it; it only wires routers.
 
-Run it with ``pssfarm api`` (uvicorn). OpenAPI docs are at ``/docs``; every
-route but ``/healthz`` (and the docs themselves) needs the bearer token.
+Run it with ``pssfarm api`` (uvicorn). OpenAPI docs are at ``/docs``, the web monitor at ``/``;
+every route but ``/healthz``, the monitor's page and the docs themselves needs the bearer token.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import redis
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
-from api.routes import health, jobs, metrics, workers
+from api.routes import health, jobs, metrics, monitor, workers
 from api.routes.health import REDIS_RETRY_AFTER_S
 from api.upload_limits import UploadLimits
 from services.farm import Farm
@@ -55,4 +55,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(jobs.router)
     app.include_router(workers.router)
     app.include_router(metrics.router)
+    app.include_router(monitor.router)
+    app.mount("/monitor", monitor.static_files, name="monitor")
     return app

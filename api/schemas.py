@@ -7,7 +7,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from services.imageio import COMPRESSIONS
-from services.jobs import FrameStatus, JobState, JobStatus, Priority, TileError, parse_frames
+from services.jobs import FrameStatus, JobState, JobStatus, Priority, TileError, TileProgress, parse_frames
 from services.render_spec import RenderSpec
 
 #: Frames per page of a job's frames (GET /jobs/{id}?frames_offset=&frames_limit=) unless asked
@@ -97,6 +97,14 @@ class FramePublic(BaseModel):
     stats: str | None = None
     denoised_preview: str | None = Field(None, description="the denoised layer's preview (jobs with denoise)")
     spp_map: str | None = Field(None, description="a heat map of each pixel's samples (jobs with noise_threshold)")
+
+
+class FrameTilesPublic(BaseModel):
+    frame: int
+    status: FrameStatus
+    width: int
+    height: int
+    tiles: list[TileProgress]
 
 
 class SceneInfoPublic(BaseModel):

@@ -3,6 +3,7 @@
 #   libllvm19     Dr.Jit's LLVM back end (llvm_ad_rgb); Debian's default LLVM 14/15 aborts Dr.Jit 1.5
 #   redis-server  the queue, for `pssfarm up`, the demo and the tests
 #   openssl       the certificates of the Redis-over-TLS test (tests/services/test_redis_tls.py)
+#   chromium      the browser the web monitor's test drives (tests/monitor/, through Playwright)
 # As root it installs them with apt-get; otherwise it stops with a line naming what to install.
 set -euo pipefail
 
@@ -10,6 +11,7 @@ missing=()
 [ -e /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 ] || ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || missing+=(libllvm19)
 command -v redis-server >/dev/null 2>&1 || missing+=(redis-server)
 command -v openssl >/dev/null 2>&1 || missing+=(openssl)
+command -v chromium >/dev/null 2>&1 || missing+=(chromium)
 
 [ ${#missing[@]} -eq 0 ] && exit 0
 

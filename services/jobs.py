@@ -55,6 +55,17 @@ class FrameStatus(str, Enum):
     failed = "failed"
 
 
+class TileStatus(str, Enum):
+    """Where one tile of a frame stands, as the monitor colours it (:meth:`JobStore.tile_states`)."""
+
+    queued = "queued"        # waiting in its task stream, never failed
+    rendering = "rendering"  # a worker owns it now
+    retried = "retried"      # failed at least once and waits for another attempt
+    done = "done"            # its result was accepted
+    failed = "failed"        # failed, and the job failed (with it or with another tile)
+    dropped = "dropped"      # the job ended (cancelled, or failed elsewhere) before the frame was composited
+
+
 class Priority(str, Enum):
     """Each priority is its own task stream ("lane"); workers take from the highest lane first."""
 
@@ -197,6 +208,17 @@ class TileError(BaseModel):
     time: float
 
 
+class TileProgress(BaseModel):
+    index: int
+    x0: int
+    y0: int
+    width: int
+    height: int
+    status: TileStatus
+    failures: int = Field(0, description="failed attempts (a done tile with failures was retried)")
+    worker: str | None = Field(None, description="the worker rendering it now")
+
+
 class JobState(BaseModel):
     """A job as read back: its record plus where it stands."""
 
@@ -288,6 +310,38 @@ class JobStore:
         if status is not None:
             states = [s for s in states if s.status == status]
         return states[:limit]
+
+    def tile_states(self, state: JobState, frame: int) -> list[TileProgress]:
+        """Every tile of one frame with its status, from the tiles' own keys (services.queue
+        writes them). A frame the compositor took has no tile keys any more (purged): its tiles
+        are all done; so are they when its status says so."""
+        record = state.record
+        tiles = record.tiles(frame)
+        progress = next(f for f in state.frames if f.frame == frame)
+        if progress.status in (FrameStatus.done, FrameStatus.compositing):
+            return [TileProgress(**vars(t), status=TileStatus.done) for t in tiles]
+        with self.r.pipeline(transaction=False) as pipe:
+            pipe.smembers(keys.frame_done(record.id, frame))
+            for tile in tiles:
+                pipe.hmget(keys.tile_state(record.id, frame, tile.index), "owner", "failures")
+            done, *owners_failures = pipe.execute()
+        done = {int(i) for i in done}
+        result = []
+        for tile, (owner, failures) in zip(tiles, owners_failures):
+            failures = int(failures or 0)
+            if tile.index in done:
+                status = TileStatus.done
+            elif state.status == JobStatus.cancelled:
+                status = TileStatus.dropped
+            elif state.status == JobStatus.failed:
+                status = TileStatus.failed if failures else TileStatus.dropped
+            elif owner:
+                status = TileStatus.rendering
+            else:
+                status = TileStatus.retried if failures else TileStatus.queued
+            result.append(TileProgress(**vars(tile), status=status, failures=failures,
+                                       worker=owner or None if status == TileStatus.rendering else None))
+        return result
 
     def cancel(self, job_id: str) -> JobState:
         """Cancel a queued or running job. Its queued tasks are dropped as workers reach them."""

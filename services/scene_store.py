@@ -305,6 +305,24 @@ class SceneStore:
                 pipe.sadd(keys.scene_jobs(ref.sha256), job_id)
             pipe.execute()
 
+    def reuse(self, ref: SceneRef, job_id: str) -> bool:
+        """Note another job on a blob already stored (a resubmitted job): False when it is gone
+        (collected: no job used it for ``grace_s``). A collection racing this call loses (the
+        blob is watched, as in :meth:`collect_garbage`)."""
+        key = keys.scene(ref.sha256)
+        with self.r.pipeline() as pipe:
+            try:
+                pipe.watch(key)
+                if not pipe.exists(key):
+                    return False
+                pipe.multi()
+                pipe.hset(key, "used_at", repr(time.time()))
+                pipe.sadd(keys.scene_jobs(ref.sha256), job_id)
+                pipe.execute()
+                return True
+            except redis.WatchError:
+                return bool(self.r.exists(key)) and self.reuse(ref, job_id)
+
     def collect_garbage(self, job_is_live: Callable[[str], bool], now: float | None = None) -> list[str]:
         """Delete the blobs that no queued or running job uses and that no submission used in
         the last ``grace_s``; returns their hashes. A submission racing the deletion wins (the

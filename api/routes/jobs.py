@@ -12,9 +12,11 @@ from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import ValidationError
 
 from api.deps import FarmDep, JobDep, require_token
-from api.schemas import DEFAULT_FRAMES_PAGE, LIST_FRAMES_PAGE, MAX_FRAMES_PAGE, JobCreate, JobPublic
+from api.schemas import (DEFAULT_FRAMES_PAGE, LIST_FRAMES_PAGE, MAX_FRAMES_PAGE, FrameTilesPublic, JobCreate,
+                         JobPublic)
 from services.compositor import frame_paths
 from services.farm import Farm, job_dir
+from services.frame_maps import frame_maps
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
 from services.render_spec import cropped_film_message, tile_count
 from services.scene_probe import ProbeError, param_set_key, probe_upload
@@ -159,12 +161,29 @@ def cancel_job(job: JobDep, farm: FarmDep) -> JobPublic:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
 
 
-def _frame_file(job, farm: Farm, frame: int, which: str):
+@router.post("/{job_id}/resubmit", status_code=status.HTTP_201_CREATED, response_model=JobPublic)
+def resubmit_job(job: JobDep, farm: FarmDep) -> JobPublic:
+    """A new job with the same scene, spec, frames and seed (so the same pixels), from the
+    stored scene: for a job that failed or was cancelled, or to render one again."""
+    record = job.record.model_copy(update={"id": new_job_id(), "created_at": time.time()})
+    if not farm.scenes.reuse(record.scene, record.id):
+        raise HTTPException(status.HTTP_410_GONE,
+                            f"the scene of job {job.record.id} is no longer stored (a scene is kept while a job "
+                            f"uses it and for {farm.scenes.grace_s:.0f} s after); submit it again with POST /jobs")
+    return JobPublic.from_state(farm.jobs.create(record, farm.queue))
+
+
+def _frame_progress(job, frame: int):
     progress = next((f for f in job.frames if f.frame == frame), None)
     if progress is None:
         frames = job.record.frames
         raise HTTPException(404, f"job {job.record.id} has no frame {frame}; its frames are "
                                  f"{frames[0]}..{frames[-1]} ({len(frames)} frames)")
+    return progress
+
+
+def _frame_file(job, farm: Farm, frame: int, which: str):
+    progress = _frame_progress(job, frame)
     path = getattr(frame_paths(job_dir(farm.settings.data_dir, job.record.id), frame), which)
     if progress.status != FrameStatus.done or not path.exists():
         raise HTTPException(404, f"frame {frame} is not rendered yet ({progress.status.value}, "
@@ -210,6 +229,23 @@ def frame_spp_map(job: JobDep, farm: FarmDep, frame: int):
 def frame_stats(job: JobDep, farm: FarmDep, frame: int) -> dict:
     """The frame's statistics: one row per (tile, guiding region), plus a summary."""
     return json.loads(_frame_file(job, farm, frame, "stats").read_text())
+
+
+@router.get("/{job_id}/frames/{frame}/maps")
+def frame_heat_maps(job: JobDep, farm: FarmDep, frame: int) -> dict:
+    """The frame's statistics as heat maps (services/frame_maps.py): per tile its time and
+    samples per pixel, per guiding region its zero-radiance ratio, samples and sampler."""
+    return frame_maps(json.loads(_frame_file(job, farm, frame, "stats").read_text()))
+
+
+@router.get("/{job_id}/frames/{frame}/tiles", response_model=FrameTilesPublic)
+def frame_tiles(job: JobDep, farm: FarmDep, frame: int) -> FrameTilesPublic:
+    """Every tile of the frame with its status (queued, rendering, retried, done, failed,
+    dropped), its failed attempts and the worker rendering it: the monitor's tile grid."""
+    progress = _frame_progress(job, frame)
+    width, height = job.record.sizes[frame]
+    return FrameTilesPublic(frame=frame, status=progress.status, width=width, height=height,
+                            tiles=farm.jobs.tile_states(job, frame))
 
 
 @router.get("/{job_id}/events", response_class=StreamingResponse,

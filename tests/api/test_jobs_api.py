@@ -35,7 +35,9 @@ def submit(client, spec=SPEC, scene=None, timeout: float | None = None):
 def test_everything_but_healthz_needs_the_token(api):
     assert api.get("/healthz", headers={"Authorization": ""}).json() == {"status": "ok"}
     for method, path in [("GET", "/jobs"), ("POST", "/jobs"), ("GET", "/jobs/x"), ("GET", "/workers"),
-                         ("GET", "/metrics"), ("POST", "/jobs/x/cancel"), ("GET", "/jobs/x/events")]:
+                         ("GET", "/metrics"), ("POST", "/jobs/x/cancel"), ("GET", "/jobs/x/events"),
+                         ("POST", "/jobs/x/resubmit"), ("GET", "/jobs/x/frames/1/tiles"),
+                         ("GET", "/jobs/x/frames/1/maps")]:
         for headers in ({"Authorization": ""}, {"Authorization": "Bearer wrong"}):
             response = api.request(method, path, headers=headers)
             assert response.status_code == 401, (method, path)
@@ -288,3 +290,77 @@ def test_an_archive_that_lies_about_its_sizes_is_a_400_not_a_500(api):
     response = submit(api, SPEC, ("scene.zip", _declare_sizes(buffer.getvalue(), 1024)))
     assert response.status_code == 400 and "does not unpack" in response.json()["detail"], response.text
     assert api.get("/jobs").json() == []
+
+
+def test_a_frames_tiles_say_where_each_stands(redis_url, make_settings):
+    """GET .../tiles: queued, then rendering (with its worker), retried after a failure, done once
+    accepted, dropped when the job is cancelled; from the tiles' own Redis keys."""
+    from services.farm import Farm
+
+    settings = make_settings(redis_url)
+    with ApiServer(settings) as server, httpx.Client(base_url=server.url, headers=TOKEN, timeout=10) as api:
+        job = submit(api).json()
+        tiles = api.get(f"/jobs/{job['id']}/frames/1/tiles").json()
+        assert (tiles["width"], tiles["height"], tiles["status"]) == (32, 18, "queued")
+        assert [(t["index"], t["x0"], t["y0"], t["width"], t["height"], t["status"]) for t in tiles["tiles"]] == \
+            [(0, 0, 0, 16, 16, "queued"), (1, 16, 0, 16, 16, "queued"), (2, 0, 16, 16, 2, "queued"),
+             (3, 16, 16, 16, 2, "queued")]
+        farm = Farm.from_settings(settings)
+        try:
+            farm.queue.ensure_groups()
+            first = farm.queue.next_task("w1", block_ms=100)
+            outcome, token = farm.queue.claim(first, "w1")
+            assert outcome.value == "ok"
+            by_index = {t["index"]: t for t in api.get(f"/jobs/{job['id']}/frames/{first.frame}/tiles").json()["tiles"]}
+            assert by_index[first.tile.index]["status"] == "rendering" and by_index[first.tile.index]["worker"] == "w1"
+            assert farm.queue.fail(first, token, "w1", "out of memory").value == "retry"
+            by_index = {t["index"]: t for t in api.get(f"/jobs/{job['id']}/frames/{first.frame}/tiles").json()["tiles"]}
+            assert by_index[first.tile.index] | {"worker": None} == \
+                {**by_index[first.tile.index], "status": "retried", "failures": 1, "worker": None}
+            second = farm.queue.next_task("w1", block_ms=100)
+            outcome, token = farm.queue.claim(second, "w1")
+            from tests.services.farm_helpers import fake_result
+            assert farm.queue.submit(second, token, "w1", fake_result(second.tile).to_bytes()).value == "accepted"
+            statuses = {t["index"]: t["status"] for t in
+                        api.get(f"/jobs/{job['id']}/frames/{second.frame}/tiles").json()["tiles"]}
+            assert statuses[second.tile.index] == "done"
+        finally:
+            farm.close()
+        assert api.post(f"/jobs/{job['id']}/cancel").status_code == 200
+        assert {t["status"] for t in api.get(f"/jobs/{job['id']}/frames/2/tiles").json()["tiles"]} == {"dropped"}
+        missing = api.get(f"/jobs/{job['id']}/frames/7/tiles")
+        assert missing.status_code == 404 and "has no frame 7" in missing.json()["detail"]
+
+
+def test_resubmit_makes_a_new_job_of_the_same_scene_spec_and_seed(redis_url, make_settings):
+    settings = make_settings(redis_url)
+    with ApiServer(settings) as server, httpx.Client(base_url=server.url, headers=TOKEN, timeout=10) as api:
+        job = submit(api, {**SPEC, "name": "shot 12", "params": {"max_depth": 5}}).json()
+        api.post(f"/jobs/{job['id']}/cancel")
+        response = api.post(f"/jobs/{job['id']}/resubmit")
+        assert response.status_code == 201, response.text
+        again = response.json()
+        assert again["id"] != job["id"] and again["status"] == "queued" and again["tiles_done"] == 0
+        same = ("name", "spec", "params", "seed", "tiles_total", "frames_total", "scene")
+        assert {k: again[k] for k in same} == {k: job[k] for k in same}
+        assert [j["id"] for j in api.get("/jobs").json()] == [again["id"], job["id"]]
+        # The scene is gone once collected: a 410 that says what to do.
+        import redis as redis_lib
+        from services import keys
+        redis_lib.Redis.from_url(redis_url).delete(keys.scene(job["scene"]["sha256"]))
+        gone = api.post(f"/jobs/{again['id']}/resubmit")
+        assert gone.status_code == 410 and "submit it again" in gone.json()["detail"]
+        assert api.post("/jobs/nope/resubmit").status_code == 404
+        assert api.post(f"/jobs/{job['id']}/resubmit", headers={"Authorization": ""}).status_code == 401
+
+
+def test_the_monitor_page_needs_no_token_and_allows_nothing_from_elsewhere(api):
+    page = api.get("/", headers={"Authorization": ""})
+    assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
+    assert "<title>pssfarm monitor</title>" in page.text
+    policy = page.headers["content-security-policy"]
+    assert "default-src 'self'" in policy and "script-src 'self'" in policy and "unsafe" not in policy
+    script = api.get("/monitor/monitor.js", headers={"Authorization": ""})
+    assert script.status_code == 200 and "sessionStorage" in script.text and ".innerHTML" not in script.text
+    assert api.get("/monitor/monitor.css").status_code == 200
+    assert api.get("/monitor/../main.py").status_code == 404
