@@ -147,6 +147,18 @@ def cancel(job_id: JobArgument, api: ApiOption = None, token: TokenOption = None
                f"stay ({job['tiles_done']}/{job['tiles_total']} tiles were rendered)")
 
 
+def resubmit(job_id: JobArgument, api: ApiOption = None, token: TokenOption = None) -> None:
+    """Render a job again as a new job: the same stored scene, spec, frames and seed (so the same
+    pixels). For a job that failed or was cancelled; the scene must still be on the farm.
+
+    Example: pssfarm resubmit 3f2a9c1e
+    """
+    with farm_client(api, token) as client:
+        job = client.resubmit(job_id)
+    typer.echo(f"job {job['id']}: {job['status']}, {job['frames_total']} frames, {job['tiles_total']} tiles "
+               f"(a resubmission of {job_id})")
+
+
 def fetch(job_id: JobArgument,
           out: Annotated[Path, typer.Option(help="folder for the frames' EXR, preview and stats files")] = Path("."),
           wait: Annotated[bool, typer.Option(help="follow the job to its end first")] = False,
@@ -268,5 +280,5 @@ def watch_job(client, job: dict, bars: int = 8) -> dict:
 
 
 def register(app: typer.Typer) -> None:
-    for command in (jobs, status, cancel, fetch, workers, watch):
+    for command in (jobs, status, cancel, resubmit, fetch, workers, watch):
         app.command()(command)

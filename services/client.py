@@ -87,6 +87,10 @@ class FarmClient:
     def cancel(self, job_id: str) -> dict:
         return self._check(self.http.post(f"/jobs/{job_id}/cancel")).json()
 
+    def resubmit(self, job_id: str) -> dict:
+        """A new job of the same stored scene, spec and seed (POST /jobs/{id}/resubmit)."""
+        return self._check(self.http.post(f"/jobs/{job_id}/resubmit")).json()
+
     def events(self, job_id: str) -> Iterator[dict]:
         """Progress events of a job until it ends (reconnecting if the stream drops)."""
         while True:

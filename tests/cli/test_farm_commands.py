@@ -123,6 +123,12 @@ def test_a_cancelled_job_exits_1_and_mistakes_say_what_to_do(farm_up, tmp_path):
 
     again = run(farm_up, "cancel", job_id)
     assert again.returncode == 2 and "HTTP 409" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+    # Resubmitted: a new job of the same frames, cancelled in its turn.
+    resubmitted = run(farm_up, "resubmit", job_id)
+    assert resubmitted.returncode == 0, resubmitted.stderr
+    new_id = resubmitted.stdout.split()[1].rstrip(":")
+    assert new_id != job_id and f"40 frames, 480 tiles (a resubmission of {job_id})" in resubmitted.stdout
+    assert run(farm_up, "cancel", new_id).returncode == 0
     unknown = run(farm_up, "status", "no-such-job")
     assert unknown.returncode == 2 and "no job 'no-such-job' on this farm" in unknown.stderr
     refused = run(farm_up, "jobs", token="wrong-token")

@@ -1,0 +1,33 @@
+"""services.frame_maps: a frame's stats rows as the monitor's heat-map columns (known answers)."""
+
+from services.frame_maps import frame_maps
+
+
+def _row(tile, x0, region, rx0, samples, sampler, ratio, total_s):
+    base = {"tile": tile, "tile_x0": x0, "tile_y0": 0, "tile_width": 32, "tile_height": 16,
+            "tile_total_s": total_s, "tile_samples": 32 * 16 * 6}
+    if region is None:
+        return {**base, "region": None}
+    return {**base, "region": region, "x0": rx0, "y0": 0, "width": 16, "height": 16,
+            "iterations": [{"samples": 256, "sampler": "uniform", "zero_radiance_ratio": 0.9},
+                           {"samples": samples, "sampler": sampler, "zero_radiance_ratio": ratio}]}
+
+
+def test_one_value_per_tile_and_per_region_in_the_rectangles_order():
+    stats = {"frame": 3, "width": 64, "height": 16, "rows": [
+        _row(0, 0, 0, 0, 1024, "guided", 0.25, 2.0), _row(0, 0, 1, 16, 1024, "uniform", 0.5, 2.0),
+        _row(1, 32, 0, 32, 512, "path", None, 0.5), _row(1, 32, 1, 48, 512, "path", None, 0.5)]}
+    maps = frame_maps(stats)
+    assert (maps["frame"], maps["width"], maps["height"]) == (3, 64, 16)
+    assert maps["tiles"] == {"x0": [0, 32], "y0": [0, 0], "width": [32, 32], "height": [16, 16],
+                             "render_s": [2.0, 0.5], "samples_per_pixel": [6.0, 6.0]}
+    regions = maps["regions"]
+    assert regions["x0"] == [0, 16, 32, 48] and regions["width"] == [16] * 4
+    assert regions["zero_radiance_ratio"] == [0.25, 0.5, None, None]  # the last iteration's; None: unmeasured
+    assert regions["samples_per_pixel"] == [5.0, 5.0, 3.0, 3.0]  # (256 + samples) / 256 pixels
+    assert regions["sampler"] == ["guided", "uniform", "path", "path"]
+
+
+def test_a_tile_without_regions_has_its_tile_values_only():
+    maps = frame_maps({"frame": 1, "width": 32, "height": 16, "rows": [_row(0, 0, None, 0, 0, "", 0, 1.5)]})
+    assert maps["tiles"]["render_s"] == [1.5] and maps["regions"]["x0"] == []
