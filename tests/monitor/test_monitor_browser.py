@@ -89,6 +89,10 @@ def test_the_monitor_follows_a_job_to_its_preview_and_cancels_another(farm, brow
     playwright_api.expect(page.locator("#job-title")).to_have_text("from the monitor")
     tiles = page.locator("#tile-grid .tile")
     playwright_api.expect(tiles).to_have_count(SMALL_JOB_TILES, timeout=30_000)
+    # (The frame's guide is learnt before any tile renders: the grid is first seen not done, then
+    # turns done from the job's events, with no reload.)
+    not_done = page.locator('#tile-grid .tile[data-status="queued"], #tile-grid .tile[data-status="rendering"]')
+    assert not_done.count() > 0
     playwright_api.expect(page.locator('#tile-grid .tile[data-status="done"]')).to_have_count(SMALL_JOB_TILES,
                                                                                           timeout=180_000)
     playwright_api.expect(page.locator("#job-status")).to_have_text("done", timeout=60_000)
