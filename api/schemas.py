@@ -95,6 +95,7 @@ class FramePublic(BaseModel):
     exr: str | None = None
     preview: str | None = None
     stats: str | None = None
+    regions: str | None = Field(None, description="the guiding regions' statistics as columns (NumPy .npz)")
     denoised_preview: str | None = Field(None, description="the denoised layer's preview (jobs with denoise)")
     spp_map: str | None = Field(None, description="a heat map of each pixel's samples (jobs with noise_threshold)")
 
@@ -158,7 +159,8 @@ class JobPublic(BaseModel):
             urls = {}
             if f.status == FrameStatus.done:
                 base = f"/jobs/{record.id}/frames/{f.frame}"
-                urls = {"exr": f"{base}.exr", "preview": f"{base}/preview.png", "stats": f"{base}/stats"}
+                urls = {"exr": f"{base}.exr", "preview": f"{base}/preview.png", "stats": f"{base}/stats",
+                        "regions": f"{base}/regions.npz"}
                 if record.spec.denoise:
                     urls["denoised_preview"] = f"{base}/denoised.png"
                 if record.spec.noise_threshold is not None:

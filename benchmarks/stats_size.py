@@ -4,8 +4,10 @@
 
 Renders one frame of SCENE at WxH and SPP with the default preset through the tile runner (as a
 worker would), then times the compositor's part: ``assemble_frame`` and ``write_frame`` (EXR,
-preview, stats.json), and prints the size of each file it wrote, the number of statistics rows
-and the share of stats.json that repeats tile-level fields in every region's row.
+preview, stats.json and the regions' columns, services/frame_stats.py), and prints the size of
+each file it wrote, the number of tiles and regions, how long reading the stats back takes (the
+JSON alone, and every region's row rebuilt from the columns), and how large the same rows would
+be as the one-JSON-object-per-region document of before.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.compositor import assemble_frame, write_frame  # noqa: E402
+from services.frame_stats import frame_rows  # noqa: E402
 from services.render_spec import RenderSpec, split_tiles  # noqa: E402
 from worker.tile_runner import FrameRenderer  # noqa: E402
 
@@ -42,16 +45,20 @@ def main() -> None:
         paths = write_frame(out, 1, rgb, spp_img, variance, rows, {}, alpha=assembled.alpha)
         t_write = time.perf_counter() - t0
         t0 = time.perf_counter()
-        json.loads(paths.stats.read_text())
+        document = json.loads(paths.stats.read_text())
         t_read = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rebuilt = frame_rows(paths.stats)
+        t_rows = time.perf_counter() - t0
         sizes = {p.name: p.stat().st_size for p in Path(out).iterdir()}
-    tile_fields = sum(len(json.dumps({k: v for k, v in row.items() if k.startswith("tile")})) for row in rows)
-    total = sum(len(json.dumps(row)) for row in rows)
-    print(f"{w}x{h} {spp} spp: {len(rows)} rows; assemble {t_assemble:.2f} s, write {t_write:.2f} s, "
-          f"stats.json read back {t_read:.2f} s")
+    assert len(rebuilt) == len(rows)
+    old_json = len(json.dumps({"summary": document["summary"], "rows": rows}, indent=1, default=float))
+    print(f"{w}x{h} {spp} spp: {len(document['tiles'])} tiles, {document['regions']['count']} regions; "
+          f"assemble {t_assemble:.2f} s, write {t_write:.2f} s; stats.json read back {t_read:.3f} s, "
+          f"every region's row rebuilt {t_rows:.2f} s")
     for name, size in sorted(sizes.items()):
         print(f"  {name:28s} {size / 1e6:8.2f} MB")
-    print(f"  tile-level fields repeated in the rows: {tile_fields / total:.0%} of the rows' JSON")
+    print(f"  the same rows as one JSON object per region (the format before): {old_json / 1e6:.2f} MB")
 
 
 if __name__ == "__main__":

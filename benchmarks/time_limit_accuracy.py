@@ -49,12 +49,12 @@ def main() -> None:
                             print(f"job {job['id']}: {state['status']} {state.get('error')}")
                             continue
                         took = state["finished_at"] - state["started_at"]
-                        row = client.http.get(f"/jobs/{job['id']}/frames/{frame}/stats").json()["rows"][0]
+                        tile = client.http.get(f"/jobs/{job['id']}/frames/{frame}/stats").json()["tiles"][0]
                         ratios.append(took / limit)
                         print(f"limit {limit:6.1f} s: took {took:6.2f} s ({took / limit:.3f}) at "
-                              f"{row['tile_planned_spp']} spp, guide budget {row['tile_plan_learn_budget']}, "
-                              f"planned after {row['tile_plan_after_s']:.2f} s, predicted "
-                              f"{row['tile_plan_predicted_s']:.2f} s", flush=True)
+                              f"{tile['planned_spp']} spp, guide budget {tile['plan_learn_budget']}, "
+                              f"planned after {tile['plan_after_s']:.2f} s, predicted "
+                              f"{tile['plan_predicted_s']:.2f} s", flush=True)
                     if ratios:
                         print(f"limit {limit:6.1f} s: took / limit median {statistics.median(ratios):.3f} "
                               f"({min(ratios):.3f}-{max(ratios):.3f}) over {len(ratios)} jobs", flush=True)

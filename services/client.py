@@ -119,7 +119,7 @@ class FarmClient:
         return self.job(job_id)
 
     def download(self, job: dict, out_dir: str | Path) -> list[Path]:
-        """Write every done frame's EXR, preview, stats (and denoised preview) into ``out_dir``;
+        """Write every done frame's EXR, preview, stats, regions (and denoised preview) into ``out_dir``;
         returns the paths."""
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -129,7 +129,7 @@ class FarmClient:
                 continue
             stem = f"frame_{frame['frame']:04d}"
             files = [(frame["exr"], f"{stem}.exr"), (frame["preview"], f"{stem}.preview.png"),
-                     (frame["stats"], f"{stem}.stats.json")]
+                     (frame["stats"], f"{stem}.stats.json"), (frame["regions"], f"{stem}.regions.npz")]
             if frame.get("denoised_preview"):
                 files.append((frame["denoised_preview"], f"{stem}.denoised.png"))
             if frame.get("spp_map"):

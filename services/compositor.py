@@ -7,7 +7,9 @@ products of one frame into a job's folder::
 
     frame_NNNN.exr           R, G, B (+ variance, spp) with pssfarm header attributes
     frame_NNNN.preview.png   tonemapped 8-bit sRGB
-    frame_NNNN.stats.json    one row per (tile, guiding region), plus a summary
+    frame_NNNN.stats.json    the frame's summary and one object per tile
+    frame_NNNN.regions.npz   the guiding regions' statistics, one column per field
+                             (services/frame_stats.py)
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from services.frame_stats import regions_path, split_rows, write_regions
 from services.imageio import software, write_exr, write_heatmap_png, write_preview_png
 from services.tile_result import FRAME_DECISION_KEYS, TileResult, develop
 
@@ -129,6 +132,7 @@ class FramePaths:
     exr: Path
     preview: Path
     stats: Path
+    regions: Path  # the regions' statistics as columns (services/frame_stats.py)
     denoised_preview: Path  # written only for a job that asks for denoising
     spp_map: Path  # a heat map of each pixel's samples, written only for adaptive sampling
 
@@ -137,7 +141,8 @@ def frame_paths(out_dir: str | Path, frame: int) -> FramePaths:
     """The files of one frame in a job's (or a local render's) output folder."""
     out_dir = Path(out_dir)
     stem = f"frame_{frame:04d}"
-    return FramePaths(out_dir / f"{stem}.exr", out_dir / f"{stem}.preview.png", out_dir / f"{stem}.stats.json",
+    stats = out_dir / f"{stem}.stats.json"
+    return FramePaths(out_dir / f"{stem}.exr", out_dir / f"{stem}.preview.png", stats, regions_path(stats),
                       out_dir / f"{stem}.denoised.png", out_dir / f"{stem}.spp.png")
 
 
@@ -214,8 +219,12 @@ def write_frame(out_dir: str | Path, frame: int, rgb: np.ndarray, spp: np.ndarra
         write_heatmap_png(paths.spp_map, spp)
     if denoised is not None:
         write_preview_png(paths.denoised_preview, denoised)
+    # The regions' columns first: a reader that finds the stats finds their regions.
+    tiles, region_rows = split_rows(rows)
+    columns = write_regions(paths.regions, region_rows)
     document = {"frame": frame, "width": int(rgb.shape[1]), "height": int(rgb.shape[0]),
-                "attributes": attributes or {}, "summary": summary, "rows": rows}
+                "attributes": attributes or {}, "summary": summary, "tiles": tiles,
+                "regions": {"file": paths.regions.name, "count": len(region_rows), "columns": columns}}
     tmp = paths.stats.with_suffix(".tmp")
     tmp.write_text(json.dumps(document, indent=1, default=_json_default))
     tmp.replace(paths.stats)

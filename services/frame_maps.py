@@ -2,12 +2,12 @@
 
 The monitor (api/monitor/) draws each map as rectangles over the frame; a column holds one value
 per rectangle, in the order of the rectangles' own columns (``x0``, ``y0``, ``width``,
-``height``). Built from the frame's stats document (services.compositor.write_frame): its rows
-are one per (tile, region), each repeating its tile's fields.
+``height``). Built from the frame's stats document (its ``tiles``) and its regions' columns
+(services/frame_stats.py), as the compositor wrote them.
 
 Maps, and where their values come from:
 
-- per tile: ``render_s`` (the tile's whole time on its worker, ``tile_total_s``) and
+- per tile: ``render_s`` (the tile's whole time on its worker, ``total_s``) and
   ``samples_per_pixel`` (the samples of every iteration of the tile over its pixels);
 - per region: ``zero_radiance_ratio`` (the paper's statistic on the region's last iteration:
   paths and NEE sub-paths that brought back nothing; None where it was not measured, e.g. with
@@ -18,35 +18,49 @@ Maps, and where their values come from:
 
 from __future__ import annotations
 
+import math
+from pathlib import Path
+
+import numpy as np
+
+from services.frame_stats import read_columns
+
 TILE_MAPS = ("render_s", "samples_per_pixel")
 REGION_MAPS = ("zero_radiance_ratio", "samples_per_pixel", "sampler")
 
 
-def _columns(names: tuple[str, ...]) -> dict[str, list]:
-    return {name: [] for name in ("x0", "y0", "width", "height", *names)}
+def _json_number(value: float) -> float | int | None:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return None
+    return int(value) if float(value).is_integer() else float(value)
 
 
-def frame_maps(stats: dict) -> dict:
-    """``{"width", "height", "tiles": columns, "regions": columns}`` of one frame's stats."""
-    tiles, regions = _columns(TILE_MAPS), _columns(REGION_MAPS)
-    seen_tiles: set[int] = set()
-    for row in stats["rows"]:
-        if row["tile"] not in seen_tiles:
-            seen_tiles.add(row["tile"])
-            pixels = max(row["tile_width"] * row["tile_height"], 1)
-            for key, value in (("x0", row["tile_x0"]), ("y0", row["tile_y0"]), ("width", row["tile_width"]),
-                               ("height", row["tile_height"]), ("render_s", row.get("tile_total_s")),
-                               ("samples_per_pixel", row.get("tile_samples", 0) / pixels)):
-                tiles[key].append(value)
-        if row.get("region") is None:
-            continue
-        iterations = row.get("iterations") or [{}]
-        last = iterations[-1]
-        pixels = max(row["width"] * row["height"], 1)
-        for key, value in (("x0", row["x0"]), ("y0", row["y0"]), ("width", row["width"]),
-                           ("height", row["height"]), ("zero_radiance_ratio", last.get("zero_radiance_ratio")),
-                           ("samples_per_pixel", sum(it.get("samples", 0) for it in iterations) / pixels),
-                           ("sampler", last.get("sampler"))):
-            regions[key].append(value)
+def frame_maps(stats: dict, regions_file: str | Path) -> dict:
+    """``{"frame", "width", "height", "tiles": columns, "regions": columns}`` of one frame."""
+    tiles = {name: [] for name in ("x0", "y0", "width", "height", *TILE_MAPS)}
+    for tile in stats["tiles"]:
+        for key in ("x0", "y0", "width", "height"):
+            tiles[key].append(tile[key])
+        tiles["render_s"].append(tile.get("total_s"))
+        tiles["samples_per_pixel"].append(tile.get("samples", 0) / max(tile["width"] * tile["height"], 1))
+
+    columns, _ = read_columns(regions_file) if stats["regions"]["count"] else ({}, {})
+    count = stats["regions"]["count"]
+    regions: dict[str, list] = {name: [] for name in ("x0", "y0", "width", "height", *REGION_MAPS)}
+    if count:
+        for key in ("x0", "y0", "width", "height"):
+            regions[key] = [int(v) for v in columns[key]]
+        lengths = np.nan_to_num(columns.get("iterations#", np.zeros(count)), nan=0).astype(int)
+        samples = np.zeros(count)
+        for k in range(int(lengths.max(initial=0))):
+            samples += np.nan_to_num(columns.get(f"iterations[{k}].samples", np.zeros(count)), nan=0)
+        pixels = np.maximum(columns["width"] * columns["height"], 1)
+        regions["samples_per_pixel"] = [_json_number(v) for v in samples / pixels]
+        for index, n in enumerate(lengths):  # the region's last iteration
+            last = f"iterations[{n - 1}]"
+            ratio = columns.get(f"{last}.zero_radiance_ratio")
+            sampler = columns.get(f"{last}.sampler")
+            regions["zero_radiance_ratio"].append(None if n == 0 or ratio is None else _json_number(ratio[index]))
+            regions["sampler"].append(None if n == 0 or sampler is None else (str(sampler[index]) or None))
     return {"frame": stats.get("frame"), "width": stats.get("width"), "height": stats.get("height"),
             "tiles": tiles, "regions": regions}

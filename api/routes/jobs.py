@@ -227,15 +227,25 @@ def frame_spp_map(job: JobDep, farm: FarmDep, frame: int):
 
 @router.get("/{job_id}/frames/{frame}/stats")
 def frame_stats(job: JobDep, farm: FarmDep, frame: int) -> dict:
-    """The frame's statistics: one row per (tile, guiding region), plus a summary."""
+    """The frame's statistics: its summary, one object per tile, and where its regions' columns
+    are (``regions``: GET .../regions.npz; services/frame_stats.py says how to read them)."""
     return json.loads(_frame_file(job, farm, frame, "stats").read_text())
+
+
+@router.get("/{job_id}/frames/{frame}/regions.npz", response_class=FileResponse,
+            responses={200: {"content": {"application/octet-stream": {}}}})
+def frame_regions(job: JobDep, farm: FarmDep, frame: int):
+    """The frame's guiding regions' statistics, one column per field (NumPy's .npz, no pickles)."""
+    path = _frame_file(job, farm, frame, "regions")
+    return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
 
 @router.get("/{job_id}/frames/{frame}/maps")
 def frame_heat_maps(job: JobDep, farm: FarmDep, frame: int) -> dict:
     """The frame's statistics as heat maps (services/frame_maps.py): per tile its time and
     samples per pixel, per guiding region its zero-radiance ratio, samples and sampler."""
-    return frame_maps(json.loads(_frame_file(job, farm, frame, "stats").read_text()))
+    stats = _frame_file(job, farm, frame, "stats")
+    return frame_maps(json.loads(stats.read_text()), _frame_file(job, farm, frame, "regions"))
 
 
 @router.get("/{job_id}/frames/{frame}/tiles", response_model=FrameTilesPublic)

@@ -144,7 +144,7 @@ def test_a_time_limited_frame_says_what_it_decided(tmp_path):
     assert 16 <= spp < 100000 and header["pssfarm_time_limit_s"] == 8
     assert (channels["spp"] >= spp).all()
     stats = json.loads((tmp_path / "frame_0000.stats.json").read_text())
-    assert {row["tile_planned_spp"] for row in stats["rows"]} == {spp}
+    assert {tile["planned_spp"] for tile in stats["tiles"]} == {spp}
     seconds = json.loads((tmp_path / "stats.json").read_text())["frames"][0]["seconds"]
     # Not past the limit. (A 32x18 frame's time is mostly per-tile and per-iteration work, which
     # the pilot's rungs cannot tell from the cost per spp: it may end well before; the 10% target

@@ -51,7 +51,8 @@ def test_write_frame_writes_exr_preview_and_stats(tmp_path):
     assert channels["RGB"].dtype == np.float16 and channels["RGB"].shape == (18, 32, 3)
     assert header["pssfarm_job"] == "j1" and json.loads(header["pssfarm_guiding"]) == {"a": 1}
     stats = json.loads(paths.stats.read_text())
-    assert len(stats["rows"]) == 4 and stats["summary"]["zero_radiance_ratio_last_iteration"] == 0.5
+    assert len(stats["tiles"]) == 4 and stats["summary"]["zero_radiance_ratio_last_iteration"] == 0.5
+    assert stats["regions"]["count"] == 4 and paths.regions.is_file()
     assert paths.preview.stat().st_size > 0
 
 

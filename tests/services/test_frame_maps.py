@@ -1,6 +1,16 @@
-"""services.frame_maps: a frame's stats rows as the monitor's heat-map columns (known answers)."""
+"""services.frame_maps: a frame's stats as the monitor's heat-map columns (known answers)."""
 
+import numpy as np
+
+from services.compositor import write_frame
 from services.frame_maps import frame_maps
+from services.frame_stats import read_stats
+
+
+def _maps(tmp_path, width, height, rows):
+    image = np.zeros((height, width, 3), np.float32)
+    paths = write_frame(tmp_path, 1, image, np.ones((height, width), np.uint32), image[..., 0], rows, {})
+    return frame_maps(read_stats(paths.stats), paths.regions)
 
 
 def _row(tile, x0, region, rx0, samples, sampler, ratio, total_s):
@@ -13,12 +23,11 @@ def _row(tile, x0, region, rx0, samples, sampler, ratio, total_s):
                            {"samples": samples, "sampler": sampler, "zero_radiance_ratio": ratio}]}
 
 
-def test_one_value_per_tile_and_per_region_in_the_rectangles_order():
-    stats = {"frame": 3, "width": 64, "height": 16, "rows": [
+def test_one_value_per_tile_and_per_region_in_the_rectangles_order(tmp_path):
+    maps = _maps(tmp_path, 64, 16, [
         _row(0, 0, 0, 0, 1024, "guided", 0.25, 2.0), _row(0, 0, 1, 16, 1024, "uniform", 0.5, 2.0),
-        _row(1, 32, 0, 32, 512, "path", None, 0.5), _row(1, 32, 1, 48, 512, "path", None, 0.5)]}
-    maps = frame_maps(stats)
-    assert (maps["frame"], maps["width"], maps["height"]) == (3, 64, 16)
+        _row(1, 32, 0, 32, 512, "path", None, 0.5), _row(1, 32, 1, 48, 512, "path", None, 0.5)])
+    assert (maps["frame"], maps["width"], maps["height"]) == (1, 64, 16)
     assert maps["tiles"] == {"x0": [0, 32], "y0": [0, 0], "width": [32, 32], "height": [16, 16],
                              "render_s": [2.0, 0.5], "samples_per_pixel": [6.0, 6.0]}
     regions = maps["regions"]
@@ -28,6 +37,6 @@ def test_one_value_per_tile_and_per_region_in_the_rectangles_order():
     assert regions["sampler"] == ["guided", "uniform", "path", "path"]
 
 
-def test_a_tile_without_regions_has_its_tile_values_only():
-    maps = frame_maps({"frame": 1, "width": 32, "height": 16, "rows": [_row(0, 0, None, 0, 0, "", 0, 1.5)]})
+def test_a_tile_without_regions_has_its_tile_values_only(tmp_path):
+    maps = _maps(tmp_path, 32, 16, [_row(0, 0, None, 0, 0, "", 0, 1.5)])
     assert maps["tiles"]["render_s"] == [1.5] and maps["regions"]["x0"] == []

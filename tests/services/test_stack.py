@@ -160,9 +160,9 @@ def test_a_time_limited_frame_ends_near_its_limit_on_up_with_two_workers(tmp_pat
             assert state["status"] == "done", state
             took = state["finished_at"] - state["started_at"]
             stats = client.http.get(f"/jobs/{job['id']}/frames/5/stats").json()
-            row = stats["rows"][0]
-            print(f"time limit {TIME_LIMIT_S} s: the frame took {took:.2f} s at {row['tile_planned_spp']} spp "
-                  f"(predicted {row['tile_plan_predicted_s']:.2f} s, planned after {row['tile_plan_after_s']:.2f} s)")
+            tile = stats["tiles"][0]
+            print(f"time limit {TIME_LIMIT_S} s: the frame took {took:.2f} s at {tile['planned_spp']} spp "
+                  f"(predicted {tile['plan_predicted_s']:.2f} s, planned after {tile['plan_after_s']:.2f} s)")
             plan_line = next(line for line in farm.log.read_text().splitlines() if "spp fit in" in line)
             print(plan_line)
             assert abs(took - TIME_LIMIT_S) <= TIME_TOLERANCE * TIME_LIMIT_S, (took, plan_line)

@@ -146,7 +146,8 @@ def test_two_frame_animation_gives_two_exrs_equal_to_a_one_process_render(farm, 
         assert json.loads(header["pssfarm_params"]) == {"frame": str(frame)}
         assert header["pssfarm_render_time_s"] > 0
         stats = farm.client.http.get(f"/jobs/{job['id']}/frames/{frame}/stats").json()
-        assert len(stats["rows"]) == 4 and "zero_radiance_ratio_per_iteration" in stats["rows"][0]
+        assert len(stats["tiles"]) == 4 and stats["regions"]["count"] == 4
+        assert "iterations[0].zero_radiance_ratio" in stats["regions"]["columns"]
         preview = farm.client.http.get(f"/jobs/{job['id']}/frames/{frame}/preview.png")
         assert preview.headers["content-type"] == "image/png"
     assert (Path(farm.settings.data_dir) / "jobs" / job["id"] / "frame_0002.stats.json").is_file()
@@ -222,7 +223,7 @@ def test_a_time_limited_frame_is_planned_once_and_gives_the_pixels_of_its_plan(f
     assert "parallelism 2.00" in plan_lines[0]  # two workers of one thread each on this machine
     assert redis.Redis.from_url(farm.redis_url).exists(keys.frame_plan(job["id"], 5)) == 0  # purged with the frame
     stats = farm.client.http.get(f"/jobs/{job['id']}/frames/5/stats").json()
-    plans = {(row["tile_planned_spp"], row["tile_plan_learn_budget"]) for row in stats["rows"]}
+    plans = {(tile["planned_spp"], tile["plan_learn_budget"]) for tile in stats["tiles"]}
     assert len(plans) == 1, plans
     spp, learn_budget = plans.pop()
     assert 16 < spp < 4096 and learn_budget > 0
