@@ -174,7 +174,7 @@ def quality(
     table = Table(title=f"equal time {seconds:g} s, {Path(scene).name} {w}x{h}, reference {ref.spp} spp")
     columns = ["method", "spp", "time s", "relMSE", "relMSE@T", "MSE", "MAPE", "zero-rad.", "efficiency", "vs path"]
     if seeds > 1:
-        columns += [f"vs path median of {seeds}", "range", "median, ref. noise out"]
+        columns += [f"vs path median of {seeds}", "range", "median, ref. noise out", "median, 0.1% trimmed"]
     for column in columns:
         table.add_column(column, justify="left" if column == "method" else "right")
     for name, e in result["methods"].items():
@@ -184,7 +184,9 @@ def quality(
         if seeds > 1:
             row += [_fmt(e["vs_path_median"], ".3f"),
                     f"{_fmt(e['vs_path_min'], '.3f')}-{_fmt(e['vs_path_max'], '.3f')}",
-                    _fmt(e["vs_path_noise_subtracted_median"], ".3f")]
+                    _fmt(e["vs_path_noise_subtracted_median"], ".3f"),
+                    f"{_fmt(e['vs_path_trimmed_median'], '.3f')} ({_fmt(e['vs_path_trimmed_min'], '.2f')}-"
+                    f"{_fmt(e['vs_path_trimmed_max'], '.2f')})"]
         table.add_row(*row)
     noise = result["reference"]["noise_relmse"]
     if noise is not None:

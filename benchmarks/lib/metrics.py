@@ -50,9 +50,29 @@ def mape(img: np.ndarray, ref: np.ndarray, eps: float = EPSILON) -> float:
     return float(np.mean(np.abs(img - ref) / (np.abs(ref) + eps)))
 
 
+#: relmse_trimmed drops this share of the pixels, those of the largest error.
+TRIM_FRACTION = 0.001
+
+
+def relmse_trimmed(img: np.ndarray, ref: np.ndarray, fraction: float = TRIM_FRACTION,
+                   eps: float = EPSILON) -> float:
+    """relMSE over the pixels left once the ``fraction`` of largest per-pixel error is dropped
+    (at least one pixel): a firefly-robust error. On veach-bidir a handful of fireflies make a
+    seed's relMSE move 2-8x (BENCHMARKS.md), which no number of seeds at 30 s averages out; the
+    same image without its worst 0.1% of pixels tells two methods apart by their noise, not by
+    where their fireflies happened to land. Both methods lose the same number of pixels."""
+    per_pixel = relative_error_map(img, ref, eps).ravel()
+    drop = max(1, int(round(fraction * per_pixel.size)))
+    if drop >= per_pixel.size:
+        raise ValueError(f"trimming {drop} of {per_pixel.size} pixels leaves none")
+    kept = np.partition(per_pixel, per_pixel.size - drop)[: per_pixel.size - drop]
+    return float(np.mean(kept))
+
+
 def errors(img: np.ndarray, ref: np.ndarray) -> dict[str, float]:
-    """All three metrics of one image against its reference."""
-    return {"relmse": relmse(img, ref), "mse": mse(img, ref), "mape": mape(img, ref)}
+    """Every metric of one image against its reference."""
+    return {"relmse": relmse(img, ref), "mse": mse(img, ref), "mape": mape(img, ref),
+            "relmse_trimmed": relmse_trimmed(img, ref)}
 
 
 def relative_error_map(img: np.ndarray, ref: np.ndarray, eps: float = EPSILON) -> np.ndarray:

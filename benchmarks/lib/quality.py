@@ -101,6 +101,11 @@ class Ladder:
             "description": self.method.description,
             "spec": self.method.spec.model_dump(mode="json", exclude={"spp"}),
             "relmse": final["relmse"], "mse": final["mse"], "mape": final["mape"],
+            "relmse_trimmed": final["relmse_trimmed"],
+            # The trimmed error at T by the plain 1/time rule (no noise floor: the reference's
+            # noise is not measured for a trimmed error).
+            "relmse_trimmed_at_budget": metrics.unbiased_at(final["relmse_trimmed"], final["time_s"],
+                                                            self.seconds, None),
             "spp": final["spp"], "time_s": final["time_s"],
             "zero_radiance_ratio": final["zero_radiance_ratio"], "zero_path_ratio": final["zero_path_ratio"],
             **{key: final[key] for key in FRAME_DECISION_KEYS if key in final},
@@ -189,22 +194,27 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
         # > 1: lower equal-time error than Mitsuba's native path (the ratio of relMSE at T). The
         # same ratios with the reference's own noise taken out of both errors (it inflates every
         # relMSE alike and so pulls every ratio toward 1); None where an error is within it.
-        ratios, denoised = [], []
+        ratios, denoised, trimmed = [], [], []
         for seed_entries in per_seed:
             path_error = seed_entries.get("path", {}).get("relmse_at_budget")
             own = seed_entries[name]["relmse_at_budget"]
             ratios.append(path_error / own if path_error and own else None)
+            path_trimmed = seed_entries.get("path", {}).get("relmse_trimmed_at_budget")
+            own_trimmed = seed_entries[name]["relmse_trimmed_at_budget"]
+            trimmed.append(path_trimmed / own_trimmed if path_trimmed and own_trimmed else None)
             ok = noise is not None and path_error and own and path_error > noise and own > noise
             denoised.append((path_error - noise) / (own - noise) if ok else None)
         entry["vs_path"] = ratios[-1]
+        entry["vs_path_trimmed"] = trimmed[-1]
         entry["relmse_minus_reference_noise"] = (entry["relmse"] - noise) if noise is not None else None
         entry["vs_path_noise_subtracted"] = denoised[-1]
         if seeds > 1:
             valid = [r for r in ratios if r is not None]
             entry["seeds"] = [{"seed": k, "relmse": per_seed[k][name]["relmse"],
+                               "relmse_trimmed": per_seed[k][name]["relmse_trimmed"],
                                "relmse_at_budget": per_seed[k][name]["relmse_at_budget"],
                                "spp": per_seed[k][name]["spp"], "time_s": per_seed[k][name]["time_s"],
-                               "vs_path": ratios[k],
+                               "vs_path": ratios[k], "vs_path_trimmed": trimmed[k],
                                # (spp, relMSE) of each rung: the ladders' common rungs compare seeds
                                # at equal spp (how far a ladder climbs depends on the machine's speed)
                                "rungs": [[r["spp"], r["relmse"]] for r in per_seed[k][name]["rungs"]]}
@@ -214,6 +224,10 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
             entry["vs_path_median"] = float(np.median(valid)) if valid else None
             entry["vs_path_min"] = min(valid) if valid else None
             entry["vs_path_max"] = max(valid) if valid else None
+            robust = [r for r in trimmed if r is not None]
+            entry["vs_path_trimmed_median"] = float(np.median(robust)) if robust else None
+            entry["vs_path_trimmed_min"] = min(robust) if robust else None
+            entry["vs_path_trimmed_max"] = max(robust) if robust else None
             clean = [r for r in denoised if r is not None]
             entry["vs_path_noise_subtracted_median"] = float(np.median(clean)) if clean else None
             entry["seeds_noise_subtracted"] = denoised

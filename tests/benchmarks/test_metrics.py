@@ -99,3 +99,19 @@ def test_an_unbiased_error_moves_to_the_budget_above_the_references_noise():
     assert metrics.unbiased_at(0.05, 10.0, 20.0, 0.01) == pytest.approx(0.03)
     assert metrics.unbiased_at(0.05, 10.0, 20.0, None) == pytest.approx(0.025)  # no floor: 1/time
     assert metrics.unbiased_at(0.008, 10.0, 20.0, 0.01) == pytest.approx(0.004)  # within the floor
+
+
+def test_the_trimmed_relmse_drops_the_worst_tenth_of_a_percent_of_pixels():
+    ref = np.ones((50, 40, 3))  # 2000 pixels: 2 are dropped
+    img = ref * 1.1  # every pixel 0.01 / 1.01 off
+    assert metrics.relmse_trimmed(img, ref) == pytest.approx(0.01 / 1.01)
+    fireflies = img.copy()
+    fireflies[3, 7] = fireflies[20, 1] = 1000.0  # two fireflies: relMSE ruled by them ...
+    assert metrics.relmse(fireflies, ref) > 1000 * metrics.relmse(img, ref)
+    assert metrics.relmse_trimmed(fireflies, ref) == pytest.approx(0.01 / 1.01)  # ... not the trimmed one
+    fireflies[0, 0] = 1000.0  # a third one stays
+    assert metrics.relmse_trimmed(fireflies, ref) == pytest.approx((1997 * 0.01 / 1.01 + 999 ** 2 / 1.01) / 1998)
+    # Always at least one pixel dropped, never all of them.
+    assert metrics.relmse_trimmed(np.full((1, 2, 3), 2.0), np.ones((1, 2, 3))) == pytest.approx(1 / 1.01)
+    with pytest.raises(ValueError, match="leaves none"):
+        metrics.relmse_trimmed(np.ones((1, 1, 3)), np.ones((1, 1, 3)))

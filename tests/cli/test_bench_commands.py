@@ -97,6 +97,13 @@ def test_quality_with_seeds_reports_median_and_range(data_dir, tmp_path):
     ratios = [s["vs_path"] for s in relay["seeds"]]
     assert relay["vs_path_median"] == pytest.approx(sorted(ratios)[0] / 2 + sorted(ratios)[1] / 2)
     assert relay["vs_path_min"] == min(ratios) and relay["vs_path_max"] == max(ratios)
+    # The firefly-robust ratios beside them: path's trimmed relMSE at T over the method's, per seed.
+    path = doc["methods"]["path"]
+    trimmed = [p["relmse_trimmed"] * p["time_s"] / (r["relmse_trimmed"] * r["time_s"])
+               for p, r in zip(path["seeds"], relay["seeds"])]
+    assert [s["vs_path_trimmed"] for s in relay["seeds"]] == pytest.approx(trimmed)
+    assert relay["vs_path_trimmed_median"] == pytest.approx(sum(trimmed) / 2)
+    assert 0 < relay["relmse_trimmed"] <= relay["relmse"]
     # Two seeds really are two ladders: different images, so different errors at the same spp: at
     # their first rung (how far each climbs within T depends on the machine's load; under load
     # one seed's ladder stopped a rung earlier than the other's).
