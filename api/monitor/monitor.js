@@ -180,6 +180,9 @@ function renderJob(job) {
   $("job-summary").textContent = `${job.id} · ${job.scene.name} · ${job.frames_done}/${job.frames_total} frames · ` +
     `${job.tiles_done}/${job.tiles_total} tiles · spp ${job.spec.spp} · submitted ${age(now() - job.created_at)} ago`;
   $("job-error").textContent = job.error || "";
+  // The newest failed tile attempts (GET /jobs/{id} keeps the last 50): the last five, newest first.
+  $("job-tile-errors").replaceChildren(...(job.errors || []).slice(-5).reverse().map((e) => element("li", {},
+    `frame ${e.frame} tile ${e.tile}, attempt ${e.attempt} on ${e.worker}, ${age(now() - e.time)} ago: ${e.error}`)));
   const active = job.status === "queued" || job.status === "running";
   $("job-cancel").disabled = !active;
   $("frames").replaceChildren(...job.frames.map((f) => element("button", {
