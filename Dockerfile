@@ -1,14 +1,21 @@
 # pssfarm: one image for the API, the compositor and the workers (docker-compose.yml runs them).
 # Debian bookworm + Python 3.11; Dr.Jit's LLVM back end needs LLVM 19 (bookworm's libllvm19).
-FROM python:3.11-slim-bookworm
+# BASE: any Debian 12 image with python3 (and python3-venv where python3 is Debian's own);
+# `make compose-test` builds on one made here from Debian's packages (deploy/compose-test/).
+ARG BASE=python:3.11-slim-bookworm
+FROM ${BASE}
 
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libllvm19 \
     && rm -rf /var/lib/apt/lists/*
 
-ENV DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 \
+# A virtual environment: Debian's own python3 refuses a system-wide pip install (PEP 668).
+RUN python3 -m venv /opt/pssfarm
+ENV PATH=/opt/pssfarm/bin:$PATH \
+    DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
+    PIP_DEFAULT_TIMEOUT=180 \
     PSSFARM_DATA_DIR=/data \
     NUMBA_CACHE_DIR=/home/pssfarm/.cache/numba
 

@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 # Dr.Jit's LLVM back end needs LLVM >= 19 (see MITSUBA_NOTES): point it at Debian's libllvm19.
 export DRJIT_LIBLLVM_PATH ?= $(firstword $(wildcard /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 /usr/lib/*/libLLVM.so.19*))
 
-.PHONY: setup system-deps test faults demo clean
+.PHONY: setup system-deps test faults compose-test demo clean
 
 setup: system-deps $(STAMP)
 
@@ -30,6 +30,12 @@ test: setup
 # Random kill -9 trials against a local `pssfarm up` (PSSFARM_FAULT_TRIALS, default 20): minutes.
 faults: setup
 	PSSFARM_FAULTS=1 $(PY) -m pytest -q -s tests/faults
+
+# The compose stack for real (tests/compose/): images on a base made here from Debian's packages,
+# host networking only, a worker container killed mid-job. Needs root or a running Docker daemon.
+compose-test: setup
+	@bash scripts/ensure-docker.sh
+	PSSFARM_COMPOSE_TEST=1 $(PY) -m pytest -q -s -p no:cacheprovider tests/compose
 
 # A local farm (`pssfarm up`) renders scenes/door-gap over HTTP; frames and stats land in out/.
 demo: setup

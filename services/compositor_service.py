@@ -16,6 +16,7 @@ import os
 import socket
 import threading
 import time
+import uuid
 
 import redis
 
@@ -52,7 +53,8 @@ return outcome
 class Compositor:
     def __init__(self, farm: Farm, name: str | None = None):
         self.farm = farm
-        self.name = name or f"compositor-{socket.gethostname()}-{os.getpid()}"
+        # (The random part: containers on the host's network share its name and run as PID 1.)
+        self.name = name or f"compositor-{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:4]}"
         self._done = farm.redis.register_script(_FRAME_DONE)
         self._cursor = "0-0"
         self.idle_timeout_ms = int(farm.settings.task_idle_timeout_s * 1000)

@@ -25,6 +25,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 # The random kill trials take minutes: `make faults` runs them (PSSFARM_FAULTS=1), `make test` not.
 collect_ignore = [] if os.environ.get("PSSFARM_FAULTS") else ["faults"]
+# The compose stack builds images and starts containers (many minutes): `make compose-test`.
+if not os.environ.get("PSSFARM_COMPOSE_TEST"):
+    collect_ignore.append("compose")
 
 
 def free_port() -> int:
