@@ -33,8 +33,11 @@ faults: setup
 
 # The compose stack for real (tests/compose/): images on a base made here from Debian's packages,
 # host networking only, a worker container killed mid-job. Needs root or a running Docker daemon.
+# Where Docker cannot run (no root to install it, dockerd refused to start) it is skipped, saying why.
 compose-test: setup
-	@bash scripts/ensure-docker.sh
+	@bash scripts/ensure-docker.sh; rc=$$?; \
+	if [ $$rc -eq 2 ]; then echo "compose-test skipped: Docker cannot run on this machine (above)"; exit 0; fi; \
+	[ $$rc -eq 0 ] || exit $$rc; \
 	PSSFARM_COMPOSE_TEST=1 $(PY) -m pytest -q -s -p no:cacheprovider tests/compose
 
 # A local farm (`pssfarm up`) renders scenes/door-gap over HTTP; frames and stats land in out/.

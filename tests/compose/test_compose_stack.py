@@ -110,10 +110,14 @@ def test_the_stack_renders_a_job_through_a_killed_worker(stack, tmp_path):
         timings["job"] = round(time.monotonic() - start, 1)
         assert state["status"] == "done", state
         assert state["tiles_done"] == state["tiles_total"] == 24
+        # The killed worker's tile was taken over by the other worker once it went silent.
+        print("tile errors:", [e["error"] for e in state["errors"]], flush=True)
+        assert any(e["worker"] == busy["name"] and "went silent" in e["error"] for e in state["errors"]), state["errors"]
         written = client.download(state, tmp_path / "out")
     for frame in (1, 2):
         channels, header = read_exr(tmp_path / "out" / f"frame_{frame:04d}.exr")
         rgb = channels["RGB"].astype(np.float32)
         assert rgb.shape == (36, 64, 3) and np.isfinite(rgb).all() and rgb.max() > 0
-        assert (channels["spp"] == 64).all() and header["pssfarm_frame"] == frame
+        # (The frame's guide's learning samples reach the image too: a pixel has more than the spp.)
+        assert (channels["spp"] >= 64).all() and header["pssfarm_spp"] == 64 and header["pssfarm_frame"] == frame
     assert len(written) == 8  # EXR, preview, stats, regions of each frame
