@@ -133,7 +133,8 @@ def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
     stack = Stack(settings, workers=workers, worker_threads=worker_threads)
     try:
         stack.start()
-        typer.echo(f"pssfarm is up\n  API:   {stack.url}  (docs: {stack.url}/docs)\n  token: {stack.token}\n"
+        typer.echo(f"pssfarm is up\n  API:   {stack.url}  (docs: {stack.url}/docs)\n"
+                   f"  monitor: {stack.url}/  (asks for the token once)\n  token: {stack.token}\n"
                    f"  redis: {stack.redis.url if stack.redis else redact_url(settings.redis_url)}\n"
                    f"  export PSSFARM_API_TOKEN={stack.token}\nCtrl-C stops everything.", err=False)
         sys.stdout.flush()
