@@ -135,7 +135,10 @@ class FarmClient:
             if frame.get("spp_map"):
                 files.append((frame["spp_map"], f"{stem}.spp.png"))
             for url, name in files:
+                response = self.http.get(url)
+                if name.endswith(".regions.npz") and response.status_code == 404:
+                    continue  # a frame written before the regions had a file of their own
                 path = out_dir / name
-                path.write_bytes(self._check(self.http.get(url)).content)
+                path.write_bytes(self._check(response).content)
                 written.append(path)
         return written

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.frame_stats import read_columns
+from services.frame_stats import tiles_and_columns
 
 TILE_MAPS = ("render_s", "samples_per_pixel")
 REGION_MAPS = ("zero_radiance_ratio", "samples_per_pixel", "sampler")
@@ -35,17 +35,18 @@ def _json_number(value: float) -> float | int | None:
     return int(value) if float(value).is_integer() else float(value)
 
 
-def frame_maps(stats: dict, regions_file: str | Path) -> dict:
-    """``{"frame", "width", "height", "tiles": columns, "regions": columns}`` of one frame."""
+def frame_maps(stats_path: str | Path) -> dict:
+    """``{"frame", "width", "height", "tiles": columns, "regions": columns}`` of one frame
+    (written either way: services.frame_stats.tiles_and_columns)."""
+    stats, tile_rows, columns, _ = tiles_and_columns(stats_path)
     tiles = {name: [] for name in ("x0", "y0", "width", "height", *TILE_MAPS)}
-    for tile in stats["tiles"]:
+    for tile in tile_rows:
         for key in ("x0", "y0", "width", "height"):
             tiles[key].append(tile[key])
         tiles["render_s"].append(tile.get("total_s"))
         tiles["samples_per_pixel"].append(tile.get("samples", 0) / max(tile["width"] * tile["height"], 1))
 
-    columns, _ = read_columns(regions_file) if stats["regions"]["count"] else ({}, {})
-    count = stats["regions"]["count"]
+    count = len(columns["x0"]) if columns else 0
     regions: dict[str, list] = {name: [] for name in ("x0", "y0", "width", "height", *REGION_MAPS)}
     if count:
         for key in ("x0", "y0", "width", "height"):

@@ -67,11 +67,29 @@ def read_stats(stats_path: str | Path) -> dict:
     return json.loads(Path(stats_path).read_text())
 
 
+def is_legacy(document: dict) -> bool:
+    """A frame written before the regions had a file of their own: its rows are in the JSON."""
+    return "rows" in document and "tiles" not in document
+
+
+def tiles_and_columns(stats_path: str | Path) -> tuple[dict, list[dict], dict[str, np.ndarray], dict[str, str]]:
+    """(document, tiles, region columns, their kinds) of a frame, whichever way it was written."""
+    document = read_stats(stats_path)
+    if is_legacy(document):
+        tiles, regions = split_rows(document["rows"])
+        return document, tiles, *columns_of(regions)
+    if not document["regions"]["count"]:
+        return document, document["tiles"], {}, {}
+    return document, document["tiles"], *read_columns(Path(stats_path).with_name(document["regions"]["file"]))
+
+
 def frame_rows(stats_path: str | Path) -> list[dict]:
     """The compositor's rows again, one per (tile, region) with its tile's fields prefixed
     ``tile_`` (a tile without regions: one row, ``region`` None): for readers that want the
     regions with their tiles, such as the benchmarks."""
     document = read_stats(stats_path)
+    if is_legacy(document):
+        return document["rows"]
     tiles = {t["tile"]: {"tile": t["tile"], **{TILE_PREFIX + k: v for k, v in t.items() if k not in ("tile", "regions")}}
              for t in document["tiles"]}
     rows, seen = [], set()
@@ -116,8 +134,8 @@ def _column(values: list, kind: str) -> np.ndarray:
     return np.array([math.nan if v is None else float(v) for v in values], np.float64)
 
 
-def write_regions(path: str | Path, region_rows: list[dict]) -> list[str]:
-    """Write the regions' rows as columns (module docstring); returns the columns' names."""
+def columns_of(region_rows: list[dict]) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """The regions' rows as columns and their kinds (module docstring), in memory."""
     flat = []
     for row in region_rows:
         out: dict = {}
@@ -126,7 +144,13 @@ def write_regions(path: str | Path, region_rows: list[dict]) -> list[str]:
     names = sorted({name for row in flat for name in row})
     kinds = {name: _kind([row.get(name) for row in flat]) for name in names}
     # "None" vs absent: a field a row lacks (a tile without a tree) reads back as None.
-    columns = {name: _column([row.get(name) for row in flat], kinds[name]) for name in names}
+    return {name: _column([row.get(name) for row in flat], kinds[name]) for name in names}, kinds
+
+
+def write_regions(path: str | Path, region_rows: list[dict]) -> list[str]:
+    """Write the regions' rows as columns (module docstring); returns the columns' names."""
+    columns, kinds = columns_of(region_rows)
+    names = list(columns)
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez_compressed(tmp, **columns, **{KINDS_ENTRY: np.array(json.dumps(kinds))})

@@ -236,7 +236,11 @@ def frame_stats(job: JobDep, farm: FarmDep, frame: int) -> dict:
             responses={200: {"content": {"application/octet-stream": {}}}})
 def frame_regions(job: JobDep, farm: FarmDep, frame: int):
     """The frame's guiding regions' statistics, one column per field (NumPy's .npz, no pickles)."""
-    path = _frame_file(job, farm, frame, "regions")
+    stats = _frame_file(job, farm, frame, "stats")
+    path = frame_paths(stats.parent, frame).regions
+    if not path.exists():  # a frame written before the regions had a file of their own
+        raise HTTPException(404, f"frame {frame} was written before region columns existed: its regions "
+                                 f"are the rows of GET /jobs/{job.record.id}/frames/{frame}/stats")
     return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
 
@@ -244,8 +248,7 @@ def frame_regions(job: JobDep, farm: FarmDep, frame: int):
 def frame_heat_maps(job: JobDep, farm: FarmDep, frame: int) -> dict:
     """The frame's statistics as heat maps (services/frame_maps.py): per tile its time and
     samples per pixel, per guiding region its zero-radiance ratio, samples and sampler."""
-    stats = _frame_file(job, farm, frame, "stats")
-    return frame_maps(json.loads(stats.read_text()), _frame_file(job, farm, frame, "regions"))
+    return frame_maps(_frame_file(job, farm, frame, "stats"))
 
 
 @router.get("/{job_id}/frames/{frame}/tiles", response_model=FrameTilesPublic)

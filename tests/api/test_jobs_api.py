@@ -364,3 +364,39 @@ def test_the_monitor_page_needs_no_token_and_allows_nothing_from_elsewhere(api):
     assert script.status_code == 200 and "sessionStorage" in script.text and ".innerHTML" not in script.text
     assert api.get("/monitor/monitor.css").status_code == 200
     assert api.get("/monitor/../main.py").status_code == 404
+
+
+def test_a_frame_written_before_the_region_columns_still_has_its_maps(redis_url, make_settings, tmp_path):
+    """A frame an earlier version composited kept its regions as rows of stats.json and has no
+    regions.npz: its maps are served from the rows, the columns' URL says why it is missing, and a
+    client's download fetches what there is."""
+    import numpy as np
+    import redis as redis_lib
+
+    from services import keys
+    from services.client import FarmClient
+    from services.compositor import frame_paths
+    from services.farm import job_dir
+    from services.imageio import write_exr, write_preview_png
+
+    settings = make_settings(redis_url)
+    with ApiServer(settings) as server, httpx.Client(base_url=server.url, headers=TOKEN, timeout=10) as api:
+        job = submit(api, {**SPEC, "frames": "1"}).json()
+        paths = frame_paths(job_dir(settings.data_dir, job["id"]), 1)
+        paths.exr.parent.mkdir(parents=True, exist_ok=True)
+        rgb = np.ones((18, 32, 3), np.float32)
+        write_exr(paths.exr, rgb, rgb[..., 0], np.ones((18, 32), np.uint32))
+        write_preview_png(paths.preview, rgb)
+        rows = [{"tile": t, "tile_x0": 16 * t, "tile_y0": 0, "tile_width": 16, "tile_height": 18, "tile_total_s": 1.0,
+                 "tile_samples": 2304, "region": 0, "x0": 16 * t, "y0": 0, "width": 16, "height": 16,
+                 "iterations": [{"samples": 2048, "sampler": "guided", "zero_radiance_ratio": 0.5}]} for t in (0, 1)]
+        paths.stats.write_text(json.dumps({"frame": 1, "width": 32, "height": 18, "summary": {}, "rows": rows}))
+        redis_lib.Redis.from_url(redis_url).hset(keys.job(job["id"]), "frame:1:status", "done")
+
+        maps = api.get(f"/jobs/{job['id']}/frames/1/maps").json()
+        assert maps["regions"]["zero_radiance_ratio"] == [0.5, 0.5] and maps["tiles"]["x0"] == [0, 16]
+        missing = api.get(f"/jobs/{job['id']}/frames/1/regions.npz")
+        assert missing.status_code == 404 and "written before region columns existed" in missing.json()["detail"]
+        with FarmClient(server.url, "test-token") as client:
+            written = client.download(client.job(job["id"]), tmp_path / "out")
+        assert sorted(p.name for p in written) == ["frame_0001.exr", "frame_0001.preview.png", "frame_0001.stats.json"]

@@ -4,13 +4,12 @@ import numpy as np
 
 from services.compositor import write_frame
 from services.frame_maps import frame_maps
-from services.frame_stats import read_stats
 
 
 def _maps(tmp_path, width, height, rows):
     image = np.zeros((height, width, 3), np.float32)
     paths = write_frame(tmp_path, 1, image, np.ones((height, width), np.uint32), image[..., 0], rows, {})
-    return frame_maps(read_stats(paths.stats), paths.regions)
+    return frame_maps(paths.stats)
 
 
 def _row(tile, x0, region, rx0, samples, sampler, ratio, total_s):
@@ -40,3 +39,21 @@ def test_one_value_per_tile_and_per_region_in_the_rectangles_order(tmp_path):
 def test_a_tile_without_regions_has_its_tile_values_only(tmp_path):
     maps = _maps(tmp_path, 32, 16, [_row(0, 0, None, 0, 0, "", 0, 1.5)])
     assert maps["tiles"]["render_s"] == [1.5] and maps["regions"]["x0"] == []
+
+
+def test_a_frame_written_before_the_region_columns_has_the_same_maps(tmp_path):
+    """Frames of an earlier version kept every region as a row of the JSON: the maps, the rows
+    and a client's download still work for them."""
+    import json
+
+    from services.frame_stats import frame_rows
+
+    rows = [_row(0, 0, 0, 0, 1024, "guided", 0.25, 2.0), _row(0, 0, 1, 16, 1024, "uniform", 0.5, 2.0),
+            _row(1, 32, 0, 32, 512, "path", None, 0.5), _row(1, 32, 1, 48, 512, "path", None, 0.5)]
+    new = _maps(tmp_path / "new", 64, 16, rows)
+    legacy = tmp_path / "old" / "frame_0001.stats.json"
+    legacy.parent.mkdir()
+    legacy.write_text(json.dumps({"frame": 1, "width": 64, "height": 16, "attributes": {}, "summary": {},
+                                  "rows": rows}))
+    assert frame_maps(legacy) == new
+    assert frame_rows(legacy) == rows
