@@ -339,8 +339,8 @@ class JobStore:
                 status = TileStatus.rendering
             else:
                 status = TileStatus.retried if failures else TileStatus.queued
-            result.append(TileProgress(**vars(tile), status=status, failures=failures,
-                                       worker=owner or None if status == TileStatus.rendering else None))
+            worker = owner if status == TileStatus.rendering else None
+            result.append(TileProgress(**vars(tile), status=status, failures=failures, worker=worker))
         return result
 
     def cancel(self, job_id: str) -> JobState:
