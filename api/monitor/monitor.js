@@ -161,8 +161,8 @@ async function submitJob(event) {
 
 // ----------------------------------------------------------------- job ---
 // What the job page shows: the job, the selected frame, and the live follower.
-const page = { jobId: null, job: null, frame: null, timer: null, events: null, tilesPending: false, maps: null,
-               shownFrameDone: null };
+const page = { jobId: null, job: null, frame: null, timer: null, events: null, tilesPending: false,
+               tilesAgain: false, maps: null, shownFrameDone: null };
 
 function stopPage() {
   clearInterval(page.timer);
@@ -225,11 +225,17 @@ async function refreshTiles() {
   $("tiles-counts").textContent = `(${TILE_STATES.filter((s) => counts[s]).map((s) => `${counts[s]} ${s}`).join(", ")})`;
 }
 
-// Refetch the tiles at most once at a time, however fast the events come.
+// Refetch the tiles at most once at a time, however fast the events come; an event that comes
+// during a refetch asks for one more after it (else the last change could be missed).
 async function scheduleTiles() {
-  if (page.tilesPending) return;
+  if (page.tilesPending) { page.tilesAgain = true; return; }
   page.tilesPending = true;
-  try { await refreshTiles(); } finally { page.tilesPending = false; }
+  try {
+    do {
+      page.tilesAgain = false;
+      await refreshTiles();
+    } while (page.tilesAgain);
+  } finally { page.tilesPending = false; }
 }
 
 async function blobUrl(path) { return URL.createObjectURL(await (await api(path)).blob()); }
