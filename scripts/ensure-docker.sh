@@ -9,16 +9,8 @@ missing=()
 command -v dockerd >/dev/null 2>&1 || missing+=(docker.io)
 command -v docker-compose >/dev/null 2>&1 || missing+=(docker-compose)
 command -v debootstrap >/dev/null 2>&1 || missing+=(debootstrap)
-if [ ${#missing[@]} -gt 0 ]; then
-    if [ "$(id -u)" -ne 0 ]; then
-        echo "compose-test needs ${missing[*]}: sudo apt-get install -y ${missing[*]}" >&2
-        exit 2
-    fi
-    echo "installing system packages: ${missing[*]}"
-    export DEBIAN_FRONTEND=noninteractive
-    apt-get update -qq
-    apt-get install -y -qq "${missing[@]}" >/dev/null
-fi
+source "$(dirname "$0")/apt-install-missing.sh"
+install_missing 2 compose-test "${missing[@]}"
 
 if ! docker info >/dev/null 2>&1; then
     if [ "$(id -u)" -ne 0 ]; then

@@ -13,13 +13,5 @@ command -v redis-server >/dev/null 2>&1 || missing+=(redis-server)
 command -v openssl >/dev/null 2>&1 || missing+=(openssl)
 command -v chromium >/dev/null 2>&1 || missing+=(chromium)
 
-[ ${#missing[@]} -eq 0 ] && exit 0
-
-if [ "$(id -u)" -ne 0 ]; then
-    echo "pssfarm needs system packages: ${missing[*]}. Install them with: sudo apt-get install -y ${missing[*]}" >&2
-    exit 1
-fi
-echo "installing system packages: ${missing[*]}"
-export DEBIAN_FRONTEND=noninteractive
-apt-get update -qq
-apt-get install -y -qq "${missing[@]}" >/dev/null
+source "$(dirname "$0")/apt-install-missing.sh"
+install_missing 1 pssfarm "${missing[@]}"

@@ -300,10 +300,15 @@ class SceneStore:
         if not self.r.exists(key):
             self.r.hset(key, mapping={"data": data, "kind": ref.kind, "entry": ref.entry, "name": ref.name})
         with self.r.pipeline() as pipe:
-            pipe.hset(key, "used_at", repr(time.time()))
-            if job_id is not None:
-                pipe.sadd(keys.scene_jobs(ref.sha256), job_id)
+            self._note_use(pipe, ref, job_id)
             pipe.execute()
+
+    @staticmethod
+    def _note_use(pipe, ref: SceneRef, job_id: str | None) -> None:
+        """Queue on ``pipe`` what keeps a blob alive: its last use, and the job that uses it."""
+        pipe.hset(keys.scene(ref.sha256), "used_at", repr(time.time()))
+        if job_id is not None:
+            pipe.sadd(keys.scene_jobs(ref.sha256), job_id)
 
     def reuse(self, ref: SceneRef, job_id: str) -> bool:
         """Note another job on a blob already stored (a resubmitted job): False when it is gone
@@ -316,8 +321,7 @@ class SceneStore:
                 if not pipe.exists(key):
                     return False
                 pipe.multi()
-                pipe.hset(key, "used_at", repr(time.time()))
-                pipe.sadd(keys.scene_jobs(ref.sha256), job_id)
+                self._note_use(pipe, ref, job_id)
                 pipe.execute()
                 return True
             except redis.WatchError:

@@ -118,6 +118,18 @@ class Ladder:
         }
 
 
+def _vs_path(seed_entries: dict, name: str, error: str) -> float | None:
+    """path's ``error`` over the method's, in one seed's ladders (None where either is missing)."""
+    path_error, own = seed_entries.get("path", {}).get(error), seed_entries[name][error]
+    return path_error / own if path_error and own else None
+
+
+def _median_and_range(values: list) -> tuple[float | None, float | None, float | None]:
+    """(median, min, max) of the values that are not None; Nones where none is."""
+    valid = [v for v in values if v is not None]
+    return (float(np.median(valid)), min(valid), max(valid)) if valid else (None, None, None)
+
+
 def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], reference: Reference,
                 params: dict[str, str], out_dir: str | Path, variant: str = "llvm_ad_rgb", threads: int = 0,
                 start_spp: int = 8, max_rungs: int = 12, progress=None, plots: bool = True,
@@ -194,14 +206,12 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
         # > 1: lower equal-time error than Mitsuba's native path (the ratio of relMSE at T). The
         # same ratios with the reference's own noise taken out of both errors (it inflates every
         # relMSE alike and so pulls every ratio toward 1); None where an error is within it.
-        ratios, denoised, trimmed = [], [], []
+        ratios = [_vs_path(seed_entries, name, "relmse_at_budget") for seed_entries in per_seed]
+        trimmed = [_vs_path(seed_entries, name, "relmse_trimmed_at_budget") for seed_entries in per_seed]
+        denoised = []
         for seed_entries in per_seed:
             path_error = seed_entries.get("path", {}).get("relmse_at_budget")
             own = seed_entries[name]["relmse_at_budget"]
-            ratios.append(path_error / own if path_error and own else None)
-            path_trimmed = seed_entries.get("path", {}).get("relmse_trimmed_at_budget")
-            own_trimmed = seed_entries[name]["relmse_trimmed_at_budget"]
-            trimmed.append(path_trimmed / own_trimmed if path_trimmed and own_trimmed else None)
             ok = noise is not None and path_error and own and path_error > noise and own > noise
             denoised.append((path_error - noise) / (own - noise) if ok else None)
         entry["vs_path"] = ratios[-1]
@@ -209,7 +219,6 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
         entry["relmse_minus_reference_noise"] = (entry["relmse"] - noise) if noise is not None else None
         entry["vs_path_noise_subtracted"] = denoised[-1]
         if seeds > 1:
-            valid = [r for r in ratios if r is not None]
             entry["seeds"] = [{"seed": k, "relmse": per_seed[k][name]["relmse"],
                                "relmse_trimmed": per_seed[k][name]["relmse_trimmed"],
                                "relmse_at_budget": per_seed[k][name]["relmse_at_budget"],
@@ -221,13 +230,8 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
                               for k in range(seeds)]
             entry["relmse_at_budget_median"] = float(np.median([per_seed[k][name]["relmse_at_budget"]
                                                                 for k in range(seeds)]))
-            entry["vs_path_median"] = float(np.median(valid)) if valid else None
-            entry["vs_path_min"] = min(valid) if valid else None
-            entry["vs_path_max"] = max(valid) if valid else None
-            robust = [r for r in trimmed if r is not None]
-            entry["vs_path_trimmed_median"] = float(np.median(robust)) if robust else None
-            entry["vs_path_trimmed_min"] = min(robust) if robust else None
-            entry["vs_path_trimmed_max"] = max(robust) if robust else None
+            for key, values in (("vs_path", ratios), ("vs_path_trimmed", trimmed)):
+                entry[f"{key}_median"], entry[f"{key}_min"], entry[f"{key}_max"] = _median_and_range(values)
             clean = [r for r in denoised if r is not None]
             entry["vs_path_noise_subtracted_median"] = float(np.median(clean)) if clean else None
             entry["seeds_noise_subtracted"] = denoised

@@ -315,8 +315,8 @@ def test_a_frames_tiles_say_where_each_stands(redis_url, make_settings):
             assert by_index[first.tile.index]["status"] == "rendering" and by_index[first.tile.index]["worker"] == "w1"
             assert farm.queue.fail(first, token, "w1", "out of memory").value == "retry"
             by_index = {t["index"]: t for t in api.get(f"/jobs/{job['id']}/frames/{first.frame}/tiles").json()["tiles"]}
-            assert by_index[first.tile.index] | {"worker": None} == \
-                {**by_index[first.tile.index], "status": "retried", "failures": 1, "worker": None}
+            retried = by_index[first.tile.index]
+            assert (retried["status"], retried["failures"], retried["worker"]) == ("retried", 1, None)
             second = farm.queue.next_task("w1", block_ms=100)
             outcome, token = farm.queue.claim(second, "w1")
             from tests.services.farm_helpers import fake_result
