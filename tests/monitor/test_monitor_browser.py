@@ -97,7 +97,9 @@ def test_the_monitor_follows_a_job_to_its_preview_and_cancels_another(farm, brow
                                                                                           timeout=180_000)
     playwright_api.expect(page.locator("#job-status")).to_have_text("done", timeout=60_000)
     playwright_api.expect(page.locator("#preview-box")).to_be_visible()
-    page.wait_for_function("document.getElementById('preview').naturalWidth === 96", timeout=30_000)
+    # (Not page.wait_for_function: its polling evaluates a string in the page, which the page's
+    # CSP refuses, 'unsafe-eval' being off; the expectation reads the property from outside.)
+    playwright_api.expect(page.locator("#preview")).to_have_js_property("naturalWidth", 96, timeout=30_000)
     playwright_api.expect(page.locator("#map-legend")).to_contain_text("regions")
     if os.environ.get("PSSFARM_MONITOR_SCREENSHOT"):
         page.screenshot(path=os.environ["PSSFARM_MONITOR_SCREENSHOT"], full_page=True)
