@@ -164,12 +164,18 @@ async function submitJob(event) {
 const page = { jobId: null, job: null, frame: null, timer: null, events: null, tilesPending: false,
                tilesAgain: false, maps: null, shownFrameDone: null };
 
+// Leaving a page: its timer and follower stop, and what is still in flight for the job it showed
+// finds no job here any more (every job-page update checks page.jobId after its awaits).
 function stopPage() {
   clearInterval(page.timer);
   page.timer = null;
   if (page.events) page.events.abort();
   page.events = null;
+  Object.assign(page, { jobId: null, job: null, frame: null, maps: null, shownFrameDone: null });
 }
+
+// Is the page still showing this job and frame (after an await)?
+const stillShowing = (jobId, frame) => page.jobId === jobId && (frame === undefined || page.frame === frame);
 
 function renderJob(job) {
   page.job = job;
@@ -204,10 +210,10 @@ async function selectFrame(number) {
 function boxAspect(box, width, height) { box.style.aspectRatio = `${width} / ${height}`; }
 
 async function refreshTiles() {
-  if (page.frame === null) return;
-  const frame = page.frame;
-  const data = await getJson(`/jobs/${page.jobId}/frames/${frame}/tiles`);
-  if (frame !== page.frame) return;
+  const { jobId, frame } = page;
+  if (jobId === null || frame === null) return;
+  const data = await getJson(`/jobs/${jobId}/frames/${frame}/tiles`);
+  if (!stillShowing(jobId, frame)) return;
   const grid = $("tile-grid");
   boxAspect(grid, data.width, data.height);
   const pct = (v, total) => `${(100 * v / total).toFixed(4)}%`;
@@ -241,6 +247,8 @@ async function scheduleTiles() {
 async function blobUrl(path) { return URL.createObjectURL(await (await api(path)).blob()); }
 
 async function refreshFrameFiles() {
+  const jobId = page.jobId;
+  if (jobId === null || page.frame === null) return;
   const frame = frameOf(page.frame);
   const done = frame && frame.status === "done";
   if (page.shownFrameDone === page.frame && done) return;
@@ -251,16 +259,20 @@ async function refreshFrameFiles() {
   if (!done) return;
   page.shownFrameDone = page.frame;
   const preview = $("preview");
+  const src = await blobUrl(frame.preview);
+  if (!stillShowing(jobId, frame.frame)) { URL.revokeObjectURL(src); return; }
   if (preview.src.startsWith("blob:")) URL.revokeObjectURL(preview.src);
-  preview.src = await blobUrl(frame.preview);
+  preview.src = src;
   const link = $("exr-link");
   link.onclick = async (event) => {  // fetched with the token, saved under the frame's own name
     event.preventDefault();
-    const a = element("a", { href: await blobUrl(frame.exr), download: `${page.jobId}_frame_${frame.frame}.exr` });
+    const a = element("a", { href: await blobUrl(frame.exr), download: `${jobId}_frame_${frame.frame}.exr` });
     a.click();
     setTimeout(() => URL.revokeObjectURL(a.href), 10000);
   };
-  page.maps = await getJson(`/jobs/${page.jobId}/frames/${frame.frame}/maps`);
+  const maps = await getJson(`/jobs/${jobId}/frames/${frame.frame}/maps`);
+  if (!stillShowing(jobId, frame.frame)) return;
+  page.maps = maps;
   drawMap();
 }
 
@@ -317,7 +329,9 @@ async function followJob(jobId) {
   page.events = controller;
   while (page.jobId === jobId && !controller.signal.aborted) {
     try {
-      await readEvents(`/jobs/${jobId}/events`, (name, data) => onProgress(jobId, name, data), controller.signal);
+      await readEvents(`/jobs/${jobId}/events`, (name, data) => onProgress(jobId, name, data).catch((error) => {
+        if (stillShowing(jobId) && error.status !== 401) $("job-error").textContent = error.message;
+      }), controller.signal);
       return;  // the job ended (its `end` event came and the stream closed)
     } catch (error) {
       if (controller.signal.aborted || error.status === 401) return;
@@ -341,18 +355,19 @@ async function onProgress(jobId, name, data) {
   if (String(page.frame) in data.tiles || String(page.frame) in data.frames || name === "end") await scheduleTiles();
   if (frameChanged || name === "end") {
     // A frame's files appear when it is done: its URLs come with the job.
-    renderJob(await getJson(`/jobs/${jobId}`));
+    const fresh = await getJson(`/jobs/${jobId}`);
+    if (!stillShowing(jobId)) return;
+    renderJob(fresh);
     await refreshFrameFiles();
   }
 }
 
-async function openJob(jobId) {
+async function openJob(jobId) {  // (route() has reset the page: stopPage)
   page.jobId = jobId;
-  page.frame = null;
-  page.maps = null;
   showOnly("job");
   $("job-action-error").textContent = "";
   const job = await getJson(`/jobs/${jobId}`);
+  if (!stillShowing(jobId)) return;
   renderJob(job);
   const first = job.frames.find((f) => f.status !== "done") || job.frames[0];
   await selectFrame(first.frame);
@@ -377,7 +392,6 @@ async function route() {
     if (match) {
       await openJob(match[1]);
     } else {
-      page.jobId = null;
       showOnly("overview");
       await refreshOverview();
       page.timer = setInterval(() => refreshOverview().catch(() => {}), REFRESH_MS);
