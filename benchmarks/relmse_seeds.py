@@ -1,4 +1,5 @@
-"""relMSE and MAPE of whole frames at one spp, per seed, for a few methods against a reference EXR.
+"""relMSE, its firefly-robust twin (the worst 0.1% of pixels dropped) and MAPE of whole frames at
+one spp, per seed, for a few methods against a reference EXR.
 
     .venv/bin/python benchmarks/relmse_seeds.py ../shared/scenes/veach-mis/scene.xml 160x90 1024 \\
         /tmp/benchdata/references/<key>.exr path relay 'mix1:{"light_mix":1.0}' farm
@@ -24,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.lib.frames import base_spec, method_over_relay, open_renderer, render_frame  # noqa: E402
-from benchmarks.lib.metrics import mape, relmse  # noqa: E402
+from benchmarks.lib.metrics import mape, relmse, relmse_trimmed  # noqa: E402
 from cli.parsing import parse_params  # noqa: E402
 from services.imageio import read_exr  # noqa: E402
 
@@ -47,6 +48,7 @@ def main() -> None:
         render_frame(renderer, spp, ("warm", 0))  # compiles, outside the timings
         frames = [render_frame(renderer, spp, ("seeds", seed)) for seed in range(SEEDS)]
         print(f"{method.name:10s} relMSE " + " ".join(f"{relmse(f.rgb, ref):.5f}" for f in frames)
+              + "  trimmed " + " ".join(f"{relmse_trimmed(f.rgb, ref):.5f}" for f in frames)
               + "  MAPE " + " ".join(f"{mape(f.rgb, ref):.4f}" for f in frames)
               + f"  wall s (median) {np.median([f.wall_s for f in frames]):.2f}", flush=True)
 

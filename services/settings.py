@@ -37,6 +37,9 @@ class Settings(BaseSettings):
     # work, and on a machine it shares with the API, Redis and the compositor those must answer
     # promptly (RELIABILITY.md: the API's p99 under load). 0 leaves it as it is.
     worker_nice: int = Field(10, ge=0, le=19)
+    # A worker that waits for the frame guide another worker is learning learns the next
+    # frame's guide meanwhile (worker/shared_frame_guide.py). Off only to measure what it buys.
+    worker_learn_ahead: bool = True
     # A queued task whose worker sent no heartbeat for this long is handed to another worker.
     task_idle_timeout_s: float = Field(60.0, gt=0)
     # A tile that fails this many times fails its frame and job.

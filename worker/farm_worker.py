@@ -20,6 +20,7 @@ and exits.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -35,7 +36,7 @@ import redis
 
 from services import keys
 from services.farm import Farm
-from services.jobs import JobRecord
+from services.jobs import FrameStatus, JobRecord
 from services.logs import tile_fields
 from services.queue import ClaimOutcome, HeartbeatOutcome, SubmitOutcome, Task
 from services.render_spec import reuse_key_frame
@@ -250,7 +251,10 @@ class FarmWorker:
         ``spp``: the guide's budget where a time limit decided it (never with reuse: RenderSpec)."""
         guiding = renderer.spec.guiding
         if guiding.reuse == "none":
-            return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key, spp=spp)
+            meanwhile = None
+            if spp is None and self.farm.settings.worker_learn_ahead:
+                meanwhile = lambda: self._learn_ahead(record, task, renderer)  # noqa: E731
+            return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key, spp=spp, meanwhile=meanwhile)
         key = reuse_key_frame(record.frames, task.frame, guiding.reuse_frames, guiding.reuse_key)
         key_seed = (record.seed, key)
 
@@ -267,6 +271,34 @@ class FarmWorker:
             return key_guide()
         return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key,
                                      learn=lambda: renderer.reused_frame_guide(seed_key, key_guide()))
+
+    def _learn_ahead(self, record: JobRecord, task: Task, current) -> None:
+        """While another worker learns this frame's guide: learn the guide of the job's next
+        frame, if no tile of it has been claimed and no worker learns it (a plain frame guide:
+        no time limit, no reuse). The tile in hand stays claimed (the heartbeat keeps it) and
+        the learning stops within a pass if its job ends."""
+        later = [f for f in record.frames if f > task.frame]
+        if not later:
+            return
+        frame = later[0]
+        spec = record.frame_spec(frame)
+        if spec.time_limit_s is not None or spec.guiding.reuse != "none":
+            return
+        if self.farm.redis.hget(keys.job(record.id), f"frame:{frame}:status") != FrameStatus.queued.value:
+            return  # its tiles are being rendered (their guide exists or is being learnt), or it ended
+        renderer = self._renderer(record, spec, record.frame_params(frame))
+        if not renderer.frame_scoped_world:
+            return
+        started = time.perf_counter()
+        # (The same renderer serves both frames where their scene parameters agree: it is
+        # interruptible already, and leaving a second block would end the first's check.)
+        with contextlib.nullcontext() if renderer is current else \
+                renderer.interruptible(lambda: self._tile_called_off(task)):
+            learnt = self.frame_guides.learn_ahead(record.id, frame, renderer, (record.seed, frame))
+        if learnt:
+            log.info("job %s frame %d: learnt frame %d's guide ahead, in %.2f s, while another worker "
+                     "learnt this frame's", record.id, task.frame, frame, time.perf_counter() - started,
+                     extra=tile_fields(task))
 
     def _tile_called_off(self, task: Task) -> bool:
         """Asked before each wavefront of the tile: has its job ended (cancelled, failed) or has

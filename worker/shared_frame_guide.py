@@ -13,6 +13,12 @@ learning it once per worker:
 
 Nothing here decides a pixel: a missing or evicted guide is learnt again, identically.
 
+A worker that waits for another's guide does not idle: it learns the guide of the job's next
+frame meanwhile, if no worker has started that one (``meanwhile``, :meth:`learn_ahead`; the
+farm worker decides which frame). Learning a frame's guide takes one worker a quarter of a
+frame, during which the others could render nothing of it; in an animation, the frame after
+is then ready when its tiles come (BENCHMARKS.md, "Learning ahead").
+
 A frame's time-budget plan (``RenderSpec.time_limit_s``, worker/frame_budget.py) is shared the
 same way (``keys.frame_plan``): one worker pilots the frame and decides its spp; the others read
 it. Unlike a guide it does depend on the machine, so it is made once and then only read.
@@ -45,15 +51,37 @@ class SharedFrameGuides:
         self._held_locks: set[str] = set()  # the locks this worker renews while it learns
         self.learnt = self.loaded = 0       # counts, for tests and logs
 
-    def get(self, job_id: str, frame: int, renderer, seed_key: tuple, learn=None, spp: int | None = None):
+    def get(self, job_id: str, frame: int, renderer, seed_key: tuple, learn=None, spp: int | None = None,
+            meanwhile=None):
         """The frame's built WorldGuide for ``renderer`` (a FrameRenderer of the job's spec) at a
         frame budget of ``spp`` (default: the spec's); ``learn()`` makes it where no worker has
         (default: the frame's learning pass; a frame that reuses a key frame's guide passes its
-        refresh, GuidingSpec.reuse)."""
+        refresh, GuidingSpec.reuse). ``meanwhile()`` is called once if another worker is making
+        it, before this one waits (other useful work: :meth:`learn_ahead`)."""
         guide = renderer.frame_guide(seed_key, spp, learn=False)
         if guide is not None:
             return guide
         made = []
+        make = self._maker(job_id, frame, renderer, seed_key, learn, spp, made)
+        blob = self._once(keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame), make, meanwhile)
+        if made:
+            return made[0]
+        self.loaded += 1
+        return renderer.keep_frame_guide(seed_key, renderer.load_world_guide(blob), spp)
+
+    def learn_ahead(self, job_id: str, frame: int, renderer, seed_key: tuple) -> bool:
+        """Learn the frame's guide (the frame's own learning pass, the spec's budget) and store it
+        for the farm, unless a worker has it or is making it: never waits. True if it learnt."""
+        if renderer.frame_guide(seed_key, learn=False) is not None:
+            return False
+        made = []
+        make = self._maker(job_id, frame, renderer, seed_key, None, None, made)
+        self._once(keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame), make, wait=False)
+        return bool(made)
+
+    def _maker(self, job_id: str, frame: int, renderer, seed_key: tuple, learn, spp, made: list):
+        """The function that learns the frame's guide, keeps it in ``renderer`` and in ``made``,
+        logs it and returns its bytes."""
 
         def make() -> bytes:
             started = time.perf_counter()
@@ -72,11 +100,7 @@ class SharedFrameGuides:
                      "used" if guide.pays else "not needed")
             return blob
 
-        blob = self._once(keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame), make)
-        if made:
-            return made[0]
-        self.loaded += 1
-        return renderer.keep_frame_guide(seed_key, renderer.load_world_guide(blob), spp)
+        return make
 
     def plan(self, job_id: str, frame: int, make_plan):
         """The frame's time-budget plan (worker.frame_budget.FramePlan): the one in Redis, else
@@ -87,10 +111,11 @@ class SharedFrameGuides:
                           lambda: make_plan().to_json())
         return FramePlan.from_json(blob)
 
-    def _once(self, value_key: str, lock_key: str, make) -> bytes:
+    def _once(self, value_key: str, lock_key: str, make, meanwhile=None, wait: bool = True) -> bytes | None:
         """The bytes at ``value_key``: read, or made by ``make()`` under ``lock_key`` and stored, by
-        exactly one worker at a time; a worker that loses the lock waits for the value, and takes
-        the making over if the lock expires (its maker died)."""
+        exactly one worker at a time; a worker that loses the lock calls ``meanwhile()`` once,
+        then waits for the value, and takes the making over if the lock expires (its maker died).
+        With ``wait`` False, None instead of waiting."""
         while True:
             blob = self.r.get(value_key)
             if blob is not None:
@@ -106,6 +131,12 @@ class SharedFrameGuides:
                     self._held_locks.discard(lock_key)
                     if self.r.get(lock_key) == self.name.encode():
                         self.r.delete(lock_key)
+            if not wait:
+                return None
+            if meanwhile is not None:
+                meanwhile, work = None, meanwhile
+                work()
+                continue
             # Another worker makes it: wait for it. (A stop request meanwhile hands the tile back
             # after the worker's grace period, as during a render.)
             time.sleep(self.poll_s)

@@ -207,6 +207,31 @@ def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_rend
     np.testing.assert_array_equal(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"], rgb.astype(np.float16))
 
 
+def test_a_worker_waiting_for_a_frame_guide_learns_the_next_frames_and_the_pixels_stay_the_same(farm, tmp_path):
+    # Three frames, two workers: while one learns frame 1's guide, the other (which claimed a
+    # tile of frame 1 too) learns frame 2's meanwhile. Each guide is learnt once in the farm, and
+    # every frame has the pixels of a one-process render, whoever learnt its guide when.
+    guiding = {"world_cells": 8, "world_min_records": 4, "world_auto": False}
+    spec = {"frames": "1-3", "spp": 16, "resolution": [32, 18], "tile_size": 16, "seed": "learn-ahead",
+            "guiding": guiding}
+    start_two_workers(farm)
+    job = finish(farm, farm.client.submit(DOOR_GAP, spec))
+    assert job["status"] == "done", (job, farm.log_tail())
+    logs = "".join(log.read_text() for log in set(farm.logs) if log.exists())
+    for frame in (1, 2, 3):
+        assert logs.count(f"job {job['id']} frame {frame}: learnt the frame's world guide") == 1, farm.log_tail()
+    assert f"job {job['id']} frame 1: learnt frame 2's guide ahead" in logs, farm.log_tail()
+
+    from worker.tile_runner import FrameRenderer
+
+    record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
+    for frame in (1, 2, 3):
+        renderer = FrameRenderer(DOOR_GAP, record.frame_spec(frame), record.frame_params(frame))
+        local = [renderer.render_tile(tile, seed_key=(record.seed, frame)) for tile in record.tiles(frame)]
+        rgb, _, _, _ = assemble_frame(32, 18, local)
+        np.testing.assert_array_equal(frame_pixels(farm, job, frame, tmp_path)[0]["RGB"], rgb.astype(np.float16))
+
+
 def test_a_time_limited_frame_is_planned_once_and_gives_the_pixels_of_its_plan(farm, tmp_path):
     # time_limit_s: one of the two workers pilots the frame and decides its spp (and its guide's
     # budget); every tile renders at it, and the frame is what one process renders with that plan.

@@ -1,0 +1,55 @@
+"""The farm's one-maker-per-value rule for frame guides (worker/shared_frame_guide.py), on a real
+Redis: a worker that finds the lock taken does other work once (``meanwhile``), then waits;
+learning ahead (``wait=False``) never waits and never makes what another worker is making."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import redis
+
+from worker.shared_frame_guide import SharedFrameGuides
+
+
+def guides(redis_url: str, name: str) -> SharedFrameGuides:
+    return SharedFrameGuides(redis.Redis.from_url(redis_url), name, lock_ttl_s=5.0, poll_s=0.02)
+
+
+def test_a_waiting_worker_does_its_other_work_once_then_takes_the_makers_value(redis_url):
+    maker, waiter = guides(redis_url, "maker"), guides(redis_url, "waiter")
+    started, release = threading.Event(), threading.Event()
+
+    def slow_make() -> bytes:
+        started.set()
+        release.wait(10)
+        return b"the guide"
+
+    made = threading.Thread(target=maker._once, args=("value", "lock", slow_make))
+    made.start()
+    assert started.wait(10)
+    other_work = []
+
+    def meanwhile():
+        other_work.append(time.monotonic())
+        release.set()  # the maker finishes while the waiter works
+
+    def must_not_make() -> bytes:
+        raise AssertionError("the waiter made a value another worker held the lock for")
+
+    assert waiter._once("value", "lock", must_not_make, meanwhile) == b"the guide"
+    made.join(10)
+    assert len(other_work) == 1
+
+
+def test_without_waiting_a_held_lock_gives_none_and_a_free_one_makes_the_value(redis_url):
+    first, second = guides(redis_url, "first"), guides(redis_url, "second")
+    client = redis.Redis.from_url(redis_url)
+    client.set("lock", b"first")
+    assert second._once("value", "lock", lambda: b"never", wait=False) is None
+    assert client.get("value") is None
+    client.delete("lock")
+    assert second._once("value", "lock", lambda: b"made", wait=False) == b"made"
+    assert client.get("value") == b"made" and client.get("lock") is None
+    # A value that exists is read, not made again.
+    assert first._once("value", "lock", lambda: b"again", wait=False) == b"made"
