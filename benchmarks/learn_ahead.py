@@ -60,7 +60,12 @@ def animation_s(scene: Path, job_spec: dict, workers: int, learn_ahead: bool) ->
             finally:
                 up.send_signal(signal.SIGINT)
                 up.wait(60)
-        ahead = log_path.read_text().count("guide ahead")
+        text = log_path.read_text()
+        ahead = text.count("guide ahead")
+        if os.environ.get("LEARN_AHEAD_LOGS"):  # a folder: keep each farm's log there
+            folder = Path(os.environ["LEARN_AHEAD_LOGS"])
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / f"{'on' if learn_ahead else 'off'}-{len(list(folder.iterdir()))}.log").write_text(text)
     return final["finished_at"] - final["started_at"], ahead
 
 
