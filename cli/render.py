@@ -55,7 +55,8 @@ def render(
     time_limit: Annotated[Optional[float], typer.Option(help="seconds per frame: each frame renders at the spp "
                                                              "that fits in it here (--spp is then the most)")] = None,
     reuse: Annotated[Optional[str], typer.Option(help="previous_frame: each frame reuses the world guide of "
-                                                      "its group's first frame (GuidingSpec.reuse_frames), "
+                                                      "its group's key frame (the middle of each "
+                                                      "group of GuidingSpec.reuse_frames), "
                                                       "refreshed over the frame")] = None,
     no_nee_first_bounce: Annotated[bool, typer.Option("--no-nee-first-bounce",
                                                       help="the paper's protocol: no NEE at the first vertex")] = False,

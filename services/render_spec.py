@@ -169,8 +169,11 @@ class GuidingSpec(BaseModel):
                             "worker/frame_guide.refresh_frame_guide); every frame stays bit-identical on "
                             "any worker")
     reuse_frames: int = Field(
-        8, ge=1, le=1 << 20, description="reuse: frames per group (in the job's frame order); the group's key "
-                                         "frame (reuse_key) learns its guide, the others reuse it")
+        12, ge=1, le=1 << 20, description="reuse: frames per group (in the job's frame order); the group's key "
+                                          "frame (reuse_key) learns its guide, the others reuse it (door-gap "
+                                          "160x90, 24 frames, 3 seeds, two runs each: the whole animation's "
+                                          "gain 1.18, 1.18 with 8, 1.26, 1.20 with 12, 1.23 with 24: "
+                                          "BENCHMARKS.md)")
     reuse_key: Literal["first", "middle"] = Field(
         "middle", description="reuse: which frame of a group learns the guide the others reuse (middle: "
                               "the frames it serves are at most half a group away; door-gap 160x90, 24 frames, "

@@ -253,7 +253,7 @@ class FarmWorker:
         if guiding.reuse == "none":
             meanwhile = None
             if spp is None and self.farm.settings.worker_learn_ahead:
-                meanwhile = lambda: self._learn_ahead(record, task, renderer)  # noqa: E731
+                meanwhile = lambda: self._learn_ahead_safely(record, task, renderer)  # noqa: E731
             return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key, spp=spp, meanwhile=meanwhile)
         key = reuse_key_frame(record.frames, task.frame, guiding.reuse_frames, guiding.reuse_key)
         key_seed = (record.seed, key)
@@ -271,6 +271,20 @@ class FarmWorker:
             return key_guide()
         return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key,
                                      learn=lambda: renderer.reused_frame_guide(seed_key, key_guide()))
+
+    def _learn_ahead_safely(self, record: JobRecord, task: Task, current) -> None:
+        """:meth:`_learn_ahead`, whose failure is never this tile's: a next frame whose scene does
+        not load, say, fails its own tiles when they come. (A cancelled job, or Redis gone, ends
+        this tile too, as they would have while it waited.)"""
+        from worker.wavefront import WavefrontInterrupted
+
+        try:
+            self._learn_ahead(record, task, current)
+        except (WavefrontInterrupted, redis.RedisError):
+            raise
+        except Exception:  # noqa: BLE001 - an optimisation that failed: the tile goes on
+            log.exception("job %s frame %d: learning the next frame's guide ahead failed; that frame's "
+                          "own tiles will learn it", record.id, task.frame, extra=tile_fields(task))
 
     def _learn_ahead(self, record: JobRecord, task: Task, current) -> None:
         """While another worker learns this frame's guide: learn the guide of the job's next

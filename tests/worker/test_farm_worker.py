@@ -232,6 +232,34 @@ def test_a_worker_waiting_for_a_frame_guide_learns_the_next_frames_and_the_pixel
         np.testing.assert_array_equal(frame_pixels(farm, job, frame, tmp_path)[0]["RGB"], rgb.astype(np.float16))
 
 
+def test_learning_ahead_a_next_frame_that_does_not_load_fails_only_that_frame(farm):
+    # Frame 2's parameters break its scene (queued past the API, which would refuse them). The
+    # worker that learns ahead while another learns frame 1's guide logs the failure and goes
+    # on: frame 1 is not failed by it; frame 2's own tile fails the job, with the scene's error.
+    from services.farm import Farm
+    from services.jobs import JobRecord, new_job_id
+    from services.render_spec import GuidingSpec, RenderSpec
+    from services.scene_store import inspect_upload, scene_ref
+
+    data = DOOR_GAP.read_bytes()
+    spec = RenderSpec(spp=16, tile_size=16, resolution=(32, 18),
+                      guiding=GuidingSpec(world_cells=8, world_min_records=4, world_auto=False))
+    record = JobRecord(id=new_job_id(), created_at=time.time(), frames=[1, 2], spec=spec,
+                       sizes={1: (32, 18), 2: (32, 18)}, per_frame={2: {"max_depth": "banana"}},
+                       seed="ahead-broken", scene=scene_ref("scene.xml", data, inspect_upload("scene.xml", data)))
+    start_two_workers(farm)
+    direct = Farm.from_settings(farm.settings)
+    direct.scenes.put(record.scene, data)
+    direct.jobs.create(record, direct.queue)
+    direct.close()
+    job = finish(farm, {"id": record.id}, timeout_s=90)
+    logs = "".join(log.read_text() for log in set(farm.logs) if log.exists())
+    assert f"job {record.id} frame 1: learning the next frame's guide ahead failed" in logs, farm.log_tail()
+    assert job["status"] == "failed" and "banana" in job["error"], (job, farm.log_tail())
+    assert {e["frame"] for e in job["errors"]} == {2}, job["errors"]
+    assert job["frames"][0]["status"] != "failed", job["frames"]
+
+
 def test_a_time_limited_frame_is_planned_once_and_gives_the_pixels_of_its_plan(farm, tmp_path):
     # time_limit_s: one of the two workers pilots the frame and decides its spp (and its guide's
     # budget); every tile renders at it, and the frame is what one process renders with that plan.

@@ -234,7 +234,7 @@ def test_reuse_needs_the_frames_world_guide():
         GuidingSpec(preset="farm", reuse="previous_frame")
     with pytest.raises(ValueError, match="world_scope frame"):
         GuidingSpec(preset="relay", world_scope="tile", reuse="previous_frame")
-    assert GuidingSpec(reuse="previous_frame").reuse_frames == 8
+    assert GuidingSpec(reuse="previous_frame").reuse_frames == 12
 
 
 def reuse_renderer(frame: int, **guiding):
