@@ -11,7 +11,8 @@ scene, where three seeds decide little). Methods as ``bench quality`` names them
 ``NAME:JSON`` GuidingSpec fields over the default (relay) preset (``bench quality --variant``
 starts from the paper's method instead; before 2026-12-16 this script did too). Arguments
 KEY=VALUE (no braces) are scene parameters (frame=5 for scenes/door-gap); SEEDS=N in the
-environment sets the number of seeds (3).
+environment sets the number of seeds (3); with 10 or more the mean relMSE (the expected error,
+fireflies and all) is printed too, with a bootstrap interval.
 """
 
 from __future__ import annotations
@@ -47,10 +48,16 @@ def main() -> None:
         renderer = open_renderer(scene, method.spec, params, "llvm_ad_rgb", 0)
         render_frame(renderer, spp, ("warm", 0))  # compiles, outside the timings
         frames = [render_frame(renderer, spp, ("seeds", seed)) for seed in range(SEEDS)]
-        print(f"{method.name:10s} relMSE " + " ".join(f"{relmse(f.rgb, ref):.5f}" for f in frames)
+        errors = np.array([relmse(f.rgb, ref) for f in frames])
+        print(f"{method.name:10s} relMSE " + " ".join(f"{e:.5f}" for e in errors)
               + "  trimmed " + " ".join(f"{relmse_trimmed(f.rgb, ref):.5f}" for f in frames)
               + "  MAPE " + " ".join(f"{mape(f.rgb, ref):.4f}" for f in frames)
               + f"  wall s (median) {np.median([f.wall_s for f in frames]):.2f}", flush=True)
+        if SEEDS >= 10:  # the expected error, fireflies and all, with a bootstrap interval of its mean
+            rng = np.random.default_rng(0)
+            means = [rng.choice(errors, len(errors)).mean() for _ in range(2000)]
+            print(f"{'':10s} mean relMSE {errors.mean():.5f} (bootstrap 90%: {np.percentile(means, 5):.5f}-"
+                  f"{np.percentile(means, 95):.5f}), median {np.median(errors):.5f}", flush=True)
 
 
 if __name__ == "__main__":

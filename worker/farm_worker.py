@@ -20,6 +20,7 @@ and exits.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import json
 import logging
@@ -291,10 +292,10 @@ class FarmWorker:
         frame, if no tile of it has been claimed and no worker learns it (a plain frame guide:
         no time limit, no reuse). The tile in hand stays claimed (the heartbeat keeps it) and
         the learning stops within a pass if its job ends."""
-        later = [f for f in record.frames if f > task.frame]
-        if not later:
+        following = bisect.bisect_right(record.frames, task.frame)  # (the job's frames are sorted)
+        if following == len(record.frames):
             return
-        frame = later[0]
+        frame = record.frames[following]
         spec = record.frame_spec(frame)
         if spec.time_limit_s is not None or spec.guiding.reuse != "none":
             return
