@@ -207,19 +207,25 @@ def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_rend
     np.testing.assert_array_equal(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"], rgb.astype(np.float16))
 
 
-def test_a_worker_waiting_for_a_frame_guide_learns_the_next_frames_and_the_pixels_stay_the_same(farm, tmp_path):
-    # Three frames, two workers: while one learns frame 1's guide, the other (which claimed a
-    # tile of frame 1 too) learns frame 2's meanwhile. Each guide is learnt once in the farm, and
-    # every frame has the pixels of a one-process render, whoever learnt its guide when.
-    guiding = {"world_cells": 8, "world_min_records": 4, "world_auto": False}
-    spec = {"frames": "1-3", "spp": 16, "resolution": [32, 18], "tile_size": 16, "seed": "learn-ahead",
-            "guiding": guiding}
+def three_frames_each_guide_learnt_once(farm: E2EFarm, guiding: dict, seed: str) -> tuple[dict, str]:
+    """Frames 1-3 of door-gap at 32x18 on two workers: the finished job, and the farm's logs,
+    in which each frame's world guide was learnt exactly once."""
+    spec = {"frames": "1-3", "spp": 16, "resolution": [32, 18], "tile_size": 16, "seed": seed, "guiding": guiding}
     start_two_workers(farm)
     job = finish(farm, farm.client.submit(DOOR_GAP, spec))
     assert job["status"] == "done", (job, farm.log_tail())
     logs = "".join(log.read_text() for log in set(farm.logs) if log.exists())
     for frame in (1, 2, 3):
         assert logs.count(f"job {job['id']} frame {frame}: learnt the frame's world guide") == 1, farm.log_tail()
+    return job, logs
+
+
+def test_a_worker_waiting_for_a_frame_guide_learns_the_next_frames_and_the_pixels_stay_the_same(farm, tmp_path):
+    # Three frames, two workers: while one learns frame 1's guide, the other (which claimed a
+    # tile of frame 1 too) learns frame 2's meanwhile. Each guide is learnt once in the farm, and
+    # every frame has the pixels of a one-process render, whoever learnt its guide when.
+    guiding = {"world_cells": 8, "world_min_records": 4, "world_auto": False}
+    job, logs = three_frames_each_guide_learnt_once(farm, guiding, "learn-ahead")
     assert f"job {job['id']} frame 1: learnt frame 2's guide ahead" in logs, farm.log_tail()
 
     from worker.tile_runner import FrameRenderer
@@ -301,14 +307,7 @@ def test_frames_that_reuse_a_key_frames_guide_give_the_pixels_of_a_one_process_r
     # every guide is gone from Redis when the job is done.
     guiding = {"world_cells": 8, "world_min_records": 4, "world_auto": False, "reuse": "previous_frame",
                "reuse_frames": 2}
-    spec = {"frames": "1-3", "spp": 16, "resolution": [32, 18], "tile_size": 16, "seed": "reuse",
-            "guiding": guiding}
-    start_two_workers(farm)
-    job = finish(farm, farm.client.submit(DOOR_GAP, spec))
-    assert job["status"] == "done", (job, farm.log_tail())
-    logs = "".join(log.read_text() for log in set(farm.logs) if log.exists())
-    for frame in (1, 2, 3):
-        assert logs.count(f"job {job['id']} frame {frame}: learnt the frame's world guide") == 1, farm.log_tail()
+    job, _ = three_frames_each_guide_learnt_once(farm, guiding, "reuse")
     r = redis.Redis.from_url(farm.redis_url)
     assert not any(r.exists(keys.frame_guide(job["id"], f)) for f in (1, 2, 3))
     reused = {f: farm.client.http.get(f"/jobs/{job['id']}/frames/{f}/stats").json()["summary"]["world_guide_reused"]
