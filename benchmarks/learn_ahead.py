@@ -7,9 +7,9 @@ With the default preset every frame starts with its learning pass (the frame's w
 worker/frame_guide.py), which one worker renders while the others wait for it. With
 ``PSSFARM_WORKER_LEARN_AHEAD`` on (the default) a waiting worker learns the next frame's guide
 meanwhile (worker/shared_frame_guide.py). Each round starts a fresh local farm per setting
-(`pssfarm up --workers N --worker-threads 1`, its own redis-server), renders a one-frame
-warm-up job (kernels compiled, scene cached), then times the animation: the job's
-``finished_at - started_at`` (first claim to last EXR). Off and on alternate, so that a
+(`pssfarm up --workers N --worker-threads 1`, its own redis-server: tests.conftest.start_up),
+renders a one-frame warm-up job (kernels compiled, scene cached), then times the animation: the
+job's ``finished_at - started_at`` (first claim to last EXR). Off and on alternate, so that a
 machine whose speed drifts affects both alike. Prints each round's seconds and the ratio.
 """
 
@@ -17,55 +17,40 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import statistics
-import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks.farm_speed import free_port  # noqa: E402
 from services.client import FarmClient  # noqa: E402
+from tests.conftest import start_up  # noqa: E402
 
 
 def animation_s(scene: Path, job_spec: dict, workers: int, learn_ahead: bool) -> tuple[float, int]:
     """(the job's own seconds, guides learnt ahead) of one animation on a fresh local farm."""
-    port = free_port()
-    with tempfile.TemporaryDirectory() as data:
-        env = {**os.environ, "PSSFARM_DATA_DIR": data, "PSSFARM_API_PORT": str(port),
-               "PSSFARM_WORKER_LEARN_AHEAD": "1" if learn_ahead else "0"}
-        env.pop("PSSFARM_REDIS_URL", None)
-        log_path = Path(data) / "up.log"
-        with open(log_path, "w") as log:
-            up = subprocess.Popen([str(REPO / ".venv/bin/pssfarm"), "up", "--workers", str(workers),
-                                   "--worker-threads", "1"], env=env, cwd=REPO,
-                                  stdout=subprocess.PIPE, stderr=log, text=True)
-            try:
-                token = None
-                while token is None:
-                    line = up.stdout.readline()
-                    if not line:
-                        raise RuntimeError(f"pssfarm up ended before printing its token (log: {log_path})")
-                    if line.strip().startswith("token:"):
-                        token = line.split(":", 1)[1].strip()
-                with FarmClient(f"http://127.0.0.1:{port}", token) as client:
-                    warm = client.submit(scene.parent, {**job_spec, "frames": "0", "seed": "warm-up"})
-                    assert client.wait(warm["id"])["status"] == "done"
-                    job = client.submit(scene.parent, {**job_spec, "seed": "timed"})
-                    final = client.wait(job["id"])
-                    assert final["status"] == "done", final
-            finally:
-                up.send_signal(signal.SIGINT)
-                up.wait(60)
-        text = log_path.read_text()
+    with tempfile.TemporaryDirectory() as folder:
+        farm = start_up(Path(folder), workers, PSSFARM_WORKER_LEARN_AHEAD="1" if learn_ahead else "0")
+        try:
+            with FarmClient(farm.url, farm.token, timeout=60) as client:
+                while len(client.http.get("/workers").json()) < workers:
+                    time.sleep(0.2)
+                warm = client.submit(scene.parent, {**job_spec, "frames": "0", "seed": "warm-up"})
+                assert client.wait(warm["id"])["status"] == "done"
+                job = client.submit(scene.parent, {**job_spec, "seed": "timed"})
+                final = client.wait(job["id"])
+                assert final["status"] == "done", final
+        finally:
+            farm.stop()
+        text = farm.log.read_text()
         ahead = text.count("guide ahead")
         if os.environ.get("LEARN_AHEAD_LOGS"):  # a folder: keep each farm's log there
-            folder = Path(os.environ["LEARN_AHEAD_LOGS"])
-            folder.mkdir(parents=True, exist_ok=True)
-            (folder / f"{'on' if learn_ahead else 'off'}-{len(list(folder.iterdir()))}.log").write_text(text)
+            logs = Path(os.environ["LEARN_AHEAD_LOGS"])
+            logs.mkdir(parents=True, exist_ok=True)
+            (logs / f"{'on' if learn_ahead else 'off'}-{len(list(logs.iterdir()))}.log").write_text(text)
     return final["finished_at"] - final["started_at"], ahead
 
 
