@@ -21,7 +21,6 @@ and exits.
 from __future__ import annotations
 
 import bisect
-import contextlib
 import json
 import logging
 import os
@@ -254,7 +253,7 @@ class FarmWorker:
         if guiding.reuse == "none":
             meanwhile = None
             if spp is None and self.farm.settings.worker_learn_ahead:
-                meanwhile = lambda: self._learn_ahead_safely(record, task, renderer)  # noqa: E731
+                meanwhile = lambda: self._learn_ahead_safely(record, task)  # noqa: E731
             return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key, spp=spp, meanwhile=meanwhile)
         key = reuse_key_frame(record.frames, task.frame, guiding.reuse_frames, guiding.reuse_key)
         key_seed = (record.seed, key)
@@ -273,21 +272,21 @@ class FarmWorker:
         return self.frame_guides.get(task.job_id, task.frame, renderer, seed_key,
                                      learn=lambda: renderer.reused_frame_guide(seed_key, key_guide()))
 
-    def _learn_ahead_safely(self, record: JobRecord, task: Task, current) -> None:
+    def _learn_ahead_safely(self, record: JobRecord, task: Task) -> None:
         """:meth:`_learn_ahead`, whose failure is never this tile's: a next frame whose scene does
         not load, say, fails its own tiles when they come. (A cancelled job, or Redis gone, ends
         this tile too, as they would have while it waited.)"""
         from worker.wavefront import WavefrontInterrupted
 
         try:
-            self._learn_ahead(record, task, current)
+            self._learn_ahead(record, task)
         except (WavefrontInterrupted, redis.RedisError):
             raise
         except Exception:  # noqa: BLE001 - an optimisation that failed: the tile goes on
             log.exception("job %s frame %d: learning the next frame's guide ahead failed; that frame's "
                           "own tiles will learn it", record.id, task.frame, extra=tile_fields(task))
 
-    def _learn_ahead(self, record: JobRecord, task: Task, current) -> None:
+    def _learn_ahead(self, record: JobRecord, task: Task) -> None:
         """While another worker learns this frame's guide: learn the guide of the job's next
         frame, if no tile of it has been claimed and no worker learns it (a plain frame guide:
         no time limit, no reuse). The tile in hand stays claimed (the heartbeat keeps it) and
@@ -305,10 +304,9 @@ class FarmWorker:
         if not renderer.frame_scoped_world:
             return
         started = time.perf_counter()
-        # (The same renderer serves both frames where their scene parameters agree: it is
-        # interruptible already, and leaving a second block would end the first's check.)
-        with contextlib.nullcontext() if renderer is current else \
-                renderer.interruptible(lambda: self._tile_called_off(task)):
+        # (Where the scene parameters of both frames agree, this is the tile's own renderer: the
+        # block nests in the tile's, which it leaves as it was.)
+        with renderer.interruptible(lambda: self._tile_called_off(task)):
             learnt = self.frame_guides.learn_ahead(record.id, frame, renderer, (record.seed, frame))
         if learnt:
             log.info("job %s frame %d: learnt frame %d's guide ahead, in %.2f s, while another worker "

@@ -203,12 +203,14 @@ class FrameRenderer:
     def interruptible(self, should_stop):
         """Within the block every wavefront of this renderer (tile passes, the frame's learning
         pass) first asks ``should_stop()``; True raises ``worker.wavefront.WavefrontInterrupted``
-        before the launch. The farm worker stops a cancelled job's tile so, within one pass."""
+        before the launch. The farm worker stops a cancelled job's tile so, within one pass.
+        Blocks nest: leaving one restores the check of the block around it."""
+        outer = self.tracer.interrupt
         self._set_interrupt(should_stop)
         try:
             yield
         finally:
-            self._set_interrupt(None)
+            self._set_interrupt(outer)
 
     def _set_interrupt(self, check) -> None:
         # (a path tracer made inside the block copies the check from self.tracer)

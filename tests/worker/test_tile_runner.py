@@ -233,6 +233,24 @@ class TraceLog:
         return f"every one of {len(before)} wavefronts ({len(self.entries)} now) had the same inputs and outputs"
 
 
+def test_interruptible_blocks_nest_and_leaving_one_restores_the_outer_check():
+    # (The farm worker learns the next frame's guide inside the tile's block, with the same
+    # renderer where both frames' scene parameters agree.)
+    renderer = FrameRenderer(DOOR, RenderSpec(spp=4, resolution=(32, 18), tile_size=32))
+
+    def outer():
+        return False
+
+    def inner():
+        return False
+
+    with renderer.interruptible(outer):
+        with renderer.interruptible(inner):
+            assert renderer.tracer.interrupt is inner and renderer.path_tracer().interrupt is inner
+        assert renderer.tracer.interrupt is outer and renderer.path_tracer().interrupt is outer
+    assert renderer.tracer.interrupt is None and renderer.path_tracer().interrupt is None
+
+
 @pytest.mark.parametrize("preset", ["farm", "relay"])
 def test_an_interrupted_tile_stops_before_its_next_wavefront_and_the_renderer_renders_on(preset):
     """FrameRenderer.interruptible: the check runs before every wavefront (the relay's frame
