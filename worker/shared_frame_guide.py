@@ -124,8 +124,12 @@ class SharedFrameGuides:
                 # (A refresh holds its frame's lock while it gets the key frame's guide: a set.)
                 self._held_locks.add(lock_key)
                 try:
-                    blob = make()
-                    self.r.set(value_key, blob, ex=GUIDE_TTL_S)
+                    # The maker before us may have stored the value and freed the lock between
+                    # our GET above and our SET NX: read again before making it a second time.
+                    blob = self.r.get(value_key)
+                    if blob is None:
+                        blob = make()
+                        self.r.set(value_key, blob, ex=GUIDE_TTL_S)
                     return blob
                 finally:
                     self._held_locks.discard(lock_key)

@@ -53,3 +53,30 @@ def test_without_waiting_a_held_lock_gives_none_and_a_free_one_makes_the_value(r
     assert client.get("value") == b"made" and client.get("lock") is None
     # A value that exists is read, not made again.
     assert first._once("value", "lock", lambda: b"again", wait=False) == b"made"
+
+
+class ClientThatLocksLate(redis.Redis):
+    """A real Redis client that, just before its first lock attempt, runs ``before_lock``: it
+    forces the interleaving where another worker stores the value and frees the lock between
+    this worker's read of the value and its ``SET NX`` (it happened in CI: a frame's guide was
+    learnt twice)."""
+
+    before_lock = None
+
+    def set(self, name, value, *args, nx=False, **kwargs):
+        if nx and self.before_lock is not None:
+            hook, self.before_lock = self.before_lock, None
+            hook()
+        return super().set(name, value, *args, nx=nx, **kwargs)
+
+
+def test_a_value_stored_just_before_the_lock_is_won_is_read_not_made_again(redis_url):
+    first = guides(redis_url, "first")
+    late = SharedFrameGuides(ClientThatLocksLate.from_url(redis_url), "late", lock_ttl_s=5.0, poll_s=0.02)
+    late.r.before_lock = lambda: first._once("value", "lock", lambda: b"first's guide")
+
+    def must_not_make() -> bytes:
+        raise AssertionError("made a value another worker had just stored")
+
+    assert late._once("value", "lock", must_not_make) == b"first's guide"
+    assert redis.Redis.from_url(redis_url).get("lock") is None  # and the lock is freed
