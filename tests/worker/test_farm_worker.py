@@ -270,14 +270,16 @@ def test_a_time_limited_frame_is_planned_once_and_gives_the_pixels_of_its_plan(f
     # time_limit_s: one of the two workers pilots the frame and decides its spp (and its guide's
     # budget); every tile renders at it, and the frame is what one process renders with that plan.
     guiding = {"world_cells": 8, "world_min_records": 4, "world_auto": False}
-    spec = {"frames": [5], "spp": 4096, "resolution": [64, 36], "tile_size": 16, "seed": "budget",
-            "time_limit_s": 12, "guiding": guiding}
+    # (spp is only the cap: far above what fits in the limit on any machine that runs the tests;
+    # a fast VM once planned all of 4096 in 12 s, which the test then rightly refused)
+    spec = {"frames": [5], "spp": 65536, "resolution": [64, 36], "tile_size": 16, "seed": "budget",
+            "time_limit_s": 6, "guiding": guiding}
     start_two_workers(farm)
     job = finish(farm, farm.client.submit(DOOR_GAP, spec), timeout_s=120)
     assert job["status"] == "done", (job, farm.log_tail())
     planned = f"job {job['id']} frame 5: "
     plan_lines = [line for log in set(farm.logs) if log.exists() for line in log.read_text().splitlines()
-                  if planned in line and "spp fit in 12.0 s" in line]
+                  if planned in line and "spp fit in 6.0 s" in line]
     assert len(plan_lines) == 1, farm.log_tail()
     assert "parallelism 2.00" in plan_lines[0]  # two workers of one thread each on this machine
     assert redis.Redis.from_url(farm.redis_url).exists(keys.frame_plan(job["id"], 5)) == 0  # purged with the frame
@@ -285,9 +287,9 @@ def test_a_time_limited_frame_is_planned_once_and_gives_the_pixels_of_its_plan(f
     plans = {(tile["planned_spp"], tile["plan_learn_budget"]) for tile in stats["tiles"]}
     assert len(plans) == 1, plans
     spp, learn_budget = plans.pop()
-    assert 16 < spp < 4096 and learn_budget > 0
+    assert 16 < spp < 65536 and learn_budget > 0
     channels, header = frame_pixels(farm, job, 5, tmp_path)
-    assert header["pssfarm_spp"] == spp and header["pssfarm_time_limit_s"] == 12
+    assert header["pssfarm_spp"] == spp and header["pssfarm_time_limit_s"] == 6
     assert (channels["spp"] >= spp).all()  # (the learning pass's samples are in the image too)
 
     from worker.tile_runner import FrameRenderer
