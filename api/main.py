@@ -14,6 +14,7 @@ from fastapi.responses import JSONResponse
 
 from api.routes import health, jobs, metrics, monitor, workers
 from api.routes.health import REDIS_RETRY_AFTER_S
+from api.status_cache import StatusCache
 from api.upload_limits import UploadLimits
 from services.farm import Farm
 from services.settings import Settings, get_settings
@@ -41,6 +42,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="pssfarm", version="0.1.0", lifespan=lifespan,
                   description="A render farm for Mitsuba 3 scenes with primary sample space path guiding.")
     app.state.farm = farm
+    app.state.status_cache = StatusCache(settings.api_status_cache_s)
 
     @app.exception_handler(redis.ConnectionError)
     @app.exception_handler(redis.TimeoutError)
@@ -50,7 +52,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return JSONResponse(status_code=503, headers={"Retry-After": str(REDIS_RETRY_AFTER_S)},
                             content={"detail": f"the farm's Redis is unreachable ({exc}); retry in "
                                                f"{REDIS_RETRY_AFTER_S} s"})
-    app.add_middleware(UploadLimits, max_concurrent=settings.max_concurrent_uploads)
+    app.add_middleware(UploadLimits, max_concurrent=settings.max_concurrent_uploads,
+                       wait_s=settings.upload_wait_s)
     app.include_router(health.router)
     app.include_router(jobs.router)
     app.include_router(workers.router)

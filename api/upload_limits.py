@@ -7,13 +7,18 @@ route can refuse a 10 GB upload only after 10 GB arrived. This ASGI middleware, 
 * refuses a body whose ``Content-Length`` exceeds the limit with 413 before reading a byte;
 * counts the bytes of a body without one (chunked) as they arrive and answers 413 as soon as
   they exceed it (the rest is never parsed or stored);
-* bounds the submissions read at once (``Settings.max_concurrent_uploads``): one more is
-  answered 503 with ``Retry-After`` before its body is read. Nothing of a refused submission is
-  stored, and nothing already accepted is touched.
+* bounds the submissions read at once (``Settings.max_concurrent_uploads``): one more waits
+  for a slot, its body unread (the socket's buffers hold what its client sent), up to
+  ``wait_s`` (``Settings.upload_wait_s``), then is answered 503 with ``Retry-After``. Twenty
+  small submissions at once used to be four accepted and sixteen told to retry
+  (RELIABILITY.md, "Load"); a burst now queues, and only a backlog that would not clear in
+  ``wait_s`` is refused. Nothing of a refused submission is stored, and nothing already
+  accepted is touched.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
 
 from services.scene_store import MAX_UPLOAD_BYTES
@@ -39,9 +44,34 @@ async def _respond(send, status: int, detail: str, headers: dict[str, str] | Non
 class UploadLimits:
     """ASGI middleware: see the module docstring."""
 
-    def __init__(self, app, max_concurrent: int, max_body_bytes: int = MAX_BODY_BYTES, path: str = "/jobs"):
+    def __init__(self, app, max_concurrent: int, max_body_bytes: int = MAX_BODY_BYTES, path: str = "/jobs",
+                 wait_s: float = 0.0):
         self.app, self.max_concurrent, self.max_body_bytes, self.path = app, max_concurrent, max_body_bytes, path
+        self.wait_s = wait_s
         self.in_flight = 0  # one event loop: no lock needed
+        self._freed: asyncio.Condition | None = None  # notified when a submission is through
+
+    async def _slot(self) -> bool:
+        """Whether a submission may be read now or within ``wait_s``."""
+        if self.in_flight < self.max_concurrent:
+            return True
+        if self.wait_s <= 0:
+            return False
+        if self._freed is None:
+            self._freed = asyncio.Condition()  # (made in the event loop that serves the requests)
+        try:
+            async with self._freed:
+                await asyncio.wait_for(self._freed.wait_for(lambda: self.in_flight < self.max_concurrent),
+                                       self.wait_s)
+            return True
+        except TimeoutError:
+            return False
+
+    async def _release(self) -> None:
+        self.in_flight -= 1
+        if self._freed is not None:
+            async with self._freed:
+                self._freed.notify_all()
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http" or scope["method"] != "POST" or scope["path"].rstrip("/") != self.path:
@@ -52,9 +82,9 @@ class UploadLimits:
         length = dict(scope["headers"]).get(b"content-length")
         if length is not None and length.isdigit() and int(length) > self.max_body_bytes:
             return await _respond(send, 413, too_large)
-        if self.in_flight >= self.max_concurrent:
-            return await _respond(send, 503, f"{self.in_flight} submissions are being read; retry in "
-                                             f"{RETRY_AFTER_S} s", {"Retry-After": str(RETRY_AFTER_S)})
+        if not await self._slot():
+            return await _respond(send, 503, f"{self.in_flight} submissions are being read and more wait; "
+                                             f"retry in {RETRY_AFTER_S} s", {"Retry-After": str(RETRY_AFTER_S)})
         received = 0
         over = answered = False
 
@@ -83,6 +113,6 @@ class UploadLimits:
         except BodyTooLarge:
             pass
         finally:
-            self.in_flight -= 1
+            await self._release()
         if over and not answered:
             await _respond(send, 413, too_large)

@@ -44,9 +44,14 @@ class Settings(BaseSettings):
     task_idle_timeout_s: float = Field(60.0, gt=0)
     # A tile that fails this many times fails its frame and job.
     max_attempts: int = Field(3, ge=1)
-    # Submissions (POST /jobs) the API reads at once; more are answered 503 with Retry-After
-    # before their bodies are read (each upload may hold up to 256 MiB while it is checked).
+    # Submissions (POST /jobs) the API reads at once (each upload may hold up to 256 MiB while
+    # it is checked); more wait for a slot, unread, up to upload_wait_s, then are answered 503
+    # with Retry-After.
     max_concurrent_uploads: int = Field(4, ge=1)
+    upload_wait_s: float = Field(5.0, ge=0, le=60)
+    # GET /jobs/{id} answers this old at most are shared by the polls of the same job and page
+    # (api/status_cache.py: 200 concurrent polls of a job compute one answer); 0 computes each.
+    api_status_cache_s: float = Field(0.25, ge=0, le=10)
     # A machine's cache of unpacked scenes (workers) is held under this many bytes.
     scene_cache_bytes: int = Field(8 << 30, ge=0)
     # Scenes no queued or running job uses are deleted from Redis this long after their last

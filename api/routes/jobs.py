@@ -7,11 +7,11 @@ import time
 from typing import Annotated, AsyncIterator
 
 import anyio
-from fastapi import APIRouter, Depends, File, Form, HTTPException, Query, UploadFile, status
+from fastapi import APIRouter, Depends, File, Form, HTTPException, Query, Request, Response, UploadFile, status
 from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import ValidationError
 
-from api.deps import FarmDep, JobDep, require_token
+from api.deps import FarmDep, JobDep, get_job, require_token
 from api.schemas import (DEFAULT_FRAMES_PAGE, LIST_FRAMES_PAGE, MAX_FRAMES_PAGE, FrameTilesPublic, JobCreate,
                          JobPublic)
 from services.compositor import frame_paths
@@ -144,21 +144,31 @@ def list_jobs(farm: FarmDep, status_: Annotated[JobStatus | None, Query(alias="s
 
 
 @router.get("/{job_id}", response_model=JobPublic)
-async def read_job(job: JobDep, frames_offset: FramesOffset = 0,
-             frames_limit: FramesLimit = DEFAULT_FRAMES_PAGE) -> JobPublic:
-    """The job, with one page of its frames: ``frames_next_offset`` is the next page's offset."""
-    if frames_offset > len(job.frames):
-        raise HTTPException(422, f"frames_offset {frames_offset} is past the job's {len(job.frames)} frames")
-    return JobPublic.from_state(job, frames_offset, frames_limit)
+async def read_job(job_id: str, farm: FarmDep, request: Request, frames_offset: FramesOffset = 0,
+                   frames_limit: FramesLimit = DEFAULT_FRAMES_PAGE) -> Response:
+    """The job, with one page of its frames: ``frames_next_offset`` is the next page's offset.
+    (At most a quarter of a second old: polls that arrive together share one answer.)"""
+
+    async def answer() -> bytes:
+        job = await get_job(job_id, farm)
+        if frames_offset > len(job.frames):
+            raise HTTPException(422, f"frames_offset {frames_offset} is past the job's {len(job.frames)} frames")
+        return JobPublic.from_state(job, frames_offset, frames_limit).model_dump_json().encode()
+
+    # (api/status_cache.py: 200 polls of one job at once were 200 Redis reads and encodings)
+    body = await request.app.state.status_cache.get((job_id, frames_offset, frames_limit), answer)
+    return Response(body, media_type="application/json")
 
 
 @router.post("/{job_id}/cancel", response_model=JobPublic)
-def cancel_job(job: JobDep, farm: FarmDep) -> JobPublic:
+def cancel_job(job: JobDep, farm: FarmDep, request: Request) -> JobPublic:
     """Stop a queued or running job: tiles not yet rendered are dropped; finished frames stay."""
     try:
-        return JobPublic.from_state(farm.jobs.cancel(job.record.id))
+        cancelled = farm.jobs.cancel(job.record.id)
     except JobNotActive as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    request.app.state.status_cache.invalidate(job.record.id)  # the next poll sees the cancel
+    return JobPublic.from_state(cancelled)
 
 
 @router.post("/{job_id}/resubmit", status_code=status.HTTP_201_CREATED, response_model=JobPublic)

@@ -51,7 +51,7 @@ class Server:
         self.thread.join(10)
 
 
-def limited_app(max_body: int, max_concurrent: int = 4, gate: threading.Event | None = None):
+def limited_app(max_body: int, max_concurrent: int = 4, gate: threading.Event | None = None, wait_s: float = 0.0):
     app = FastAPI()
     app.state.read = 0
 
@@ -63,7 +63,7 @@ def limited_app(max_body: int, max_concurrent: int = 4, gate: threading.Event | 
             await asyncio.sleep(0.01)
         return {"fields": sorted(form.keys())}
 
-    app.add_middleware(UploadLimits, max_concurrent=max_concurrent, max_body_bytes=max_body)
+    app.add_middleware(UploadLimits, max_concurrent=max_concurrent, max_body_bytes=max_body, wait_s=wait_s)
     return app
 
 
@@ -127,6 +127,38 @@ def test_submissions_beyond_the_bound_wait_their_turn_with_503_and_retry_after()
         assert results["first"].status_code == 200
         # Once the first is through, the next one is read.
         assert httpx.post(f"{url}/jobs", files={"scene": ("s.xml", b"<scene/>")}).status_code == 200
+
+
+def test_a_submission_beyond_the_bound_waits_for_a_slot_unread_up_to_its_wait():
+    gate = threading.Event()
+    app = limited_app(max_body=1 << 20, max_concurrent=1, gate=gate, wait_s=1.0)
+    with Server(app) as url:
+        results = {}
+
+        def post(name):
+            results[name] = httpx.post(f"{url}/jobs", files={"scene": ("s.xml", b"<scene/>")}, timeout=30)
+
+        holder = threading.Thread(target=post, args=("first",))
+        holder.start()
+        deadline = time.monotonic() + 10
+        while app.state.read == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        # The slot stays taken longer than the wait: 503, after waiting about wait_s, body unread.
+        start = time.monotonic()
+        refused = httpx.post(f"{url}/jobs", files={"scene": ("s.xml", b"<scene/>")}, timeout=30)
+        waited = time.monotonic() - start
+        assert refused.status_code == 503 and int(refused.headers["Retry-After"]) > 0, refused.text
+        assert 0.9 <= waited < 5.0 and app.state.read == 1
+        # The slot frees within the wait: the waiting submission is read then, and accepted.
+        waiting = threading.Thread(target=post, args=("second",))
+        waiting.start()
+        time.sleep(0.3)
+        assert app.state.read == 1  # still waiting, its body unread
+        gate.set()
+        holder.join(30)
+        waiting.join(30)
+        assert results["first"].status_code == 200 and results["second"].status_code == 200
+        assert app.state.read == 2
 
 
 def test_the_farm_api_refuses_an_announced_oversized_submission_and_keeps_what_it_accepted(api):
