@@ -13,7 +13,8 @@ and the last is reported (the connections are open by then, as a poller's are).
 The client is aiohttp (the `bench` extra), not the farm's httpx: httpx's AsyncClient is itself
 slow under hundreds of concurrent requests (encode/httpx#3215): against a FastAPI route that
 does nothing, 200 concurrent GETs took 2.5-5.5 s with httpx and 0.12 s with aiohttp on the
-2-core VM (RELIABILITY.md). PSSFARM_WORKER_NICE in the environment reaches the farm it starts.
+2-core VM (RELIABILITY.md). PSSFARM_WORKER_NICE, PSSFARM_API_STATUS_CACHE_S and PSSFARM_UPLOAD_WAIT_S in
+the environment reach the farm it starts (0 for the last two: the API without its load levers).
 """
 
 from __future__ import annotations
@@ -79,7 +80,8 @@ async def workers_idle(session, count: int, timeout_s: float = 120) -> None:
 async def main(polls: int, submits: int) -> None:
     folder = Path(tempfile.mkdtemp(prefix="pssfarm-load-"))
     # The farm's settings under test pass through (start_up gives its farm a clean environment).
-    passed = {k: v for k, v in os.environ.items() if k == "PSSFARM_WORKER_NICE"}
+    passed = {k: v for k, v in os.environ.items()
+              if k in ("PSSFARM_WORKER_NICE", "PSSFARM_API_STATUS_CACHE_S", "PSSFARM_UPLOAD_WAIT_S")}
     farm = start_up(folder, workers=2, **passed)
     scene = DOOR_GAP.read_bytes()
 

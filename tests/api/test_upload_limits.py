@@ -105,7 +105,7 @@ def test_an_announced_body_over_the_limit_is_refused_before_it_is_sent():
         assert time.monotonic() - start < 2.0
 
 
-def test_submissions_beyond_the_bound_wait_their_turn_with_503_and_retry_after():
+def test_without_a_wait_a_submission_beyond_the_bound_gets_503_and_retry_after_unread():
     gate = threading.Event()
     app = limited_app(max_body=1 << 20, max_concurrent=1, gate=gate)
     with Server(app) as url:
