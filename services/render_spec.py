@@ -7,6 +7,7 @@ will run, and so that a spec travels through Redis as JSON unchanged.
 from __future__ import annotations
 
 import bisect
+import math
 
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -344,6 +345,16 @@ class RenderSpec(BaseModel):
         """The AOVs the tiles render: those asked for, and the denoiser's."""
         extra = [name for name in DENOISE_AOVS if self.denoise and name not in self.aovs]
         return list(self.aovs) + extra
+
+    def learning_basis_spp(self, spp: int) -> int:
+        """The spp a frame's learning pass and a tile's collection iterations are sized for: the
+        frame's ``spp``; with ``noise_threshold``, where ``spp`` is only the most a pixel gets,
+        sqrt(min_spp x spp) (spp / 4 with the default min_spp). Sized for the cap, a frame whose
+        regions stopped at a quarter of it had spent three quarters of its samples learning: on
+        veach-ajar that made adaptive sampling 0.8x a fixed budget at equal error (BENCHMARKS.md)."""
+        if self.noise_threshold is None:
+            return spp
+        return max(1, round(math.sqrt(self.adaptive_min_spp(spp) * spp)))
 
     def adaptive_min_spp(self, spp: int | None = None) -> int:
         """Samples per pixel of the render iteration before adaptive sampling may stop a pixel,

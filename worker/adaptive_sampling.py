@@ -3,8 +3,9 @@
 A tile's render iteration first gives every pixel ``min_spp`` samples (with the iterations
 before it); then, in passes, each guiding region (16x16 pixels) whose estimated relative
 standard error of its pixels' means is above the threshold gets as many samples again per pixel
-as it has (doubling), until it falls below the threshold or its pixels reach ``spp``. Regions
-that stopped take no more samples, so a flat wall stops early and a caustic takes the budget.
+as it has (doubling), until it has been below the threshold at two checks in a row (or under
+a hundredth of it at one: a flat region stops at once) or its pixels reach ``spp``. Regions that
+stopped take no more samples, so a flat wall stops early and a caustic takes the budget.
 
 **The error estimate.** For region r of pixels p with n_p samples, per-sample luminance
 variance s_p^2 and mean luminance m_r over the region,
@@ -43,6 +44,11 @@ from worker.accumulate import LUMINANCE, PixelSums
 from worker.adaptive import RELMSE_EPSILON
 
 
+#: A region whose error is under this fraction of the threshold stops at its first check (all but
+#: flat); others need two checks in a row below it (``sample_adaptively``).
+STOP_AT_ONCE_BELOW = 0.01
+
+
 def region_relative_error(sums: PixelSums, pixel_region: np.ndarray, num_regions: int) -> np.ndarray:
     """e_r (module docstring) of each region from one iteration's samples."""
     counts = np.maximum(np.broadcast_to(sums.pixel_count, (len(pixel_region),)), 1)
@@ -76,8 +82,15 @@ def sample_adaptively(sums: PixelSums, budget: int, tile_width: int, tile_height
     error = region_relative_error(sums, pixel_region, num_regions)
     passes = wavefronts = 0
     regions_y = -(-tile_height // region_size)
+    below_before = np.zeros(num_regions, dtype=bool)  # under the threshold at the last check
     while taken < budget:
-        active = error > threshold
+        below = error <= threshold
+        # A region stops once it is below the threshold at two checks in a row, or at once when
+        # it is all but flat (an environment: error 0). One check alone stopped regions whose
+        # first samples missed the rare bright paths (their sample variance looks small). (Half
+        # the threshold for "at once" stopped most of veach-ajar's regions after one check.)
+        active = ~((below & below_before) | (error <= threshold * STOP_AT_ONCE_BELOW))
+        below_before = below
         if not active.any():
             break
         spp = min(sums.count + taken, budget - taken)  # doubling

@@ -116,7 +116,8 @@ def learn_spp(spec_spp: int, fraction: float) -> int:
 def learn_frame_guide(renderer, seed_key: tuple, spp: int, key_frame: bool = False):
     """The frame's world guide, learnt by ``renderer`` (a ``FrameRenderer``) from seeds of
     ``seed_key``, at the learning share of ``spp`` (``world_learn_fraction``; a ``key_frame``
-    whose guide other frames reuse, ``reuse_key_learn_fraction``); returns the built ``WorldGuide``, with the
+    whose guide other frames reuse, ``reuse_key_learn_fraction``; with adaptive sampling, of
+    ``RenderSpec.learning_basis_spp``); returns the built ``WorldGuide``, with the
     first iteration's ``zero_ratio``. With ``world_auto`` its ``pays`` says whether the frame
     uses it (the module docstring); one that does not is returned after that iteration. Its
     ``learning_image`` holds the learning samples that reach the image (:func:`image_share`).
@@ -148,7 +149,8 @@ def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_guide):
     """
     guiding = renderer.spec.guiding
     world = renderer.new_world_guide(key_guide.layout).seed_from(key_guide)
-    refresh_spp = learn_spp(spp, guiding.reuse_refresh) if guiding.reuse_refresh > 0 else 0
+    refresh_spp = learn_spp(renderer.spec.learning_basis_spp(spp), guiding.reuse_refresh) \
+        if guiding.reuse_refresh > 0 else 0
     if not world.pays or refresh_spp == 0:
         return world
     width, height = renderer.width, renderer.height
@@ -254,7 +256,8 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_fra
 
     meter = None  # the light guide's gain, measured on the lights-only iterations (LightGainMeter)
     # A key frame's guide serves its whole group (GuidingSpec.reuse): worth learning longer.
-    total = learn_spp(spp, guiding.reuse_key_learn_fraction if key_frame else guiding.world_learn_fraction)
+    total = learn_spp(renderer.spec.learning_basis_spp(spp),
+                      guiding.reuse_key_learn_fraction if key_frame else guiding.world_learn_fraction)
     schedule = measured_schedule(total) if guiding.world_auto else learn_schedule(total)
     it_index = 0
     while it_index < len(schedule):  # (a while: the first iteration may shorten the schedule)
@@ -298,8 +301,8 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_fra
                 # samples than the directions (staircase2: the same gain per sample from 1/16 of
                 # spp as from 1/8).
                 world.directions = False
-                light_spp = max(guiding.light_learn_min_spp,
-                                min(learn_spp(spp, guiding.light_learn_fraction), guiding.light_learn_max_spp))
+                light_spp = learn_spp(renderer.spec.learning_basis_spp(spp), guiding.light_learn_fraction)
+                light_spp = max(guiding.light_learn_min_spp, min(light_spp, guiding.light_learn_max_spp))
                 schedule = schedule[:1] + learn_schedule(light_spp - 1)
         if meter is not None:
             # This was the last iteration, and it measured what the light guide buys: the frame

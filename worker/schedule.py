@@ -21,13 +21,15 @@ class Iteration:
     final: bool     # the image iteration
 
 
-def plan_iterations(spp: int, guiding: GuidingSpec | None) -> list[Iteration]:
-    """The iterations for a tile. Unguided (``guiding`` None or disabled): one final iteration."""
+def plan_iterations(spp: int, guiding: GuidingSpec | None, collect_basis: int | None = None) -> list[Iteration]:
+    """The iterations for a tile of ``spp``, collecting ``collect_fraction`` of ``collect_basis``
+    (default ``spp``; RenderSpec.learning_basis_spp: less with adaptive sampling, whose spp is a
+    cap). Unguided (``guiding`` None or disabled): one final iteration."""
     if guiding is None or not guiding.enabled:
         return [Iteration(spp, collect=False, final=True)]
     # Adaptive guiding compares a uniform iteration with a guided one: at least two.
     count = guiding.collect_iterations or (2 if spp > 1024 or guiding.adaptive else 1)
-    per_iteration = int(spp * guiding.collect_fraction) // count
+    per_iteration = int((spp if collect_basis is None else collect_basis) * guiding.collect_fraction) // count
     if per_iteration < 1:
         # Too few samples to learn anything: render it all, unguided (the trees stay empty).
         return [Iteration(spp, collect=False, final=True)]

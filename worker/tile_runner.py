@@ -364,7 +364,7 @@ class FrameRenderer:
             world = self.new_world_guide()
         if self.features.skips:
             world_decision["scene_skips"] = self.features.skips
-        plan = plan_iterations(budget, guiding if guided else None)
+        plan = plan_iterations(budget, guiding if guided else None, spec.learning_basis_spp(budget))
 
         # Guiding regions: R x R pixel squares of the tile, row-major; one tree each.
         R = guiding.region_size

@@ -9,7 +9,10 @@ import pytest
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from tests.worker.render_helpers import SCENES, SHARED_SCENES, block_z_scores, render_frame
 from worker.accumulate import PixelSums
-from worker.adaptive_sampling import region_relative_error
+from types import SimpleNamespace
+
+from worker.adaptive_sampling import region_relative_error, sample_adaptively
+from worker.schedule import plan_iterations
 from worker.tile_runner import FrameRenderer
 
 Z_MAX = 4.5  # as tests/worker/test_unbiased.py
@@ -47,6 +50,39 @@ def test_the_relative_error_of_a_region_has_known_answers():
     np.testing.assert_allclose(sums.mean() @ [0.2126, 0.7152, 0.0722], [1, 1, 1, 1])
 
 
+def test_a_region_stops_after_two_checks_below_the_threshold_or_one_check_when_all_but_flat():
+    # A tile of three 16x16 regions in a row whose pixels' samples alternate 1 - a, 1 + a in
+    # luminance: with n samples the error is e = a / sqrt((n - 1) * 1.01) (the sample variance
+    # a^2 n / (n - 1), of the mean a^2 / (n - 1), over the mean 1 squared plus 0.01).
+    threshold = 0.1
+    error_at_4_samples = np.array([0.0005, 0.08, 1 / np.sqrt(3 * 1.01)])
+    amplitude = error_at_4_samples * np.sqrt(3 * 1.01)  # 0.0009, 0.14, 1
+    pixel_region = np.tile(np.arange(48) // 16, 16)
+    grey = np.ones(3)
+
+    def samples(x0, w, h, spp):
+        x = np.tile(x0 + np.arange(w), h)
+        signs = np.where(np.arange(spp) % 2 == 0, -1.0, 1.0)
+        lum = 1 + amplitude[x // 16][:, None] * signs[None, :]
+        return lum.reshape(-1, 1) * grey
+
+    def trace(x0, y0, w, h, spp, wavefront):
+        rgb = samples(x0, w, h, spp)
+        return SimpleNamespace(rgb=rgb, film_offset=np.full((len(rgb), 2), 0.5, np.float32),
+                               alpha=np.ones(len(rgb), np.float32))
+
+    sums = PixelSums(48 * 16)
+    sums.add(samples(0, 48, 16, 4), 4)  # the first 4 samples
+    result = sample_adaptively(sums, 1000, 48, 16, 16, pixel_region, 3, threshold, trace, 1 << 20)
+    # Region 0 is under a hundredth of the threshold (all but flat): it stops at once. Region 1
+    # is below it but not far:
+    # one more pass (4 samples, e = 0.052), below again, stops. Region 2 doubles from 4 samples
+    # until it has been below at two checks (128 samples: e = 0.088; 256: 0.062).
+    assert list(result.added_spp) == [0, 4, 252]
+    np.testing.assert_allclose(result.relative_error,
+                               amplitude / np.sqrt((np.array([4, 8, 256]) - 1) * 1.01), rtol=1e-9)
+
+
 def test_flat_regions_stop_at_min_spp_and_noisy_ones_take_the_budget(tmp_path):
     path = tmp_path / "half.xml"
     path.write_text(SCENE)
@@ -61,13 +97,13 @@ def test_flat_regions_stop_at_min_spp_and_noisy_ones_take_the_budget(tmp_path):
         np.testing.assert_array_equal(a.spp, b.spp)
     left, right = results  # the sphere is in the left tile; the right one sees the environment only
     # Flat: error 0 after min_spp, no pass. (Every pixel also has the collection iterations'
-    # samples, 1/8 of spp: the trees are learnt as without adaptive sampling.)
+    # samples, 1/8 of sqrt(min_spp x spp) = 64: RenderSpec.learning_basis_spp.)
     assert all(reg["adaptive_sampling"]["added_spp"] == 0 for reg in right.regions)
-    assert (right.spp == 32 + 16).all()
+    assert (right.spp == 8 + 16).all()
     np.testing.assert_allclose(right.rgb, 0.5, rtol=1e-6)
     assert (left.spp == 256).all()  # every region of it stayed above the threshold: the whole budget
     stopped = [reg["adaptive_sampling"] for reg in left.regions]
-    assert all(s["relative_error"] <= 0.005 or s["added_spp"] == 256 - 48 for s in stopped)
+    assert all(s["relative_error"] <= 0.005 or s["added_spp"] == 256 - 24 for s in stopped)
     # Fewer samples traced than a fixed budget: what adaptive sampling is for.
     assert sum(r.timings["samples"] for r in results) < 0.7 * 64 * 32 * 256
 
@@ -91,6 +127,17 @@ def test_an_adaptively_sampled_frame_agrees_with_native_path(scene, res, params,
     assert np.isfinite(rgb).all()
     z = block_z_scores(rgb, var, native_rgb, native_var, block=16)
     assert np.abs(z).max() < Z_MAX, f"block z-scores {np.round(z, 2)}"
+
+
+def test_learning_and_collection_are_sized_for_the_geometric_mean_of_min_spp_and_the_cap():
+    # A cap is not a budget: sized for it, a frame whose regions stop at a quarter of it would
+    # spend most of its samples learning (BENCHMARKS.md, adaptive sampling on veach-ajar).
+    assert RenderSpec(spp=2048).learning_basis_spp(2048) == 2048  # a fixed budget: itself
+    adaptive = RenderSpec(spp=2048, noise_threshold=0.1)
+    assert adaptive.learning_basis_spp(2048) == 512  # min_spp 2048 / 16 = 128: sqrt(128 x 2048)
+    assert RenderSpec(spp=512, min_spp=32, noise_threshold=0.1).learning_basis_spp(512) == 128
+    plan = plan_iterations(2048, GuidingSpec(preset="farm"), adaptive.learning_basis_spp(2048))
+    assert [(it.spp, it.collect) for it in plan] == [(32, True), (32, True), (1984, False)]
 
 
 def test_adaptive_sampling_settings_are_checked():

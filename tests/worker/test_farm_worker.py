@@ -336,7 +336,7 @@ def test_an_adaptively_sampled_job_serves_its_spp_heat_map(farm, tmp_path):
     # noise_threshold: the frame's pixels get their own sample counts (the EXR's spp channel),
     # its summary says how many, and a heat map of them is served beside the preview.
     farm.start_worker()
-    spec = {"frames": [5], "spp": 128, "min_spp": 16, "noise_threshold": 0.12, "resolution": [64, 36],
+    spec = {"frames": [5], "spp": 128, "min_spp": 16, "noise_threshold": 0.2, "resolution": [64, 36],
             "tile_size": 32, "seed": "adaptive"}
     job = finish(farm, farm.client.submit(DOOR_GAP, spec))
     assert job["status"] == "done", (job, farm.log_tail())
