@@ -26,7 +26,10 @@ stopping time, and the mean of a sample of random size N is not exactly unbiased
 first samples happened to miss a rare bright path looks smooth and stops, one that caught it
 looks noisy and is diluted by more samples. The bias is of the order of the noise at stopping
 (below the threshold by construction) and falls as 1/N; ``tests/worker/test_adaptive_sampling.py``
-measures it against Mitsuba's ``path`` in the mean, and BENCHMARKS.md on real scenes. A strictly
+measures it against Mitsuba's ``path`` in the mean, and BENCHMARKS.md on real scenes
+(``benchmarks/adaptive_bias.py``: over 32 seeds, door-gap +0.60 ± 0.46% and veach-ajar
+-0.20 ± 0.28% of the frame's mean with regions stopping at a fifth of the cap, no block past
+|z| 3: nothing measurable, against one frame's noise of 1.3-2%). A strictly
 unbiased variant (decisions from a separate pilot whose samples are then discarded) would pay
 the pilot's samples in every region; Cycles and Arnold make the same choice as here.
 
