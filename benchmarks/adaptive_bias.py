@@ -28,6 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.lib.frames import base_spec, open_renderer, render_frame  # noqa: E402
+from cli.parsing import parse_params  # noqa: E402
 from services.render_spec import GuidingSpec  # noqa: E402
 from worker.accumulate import LUMINANCE  # noqa: E402
 
@@ -77,7 +78,7 @@ def main() -> None:
     threshold = float(args[2]) if len(args) > 2 else 0.12
     seeds = int(args[3]) if len(args) > 3 else 32
     spp = int(args[4]) if len(args) > 4 else 512
-    params = dict(a.split("=", 1) for a in args[5:]) or ({"frame": "6"} if "door-gap" in scene else {})
+    params = parse_params(args[5:]) or ({"frame": "6"} if "door-gap" in scene else {})
     base = base_spec(res, None, tile_size=32).model_copy(update={"guiding": GuidingSpec()})
     native = base.model_copy(update={"integrator": "path", "guiding": GuidingSpec(enabled=False)})
     print(f"{scene} {res[0]}x{res[1]} {params}: {seeds} seeds; threshold {threshold}, cap {spp} spp; "

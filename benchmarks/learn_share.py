@@ -22,6 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.lib.frames import base_spec, open_renderer, render_frame  # noqa: E402
+from cli.parsing import parse_params  # noqa: E402
 from services.render_spec import GuidingSpec  # noqa: E402
 
 
@@ -31,7 +32,7 @@ def main() -> None:
     scene, res = sys.argv[1], tuple(int(v) for v in sys.argv[2].split("x"))
     spp, seeds = int(sys.argv[3]), int(sys.argv[4])
     fractions = [float(v) for v in sys.argv[5].split(",")]
-    params = dict(a.split("=", 1) for a in sys.argv[6:])
+    params = parse_params(sys.argv[6:])
     for fraction in fractions:
         spec = base_spec(res, None).model_copy(update={"guiding": GuidingSpec(world_learn_fraction=fraction)})
         renderer = open_renderer(scene, spec, params, "llvm_ad_rgb", 0)

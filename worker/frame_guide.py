@@ -256,8 +256,8 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_fra
 
     meter = None  # the light guide's gain, measured on the lights-only iterations (LightGainMeter)
     # A key frame's guide serves its whole group (GuidingSpec.reuse): worth learning longer.
-    total = learn_spp(renderer.spec.learning_basis_spp(spp),
-                      guiding.reuse_key_learn_fraction if key_frame else guiding.world_learn_fraction)
+    basis = renderer.spec.learning_basis_spp(spp)  # (spp, or less with adaptive sampling)
+    total = learn_spp(basis, guiding.reuse_key_learn_fraction if key_frame else guiding.world_learn_fraction)
     schedule = measured_schedule(total) if guiding.world_auto else learn_schedule(total)
     it_index = 0
     while it_index < len(schedule):  # (a while: the first iteration may shorten the schedule)
@@ -301,8 +301,8 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_fra
                 # samples than the directions (staircase2: the same gain per sample from 1/16 of
                 # spp as from 1/8).
                 world.directions = False
-                light_spp = learn_spp(renderer.spec.learning_basis_spp(spp), guiding.light_learn_fraction)
-                light_spp = max(guiding.light_learn_min_spp, min(light_spp, guiding.light_learn_max_spp))
+                light_spp = max(guiding.light_learn_min_spp,
+                                min(learn_spp(basis, guiding.light_learn_fraction), guiding.light_learn_max_spp))
                 schedule = schedule[:1] + learn_schedule(light_spp - 1)
         if meter is not None:
             # This was the last iteration, and it measured what the light guide buys: the frame
