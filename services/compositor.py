@@ -176,6 +176,8 @@ def summarize(rows: list[dict]) -> dict:
         summary["render_iteration_samplers"] = {name: samplers.count(name) for name in sorted(set(samplers))}
     # Tiles that saw only the background, rendered at background_spp (worker/scene_features.py).
     summary["background_tiles"] = sum(1 for r in tiles.values() if r.get("tile_background_only"))
+    # Tiles whose kernel Dr.Jit could not record (traced anew per wavefront: slower, same bits).
+    summary["unrecorded_tiles"] = sum(1 for r in tiles.values() if r.get("tile_kernel_unrecorded"))
     # The relay preset's decision for the frame (worker/frame_guide.py): every tile carries it.
     for key in FRAME_DECISION_KEYS:
         if rows and f"tile_{key}" in rows[0]:

@@ -122,6 +122,8 @@ class FrameRenderer:
             raise
         except Exception as exc:  # noqa: BLE001 - Mitsuba raises RuntimeError with the parser's text
             raise SceneError(f"cannot load scene {scene_path.name}: {exc}") from exc
+        from worker import live_scenes
+        live_scenes.register(self, self.scene)  # other scenes' frozen recordings must see it
         if not self.scene.sensors():
             raise SceneError(f"scene {scene_path.name} has no sensor")
         self.sensor = self.scene.sensors()[0]
@@ -198,6 +200,11 @@ class FrameRenderer:
                                                 (self.width, self.height), freeze=self._freeze)
             self._path_tracer.interrupt = self.tracer.interrupt
         return self._path_tracer
+
+    def recording_failed(self) -> bool:
+        """Whether a tracer of this renderer could not record its kernel (worker/wavefront.py)."""
+        tracers = (self.tracer, self._path_tracer, self.aov_pass.tracer if self.aov_pass else None)
+        return any(t is not None and t.recording_failure is not None for t in tracers)
 
     @contextlib.contextmanager
     def interruptible(self, should_stop):
@@ -624,7 +631,9 @@ class FrameRenderer:
                    "film_component_format": self.film_format.component_format,
                    "total_s": time.perf_counter() - start, "kernels_compiled": int(kernels),
                    "samples": int(sum(int(c["samples"].sum()) for _, c, _, _ in iteration_stats)),
-                   "background_only": background}
+                   "background_only": background,
+                   # Dr.Jit could not record this scene's kernel: traced anew per wavefront (slower).
+                   "kernel_unrecorded": self.recording_failed()}
         if adaptive_result is not None:
             timings.update(adaptive_s=t_adaptive, adaptive_passes=adaptive_result.passes)
         timings.update(world_decision)

@@ -25,6 +25,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from worker import live_scenes
+
 
 @dataclass
 class WavefrontOutput:
@@ -80,11 +82,13 @@ def _jit_uint(values: np.ndarray, keep_alive: list) -> mi.UInt32:
 
 
 def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0, y0, inv_width, inv_height,
-                guided_u, guided_w, world=None, collect_world: bool = False):
+                guided_u, guided_w, world=None, collect_world: bool = False, other_scenes_objects: tuple = ()):
     """The traced part of a wavefront: camera rays, then the integrator; returns its outputs.
 
     Everything that changes from tile to tile is a Dr.Jit value (opaque), except ``n``,
-    the wavefront size, which the sampler needs as a Python int.
+    the wavefront size, which the sampler needs as a Python int. ``other_scenes_objects`` is
+    not used here: it is an input so that a frozen recording reaches every BSDF the traced
+    virtual calls dispatch over, also other loaded scenes' unreferenced ones (``worker.live_scenes``).
     """
     sampler.seed(seed, n)
 
@@ -149,6 +153,9 @@ class WavefrontTracer:
         # would only fill worker logs: it is off (a benchmark's ladders of spp x seeds passed
         # 64 recordings and printed it once per re-recording).
         self._body = dr.freeze(_trace_body, limit=RECORDINGS, warn_after=1 << 30) if freeze else _trace_body
+        # The Dr.Jit message of a recording that failed (then every wavefront is traced anew): the
+        # frame's stats say so (``kernel_unrecorded``); None while recording works or is off.
+        self.recording_failure: str | None = None
         self._emitter_table = None  # the light guide's view of the scene's emitters, read on first use
         # A callable asked before every wavefront launch (FrameRenderer.interruptible): True
         # stops the work with WavefrontInterrupted, so a cancelled job's tile ends within one pass.
@@ -190,7 +197,7 @@ class WavefrontTracer:
         args = (self.scene, self.sensor, self.integrator, self.sampler, n, _opaque_u32(seed), _opaque_u32(spp),
                 _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),
                 dr.opaque(mi.Float, 1.0 / self.frame_size[0]), dr.opaque(mi.Float, 1.0 / self.frame_size[1]),
-                u_arrays, w_array, world_inputs, collect_world)
+                u_arrays, w_array, world_inputs, collect_world, live_scenes.unreferenced_besides(self.scene))
         # Python's cyclic collector must not run inside a recording: it can free the Dr.Jit
         # variables of an earlier scene (a worker's previous job, a benchmark's other methods)
         # while this kernel is being recorded, and Dr.Jit then aborts the process ("Fatal Python
@@ -206,7 +213,8 @@ class WavefrontTracer:
             # before recording was started"): trace it unfrozen from now on. Same bits, about 10 ms
             # more per wavefront; the tile is not lost.
             # (Dr.Jit's own message is the cause: "error encountered while recording" says no more.)
-            log.warning("frozen recording failed (%s); tracing this scene without dr.freeze", exc.__cause__ or exc)
+            self.recording_failure = str(exc.__cause__ or exc)
+            log.warning("frozen recording failed (%s); tracing this scene without dr.freeze", self.recording_failure)
             self._body = _trace_body
             outputs = self._body(*args)
         finally:
