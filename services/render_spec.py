@@ -67,6 +67,8 @@ class GuidingSpec(BaseModel):
                                "that brought back light")
     region_size: int = Field(16, ge=4, le=256, description="guiding region (one tree) edge in pixels")
     nee_first_bounce: bool = Field(True, description="false = the paper's protocol: no NEE at the first vertex")
+    emitter_sampling: bool = Field(True, description="false = no NEE at any vertex: BSDF sampling alone finds the "
+                                                     "light (the literature's BSDF-only baseline)")
     combine: Literal["last", "all", "inverse_variance"] = Field(
         "last", description="which iterations reach the image: the paper's last only, all samples, or "
                             "inverse-variance weights (see worker/accumulate.py)")

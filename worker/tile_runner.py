@@ -150,7 +150,7 @@ class FrameRenderer:
             self.integrator = mi.load_dict({
                 "type": "pss_guided", "max_depth": self.max_depth, "rr_depth": spec.rr_depth,
                 "guided_bounces": guiding.guided_bounces, "dims_per_bounce": guiding.dims_per_bounce,
-                "nee_first_bounce": guiding.nee_first_bounce,
+                "nee_first_bounce": guiding.nee_first_bounce, "emitter_sampling": guiding.emitter_sampling,
                 "world_from_bounce": guiding.world_first_bounce, "world_bounces": guiding.world_bounces,
                 "world_rr": guiding.world_rr,
                 "world_resolution": guiding.world_resolution})

@@ -9,6 +9,7 @@ method              integrator    guiding  NEE at 1st vertex   what it is
 ==================  ============  =======  ==================  ===================================
 path                path (C++)    -        yes                 Mitsuba's native path tracer
 unguided            pss_guided    off      yes                 our kernel, uniform primary samples
+bsdf_only           pss_guided    off      none at any vertex  BSDF sampling alone (literature's baseline)
 guided              pss_guided    on       yes                 the paper's defaults (GuidingSpec)
 unguided_nonee1     pss_guided    off      no                  the paper's protocol, unguided
 guided_nonee1       pss_guided    on       no                  the paper's protocol, guided
@@ -31,7 +32,7 @@ import numpy as np
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from services.tile_result import FRAME_DECISION_KEYS
 
-STANDARD_METHODS = ("path", "unguided", "guided", "unguided_nonee1", "guided_nonee1", "farm", "relay")
+STANDARD_METHODS = ("path", "bsdf_only", "unguided", "guided", "unguided_nonee1", "guided_nonee1", "farm", "relay")
 THROUGHPUT_METHODS = ("path", "unguided", "guided", "relay")
 
 
@@ -64,6 +65,10 @@ def standard_method(name: str, base: RenderSpec) -> Method:
         "unguided_nonee1": (False, False, "pss_guided unguided, no NEE at the first vertex (paper protocol)"),
         "guided_nonee1": (True, False, "pss_guided guided, no NEE at the first vertex (paper protocol)"),
     }
+    if name == "bsdf_only":
+        guiding = GuidingSpec(enabled=False, emitter_sampling=False)
+        return Method(name, base.model_copy(update={"integrator": "pss_guided", "guiding": guiding}),
+                      "pss_guided, no emitter sampling at any vertex (BSDF-only path tracing)")
     if name in ("farm", "relay"):
         return Method(name, base.model_copy(update={"integrator": "pss_guided", "guiding": GuidingSpec(preset=name)}),
                       f"pss_guided, the {name} preset")

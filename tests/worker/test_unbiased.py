@@ -33,6 +33,8 @@ def _native(scene, res, params, spp):
     pytest.param(GuidingSpec.paper(), id="paper"),
     pytest.param(GuidingSpec(preset="farm"), id="farm"),
     pytest.param(GuidingSpec(enabled=False), id="unguided"),
+    # No emitter sampling at any vertex: BSDF sampling alone finds the (area) lights.
+    pytest.param(GuidingSpec(enabled=False, emitter_sampling=False), id="bsdf-only"),
     pytest.param(GuidingSpec.paper(nee_first_bounce=False, dims_per_bounce=3, collect_iterations=2),
                  id="paper-m3-nonee1"),
     pytest.param(GuidingSpec.paper(combine="all", guided_bounces=1, guide_prob=0.8, collect_fraction=0.25),

@@ -19,6 +19,10 @@ Primary sample space guided path tracer (``pss_guided``)
    - |bool|
    - Next-event estimation at the first vertex. The paper's experiments turn it off
      to make the effect of guiding visible (Default: true)
+ * - emitter_sampling
+   - |bool|
+   - Next-event estimation at all: off, only BSDF sampling finds emitters (weight 1, no MIS):
+     the BSDF-only path tracer that published guiding results compare against (Default: true)
  * - max_depth
    - |int|
    - Longest path, as in Mitsuba's ``path``; -1 = infinite (Default: 8)
@@ -213,6 +217,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         self.guided_bounces = props.get("guided_bounces", 2)
         self.dims_per_bounce = props.get("dims_per_bounce", 2)
         self.nee_first_bounce = props.get("nee_first_bounce", True)
+        self.emitter_sampling = props.get("emitter_sampling", True)
         self.world_from_bounce = props.get("world_from_bounce", self.guided_bounces)
         self.world_bounces = props.get("world_bounces", 4)
         self.world_rr = props.get("world_rr", 4.0)
@@ -332,6 +337,8 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             nee_here = mi.has_flag(flags, mi.BSDFFlags.Smooth)
             if dr.hint(not nee_first, mode="scalar"):
                 nee_here &= depth > 0
+            if dr.hint(not self.emitter_sampling, mode="scalar"):
+                nee_here = mi.Bool(False)  # (then emission found by the BSDF keeps MIS weight 1)
             active_em = active_next & nee_here
             if dr.hint(use_world, mode="scalar"):
                 # The side of the surface the path arrived on: cells keep front and back apart.
