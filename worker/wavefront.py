@@ -125,6 +125,36 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
     return (L[0], L[1], L[2], offset.x, offset.y, dr.select(valid, mi.Float(1.0), mi.Float(0.0)), *aovs)
 
 
+class _FrozenPerMode:
+    """``_trace_body`` frozen, one ``dr.freeze`` function per kernel mode.
+
+    A mode is what the arguments switch in Python while the kernel is traced: whether the
+    wavefront collects world records, is guided by PSS numbers (and how many), uses a world guide,
+    and the guide's Python-level switches and counts (directions, every shadow ray, compare
+    lights, light count). Dr.Jit 1.5's frozen function mixed them up: a render-mode recording of
+    a wavefront size, replayed twice, was then replayed for a collecting call of the same size
+    (its record outputs missing; ``tests/worker/test_recording.py``). Apart, each function only
+    ever sees one mode, and a new wavefront size records anew as before.
+    """
+
+    def __init__(self):
+        self._functions: dict[tuple, object] = {}
+
+    @staticmethod
+    def mode(args: tuple) -> tuple:
+        guided_u, world, collect_world = args[12], args[14], args[15]
+        world_switches = None if world is None else tuple(sorted(
+            (key, value) for key, value in world.items() if isinstance(value, (bool, int, float, str))))
+        return (bool(collect_world), None if guided_u is None else len(guided_u), world_switches)
+
+    def __call__(self, *args):
+        key = self.mode(args)
+        function = self._functions.get(key)
+        if function is None:
+            function = self._functions[key] = dr.freeze(_trace_body, limit=RECORDINGS, warn_after=1 << 30)
+        return function(*args)
+
+
 class WavefrontInterrupted(RuntimeError):
     """The tracer's ``interrupt`` check said stop before a launch: the tile (or learning pass)
     it belonged to is abandoned, nothing of it is kept."""
@@ -152,7 +182,7 @@ class WavefrontTracer:
         # memory, and Dr.Jit's "recorded N times" warning (meant for accidental re-traces)
         # would only fill worker logs: it is off (a benchmark's ladders of spp x seeds passed
         # 64 recordings and printed it once per re-recording).
-        self._body = dr.freeze(_trace_body, limit=RECORDINGS, warn_after=1 << 30) if freeze else _trace_body
+        self._body = _FrozenPerMode() if freeze else _trace_body
         # The Dr.Jit message of a recording that failed (then every wavefront is traced anew): the
         # frame's stats say so (``kernel_unrecorded``); None while recording works or is off.
         self.recording_failure: str | None = None

@@ -71,3 +71,22 @@ def test_a_scene_loaded_bare_needs_its_holder_and_the_fallback_says_so(caplog):
     recorded = FrameRenderer(REPRO, SPEC).render_tile(TILE, ("recording", 0))
     assert recorded.rgb.tobytes() == unrecorded.rgb.tobytes()
     assert timings["samples"] == unrecorded.timings["samples"]
+
+
+def test_a_collecting_wavefront_never_replays_a_render_recording_of_its_size():
+    # Dr.Jit 1.5 replayed a render-mode recording, traced twice, for a collecting call of the same
+    # wavefront size (no record outputs); each kernel mode is its own frozen function now.
+    from tests.worker.render_helpers import SCENES
+
+    door = SCENES / "door-gap" / "scene.xml"
+    spec = RenderSpec(spp=4, resolution=(32, 32), tile_size=32, guiding=GuidingSpec())
+    frozen, plain = FrameRenderer(door, spec, {"frame": "3"}), FrameRenderer(door, spec, {"frame": "3"}, freeze=False)
+    world = frozen.new_world_guide()
+    for _ in range(2):
+        frozen.tracer.trace(0, 0, 32, 32, 1, 7, world=world.arrays)
+    got = frozen.tracer.trace(0, 0, 32, 32, 1, 8, world=world.arrays, collect_world=True)
+    want = plain.tracer.trace(0, 0, 32, 32, 1, 8, world=plain.new_world_guide().arrays, collect_world=True)
+    assert got.world_records is not None and len(got.world_records[0]) > 0
+    for mine, theirs in zip(got.world_records[:2], want.world_records[:2]):
+        assert mine.tobytes() == theirs.tobytes()
+    assert got.rgb.tobytes() == want.rgb.tobytes()
