@@ -4,8 +4,8 @@ Mitsuba's ``path`` on the same tiles?
 
 Renderers are kept in an LRU of ``--cache`` (the farm worker's default: 4), so up to that many
 scenes are alive at once, which is what made recording fail before worker/live_scenes.py.
-Each method renders the frame ``--repeats`` + 1 times; the first (recording, compiling) is
-dropped, the median of the rest is the time. Samples per second count every traced sample.
+Each method renders the frame ``--repeats`` + 1 times, the two methods alternating; the first
+(recording, compiling) is dropped, the median of the rest is the time. Samples per second count every traced sample.
 
     .venv/bin/python -m benchmarks.every_scene_recorded [--res 128x96] [--spp 32] [--scenes a,b]
 """
@@ -25,18 +25,14 @@ from worker.tile_runner import FrameRenderer
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "scenes"
 
 
-def frame_seconds(renderer: FrameRenderer, repeats: int) -> tuple[float, int, bool]:
-    """(median seconds of a warm frame, samples traced per frame, every tile recorded)."""
-    times, samples, recorded = [], 0, True
-    for repeat in range(repeats + 1):
-        start, samples = time.perf_counter(), 0
-        for tile in split_tiles(renderer.width, renderer.height, renderer.spec.tile_size):
-            result = renderer.render_tile(tile, ("every-scene", repeat))
-            samples += result.timings["samples"]
-            recorded &= not result.timings["kernel_unrecorded"]
-        if repeat:
-            times.append(time.perf_counter() - start)
-    return statistics.median(times), samples, recorded
+def frame(renderer: FrameRenderer, repeat: int) -> tuple[float, int, bool]:
+    """(seconds of one frame, samples traced, every tile recorded)."""
+    start, samples, recorded = time.perf_counter(), 0, True
+    for tile in split_tiles(renderer.width, renderer.height, renderer.spec.tile_size):
+        result = renderer.render_tile(tile, ("every-scene", repeat))
+        samples += result.timings["samples"]
+        recorded &= not result.timings["kernel_unrecorded"]
+    return time.perf_counter() - start, samples, recorded
 
 
 def main() -> None:
@@ -56,16 +52,24 @@ def main() -> None:
     print(f"{'scene':22s} {'recorded':>8s} {'path spp/s':>11s} {'unguided spp/s':>15s} {'ratio':>6s}", flush=True)
     for name in names:
         row = {"scene": name}
+        renderers = {}
         for method, integrator in (("path", "path"), ("unguided", "pss_guided")):
             spec = RenderSpec(spp=args.spp, resolution=(width, height), tile_size=64, integrator=integrator,
                               guiding=GuidingSpec(enabled=False))
-            renderer = FrameRenderer(SHARED / name / "scene.xml", spec)
-            cache[(name, method)] = renderer
+            renderers[method] = cache[(name, method)] = FrameRenderer(SHARED / name / "scene.xml", spec)
             while len(cache) > args.cache:
                 cache.popitem(last=False)
-            seconds, samples, recorded = frame_seconds(renderer, args.repeats)
-            row[f"{method}_samples_per_s"] = samples / seconds
-            row[f"{method}_recorded"] = recorded
+        seconds = {method: [] for method in renderers}
+        # The methods alternate frame by frame, so that the machine's drift meets both alike.
+        for repeat in range(args.repeats + 1):
+            for method, renderer in renderers.items():
+                spent, samples, recorded = frame(renderer, repeat)
+                if repeat:  # (the first frame records and compiles)
+                    seconds[method].append(spent)
+                row[f"{method}_recorded"] = row.get(f"{method}_recorded", True) and recorded
+                row[f"{method}_samples"] = samples
+        for method in renderers:
+            row[f"{method}_samples_per_s"] = row[f"{method}_samples"] / statistics.median(seconds[method])
         row["ratio"] = row["unguided_samples_per_s"] / row["path_samples_per_s"]
         rows.append(row)
         recorded = "yes" if row["path_recorded"] and row["unguided_recorded"] else "NO"

@@ -127,7 +127,7 @@ class GuidingSpec(BaseModel):
     light_min_gain: float = Field(
         1.4, ge=0.0, description="world_auto: a frame that learnt the light guide alone renders with it only "
                                  "where its learning pass measured at least this cut in relative variance per "
-                                 "sample (light_guide.LightGainMeter), else as it would without it: its frame "
+                                 "sample (gain_meter.GainMeter), else as it would without it: its frame "
                                  "costs 1.17-1.28x the farm preset's, and the measurement does not see the "
                                  "rare fireflies that favour the cheaper frame (veach-mis reads 1.26-1.31, "
                                  "staircase2 1.41-1.69, many-lights 3.6-3.7)")
@@ -140,6 +140,17 @@ class GuidingSpec(BaseModel):
                            "unguided paths and emitter samples find no light (the learning pass's first "
                            "iteration measures it against world_zero_ratio); any other frame stops learning "
                            "there and renders as the farm preset would (worker/frame_guide.py)")
+    world_min_efficiency: float = Field(
+        1.0, ge=0.0, description="world_auto: a frame keeps the world guide's directions only where a measuring pass "
+                                 "after its learning found their efficiency, 1 / (variance x time) per sample, at "
+                                 "least this times Mitsuba's path's (worker/frame_guide.py); 0 = do not measure "
+                                 "(keep them on the zero ratio alone)")
+    world_measure_fraction: float = Field(
+        0.25, gt=0.0, le=1.0, description="world_min_efficiency: the measuring pass's samples per pixel, as a share "
+                                          "of the learning pass's (its samples reach the image)")
+    guided_vertex_cost: float = Field(
+        1.30, gt=0.0, description="the guided kernel's time per path vertex over Mitsuba's path's, on this kind of "
+                                  "machine (benchmarks/vertex_cost.py): world_min_efficiency's cost model")
     world_zero_ratio: float = Field(
         0.6, ge=0.0, le=1.0, description="world_auto: the zero-radiance ratio (paths and emitter samples that "
                                          "brought back nothing, over all) from which a frame keeps its world "

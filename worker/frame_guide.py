@@ -58,7 +58,7 @@ still choose NEE's emitters, and its tiles render with the relay's kernel (``ren
 PSS trees everywhere, the learning), and on a scene whose noise is not NEE's choice it buys
 nothing for that (veach-mis: the glossy plates' caustics). So the last learning iteration
 measures it: every other lane selects NEE's emitters as the scene does
-(``WorldGuide.compare_lights``), and ``light_guide.LightGainMeter`` compares the two halves'
+(``WorldGuide.compare_lights``), and ``gain_meter.GainMeter`` compares the two halves'
 relative variance per sample. Below ``light_min_gain`` (1.4) the frame renders as it would
 without the world guide (``pays`` False; the farm preset, or Mitsuba's path below
 ``trees_zero_ratio``). Measured (``light_gain`` in the frame's stats): many-lights 3.6-3.7
@@ -79,7 +79,7 @@ import numpy as np
 
 from worker.accumulate import LUMINANCE, LearntImage, PixelSums
 from worker.adaptive import region_mean_luminance
-from worker.guiding.light_guide import LightGainMeter
+from worker.guiding.gain_meter import GainMeter
 
 
 def learn_schedule(total_spp: int) -> list[int]:
@@ -185,6 +185,10 @@ class LearningSamples:
     # ... and of it the lanes that selected emitters with the guide (not as the scene does),
     # the same number from every pixel.
     measured_with_guide: PixelSums | None = None
+    # The pass that measured a directional frame's guide (_measure_directions), every lane, and of
+    # it the plain path tracer's lanes (the same number from every pixel).
+    measured_directions: PixelSums | None = None
+    measured_unguided: PixelSums | None = None
 
     def file(self, sums: PixelSums, first: bool, measuring: bool) -> None:
         if first:
@@ -229,12 +233,15 @@ def image_share(world, traced: LearningSamples, directional_weight: float) -> tu
     """
     weight = 1.0
     if world.pays and world.directions:
-        chosen, weight = [traced.guided], directional_weight
+        chosen, weight = [traced.guided, traced.measured_directions], directional_weight
     elif world.pays:
         # (A lights-only frame that pays was measured: it keeps the light guide on its gain.)
         chosen = [traced.guided, traced.measured_with_guide]
     elif world.light_gain is not None and world.light_gain >= 1.0:
         chosen = [traced.first, traced.guided, traced.measured]
+    elif traced.measured_unguided is not None:
+        # The directions measured no gain worth their cost: their plain lanes are path's samples.
+        chosen = [traced.first, traced.measured_unguided]
     else:
         chosen = [traced.first]
     return [sums for sums in chosen if sums is not None], weight
@@ -254,7 +261,7 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_fra
     samples_so_far = 0
     zero = np.zeros(3, dtype=np.int64)  # first iteration: zero paths, zero emitter samples, emitter samples
 
-    meter = None  # the light guide's gain, measured on the lights-only iterations (LightGainMeter)
+    meter = None  # the light guide's gain, measured on the lights-only iterations (GainMeter)
     # A key frame's guide serves its whole group (GuidingSpec.reuse): worth learning longer.
     basis = renderer.spec.learning_basis_spp(spp)  # (spp, or less with adaptive sampling)
     total = learn_spp(basis, guiding.reuse_key_learn_fraction if key_frame else guiding.world_learn_fraction)
@@ -314,25 +321,98 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_fra
                 return world
         if world.lights_only and it_index + 1 == len(schedule) - 1:
             # The next iteration is the last: half its lanes select emitters as the scene does
-            # (LightGainMeter). Its guide is the closest to the tiles' one (measured after the
+            # (GainMeter). Its guide is the closest to the tiles' one (measured after the
             # first guided iteration, staircase2 read 1.14-1.25 there, 1.39-1.60 after the last).
             world.compare_lights = True
-            meter = LightGainMeter(width, height)
+            meter = GainMeter(width, height)
             measured_with_guide = renderer.new_pixel_sums(0, 0, width, height)
         world.build()
         it_index += 1
     if world.lights_only and world.light_gain is None:
         world.pays = False  # no iteration measured the light guide (1 or 2 spp of it: light_learn_min_spp set below 3)
+    if world.pays and world.directions and guiding.world_auto and guiding.world_min_efficiency > 0:
+        _measure_directions(renderer, world, seed_key, learn_spp(total, guiding.world_measure_fraction),
+                            lum_sum, samples_so_far, traced)
     return world
 
 
+def _measure_directions(renderer, world, seed_key: tuple, measure_spp: int, lum_sum: np.ndarray,
+                        samples_so_far: int, traced: "LearningSamples") -> None:
+    """Whether the frame keeps the directions it learnt: one more pass over the frame, drawn from
+    the learnt guide, whose odd lanes are the plain path tracer (``world_guide_kernel.PLAIN_LANE``).
+    ``GainMeter`` compares the two halves' relative variance per sample (``direction_gain``), their
+    vertex counts give the time (:func:`direction_cost`), and the frame keeps the guide iff
+
+        direction_gain >= world_min_efficiency x direction_cost
+
+    i.e. the guided kernel's efficiency, 1 / (variance x time) per sample, is at least that of
+    Mitsuba's path. Measured after learning, with the guide the tiles will use: on veach-ajar
+    (160x90) the gain per sample read 1.65 with a guide of 28 spp of records and 1.91 with one of
+    64 (2.05 with 256), so a measurement drawn from a guide still learning under-reads it. The
+    pass's records join the guide (it is rebuilt) and its samples the image (``image_share``):
+    both halves are unbiased. Every number is counted from samples: every worker decides the same."""
+    from worker.tile_runner import pixel_regions, split_spp
+
+    guiding = renderer.spec.guiding
+    width, height = renderer.width, renderer.height
+    pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
+    region_mean = region_mean_luminance(lum_sum / max(samples_so_far, 1), pixel_region, num_regions)
+    meter = GainMeter(width, height)
+    vertices = np.zeros(2, dtype=np.int64)  # [guided lanes, plain lanes]: their paths' vertices
+    plain_sums = renderer.new_pixel_sums(0, 0, width, height)
+
+    def per_band(band, pass_spp, out, rgb, lum):
+        lanes = np.arange(len(lum))
+        plain = (lanes & 1) == 1
+        meter.add_samples(band.start + lanes // pass_spp, lum, plain)
+        vertices[0] += int(out.path_vertices[~plain].sum())
+        vertices[1] += int(out.path_vertices[plain].sum())
+        # A frame that drops the guide takes these lanes into the image: they are path's samples.
+        per_pixel = plain.reshape(-1, pass_spp)
+        keep = per_pixel & (np.cumsum(per_pixel, axis=1) <= pass_spp // 2)
+        plain_sums.add_band(band.start, rgb, pass_spp, keep, out.film_offset, out.alpha)
+
+    sums = renderer.new_pixel_sums(0, 0, width, height)
+    measure_sum = np.zeros_like(lum_sum)
+    passes = _trace_frame(renderer, world, world.arrays, tuple(seed_key) + ("world-measure",), measure_spp,
+                          region_mean[pixel_region].astype(np.float32), sums, measure_sum, per_band,
+                          alternate_directions=True)
+    sums.count = measure_spp
+    plain_sums.count = sum(pass_spp // 2 for pass_spp in split_spp(measure_spp, passes))
+    traced.measured_directions, traced.measured_unguided = sums, plain_sums
+    pixel_mean = (lum_sum + measure_sum) / (samples_so_far + measure_spp)
+    world.direction_gain = meter.gain(pixel_mean)
+    world.direction_cost = direction_cost(vertices, guiding.guided_vertex_cost)
+    if not world.direction_gain >= guiding.world_min_efficiency * world.direction_cost:  # (nan: no)
+        world.pays = False
+    world.build()
+
+
+def direction_cost(vertices: np.ndarray, vertex_cost: float) -> float:
+    """Time per sample of the guided kernel over Mitsuba's ``path``, modelled from the vertex
+    counts of the measuring iteration's two halves ([guided lanes, BSDF lanes], the same number
+    of lanes each):
+
+        cost = vertex_cost x vertices_guided / vertices_BSDF
+
+    ``vertex_cost`` is the guided kernel's time per vertex over ``path``'s, a property of the two
+    kernels on the machine (``benchmarks/vertex_cost.py`` measures it per scene); the vertex
+    ratio is the frame's own: the guide-driven roulette and the guide's directions make paths
+    longer or shorter. Counted, not timed: every worker that learns the frame decides the same.
+    nan when the BSDF lanes traced no vertex."""
+    guided, plain = (float(v) for v in vertices)
+    return vertex_cost * guided / plain if plain > 0 else math.nan
+
+
 def _trace_frame(renderer, world, arrays, seed_tag: tuple, iteration_spp: int, lane_pixel, sums: PixelSums,
-                 lum_sum: np.ndarray, per_band=None) -> int:
+                 lum_sum: np.ndarray, per_band=None, alternate_directions: bool = False) -> int:
     """One learning iteration over the whole frame at ``iteration_spp``, drawn from ``arrays``
     (the guide as built so far): its records go into ``world``, its samples into ``sums`` and
     each pixel's summed luminance into ``lum_sum``; ``per_band(band, pass_spp, out, rgb, lum)``
     sees every wavefront. Seeds come from ``seed_tag`` and the wavefront's place. Returns the
-    number of spp passes the iteration was split into.
+    number of spp passes the iteration was split into. With ``alternate_directions`` the odd
+    lanes are the plain path tracer (``world_guide_kernel.PLAIN_LANE``: BSDF directions,
+    Mitsuba's roulette), the even ones guided as usual: the two halves ``GainMeter`` compares.
 
     Bands of whole rows x spp passes, each at most MAX_RECORD_WAVEFRONT samples: as few
     wavefronts as the record buffers allow (a wavefront has a fixed cost of a few ms)."""
@@ -346,9 +426,16 @@ def _trace_frame(renderer, world, arrays, seed_tag: tuple, iteration_spp: int, l
             band = slice(y0 * width, min(y0 + rows, height) * width)
             band_height = min(rows, height - y0)
             seed = derive_seed(*seed_tag, pass_index, y0)
+            lane_alpha = None
+            if alternate_directions:
+                from worker.integrators.world_guide_kernel import PLAIN_LANE
+
+                odd = (np.arange(band_height * width * pass_spp) & 1) == 1
+                lane_alpha = np.where(odd, np.float32(PLAIN_LANE), np.float32(1.0))
             out = renderer.tracer.trace(
                 0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=arrays, collect_world=True,
-                lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp))
+                lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp),
+                lane_alpha=lane_alpha)
             rgb = np.where(np.isfinite(out.rgb).all(axis=1, keepdims=True), out.rgb, 0.0)
             lum = rgb @ LUMINANCE
             lum_sum[band] += lum.reshape(-1, pass_spp).sum(axis=1)

@@ -365,6 +365,9 @@ class FrameRenderer:
                 world_decision = {"renders_as": renders_as, "world_zero_ratio": zero_ratio}
                 if frame_world.light_gain is not None:
                     world_decision["light_gain"] = frame_world.light_gain
+                if frame_world.direction_gain is not None:  # the directions' measured efficiency
+                    world_decision.update(direction_gain=frame_world.direction_gain,
+                                          direction_cost=frame_world.direction_cost)
             if guiding.reuse != "none":  # drawn from its key frame's guide (refreshed), or its own
                 world_decision["world_guide_reused"] = frame_world.reused
         elif self.world_layout is not None and guided:

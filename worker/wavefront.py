@@ -43,6 +43,7 @@ class WavefrontOutput:
     compile_s: float         # of which: kernel compilation (codegen + back end)
     kernels_compiled: int    # kernels new to this process (compiled or loaded from the disk cache)
     world_records: tuple | None = None  # (index, value, vertices, light index, light value): WorldGuide.add
+    path_vertices: np.ndarray | None = None  # (N,) uint32: each path's vertices (collecting wavefronts only)
     aovs: np.ndarray | None = None      # (N, channels) float32: Mitsuba's ``aov`` integrator's channels
 
 
@@ -113,6 +114,8 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
         alpha = dr.select(out["valid"], mi.Float(1.0), mi.Float(0.0))
         base = (L[0], L[1], L[2], offset.x, offset.y, alpha,
                 out["record"], out["zero_path"], out["nee_count"], out["nee_zero"])
+        if "vertices" in out:  # (collecting wavefronts only) each path's vertex count
+            base += (out["vertices"],)
         if "world_index" in out:  # directional records (not kept for the light guide alone)
             base += (out["world_index"], out["world_L"], out["world_denom"], out["L_lum"],
                      out["world_nee_index"], out["world_nee_value"])
@@ -256,16 +259,18 @@ class WavefrontTracer:
         rgb = np.stack([np.array(outputs[c]) for c in range(3)], axis=1)
         film_offset = np.stack([np.array(outputs[3]), np.array(outputs[4])], axis=1)
         alpha = np.array(outputs[5])
-        world_records = None
+        world_records = path_vertices = None
         if collect_world:
-            # Outputs after the 10 of every sample (RGB, offset, alpha, statistics): 6 directional
+            # Outputs after the 10 of every sample (RGB, offset, alpha, statistics): each path's
+            # vertex count, then 6 directional
             # records unless the frame learns the light guide alone (world.directions False), then 2
             # of the light guide's if it has one.
-            at = 10
+            path_vertices = np.array(outputs[10])
+            at = 11
             index, value, vertices = np.zeros(0, np.int64), np.zeros(0), 0
             if world.directions:
-                index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[10:16])
-                at = 16
+                index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[at:at + 6])
+                at += 6
                 # A record: the radiance that arrived along the vertex's next direction, over the
                 # density it was drawn with: (L_final - L_vertex) / (lum(beta_next) p(w)); and the
                 # vertex's emitter sample, already a value.
@@ -299,4 +304,4 @@ class WavefrontTracer:
         return WavefrontOutput(rgb=rgb, film_offset=film_offset, alpha=alpha, record=record, zero_path=zero_path, nee_count=nee_count,
                                nee_zero=nee_zero, kernel_s=time.perf_counter() - start,
                                compile_s=compile_ms / 1000.0, kernels_compiled=len(misses),
-                               world_records=world_records, aovs=aovs)
+                               world_records=world_records, aovs=aovs, path_vertices=path_vertices)

@@ -185,8 +185,10 @@ def test_one_or_two_workers_give_identical_pixels(farm, tmp_path):
 
 def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_render(farm, tmp_path):
     # world_scope frame: every tile starts from the frame's world guide, which one of the two
-    # workers learns and both use (through Redis); the compositor deletes it with the tiles.
-    guiding = {"preset": "relay", "world_scope": "frame", "world_cells": 8, "world_min_records": 4}
+    # workers learns and both use (through Redis); the compositor deletes it with the tiles. (Kept on
+    # the zero ratio alone: this tiny frame's 1-spp measuring pass is no test of the decision.)
+    guiding = {"preset": "relay", "world_scope": "frame", "world_cells": 8, "world_min_records": 4,
+               "world_min_efficiency": 0.0}
     spec = {"frames": [5], "spp": 16, "resolution": [64, 36], "tile_size": 16, "seed": "shared-guide",
             "guiding": guiding}
     start_two_workers(farm)

@@ -19,8 +19,10 @@ from worker.tile_runner import FrameRenderer
 from tests.worker.render_helpers import SCENES
 
 DOOR_GAP = SCENES / "door-gap" / "scene.xml"
-# A dense guide (few cells, few records needed) so that these tiny frames learn one.
-FRAME_GUIDING = GuidingSpec(preset="relay", world_scope="frame", world_cells=8, world_min_records=4)
+# A dense guide (few cells, few records needed) so that these tiny frames learn one; kept on the
+# zero ratio alone (world_min_efficiency 0): these tests are about the guide, not the decision.
+FRAME_GUIDING = GuidingSpec(preset="relay", world_scope="frame", world_cells=8, world_min_records=4,
+                            world_min_efficiency=0.0)
 
 
 def test_learning_iterations_double_and_sum_to_the_budget():
@@ -300,3 +302,46 @@ def test_a_groups_key_frame_may_be_its_middle_one():
     assert [reuse_key_frame(frames, f, 4, "middle") for f in frames] == [2, 2, 2, 2, 6, 6, 6, 6, 9, 9]
     assert reuse_key_frames(frames, 4, "middle") == [2, 6, 9]
     assert reuse_key_frames(frames, 4) == [1, 5, 9]
+
+
+def test_the_directions_cost_is_counted_from_the_two_halves_vertices():
+    from worker.frame_guide import direction_cost
+
+    assert direction_cost(np.array([300, 200]), 1.35) == pytest.approx(1.35 * 1.5)
+    assert direction_cost(np.array([200, 200]), 1.2) == pytest.approx(1.2)
+    assert np.isnan(direction_cost(np.array([10, 0]), 1.2))
+
+
+def test_a_directional_frame_keeps_its_guide_only_where_the_measured_efficiency_pays():
+    """After learning, a measuring pass draws from the learnt guide with its odd lanes the plain path
+    tracer; the frame keeps the directions iff gain >= world_min_efficiency x cost
+    (worker/frame_guide.py). door-gap through its gap: the guide measures a gain; a bar no guide
+    can pass drops it, and the frame renders as the farm preset, with the measuring pass's plain
+    lanes in its image."""
+    def learn(min_efficiency):
+        guiding = FRAME_GUIDING.model_copy(update={"world_min_efficiency": min_efficiency})
+        spec = RenderSpec(spp=64, resolution=(32, 18), tile_size=16, guiding=guiding)
+        renderer = FrameRenderer(DOOR_GAP, spec, {"frame": "5"})
+        # 16 learning spp ([1, 2, 4, 9]), then a 4-spp measuring pass (world_measure_fraction 1/4).
+        return renderer, learn_frame_guide(renderer, ("seed", 5), 64)
+
+    renderer, kept = learn(1e-3)
+    assert kept.pays and kept.direction_gain > 1.0 and 1.0 < kept.direction_cost < 3.0
+    assert kept.learning_image.count == 15 + 4 and kept.learning_image.sample_weight == 0.5
+    shipped = renderer.new_world_guide().load_bytes(kept.to_bytes())
+    assert (shipped.direction_gain, shipped.direction_cost) == (kept.direction_gain, kept.direction_cost)
+    renderer, dropped = learn(1e3)
+    assert not dropped.pays
+    # The same samples decided both (counted, not timed): the same measured numbers.
+    assert (dropped.direction_gain, dropped.direction_cost) == (kept.direction_gain, kept.direction_cost)
+    # In the image: the unguided first iteration (1 spp) and the measuring pass's plain lanes (2 per pixel).
+    assert dropped.learning_image.count == 1 + 2 and dropped.learning_image.sample_weight == 1.0
+    tile = renderer.render_tile(split_tiles(32, 18, 16)[0], ("seed", 5))
+    assert tile.timings["renders_as"] == "farm"
+    assert tile.timings["direction_gain"] == dropped.direction_gain
+    assert tile.timings["direction_cost"] == dropped.direction_cost
+    # Off (0): no measuring pass, no numbers.
+    off = learn_frame_guide(FrameRenderer(DOOR_GAP, RenderSpec(spp=64, resolution=(32, 18), tile_size=16,
+                                                               guiding=FRAME_GUIDING), {"frame": "5"}),
+                            ("seed", 5), 64)
+    assert off.pays and off.direction_gain is None and off.direction_cost is None

@@ -58,6 +58,12 @@ def _native(scene, res, params, spp):
     # The relay preset as it is: door-gap keeps the frame's guide, direct and mitsuba-cbox
     # render as the farm preset (worker/frame_guide.py).
     pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4), id="relay-auto"),
+    # ... deciding the directions by their measured efficiency (worker/frame_guide.py): the
+    # measuring iteration's BSDF lanes reach the image of a frame that drops the guide.
+    pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, world_min_efficiency=1.0),
+                 id="relay-measured"),
+    pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, world_min_efficiency=1e3),
+                 id="relay-measured-dropped"),
 ])
 def test_agrees_with_native_path(scene, res, params, guiding):
     if not scene.exists():

@@ -38,7 +38,6 @@ its 2 x 2 x 2 block's (same orientation) and that toward the whole grid's,
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -129,71 +128,3 @@ class LightGuide:
     def sample(self, cell: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(emitter, the rescaled number left for the emitter's own sampling), as the kernel draws them."""
         return alias_pick(self.arrays.threshold, self.arrays.alias, cell, self.count, u)
-
-
-#: The relative metrics' epsilon (tev's, as the benchmarks' relMSE): pixels darker than about
-#: 0.1 weigh as if they were 0.1.
-RELATIVE_EPSILON = 0.01
-#: LightGainMeter caps each pixel's relative variance at this quantile of all pixels'.
-OUTLIER_QUANTILE = 0.999
-
-
-class LightGainMeter:
-    """What the learnt emitter selection buys a frame per sample, measured on the learning
-    pass's own samples (``frame_guide.learn_frame_guide`` decides from it whether the frame
-    renders with the light guide).
-
-    While it measures, the learning kernels select NEE's emitters as the scene does on every
-    other lane (``WorldGuide.compare_lights``) and with the guide built so far on the others;
-    everything else about the two halves is the same. Each half's variance per sample,
-    weighted per pixel as relMSE weighs it, is
-
-        V = sum over its samples of w (L - m)^2 / its sample count,   w = 1 / (m_3x3^2 + eps)
-
-    with m the pixel's mean luminance over the whole learning pass (both halves estimate the
-    same pixel) and m_3x3 that mean averaged over the pixel's 3 x 3 neighbourhood (one
-    pixel's few samples would make the weight follow the very samples it weighs). The
-    gain is ``V_scene / V_guided``. It includes whatever the selection changes: the NEE
-    samples, the MIS weights of the BSDF's emitter hits, the paths NEE's choice does not touch.
-    Paths the learning pass never traced (the rare fireflies of a caustic) are in neither half:
-    where they rule the error, the real gain is closer to 1 than the measured one; and the
-    learning pass's guide is built from fewer records than the frame's final one.
-    """
-
-    def __init__(self, width: int, height: int):
-        self.width, self.height = width, height
-        size = (2, width * height)  # [guided lanes, scene lanes] x pixels
-        self.samples = np.zeros(size, dtype=np.int64)
-        self.lum_sum = np.zeros(size)
-        self.lum_sq = np.zeros(size)
-
-    def add_samples(self, pixels: np.ndarray, lum: np.ndarray, scene_lane: np.ndarray) -> None:
-        """One luminance per traced sample, with its pixel (frame index) and whether its lane
-        selected emitters as the scene does."""
-        lum = np.where(np.isfinite(lum), lum, 0.0)
-        flat = np.asarray(scene_lane, dtype=np.int64) * (self.width * self.height) + pixels
-        self.samples += np.bincount(flat, minlength=self.samples.size).reshape(self.samples.shape)
-        self.lum_sum += np.bincount(flat, weights=lum, minlength=self.samples.size).reshape(self.samples.shape)
-        self.lum_sq += np.bincount(flat, weights=lum * lum, minlength=self.samples.size).reshape(self.samples.shape)
-
-    def gain(self, pixel_mean: np.ndarray) -> float:
-        """V_scene / V_guided (class docstring) from each pixel's mean luminance over the whole
-        learning pass; nan when either half saw no variance."""
-        h, w = self.height, self.width
-        padded = np.pad(pixel_mean.reshape(h, w), 1, mode="edge")
-        smooth = sum(padded[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3)).ravel() / 9.0
-        weight = 1.0 / (smooth ** 2 + RELATIVE_EPSILON)
-        n = self.samples.astype(np.float64)
-        spread = np.maximum(self.lum_sq - 2.0 * pixel_mean * self.lum_sum + n * pixel_mean ** 2, 0.0)
-        # Each pixel's relative variance per sample in each half, the rarest highs capped: one
-        # firefly in one half (a caustic path that neither selection makes likelier) would
-        # otherwise decide the ratio (veach-mis read 5.2 once, 1.1-1.3 otherwise).
-        seen = n > 0
-        if not seen.any():
-            return math.nan
-        per_pixel = np.where(seen, spread * weight / np.maximum(n, 1.0), 0.0)
-        per_pixel = np.minimum(per_pixel, np.quantile(per_pixel[seen], OUTLIER_QUANTILE))
-        guided, scene = (per_pixel * n).sum(axis=1) / np.maximum(n.sum(axis=1), 1.0)
-        if not (guided > 0.0 and scene > 0.0):
-            return math.nan
-        return float(scene / guided)

@@ -235,6 +235,14 @@ class GuideArrays:
     every_shadow_ray: bool = False  # learning's first iteration: NEE tests every sample (pss_guided.shadow_test)
 
 
+def _nan_for_none(value: float | None) -> np.float64:
+    return np.float64(math.nan if value is None else value)
+
+
+def _none_for_nan(value: float) -> float | None:
+    return None if math.isnan(value) else value
+
+
 class WorldGuide:
     """One tile's world-space guide: records in, alias tables out (see the module docstring)."""
 
@@ -279,8 +287,14 @@ class WorldGuide:
         self.pays = True
         self.zero_ratio: float | None = None
         # ... and, for a frame that learnt the light guide alone, its measured gain per sample
-        # (light_guide.LightGainMeter): below GuidingSpec.light_min_gain the frame does not use it.
+        # (gain_meter.GainMeter): below GuidingSpec.light_min_gain the frame does not use it.
         self.light_gain: float | None = None
+        # ... and, for a frame that learnt directions, what they buy: the relative variance per
+        # sample of BSDF-sampled over guided directions (gain_meter.GainMeter) and the time per
+        # sample of the guided kernel over Mitsuba's path (frame_guide.direction_cost); the frame
+        # keeps the directions iff the gain exceeds the cost (worker/frame_guide.py).
+        self.direction_gain: float | None = None
+        self.direction_cost: float | None = None
         # ... and the learning samples that reach the image (worker.accumulate.LearntImage, or
         # None): they travel with the guide to every tile of the frame.
         self.learning_image = None
@@ -321,7 +335,9 @@ class WorldGuide:
                             reused=np.bool_(self.reused),
                             directions=np.bool_(self.directions),
                             zero_ratio=np.float64(zero_ratio),
-                            light_gain=np.float64(math.nan if self.light_gain is None else self.light_gain), **lights, **image,
+                            light_gain=np.float64(math.nan if self.light_gain is None else self.light_gain),
+                            direction_gain=_nan_for_none(self.direction_gain),
+                            direction_cost=_nan_for_none(self.direction_cost), **lights, **image,
                             **{name: getattr(self, name) for name in self.STATE_FIELDS})
         return buffer.getvalue()
 
@@ -361,6 +377,7 @@ class WorldGuide:
         self.records = key.records
         self.pays, self.directions = key.pays, key.directions
         self.zero_ratio, self.light_gain = key.zero_ratio, key.light_gain
+        self.direction_gain, self.direction_cost = key.direction_gain, key.direction_cost
         self.reused = True
         self.build()
         return self
@@ -390,6 +407,9 @@ class WorldGuide:
             self.zero_ratio = None if math.isnan(zero_ratio) else zero_ratio
             light_gain = float(blob["light_gain"]) if "light_gain" in blob else math.nan
             self.light_gain = None if math.isnan(light_gain) else light_gain
+            self.direction_gain, self.direction_cost = (
+                _none_for_nan(float(blob[name])) if name in blob else None
+                for name in ("direction_gain", "direction_cost"))
             self.learning_image = None
             if "learning_count" in blob:
                 from worker.accumulate import LearntImage

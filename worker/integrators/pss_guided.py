@@ -470,6 +470,8 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
             active = active_next
 
         out = {}
+        if dr.hint(record_world, mode="scalar"):
+            out["vertices"] = depth  # the path's vertices: what the learning pass's cost model counts
         if dr.hint(record_directions, mode="scalar"):
             out.update(world_index=rec_index, world_L=rec_L, world_denom=rec_denom, L_lum=luminance(L),
                        world_nee_index=nee_index, world_nee_value=nee_value)

@@ -109,16 +109,25 @@ def sample(world: dict, cell: mi.UInt32, u: mi.Point2f, resolution: int, active)
     return mi.Vector3f(r * c, r * s, z)
 
 
+#: A lane guide probability that makes the lane the plain path tracer: no guided direction and no
+#: guide-driven roulette (0 turns off the directions only). The learning pass's measuring lanes.
+PLAIN_LANE = -1.0
+
+
 def alpha(world: dict, cell: mi.UInt32, active) -> mi.Float:
-    """The guide probability at this vertex: the cell's (0 where it learnt nothing) times the lane's."""
-    return dr.gather(mi.Float, world["cell_alpha"], cell, active) * world["lane_alpha"]
+    """The guide probability at this vertex: the cell's (0 where it learnt nothing) times the
+    lane's (a negative lane's: 0)."""
+    return dr.gather(mi.Float, world["cell_alpha"], cell, active) * dr.maximum(world["lane_alpha"], 0.0)
 
 
 def survival(world: dict, cell: mi.UInt32, throughput_lum: mi.Float, window: float, active) -> mi.Float:
     """Guide-driven Russian roulette (after Vorba and Krivanek 2016, without splitting): the
     probability that a path is worth continuing, ``window * expected contribution / pixel``,
     where the contribution expected from here is the throughput times the cell's mean incident
-    radiance and the pixel's value is its region's mean so far. 0 where either is unknown."""
+    radiance and the pixel's value is its region's mean so far. 0 where either is unknown, and on
+    a lane whose guide probability is negative (:data:`PLAIN_LANE`): such a lane is the plain path
+    tracer (BSDF directions, Mitsuba's roulette), as the learning pass's measurement of the guide
+    needs it."""
     radiance = dr.gather(mi.Float, world["cell_radiance"], cell, active)
     pixel = world["lane_pixel"]
-    return dr.select(pixel > 0.0, window * throughput_lum * radiance / pixel, 0.0)
+    return dr.select((pixel > 0.0) & (world["lane_alpha"] >= 0.0), window * throughput_lum * radiance / pixel, 0.0)

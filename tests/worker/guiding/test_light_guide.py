@@ -212,11 +212,11 @@ def test_the_light_guide_serves_scenes_of_two_to_sixty_four_emitters(tmp_path):
 
 # ------------------------------------------------------------- the gain meter ---
 def _meter_with(rng, width, height, spp, scene_sd, guided_sd, mean=1.0):
-    """A LightGainMeter fed Gaussian samples: odd lanes (scene selection) with standard deviation
+    """A GainMeter fed Gaussian samples: odd lanes (scene selection) with standard deviation
     ``scene_sd``, even lanes with ``guided_sd``, around one mean per pixel."""
-    from worker.guiding.light_guide import LightGainMeter
+    from worker.guiding.gain_meter import GainMeter
 
-    meter = LightGainMeter(width, height)
+    meter = GainMeter(width, height)
     pixels = np.repeat(np.arange(width * height), spp)
     lanes = np.arange(len(pixels))
     scene = (lanes & 1) == 1
@@ -235,15 +235,15 @@ def test_the_gain_meter_reads_the_ratio_of_the_two_halves_variances():
     # Equal halves read 1; a meter that saw nothing reads nan (no frame decides from that).
     same, pixels, lum = _meter_with(rng, 40, 20, 100, scene_sd=1.0, guided_sd=1.0)
     assert same.gain(np.bincount(pixels, weights=lum) / 100) == pytest.approx(1.0, rel=0.05)
-    from worker.guiding.light_guide import LightGainMeter
-    assert np.isnan(LightGainMeter(4, 4).gain(np.zeros(16)))
+    from worker.guiding.gain_meter import GainMeter
+    assert np.isnan(GainMeter(4, 4).gain(np.zeros(16)))
 
 
 def test_the_gain_meter_weighs_pixels_as_relmse_does():
     """A dark pixel's noise weighs more than the same noise on a bright one: the scene half has
     4x the variance on the dark pixels only; weighted as relMSE weighs, the dark pixels rule and
     the gain reads about 4 (the plain ratio of the variance sums would read 2.5)."""
-    from worker.guiding.light_guide import LightGainMeter
+    from worker.guiding.gain_meter import GainMeter
 
     rng = np.random.default_rng(12)
     width, height, spp = 40, 20, 64
@@ -253,7 +253,7 @@ def test_the_gain_meter_weighs_pixels_as_relmse_does():
     scene = (np.arange(len(pixels)) & 1) == 1
     sd = np.where(scene & dark[pixels], 0.1, 0.05)                   # scene lanes 4x the variance, dark pixels only
     lum = mean[pixels] + rng.standard_normal(len(pixels)) * sd
-    meter = LightGainMeter(width, height)
+    meter = GainMeter(width, height)
     meter.add_samples(pixels, lum, scene)
     gain = meter.gain(np.bincount(pixels, weights=lum) / spp)
     assert 3.0 < gain < 4.2, gain   # the dark half rules: its ratio is 4 (bright pixels add 1)
@@ -261,11 +261,11 @@ def test_the_gain_meter_weighs_pixels_as_relmse_does():
 
 def test_one_firefly_does_not_decide_the_gain():
     """Equal halves and one sample of 10^4 on a scene lane: uncapped it would read about 2,000."""
-    from worker.guiding.light_guide import LightGainMeter
+    from worker.guiding.gain_meter import GainMeter
 
     rng = np.random.default_rng(13)
     _, pixels, lum = _meter_with(rng, 40, 20, 64, scene_sd=1.0, guided_sd=1.0)
     lum[1] += 1e4   # lane 1: a scene lane
-    hot = LightGainMeter(40, 20)
+    hot = GainMeter(40, 20)
     hot.add_samples(pixels, lum, (np.arange(len(pixels)) & 1) == 1)
     assert hot.gain(np.bincount(pixels, weights=lum) / 64) < 1.2
