@@ -141,10 +141,12 @@ class GuidingSpec(BaseModel):
                            "iteration measures it against world_zero_ratio); any other frame stops learning "
                            "there and renders as the farm preset would (worker/frame_guide.py)")
     world_min_efficiency: float = Field(
-        1.0, ge=0.0, description="world_auto: a frame keeps the world guide's directions only where a measuring pass "
+        0.0, ge=0.0, description="world_auto: a frame keeps the world guide's directions only where a measuring pass "
                                  "after its learning found their efficiency, 1 / (variance x time) per sample, at "
-                                 "least this times Mitsuba's path's (worker/frame_guide.py); 0 = do not measure "
-                                 "(keep them on the zero ratio alone)")
+                                 "least this times Mitsuba's path's, else renders with path (worker/frame_guide.py; "
+                                 "1 is the break-even); 0, the default = do not measure, keep them on the zero ratio "
+                                 "(a frame that drops them has spent its learning: veach-bidir read 0.77x path by "
+                                 "trimmed relMSE so, 1.63x keeping them; BENCHMARKS.md)")
     world_measure_fraction: float = Field(
         0.25, gt=0.0, le=1.0, description="world_min_efficiency: the measuring pass's samples per pixel, as a share "
                                           "of the learning pass's (its samples reach the image)")

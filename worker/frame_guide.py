@@ -226,6 +226,8 @@ def image_share(world, traced: LearningSamples, directional_weight: float) -> tu
       staircase2 and 2.2 on many-lights (the bigger the light guide's gain, the worse that
       half): the guided iterations, and of the measuring one the lanes that selected with the
       guide;
+    - a frame whose measured directions did not pay (``direction_gain`` below the cost): every
+      learning sample, at full weight (it renders with Mitsuba's path: below);
     - a frame that renders without the world guide (veach-mis, farm preset): r 0.6-1.0 (the
       tiles' first-bounce trees gain little, the light guide a little): all of them, but the
       light guide's only where its learning measured it no worse than the scene's own
@@ -239,9 +241,12 @@ def image_share(world, traced: LearningSamples, directional_weight: float) -> tu
         chosen = [traced.guided, traced.measured_with_guide]
     elif world.light_gain is not None and world.light_gain >= 1.0:
         chosen = [traced.first, traced.guided, traced.measured]
-    elif traced.measured_unguided is not None:
-        # The directions measured no gain worth their cost: their plain lanes are path's samples.
-        chosen = [traced.first, traced.measured_unguided]
+    elif traced.measured_directions is not None:
+        # The directions measured no gain worth their cost: the frame renders with Mitsuba's path
+        # and every learning sample joins it at full weight. Each is unbiased; the guided ones
+        # measured at least path's variance per sample where gain >= 1 (veach-bidir 1.23-1.35),
+        # and a set with r < 2 + (its samples / the tiles') lowers the pixel's variance anyway.
+        chosen = [traced.first, traced.guided, traced.measured_directions]
     else:
         chosen = [traced.first]
     return [sums for sums in chosen if sums is not None], weight

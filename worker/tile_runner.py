@@ -356,7 +356,10 @@ class FrameRenderer:
                 # Most of the frame's unguided samples already find light (worker/frame_guide.py):
                 # it renders as the farm preset would, with adaptive first-bounce trees, or, where
                 # hardly any sample misses the light, with Mitsuba's path alone.
-                native_path = zero_ratio is not None and zero_ratio < guiding.trees_zero_ratio
+                # (A frame whose learnt directions measured no gain worth their cost has spent its
+                # learning: Mitsuba's path, the cheapest kernel, renders it, never worse.)
+                native_path = (zero_ratio is not None and zero_ratio < guiding.trees_zero_ratio) or \
+                    frame_world.direction_gain is not None
                 world, guiding = None, guiding.model_copy(update={"world_guide": False, "adaptive": True})
                 guided = guiding.pss_trees and not native_path
             if guiding.world_auto:

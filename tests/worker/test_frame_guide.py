@@ -316,8 +316,8 @@ def test_a_directional_frame_keeps_its_guide_only_where_the_measured_efficiency_
     """After learning, a measuring pass draws from the learnt guide with its odd lanes the plain path
     tracer; the frame keeps the directions iff gain >= world_min_efficiency x cost
     (worker/frame_guide.py). door-gap through its gap: the guide measures a gain; a bar no guide
-    can pass drops it, and the frame renders as the farm preset, with the measuring pass's plain
-    lanes in its image."""
+    can pass drops it, and the frame renders with Mitsuba's path, every learning sample in its
+    image."""
     def learn(min_efficiency):
         guiding = FRAME_GUIDING.model_copy(update={"world_min_efficiency": min_efficiency})
         spec = RenderSpec(spp=64, resolution=(32, 18), tile_size=16, guiding=guiding)
@@ -334,10 +334,10 @@ def test_a_directional_frame_keeps_its_guide_only_where_the_measured_efficiency_
     assert not dropped.pays
     # The same samples decided both (counted, not timed): the same measured numbers.
     assert (dropped.direction_gain, dropped.direction_cost) == (kept.direction_gain, kept.direction_cost)
-    # In the image: the unguided first iteration (1 spp) and the measuring pass's plain lanes (2 per pixel).
-    assert dropped.learning_image.count == 1 + 2 and dropped.learning_image.sample_weight == 1.0
+    # In the image: every learning sample at full weight (16 spp learnt, 4 measured).
+    assert dropped.learning_image.count == 16 + 4 and dropped.learning_image.sample_weight == 1.0
     tile = renderer.render_tile(split_tiles(32, 18, 16)[0], ("seed", 5))
-    assert tile.timings["renders_as"] == "farm"
+    assert tile.timings["renders_as"] == "path"  # (its learning spent: the cheapest kernel)
     assert tile.timings["direction_gain"] == dropped.direction_gain
     assert tile.timings["direction_cost"] == dropped.direction_cost
     # Off (0): no measuring pass, no numbers.

@@ -75,7 +75,7 @@ def test_agrees_with_native_path(scene, res, params, guiding):
     assert np.isfinite(rgb).all()
     z = block_z_scores(rgb, var, native_rgb, native_var, block=16)
     assert np.abs(z).max() < Z_MAX, f"block z-scores {np.round(z, 2)}"
-    if guiding.enabled and guiding.pss_trees:
+    if guiding.enabled and guiding.pss_trees and results[0].timings.get("renders_as") != "path":
         # The trees really did something: some region left the uniform density.
         assert any(reg["tree"]["leaves"] > 1 for res in results for reg in res.regions)
     if guiding.enabled and guiding.world_guide and results[0].timings.get("renders_as", "relay") == "relay":
