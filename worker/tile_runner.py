@@ -152,7 +152,7 @@ class FrameRenderer:
                 "guided_bounces": guiding.guided_bounces, "dims_per_bounce": guiding.dims_per_bounce,
                 "nee_first_bounce": guiding.nee_first_bounce, "emitter_sampling": guiding.emitter_sampling,
                 "world_from_bounce": guiding.world_first_bounce, "world_bounces": guiding.world_bounces,
-                "world_rr": guiding.world_rr,
+                "world_rr": guiding.world_rr, "world_weight_bound": guiding.world_weight_bound,
                 "world_resolution": guiding.world_resolution})
         # The world guide's grid spans the scene's bounding box (one layout for every tile).
         self.world_layout = None

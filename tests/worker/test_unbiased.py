@@ -64,6 +64,9 @@ def _native(scene, res, params, spp):
                  id="relay-measured"),
     pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, world_min_efficiency=1e3),
                  id="relay-measured-dropped"),
+    # A path's guided weight bounded within 2x of BSDF sampling's: fewer vertices guided, unbiased.
+    pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, world_auto=False,
+                             world_weight_bound=2.0), id="relay-weight-bound"),
 ])
 def test_agrees_with_native_path(scene, res, params, guiding):
     if not scene.exists():

@@ -40,6 +40,10 @@ Primary sample space guided path tracer (``pss_guided``)
    - |float|
    - Guide-driven Russian roulette window (0: Mitsuba's rule only): a path survives with at least
      ``world_rr`` times its expected contribution over the pixel's value (Default: 4)
+ * - world_weight_bound
+   - |float|
+   - B: the most the world guide may multiply a path's weight over BSDF sampling's, over all its
+     guided vertices (0: no bound) (Default: 0)
  * - world_resolution
    - |int|
    - R: the world guide's directional bins per side (R x R over the sphere) (Default: 16)
@@ -122,6 +126,17 @@ against ``p_mix`` at the emitter direction, and emission found by the next verte
 guide's two numbers are taken from the sampler at every bounce, guided or not, so the
 other dimensions never shift. The guided bounce numbers of the PSS trees (bounce 0 with
 ``guided_bounces = 1``) and the world guide never serve the same bounce.
+
+**A bound on what the guide can weigh** (``world_weight_bound`` B > 0). At a guided vertex the
+weight is ``f cos / p_mix`` and ``p_mix >= (1 - alpha) p_bsdf``, so the guide multiplies the BSDF
+sample's weight by at most ``1 / (1 - alpha)`` there (where the guide says "no light" but the
+BSDF sample finds some), and by the product of those over a path's guided vertices: 2^k at
+alpha 0.5 over k vertices. With B the kernel keeps ``amp``, that product so far, and uses
+``alpha' = min(alpha, max(0, 1 - amp / B))`` at the next vertex, so ``amp`` never exceeds B. alpha'
+depends on the path's own earlier vertices only, so the mixture at each vertex is a valid density
+and the estimator stays unbiased; the guide simply serves fewer vertices of a path it has already
+bent. (The guide-driven roulette never weighs more than Mitsuba's rule: its survival probability is
+at least Mitsuba's; the PSS weight is bounded by 1 / (1 - guide_prob); MIS weights are at most 1.)
 
 **World records** (``collect_world``): at each of the first K vertices with a smooth,
 non-delta BSDF the kernel writes the vertex's cell and direction bin, the luminance of L
@@ -221,6 +236,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         self.world_from_bounce = props.get("world_from_bounce", self.guided_bounces)
         self.world_bounces = props.get("world_bounces", 4)
         self.world_rr = props.get("world_rr", 4.0)
+        self.world_weight_bound = props.get("world_weight_bound", 0.0)
         self.world_resolution = props.get("world_resolution", 16)
         self.world_record_depths = props.get("world_record_depths", 4)
         self.every_shadow_ray = props.get("every_shadow_ray", False)
@@ -283,6 +299,7 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         prev_bsdf_delta = mi.Bool(True)
         prev_nee = mi.Bool(False)            # NEE was taken at the previous vertex (for MIS)
         prev_light_row = mi.UInt32(0)        # Light-selection row NEE used at the previous vertex (MIS)
+        guide_amp = mi.Float(1.0)            # Product of 1 / (1 - alpha) over the guided vertices so far
 
         # The world guide (Python-level switches: each combination is its own kernel).
         use_world = world is not None
@@ -385,6 +402,10 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
                     guidable = smooth & mi.has_flag(flags, mi.BSDFFlags.Diffuse)
                     served = guidable & (depth >= world_from) & (depth < world_until)
                     alpha = dr.select(served, wg.alpha(world, cell, served), 0.0)
+                    if dr.hint(self.world_weight_bound > 0, mode="scalar"):
+                        # The path's guided weight stays within B of BSDF sampling's (docstring).
+                        alpha = dr.minimum(alpha, dr.maximum(1.0 - guide_amp / self.world_weight_bound, 0.0))
+                        guide_amp = guide_amp / (1.0 - alpha)
                     mixed = alpha > 0.0
                     pick_guide = mixed & (u_sel < alpha)
                     d_guide = wg.sample(world, cell, u_dir, R, pick_guide)
