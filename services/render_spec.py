@@ -104,9 +104,11 @@ class GuidingSpec(BaseModel):
     world_alpha: float = Field(0.5, ge=0.0, lt=1.0, description="world guide: probability of sampling the guide "
                                                                 "(else the BSDF) where a cell learnt one")
     world_weight_bound: float = Field(
-        0.0, ge=0.0, description="world guide: the most the guide may multiply a path's weight over BSDF "
+        4.0, ge=0.0, description="world guide: the most the guide may multiply a path's weight over BSDF "
                                  "sampling's, over all its guided vertices (worker/integrators/pss_guided.py); "
-                                 "0 = no bound (each vertex alone is bounded by 1 / (1 - world_alpha))")
+                                 "0 = no bound (each vertex alone is bounded by 1 / (1 - world_alpha)). 4: "
+                                 "veach-bidir's fireflies go (0.62x -> 1.35x path at equal time), veach-ajar "
+                                 "2.14x -> 1.86x, bathroom2 1.61x either way (BENCHMARKS.md)")
     world_min_records: int = Field(32, ge=1, description="world guide: lit records a cell needs before it guides")
     light_guide: bool = Field(
         True, description="world guide: its cells also choose which emitter next-event estimation samples, in "

@@ -23,7 +23,8 @@ def frame_bytes(**guiding) -> list[bytes]:
 
 
 def test_a_bound_of_one_leaves_the_guide_no_vertex_and_one_never_reached_changes_nothing():
-    unbounded = frame_bytes()
+    assert GuidingSpec().world_weight_bound == 4.0  # the default
+    unbounded = frame_bytes(world_weight_bound=0.0)
     assert frame_bytes(world_weight_bound=1e9) == unbounded
     none = frame_bytes(world_weight_bound=1.0)
     assert none != unbounded
