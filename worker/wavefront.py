@@ -145,6 +145,8 @@ class _FrozenPerMode:
 
     @staticmethod
     def mode(args: tuple) -> tuple:
+        """The kernel mode of ``_trace_body``'s positional arguments (guided_u, world, collect_world
+        are its 13th, 15th and 16th)."""
         guided_u, world, collect_world = args[12], args[14], args[15]
         world_switches = None if world is None else tuple(sorted(
             (key, value) for key, value in world.items() if isinstance(value, (bool, int, float, str))))
