@@ -152,7 +152,7 @@ class GuidingSpec(BaseModel):
                                  "least this times Mitsuba's path's, else renders with path (worker/frame_guide.py; "
                                  "1 is the break-even); 0, the default = do not measure, keep them on the zero ratio "
                                  "(a frame that drops them has spent its learning: veach-bidir read 0.77x path by "
-                                 "trimmed relMSE so, 1.63x keeping them; BENCHMARKS.md)")
+                                 "trimmed relMSE so, 1.64x keeping them; BENCHMARKS.md)")
     world_measure_fraction: float = Field(
         0.25, gt=0.0, le=1.0, description="world_min_efficiency: the measuring pass's samples per pixel, as a share "
                                           "of the learning pass's (its samples reach the image)")
