@@ -107,8 +107,9 @@ class GuidingSpec(BaseModel):
         4.0, ge=0.0, description="world guide: the most the guide may multiply a path's weight over BSDF "
                                  "sampling's, over all its guided vertices (worker/integrators/pss_guided.py); "
                                  "0 = no bound (each vertex alone is bounded by 1 / (1 - world_alpha)). 4: "
-                                 "veach-bidir's fireflies go (0.62x -> 1.35x path at equal time), veach-ajar "
-                                 "2.14x -> 1.86x, bathroom2 1.61x either way (BENCHMARKS.md)")
+                                 "veach-bidir's median over six seeds 1.27x path at equal time against about "
+                                 "0.6x without (two seeds still below), veach-ajar 2.05x (six seeds) against "
+                                 "2.14x, bathroom2 1.61x either way (BENCHMARKS.md)")
     world_min_records: int = Field(32, ge=1, description="world guide: lit records a cell needs before it guides")
     light_guide: bool = Field(
         True, description="world guide: its cells also choose which emitter next-event estimation samples, in "
