@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from services.render_spec import GuidingSpec, RenderSpec
+from worker.accumulate import LUMINANCE
 from worker.tile_runner import FrameRenderer
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "scenes"
@@ -40,7 +41,7 @@ def measure(scene: Path, width: int, height: int, spp: int, repeats: int) -> dic
     x0, y0 = (width - size) // 2, (height - size) // 2
     n = size * size * spp
     ones = np.ones(n, np.float32)
-    pixel = np.full(n, max(float(np.mean(guide.learning_image.mean @ [0.2126, 0.7152, 0.0722]))
+    pixel = np.full(n, max(float(np.mean(guide.learning_image.mean @ LUMINANCE))
                            if guide.learning_image is not None else 1.0, 1e-6), np.float32)
     guided_s, path_s = [], []
     path_tracer = renderer.path_tracer()
@@ -55,7 +56,7 @@ def measure(scene: Path, width: int, height: int, spp: int, repeats: int) -> dic
 
     for name, alpha in (("guided", ones), ("path", np.full(n, PLAIN_LANE, np.float32))):
         out = renderer.tracer.trace(x0, y0, size, size, spp, 11, world=guide.arrays, lane_alpha=alpha,
-                                    lane_pixel=pixel, collect_world=True)
+                                    lane_pixel=pixel, collect_world=True, count_vertices=True)
         walks[name] = float(out.path_vertices.mean())
     time_ratio = statistics.median(guided_s) / statistics.median(path_s)
     vertex_ratio = walks["guided"] / walks["path"]

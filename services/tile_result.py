@@ -17,8 +17,8 @@ from services.render_spec import Tile
 #: Tile timings that describe the frame, not the tile (every tile of a frame has the same: the film's filter and
 #: relay preset's decision, worker/frame_guide.py): whoever sums tile timings over a frame, or
 #: summarises its stats, takes these from one tile.
-FRAME_DECISION_KEYS = ("renders_as", "world_zero_ratio", "light_gain", "direction_gain", "direction_cost", "learning_spp_in_image",
-                       "world_guide_reused", "scene_skips", "film_filter",
+FRAME_DECISION_KEYS = ("renders_as", "world_zero_ratio", "light_gain", "direction_gain", "direction_cost",
+                       "learning_spp_in_image", "world_guide_reused", "scene_skips", "film_filter",
                        "film_pixel_format", "film_component_format")
 
 

@@ -421,6 +421,7 @@ def _trace_frame(renderer, world, arrays, seed_tag: tuple, iteration_spp: int, l
 
     Bands of whole rows x spp passes, each at most MAX_RECORD_WAVEFRONT samples: as few
     wavefronts as the record buffers allow (a wavefront has a fixed cost of a few ms)."""
+    from worker.integrators.world_guide_kernel import PLAIN_LANE
     from worker.tile_runner import MAX_RECORD_WAVEFRONT, derive_seed, split_spp
 
     width, height = renderer.width, renderer.height
@@ -433,14 +434,12 @@ def _trace_frame(renderer, world, arrays, seed_tag: tuple, iteration_spp: int, l
             seed = derive_seed(*seed_tag, pass_index, y0)
             lane_alpha = None
             if alternate_directions:
-                from worker.integrators.world_guide_kernel import PLAIN_LANE
-
                 odd = (np.arange(band_height * width * pass_spp) & 1) == 1
                 lane_alpha = np.where(odd, np.float32(PLAIN_LANE), np.float32(1.0))
             out = renderer.tracer.trace(
                 0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=arrays, collect_world=True,
                 lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp),
-                lane_alpha=lane_alpha)
+                lane_alpha=lane_alpha, count_vertices=alternate_directions)
             rgb = np.where(np.isfinite(out.rgb).all(axis=1, keepdims=True), out.rgb, 0.0)
             lum = rgb @ LUMINANCE
             lum_sum[band] += lum.reshape(-1, pass_spp).sum(axis=1)

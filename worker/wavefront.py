@@ -199,14 +199,15 @@ class WavefrontTracer:
     def trace(self, x0: int, y0: int, width: int, height: int, spp: int, seed: int,
               guided_u: np.ndarray | None = None, guided_w: np.ndarray | None = None,
               world=None, lane_alpha: np.ndarray | None = None, collect_world: bool = False,
-              lane_pixel: np.ndarray | None = None) -> WavefrontOutput:
+              lane_pixel: np.ndarray | None = None, count_vertices: bool = False) -> WavefrontOutput:
         """Trace ``width * height * spp`` samples of the tile at (x0, y0).
 
         Guided when ``guided_u`` (N, D) and ``guided_w`` (N,) are given (the integrator
         must be a ``PSSGuidedIntegrator``); a native Mitsuba integrator such as ``path``
         has its ``sample()`` called on the same rays. ``world`` (``GuideArrays``) adds the
         world-space guide, at ``lane_alpha`` (N,) times each cell's guide probability;
-        ``collect_world`` returns its records (``world_records``).
+        ``collect_world`` returns its records (``world_records``) and, with ``count_vertices``,
+        each path's vertex count (``path_vertices``).
         """
         if self.interrupt is not None and self.interrupt():
             raise WavefrontInterrupted("the work this wavefront belongs to was called off")
@@ -267,7 +268,8 @@ class WavefrontTracer:
             # vertex count, then 6 directional
             # records unless the frame learns the light guide alone (world.directions False), then 2
             # of the light guide's if it has one.
-            path_vertices = np.array(outputs[10])
+            if count_vertices:  # (read back only when asked: the learning pass's other wavefronts need none)
+                path_vertices = np.array(outputs[10])
             at = 11
             index, value, vertices = np.zeros(0, np.int64), np.zeros(0), 0
             if world.directions:

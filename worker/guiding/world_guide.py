@@ -316,7 +316,6 @@ class WorldGuide:
         import io
 
         buffer = io.BytesIO()
-        zero_ratio = math.nan if self.zero_ratio is None else self.zero_ratio
         lights = {} if self.lights is None else {name: getattr(self.lights, name)
                                                   for name in self.lights.STATE_FIELDS}
         image = {} if self.learning_image is None else {
@@ -334,8 +333,8 @@ class WorldGuide:
         np.savez_compressed(buffer, records=np.int64(self.records), pays=np.bool_(self.pays), **layout,
                             reused=np.bool_(self.reused),
                             directions=np.bool_(self.directions),
-                            zero_ratio=np.float64(zero_ratio),
-                            light_gain=np.float64(math.nan if self.light_gain is None else self.light_gain),
+                            zero_ratio=_nan_for_none(self.zero_ratio),
+                            light_gain=_nan_for_none(self.light_gain),
                             direction_gain=_nan_for_none(self.direction_gain),
                             direction_cost=_nan_for_none(self.direction_cost), **lights, **image,
                             **{name: getattr(self, name) for name in self.STATE_FIELDS})
@@ -403,13 +402,11 @@ class WorldGuide:
             self.pays = bool(blob["pays"])
             self.directions = bool(blob["directions"])
             self.reused = bool(blob["reused"]) if "reused" in blob else False
-            zero_ratio = float(blob["zero_ratio"])
-            self.zero_ratio = None if math.isnan(zero_ratio) else zero_ratio
-            light_gain = float(blob["light_gain"]) if "light_gain" in blob else math.nan
-            self.light_gain = None if math.isnan(light_gain) else light_gain
-            self.direction_gain, self.direction_cost = (
+            self.zero_ratio = _none_for_nan(float(blob["zero_ratio"]))
+            # (A blob older than one of these decisions has no field for it: None.)
+            self.light_gain, self.direction_gain, self.direction_cost = (
                 _none_for_nan(float(blob[name])) if name in blob else None
-                for name in ("direction_gain", "direction_cost"))
+                for name in ("light_gain", "direction_gain", "direction_cost"))
             self.learning_image = None
             if "learning_count" in blob:
                 from worker.accumulate import LearntImage
