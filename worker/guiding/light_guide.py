@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from worker.guiding.world_guide import _build_alias, alias_pick, shrink_toward_blocks
+from worker.guiding.distributions import alias_pick, build_alias, shrink_toward_blocks
 
 #: At most this many emitters: beyond it the table per cell outgrows what a gather should
 #: read, and Mitsuba's own selection is used (a light hierarchy would be the tool there).
@@ -66,7 +66,7 @@ def alias_tables(prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(threshold, alias) of Vose's alias method for each row of ``prob`` (rows sum to 1)."""
     threshold = np.ones(prob.shape)
     alias = np.tile(np.arange(prob.shape[1], dtype=np.int64), (len(prob), 1))
-    _build_alias(np.ascontiguousarray(prob, dtype=np.float64), threshold, alias)
+    build_alias(np.ascontiguousarray(prob, dtype=np.float64), threshold, alias)
     return threshold, alias
 
 

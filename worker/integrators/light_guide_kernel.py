@@ -16,7 +16,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from worker.integrators.world_guide_kernel import alias_pick
+from worker.integrators.alias_kernel import alias_pick
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from worker.integrators.alias_kernel import alias_pick
+
 INV_FOUR_PI = 1.0 / (4.0 * math.pi)
 INV_TWO_PI = 1.0 / (2.0 * math.pi)
 
@@ -79,22 +81,6 @@ def pdf(world: dict, cell: mi.UInt32, d: mi.Vector3f, resolution: int, active) -
     bins = resolution * resolution
     prob = dr.gather(mi.Float, world["prob"], cell * bins + direction_bin(d, resolution), active)
     return prob * (bins * INV_FOUR_PI)
-
-
-def alias_pick(threshold_table: mi.Float, alias_table: mi.UInt32, row: mi.UInt32, count: int, u: mi.Float,
-               active) -> tuple[mi.UInt32, mi.Float]:
-    """One alias-table lookup (Walker/Vose) in row ``row`` of tables of ``count`` entries a row:
-    (the entry drawn, what is left of ``u``, uniform again in [0, 1))."""
-    x = u * count
-    k = dr.minimum(mi.UInt32(x), count - 1)
-    frac = x - mi.Float(k)
-    at = row * count + k
-    threshold = dr.gather(mi.Float, threshold_table, at, active)
-    keep = frac < threshold
-    entry = dr.select(keep, k, dr.gather(mi.UInt32, alias_table, at, active & ~keep))
-    within = dr.select(keep, frac / dr.maximum(threshold, 1e-30),
-                       (frac - threshold) / dr.maximum(1.0 - threshold, 1e-30))
-    return entry, dr.clip(within, 0.0, 0.99999994)
 
 
 def sample(world: dict, cell: mi.UInt32, u: mi.Point2f, resolution: int, active) -> mi.Vector3f:
