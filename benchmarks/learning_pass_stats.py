@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.lib.frames import base_spec, open_renderer, standard_method  # noqa: E402
 from worker.accumulate import LUMINANCE, PixelSums  # noqa: E402
 from worker.adaptive import region_errors, region_mean_luminance  # noqa: E402
-from worker.tile_runner import MAX_RECORD_WAVEFRONT, derive_seed, pixel_regions  # noqa: E402
+from worker.sample_layout import MAX_RECORD_WAVEFRONT, derive_seed, pixel_regions  # noqa: E402
 
 
 def main() -> None:

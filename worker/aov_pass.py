@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.render_spec import AOVS, Tile, aov_channel_names
+from worker.sample_layout import derive_seed
 
 # Samples per wavefront: a tile's AOV pass goes in bands of rows of at most this many.
 MAX_AOV_WAVEFRONT = 1 << 21
@@ -39,7 +40,6 @@ class AovPass:
     def render(self, tile: Tile, spp: int, seed_key: tuple):
         """The tile's AOV samples splatted: a ``film_filter.ChannelSums`` over the tile and margin."""
         from worker.film_filter import ChannelSums
-        from worker.tile_runner import derive_seed
 
         sums = ChannelSums(self.film_filter, tile.width, tile.height, len(self.channels))
         rows = max(1, MAX_AOV_WAVEFRONT // (tile.width * spp))

@@ -73,13 +73,14 @@ image; the measured gain is the sample's, not time's, so every worker decides th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from worker.accumulate import LUMINANCE, LearntImage, PixelSums
 from worker.adaptive import region_mean_luminance
 from worker.guiding.gain_meter import GainMeter
+from worker.sample_layout import MAX_RECORD_WAVEFRONT, derive_seed, pixel_regions, split_spp
 
 
 def learn_schedule(total_spp: int) -> list[int]:
@@ -159,7 +160,6 @@ def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_guide):
     lane_pixel = None
     learnt = key_guide.learning_image
     if learnt is not None and len(learnt.mean) == width * height:
-        from worker.tile_runner import pixel_regions
 
         pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
         region_mean = region_mean_luminance(learnt.mean.astype(np.float64) @ LUMINANCE, pixel_region, num_regions)
@@ -254,7 +254,6 @@ def image_share(world, traced: LearningSamples, directional_weight: float) -> tu
 
 def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_frame: bool = False):
     """:func:`learn_frame_guide`'s iterations; their samples go into ``traced``."""
-    from worker.tile_runner import pixel_regions, split_spp
 
     guiding = renderer.spec.guiding
     world = renderer.new_world_guide()
@@ -356,7 +355,6 @@ def _measure_directions(renderer, world, seed_key: tuple, measure_spp: int, lum_
     64 (2.05 with 256), so a measurement drawn from a guide still learning under-reads it. The
     pass's records join the guide (it is rebuilt) and its samples the image (``image_share``):
     both halves are unbiased. Every number is counted from samples: every worker decides the same."""
-    from worker.tile_runner import pixel_regions, split_spp
 
     guiding = renderer.spec.guiding
     width, height = renderer.width, renderer.height
@@ -422,7 +420,6 @@ def _trace_frame(renderer, world, arrays, seed_tag: tuple, iteration_spp: int, l
     Bands of whole rows x spp passes, each at most MAX_RECORD_WAVEFRONT samples: as few
     wavefronts as the record buffers allow (a wavefront has a fixed cost of a few ms)."""
     from worker.integrators.world_guide_kernel import PLAIN_LANE
-    from worker.tile_runner import MAX_RECORD_WAVEFRONT, derive_seed, split_spp
 
     width, height = renderer.width, renderer.height
     spp_passes = max(1, math.ceil(width * iteration_spp / MAX_RECORD_WAVEFRONT))
