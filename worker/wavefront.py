@@ -214,26 +214,56 @@ class WavefrontTracer:
         start = time.perf_counter()
         dr.kernel_history()  # drop older entries: what follows is this wavefront's
         n = width * height * spp
-        host_buffers: list = []
+        host_buffers: list = []  # (the NumPy arrays the kernel reads must outlive the launch)
         u_arrays = w_array = None
         if guided_u is not None:
             u_arrays = [_jit_float(guided_u[:, k], host_buffers) for k in range(guided_u.shape[1])]
             w_array = _jit_float(guided_w, host_buffers)
-        world_inputs = None
-        if world is not None:
-            from worker.integrators.world_guide_kernel import kernel_inputs
-            alpha = np.ones(n, np.float32) if lane_alpha is None else lane_alpha
-            pixel = np.zeros(n, np.float32) if lane_pixel is None else lane_pixel
-            if world.lights is not None and self._emitter_table is None:
-                from worker.integrators.light_guide_kernel import EmitterTable
-                self._emitter_table = EmitterTable.of(self.scene)
-            world_inputs = kernel_inputs(world, alpha, pixel, host_buffers, _jit_float, _jit_uint,
-                                         self._emitter_table)
+        world_inputs = None if world is None else self._world_inputs(world, n, lane_alpha, lane_pixel, host_buffers)
         collect_world = bool(collect_world and world is not None)
         args = (self.scene, self.sensor, self.integrator, self.sampler, n, _opaque_u32(seed), _opaque_u32(spp),
                 _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),
                 dr.opaque(mi.Float, 1.0 / self.frame_size[0]), dr.opaque(mi.Float, 1.0 / self.frame_size[1]),
                 u_arrays, w_array, world_inputs, collect_world, live_scenes.unreferenced_besides(self.scene))
+        outputs = self._launch(args)
+        dr.eval(*outputs)
+        # Component by component: np.array() of a whole Color3f launches a packing kernel
+        # whose IR depends on the wavefront size, i.e. one more compile per tile size.
+        rgb = np.stack([np.array(outputs[c]) for c in range(3)], axis=1)
+        film_offset = np.stack([np.array(outputs[3]), np.array(outputs[4])], axis=1)
+        alpha = np.array(outputs[5])
+        world_records = path_vertices = None
+        if collect_world:
+            if count_vertices:  # (read back only when asked: the learning pass's other wavefronts need none)
+                path_vertices = np.array(outputs[10])
+            world_records = _world_records(outputs, world.directions, n)
+        if self.guided_capable:
+            record, zero_path, nee_count, nee_zero = (np.array(v) for v in outputs[6:10])
+        else:
+            # The native integrator reports no statistics: zero counts (the runner reports None).
+            record, zero_path = np.zeros(n, np.float32), np.zeros(n, bool)
+            nee_count, nee_zero = np.zeros(n, np.uint32), np.zeros(n, np.uint32)
+        aovs = None
+        if not self.guided_capable and len(outputs) > 6:
+            aovs = np.stack([np.array(v) for v in outputs[6:]], axis=1)
+        compile_s, compiled = _compiles_since_history_reset()
+        return WavefrontOutput(rgb=rgb, film_offset=film_offset, alpha=alpha, record=record, zero_path=zero_path,
+                               nee_count=nee_count, nee_zero=nee_zero, kernel_s=time.perf_counter() - start,
+                               compile_s=compile_s, kernels_compiled=compiled,
+                               world_records=world_records, aovs=aovs, path_vertices=path_vertices)
+
+    def _world_inputs(self, world, n: int, lane_alpha, lane_pixel, host_buffers: list) -> dict:
+        """The world guide's kernel inputs (worker/integrators/world_guide_kernel.kernel_inputs)."""
+        from worker.integrators.world_guide_kernel import kernel_inputs
+        alpha = np.ones(n, np.float32) if lane_alpha is None else lane_alpha
+        pixel = np.zeros(n, np.float32) if lane_pixel is None else lane_pixel
+        if world.lights is not None and self._emitter_table is None:
+            from worker.integrators.light_guide_kernel import EmitterTable
+            self._emitter_table = EmitterTable.of(self.scene)
+        return kernel_inputs(world, alpha, pixel, host_buffers, _jit_float, _jit_uint, self._emitter_table)
+
+    def _launch(self, args: tuple):
+        """Run the kernel body (frozen unless recording failed) on ``args``; its outputs."""
         # Python's cyclic collector must not run inside a recording: it can free the Dr.Jit
         # variables of an earlier scene (a worker's previous job, a benchmark's other methods)
         # while this kernel is being recorded, and Dr.Jit then aborts the process ("Fatal Python
@@ -241,7 +271,7 @@ class WavefrontTracer:
         collector_was_on = gc.isenabled()
         gc.disable()
         try:
-            outputs = self._body(*args)
+            return self._body(*args)
         except RuntimeError as exc:
             if self._body is _trace_body:
                 raise
@@ -252,60 +282,47 @@ class WavefrontTracer:
             self.recording_failure = str(exc.__cause__ or exc)
             log.warning("frozen recording failed (%s); tracing this scene without dr.freeze", self.recording_failure)
             self._body = _trace_body
-            outputs = self._body(*args)
+            return self._body(*args)
         finally:
             if collector_was_on:
                 gc.enable()
-        dr.eval(*outputs)
-        # Component by component: np.array() of a whole Color3f launches a packing kernel
-        # whose IR depends on the wavefront size, i.e. one more compile per tile size.
-        rgb = np.stack([np.array(outputs[c]) for c in range(3)], axis=1)
-        film_offset = np.stack([np.array(outputs[3]), np.array(outputs[4])], axis=1)
-        alpha = np.array(outputs[5])
-        world_records = path_vertices = None
-        if collect_world:
-            # Outputs after the 10 of every sample (RGB, offset, alpha, statistics): each path's
-            # vertex count, then 6 directional
-            # records unless the frame learns the light guide alone (world.directions False), then 2
-            # of the light guide's if it has one.
-            if count_vertices:  # (read back only when asked: the learning pass's other wavefronts need none)
-                path_vertices = np.array(outputs[10])
-            at = 11
-            index, value, vertices = np.zeros(0, np.int64), np.zeros(0), 0
-            if world.directions:
-                index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[at:at + 6])
-                at += 6
-                # A record: the radiance that arrived along the vertex's next direction, over the
-                # density it was drawn with: (L_final - L_vertex) / (lum(beta_next) p(w)); and the
-                # vertex's emitter sample, already a value.
-                keep = index != 0xFFFFFFFF
-                lanes = np.flatnonzero(keep) // (len(index) // n)
-                vertex_value = np.maximum(final[lanes] - at_vertex[keep], 0.0) / denom[keep]
-                keep_nee = nee_index != 0xFFFFFFFF
-                index = np.concatenate([index[keep], nee_index[keep_nee]]).astype(np.int64)
-                value, vertices = np.concatenate([vertex_value, nee_value[keep_nee]]), int(keep.sum())
-            light_index = light_value = None
-            if len(outputs) > at:  # the light guide's records: (cell * lights + emitter, value)
-                light_index, light_value = (np.array(v) for v in outputs[at:at + 2])
-                keep_light = light_index != 0xFFFFFFFF
-                light_index, light_value = light_index[keep_light].astype(np.int64), light_value[keep_light]
-            world_records = (index, value, vertices, light_index, light_value)
-        if self.guided_capable:
-            record, zero_path, nee_count, nee_zero = (np.array(v) for v in outputs[6:10])
-        else:
-            # The native integrator reports no statistics: zero counts (the runner reports None).
-            record, zero_path = np.zeros(n, np.float32), np.zeros(n, bool)
-            nee_count, nee_zero = np.zeros(n, np.uint32), np.zeros(n, np.uint32)
-        aovs = None
-        if not self.guided_capable and len(outputs) > 6:
-            aovs = np.stack([np.array(v) for v in outputs[6:]], axis=1)
 
-        history = dr.kernel_history((dr.KernelType.JIT,))
-        # A kernel new to this process: compiled now, or loaded from Dr.Jit's disk cache
-        # (cache_disk), which would hide per-tile recompiles on a second run.
-        misses = [k for k in history if not k.get("cache_hit", False) or k.get("cache_disk", False)]
-        compile_ms = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in misses)
-        return WavefrontOutput(rgb=rgb, film_offset=film_offset, alpha=alpha, record=record, zero_path=zero_path, nee_count=nee_count,
-                               nee_zero=nee_zero, kernel_s=time.perf_counter() - start,
-                               compile_s=compile_ms / 1000.0, kernels_compiled=len(misses),
-                               world_records=world_records, aovs=aovs, path_vertices=path_vertices)
+
+def _world_records(outputs, directions: bool, n: int) -> tuple:
+    """The world guide's records of a collecting wavefront of ``n`` samples: (cell-and-bin index,
+    value, directional vertex records, light index, light value); see WorldGuide.add.
+
+    Outputs after the 10 of every sample (RGB, offset, alpha, statistics): each path's vertex
+    count, then 6 directional ones unless the frame learns the light guide alone
+    (``directions`` False), then 2 of the light guide's if it has one."""
+    at = 11
+    index, value, vertices = np.zeros(0, np.int64), np.zeros(0), 0
+    if directions:
+        index, at_vertex, denom, final, nee_index, nee_value = (np.array(v) for v in outputs[at:at + 6])
+        at += 6
+        # A record: the radiance that arrived along the vertex's next direction, over the
+        # density it was drawn with: (L_final - L_vertex) / (lum(beta_next) p(w)); and the
+        # vertex's emitter sample, already a value.
+        keep = index != 0xFFFFFFFF
+        lanes = np.flatnonzero(keep) // (len(index) // n)
+        vertex_value = np.maximum(final[lanes] - at_vertex[keep], 0.0) / denom[keep]
+        keep_nee = nee_index != 0xFFFFFFFF
+        index = np.concatenate([index[keep], nee_index[keep_nee]]).astype(np.int64)
+        value, vertices = np.concatenate([vertex_value, nee_value[keep_nee]]), int(keep.sum())
+    light_index = light_value = None
+    if len(outputs) > at:  # the light guide's records: (cell * lights + emitter, value)
+        light_index, light_value = (np.array(v) for v in outputs[at:at + 2])
+        keep_light = light_index != 0xFFFFFFFF
+        light_index, light_value = light_index[keep_light].astype(np.int64), light_value[keep_light]
+    return index, value, vertices, light_index, light_value
+
+
+def _compiles_since_history_reset() -> tuple[float, int]:
+    """(seconds, kernels) compiled since the kernel history was last read.
+
+    A kernel new to this process: compiled now, or loaded from Dr.Jit's disk cache
+    (cache_disk), which would hide per-tile recompiles on a second run."""
+    history = dr.kernel_history((dr.KernelType.JIT,))
+    misses = [k for k in history if not k.get("cache_hit", False) or k.get("cache_disk", False)]
+    compile_ms = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in misses)
+    return compile_ms / 1000.0, len(misses)
