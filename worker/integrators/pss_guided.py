@@ -177,6 +177,9 @@ number comes from the sampler and the weight is 1: the plain, unguided path trac
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import NamedTuple
+
 import drjit as dr
 import mitsuba as mi
 
@@ -277,11 +280,9 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
                       guided_u: list | None, guided_w: mi.Float | None, world: dict | None = None,
                       collect_world: bool = False, active=True) -> dict:
         """Trace one path per lane; see the module docstring for inputs and outputs."""
-        bsdf_ctx = mi.BSDFContext()
         ray = mi.Ray3f(ray)
         active = mi.Bool(active)
         w = mi.Float(1.0) if guided_w is None else mi.Float(guided_w)
-        nee_first = self.nee_first_bounce
         # -1 (infinite) becomes the largest UInt32, as in Mitsuba's own integrators.
         depth_limit = mi.UInt32(0xFFFFFFFF if self.max_depth == -1 else self.max_depth)
 
@@ -294,219 +295,324 @@ class PSSGuidedIntegrator(mi.SamplingIntegrator):
         nee_count = mi.UInt32(0)             # Emitter samples taken
         nee_zero = mi.UInt32(0)              # ... that contributed nothing
         valid = mi.Bool(False)               # Camera ray hit something
-        prev_si = dr.zeros(mi.Interaction3f)         # Previous vertex (position, normal): for MIS
-        prev_bsdf_pdf = mi.Float(1.0)
-        prev_bsdf_delta = mi.Bool(True)
-        prev_nee = mi.Bool(False)            # NEE was taken at the previous vertex (for MIS)
-        prev_light_row = mi.UInt32(0)        # Light-selection row NEE used at the previous vertex (MIS)
+        prev = _Previous(dr.zeros(mi.Interaction3f), mi.Float(1.0), mi.Bool(True), mi.Bool(False), mi.UInt32(0))
         guide_amp = mi.Float(1.0)            # Product of 1 / (1 - alpha) over the guided vertices so far
 
         # The world guide (Python-level switches: each combination is its own kernel).
-        use_world = world is not None
-        use_lights = use_world and "light_prob" in world   # the cells also choose NEE's emitter
-        use_directions = use_world and world["directions"]  # ... and directions (else lights only)
-        record_world = use_world and collect_world
-        # A learning pass measuring what the light guide buys (frame_guide.py): every other lane
-        # selects NEE's emitters as the scene does.
-        compare_lights = record_world and use_lights and world.get("compare_lights", False)
-        R, K = self.world_resolution, self.world_record_depths
-        world_from = self.world_from_bounce
-        world_until = self.world_from_bounce + self.world_bounces  # bounces [from, until) are guided
-        # A learning pass for the light guide alone (directions off) keeps no directional record:
-        # nothing would be built from them.
-        record_directions = record_world and use_directions
-        # The learning pass's first iteration measures the frame's zero ratio as it always did.
-        every_shadow_ray = self.every_shadow_ray or (use_world and world.get("every_shadow_ray", False))
-        if dr.hint(record_world, mode="scalar"):
-            n = dr.width(ray)
-            lane = dr.arange(mi.UInt32, n)
-            scene_lane = (lane & 1) == 1
-        if dr.hint(record_directions, mode="scalar"):
-            rec_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)   # cell * R^2 + bin, or none
-            rec_L = dr.zeros(mi.Float, n * K)                   # luminance of L after the vertex
-            rec_denom = dr.zeros(mi.Float, n * K)               # lum(beta_next) * p(w)
-            nee_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)   # the vertex's emitter sample: cell * R^2 + bin
-            nee_value = dr.zeros(mi.Float, n * K)               # ... its MIS-weighted L_e V / p
-        if dr.hint(record_world and use_lights, mode="scalar"):
-            light_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)  # cell * lights + emitter sampled
-            light_value = dr.zeros(mi.Float, n * K)              # ... lum(f L_e V / p), no MIS weight
+        mode = _KernelMode.of(self, world, collect_world)
+        K = self.world_record_depths
+        scene_lane = None  # lanes that select NEE's emitters as the scene does (compare_lights)
+        if dr.hint(mode.record_world, mode="scalar"):
+            lane = dr.arange(mi.UInt32, dr.width(ray))
+            if dr.hint(mode.compare_lights, mode="scalar"):
+                scene_lane = (lane & 1) == 1
+            records = _WorldRecords(dr.width(ray), K, mode)
 
         while dr.hint(active, max_iterations=self.max_depth, label="pss_guided"):
             si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=(depth == 0))
             valid |= (depth == 0) & si.is_valid()
-
-            # ---------------------- Direct emission ----------------------
-            # Weighted against NEE only where NEE could have found this emitter.
-            ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
-            if dr.hint(use_lights, mode="scalar"):  # NEE chose from prev_light_row's distribution
-                em_pdf = lg.pdf_emitter_direction(world, prev_light_row, prev_si, ds, ~prev_bsdf_delta & prev_nee)
-            else:
-                em_pdf = scene.pdf_emitter_direction(prev_si, ds, ~prev_bsdf_delta & prev_nee)
-            mis = mis_weight(prev_bsdf_pdf, em_pdf)
-            Le = β * mis * ds.emitter.eval(si)
-            emission_found |= dr.any(Le != 0)
-
             active_next = (depth + 1 < depth_limit) & si.is_valid()
-            bsdf = si.bsdf(ray)
-            flags = bsdf.flags()   # read once: NEE, the light guide and the world guide ask it
-
-            # ---------------------- Emitter sampling ----------------------
-            nee_here = mi.has_flag(flags, mi.BSDFFlags.Smooth)
-            if dr.hint(not nee_first, mode="scalar"):
-                nee_here &= depth > 0
-            if dr.hint(not self.emitter_sampling, mode="scalar"):
-                nee_here = mi.Bool(False)  # (then emission found by the BSDF keeps MIS weight 1)
-            active_em = active_next & nee_here
-            if dr.hint(use_world, mode="scalar"):
-                # The side of the surface the path arrived on: cells keep front and back apart.
-                n_facing = dr.select(dr.dot(si.n, ray.d) > 0.0, -si.n, si.n)
-                cell = wg.cell_index(world, si.p, n_facing)
-            if dr.hint(use_lights, mode="scalar"):
-                row = lg.light_row(world, cell, flags)
-                cell_row = row == cell  # the vertex is one the light guide serves
-                if dr.hint(compare_lights, mode="scalar"):
-                    row = dr.select(scene_lane, mi.UInt32(world["light_scene_row"]), row)
-                ds, em_weight, light_e = lg.sample_emitter_direction(world, row, si, sampler.next_2d(), active_em)
-                light_tried = active_em  # a failed emitter sample is a record of no light
-            else:
-                # Visibility is tested below, once the BSDF says whether the sample can matter.
-                ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), False, active_em)
-            active_em &= ds.pdf != 0.0
-            wo = si.to_local(ds.d)
-
-            # ------ BSDF: evaluated towards the emitter sample, and sampled, in one call ------
-            # One dispatch over the scene's BSDFs instead of two (eval_pdf, then sample), as
-            # Mitsuba's own path does. (Measured on cornell-box: within the noise, at most a
-            # few percent; the kernel stays 11-15% slower than the C++ path there.)
-            sample1, sample2 = self._guided_numbers(guided_u, depth, sampler, active_next)
-            bsdf_value_em, bsdf_pdf_em, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
-                bsdf_ctx, si, wo, sample1, sample2, active_next)
-            ds, em_weight, active_em = shadow_test(scene, si, ds, em_weight, bsdf_value_em, active_em,
-                                                   every_sample=every_shadow_ray)
-            wo_world = si.to_world(bsdf_sample.wo)   # Next direction (world space)
-            dir_pdf = bsdf_sample.pdf                # ... the density it was drawn with
-            dir_weight = bsdf_weight                 # ... f cos / density
-            dir_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
-            dir_eta = bsdf_sample.eta
-
-            # ------ The world guide: a one-sample mixture with the BSDF (module docstring) ------
-            if dr.hint(use_world, mode="scalar"):
-                smooth = (active_next & mi.has_flag(flags, mi.BSDFFlags.Smooth)
-                          & ~mi.has_flag(flags, mi.BSDFFlags.Delta))
-                # Only BSDFs with a diffuse lobe are guided: a glossy lobe samples itself better
-                # than a world-space histogram can, and the mixture would halve its useful samples.
-                # (Records are kept at every smooth vertex: the light arriving there is the same.)
-                if dr.hint(use_directions, mode="scalar"):  # else the light guide alone
-                    u_sel = sampler.next_1d(active_next)
-                    u_dir = sampler.next_2d(active_next)
-                    guidable = smooth & mi.has_flag(flags, mi.BSDFFlags.Diffuse)
-                    served = guidable & (depth >= world_from) & (depth < world_until)
-                    alpha = dr.select(served, wg.alpha(world, cell, served), 0.0)
-                    if dr.hint(self.world_weight_bound > 0, mode="scalar"):
-                        # The path's guided weight stays within B of BSDF sampling's (docstring).
-                        alpha = dr.minimum(alpha, dr.maximum(1.0 - guide_amp / self.world_weight_bound, 0.0))
-                        guide_amp = guide_amp / (1.0 - alpha)
-                    mixed = alpha > 0.0
-                    pick_guide = mixed & (u_sel < alpha)
-                    d_guide = wg.sample(world, cell, u_dir, R, pick_guide)
-                    f_guide, pdf_bsdf_guide = bsdf.eval_pdf(bsdf_ctx, si, si.to_local(d_guide), pick_guide)
-
-                    # NEE is weighed against the mixture's density at the emitter direction.
-                    bsdf_pdf_em = dr.select(mixed, alpha * wg.pdf(world, cell, ds.d, R, mixed & active_em)
-                                            + (1.0 - alpha) * bsdf_pdf_em, bsdf_pdf_em)
-
-                    wo_world = dr.select(pick_guide, d_guide, wo_world)
-                    f_cos = dr.select(pick_guide, f_guide, bsdf_weight * bsdf_sample.pdf)
-                    pdf_bsdf = dr.select(pick_guide, pdf_bsdf_guide, bsdf_sample.pdf)
-                    pdf_mix = alpha * wg.pdf(world, cell, wo_world, R, mixed) + (1.0 - alpha) * pdf_bsdf
-                    dir_pdf = dr.select(mixed, pdf_mix, dir_pdf)
-                    dir_weight = dr.select(mixed, dr.select(pdf_mix > 0.0, f_cos / pdf_mix, 0.0), dir_weight)
-                    dir_delta &= ~mixed
-                    dir_eta = dr.select(pick_guide, 1.0, dir_eta)  # only Russian roulette reads it
-
-            mis_em = dr.select(ds.delta, 1, mis_weight(ds.pdf, bsdf_pdf_em))
-            Lr_dir = dr.select(active_em, β * mis_em * bsdf_value_em * em_weight, 0)
-            nee_count += dr.select(active_em, 1, 0)
-            nee_zero += dr.select(active_em & dr.all(Lr_dir == 0), 1, 0)
+            v = self._vertex(scene, sampler, world, mode, ray, si, depth, β, prev, guide_amp, guided_u,
+                             active_next, scene_lane)
+            emission_found |= dr.any(v.Le != 0)
+            Lr_dir = dr.select(v.active_em, β * v.mis_em * v.bsdf_value_em * v.em_weight, 0)
+            nee_count += dr.select(v.active_em, 1, 0)
+            nee_zero += dr.select(v.active_em & dr.all(Lr_dir == 0), 1, 0)
 
             # Everything gathered at the first vertex is independent of the guided numbers.
-            L_fixed += dr.select(depth == 0, Le + Lr_dir, 0)
-            L += Le + Lr_dir
+            L_fixed += dr.select(depth == 0, v.Le + Lr_dir, 0)
+            L += v.Le + Lr_dir
 
             # ---------------------- Next vertex ----------------------
-            ray = si.spawn_ray(wo_world)
-            η *= dir_eta
-            β *= dir_weight
+            ray = si.spawn_ray(v.step.wo)
+            η *= v.step.eta
+            β *= v.step.weight
             β *= dr.select(depth == 0, w, 1.0)   # 1/q(u): the whole guided vector's density
+            guide_amp = v.guide_amp
 
-            # ---------------------- World-guide record ----------------------
-            if dr.hint(record_world, mode="scalar"):
-                slot = lane * K + depth
-            if dr.hint(record_directions, mode="scalar"):
-                # Diffuse vertices gain most from a guide proportional to L_i |cos|: the cosine
-                # of the record's direction with the vertex's facing normal goes into the record.
-                cos_dir = dr.abs(dr.dot(n_facing, wo_world))
-                denom = luminance(β) * dir_pdf / dr.maximum(cos_dir, 1e-4)
-                keep = smooth & (depth < K) & (denom > 0.0) & dr.isfinite(denom)
-                dr.scatter(rec_index, cell * (R * R) + wg.direction_bin(wo_world, R), slot, keep)
-                dr.scatter(rec_L, luminance(L), slot, keep)
-                dr.scatter(rec_denom, denom, slot, keep)
-                # The emitter sample is a record too, in its own direction, with its MIS weight: the
-                # two records together are the one-sample MIS estimate of the light arriving at the
-                # vertex. Without it, where NEE carries the direct light (MIS weights the BSDF's
-                # emitter hits down), the guide would never learn where the light is.
-                keep_nee = smooth & (depth < K) & active_em & ~ds.delta
-                dr.scatter(nee_index, cell * (R * R) + wg.direction_bin(ds.d, R), slot, keep_nee)
-                dr.scatter(nee_value, luminance(em_weight) * mis_em * dr.abs(dr.dot(n_facing, ds.d)), slot, keep_nee)
-            if dr.hint(record_world and use_lights, mode="scalar"):
-                # The light guide's record: which emitter, and the direct light it brought
-                # (0 when occluded or missed), whichever strategy carries it in the image.
-                keep_light = light_tried & (depth < K) & cell_row
-                dr.scatter(light_index, cell * world["light_count"] + light_e, slot, keep_light)
-                dr.scatter(light_value, dr.select(active_em, luminance(bsdf_value_em * em_weight), 0.0),
-                           slot, keep_light)
+            # ---------------------- World-guide records ----------------------
+            if dr.hint(mode.record_directions, mode="scalar"):
+                records.add_directions(lane * K + depth, depth, β, L, v, self.world_resolution)
+            if dr.hint(mode.record_lights, mode="scalar"):
+                records.add_light(lane * K + depth, depth, v, world["light_count"])
 
-            prev_si = mi.Interaction3f(si)
-            prev_bsdf_pdf = dir_pdf
-            prev_bsdf_delta = dir_delta
-            prev_nee = nee_here
-            if dr.hint(use_lights, mode="scalar"):
-                prev_light_row = row
-
-            # ---------------------- Russian roulette ----------------------
-            β_max = dr.max(β)
-            active_next &= β_max != 0
-            rr_prob = dr.minimum(β_max * dr.square(η), 0.95)
-            if dr.hint(use_directions and self.world_rr > 0, mode="scalar"):
-                # A path the guide expects to matter survives at least as the guide says: throughput
-                # alone kills the dim paths that are about to reach a bright cell (veach-ajar).
-                rr_prob = dr.maximum(rr_prob, dr.minimum(
-                    wg.survival(world, cell, luminance(β), self.world_rr, active_next), 0.95))
-            rr_active = depth >= self.rr_depth
-            β[rr_active] *= dr.rcp(rr_prob)
-            rr_continue = sampler.next_1d() < rr_prob
-            active_next &= ~rr_active | rr_continue
-
+            prev = _Previous(mi.Interaction3f(si), v.step.pdf, v.step.delta, v.nee_here,
+                             v.light_row if mode.use_lights else prev.light_row)
+            β, active_next = self._russian_roulette(world, v.cell, mode, β, η, depth, sampler, active_next)
             depth[si.is_valid()] += 1
             active = active_next
 
-        out = {}
-        if dr.hint(record_world, mode="scalar"):
+        out = {"L": L, "valid": valid, "record": luminance(L - L_fixed), "zero_path": ~emission_found,
+               "nee_count": nee_count, "nee_zero": nee_zero}
+        if dr.hint(mode.record_world, mode="scalar"):
             out["vertices"] = depth  # the path's vertices: what the learning pass's cost model counts
-        if dr.hint(record_directions, mode="scalar"):
-            out.update(world_index=rec_index, world_L=rec_L, world_denom=rec_denom, L_lum=luminance(L),
-                       world_nee_index=nee_index, world_nee_value=nee_value)
-        if dr.hint(record_world and use_lights, mode="scalar"):
-            out.update(light_index=light_index, light_value=light_value)
-        return {
-            **out,
-            "L": L,
-            "valid": valid,
-            "record": luminance(L - L_fixed),
-            "zero_path": ~emission_found,
-            "nee_count": nee_count,
-            "nee_zero": nee_zero,
-        }
+            out.update(records.outputs(luminance(L)))
+        return out
+
+    def _vertex(self, scene, sampler, world, mode, ray, si, depth, β, prev, guide_amp, guided_u, active_next,
+                scene_lane) -> _Vertex:
+        """What the path finds and samples at the vertex ``si``: the emission its last direction
+        found, the emitter sample (NEE), the BSDF's sample or the world guide's, and the records'
+        inputs. The random numbers are drawn in a fixed order: NEE, the BSDF, the guide's mixture."""
+        bsdf_ctx = mi.BSDFContext()
+        # Emission found by the BSDF sample, weighted against NEE where NEE could have found it.
+        Le = _emission(scene, world, mode, si, prev, β)
+        bsdf = si.bsdf(ray)
+        flags = bsdf.flags()   # read once: NEE, the light guide and the world guide ask it
+
+        # ---------------------- Emitter sampling ----------------------
+        nee_here = self._nee_here(flags, depth)
+        active_em = active_next & nee_here
+        cell = n_facing = smooth = row = cell_row = light_e = None
+        if mode.use_world:
+            # The side of the surface the path arrived on: cells keep front and back apart.
+            n_facing = dr.select(dr.dot(si.n, ray.d) > 0.0, -si.n, si.n)
+            cell = wg.cell_index(world, si.p, n_facing)
+            smooth = active_next & mi.has_flag(flags, mi.BSDFFlags.Smooth) & ~mi.has_flag(flags, mi.BSDFFlags.Delta)
+        if mode.use_lights:  # the cell's distribution selects the emitter
+            row, cell_row, ds, em_weight, light_e = _light_guided_emitter(world, cell, flags, si, sampler,
+                                                                          active_em, scene_lane)
+        else:
+            # Visibility is tested below, once the BSDF says whether the sample can matter.
+            ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), False, active_em)
+        light_tried = active_em  # (the light guide's records: a failed emitter sample brought no light)
+        active_em &= ds.pdf != 0.0
+
+        # ------ BSDF: evaluated towards the emitter sample, and sampled, in one call ------
+        # One dispatch over the scene's BSDFs instead of two (eval_pdf, then sample), as Mitsuba's
+        # own path does. (Measured on cornell-box: within the noise, at most a few percent; the
+        # kernel stays 11-15% slower than the C++ path there.)
+        sample1, sample2 = self._guided_numbers(guided_u, depth, sampler, active_next)
+        bsdf_value_em, bsdf_pdf_em, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
+            bsdf_ctx, si, si.to_local(ds.d), sample1, sample2, active_next)
+        ds, em_weight, active_em = shadow_test(scene, si, ds, em_weight, bsdf_value_em, active_em,
+                                               every_sample=mode.every_shadow_ray)
+        step = _Step(si.to_world(bsdf_sample.wo), bsdf_sample.pdf, bsdf_weight,
+                     mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta), bsdf_sample.eta)
+        # ------ The world guide: a one-sample mixture with the BSDF (module docstring) ------
+        if mode.use_directions:  # (else the light guide alone)
+            step, bsdf_pdf_em, guide_amp = self._mix_with_guide(
+                world, cell, si, bsdf, bsdf_ctx, flags, smooth, depth, sampler, active_next, active_em,
+                ds, bsdf_sample, bsdf_weight, bsdf_pdf_em, guide_amp, step)
+        mis_em = dr.select(ds.delta, 1, mis_weight(ds.pdf, bsdf_pdf_em))
+        return _Vertex(Le=Le, nee_here=nee_here, active_em=active_em, ds=ds, em_weight=em_weight, mis_em=mis_em,
+                       bsdf_value_em=bsdf_value_em, step=step, guide_amp=guide_amp, cell=cell, n_facing=n_facing,
+                       smooth=smooth, light_row=row, cell_row=cell_row, light_e=light_e, light_tried=light_tried)
+
+    def _russian_roulette(self, world, cell, mode, β, η, depth, sampler, active_next):
+        """Mitsuba's rule from ``rr_depth`` on, survival ``min(max(β) η², 0.95)``, and the guide's:
+        (β over the survival probability, the lanes that go on)."""
+        β_max = dr.max(β)
+        active_next &= β_max != 0
+        rr_prob = dr.minimum(β_max * dr.square(η), 0.95)
+        if mode.use_directions and self.world_rr > 0:
+            # A path the guide expects to matter survives at least as the guide says: throughput
+            # alone kills the dim paths that are about to reach a bright cell (veach-ajar).
+            rr_prob = dr.maximum(rr_prob, dr.minimum(
+                wg.survival(world, cell, luminance(β), self.world_rr, active_next), 0.95))
+        rr_active = depth >= self.rr_depth
+        β[rr_active] *= dr.rcp(rr_prob)
+        rr_continue = sampler.next_1d() < rr_prob
+        active_next &= ~rr_active | rr_continue
+        return β, active_next
+
+    def _nee_here(self, flags, depth) -> mi.Bool:
+        """Whether the vertex takes an emitter sample (smooth BSDFs; the paper's protocol skips
+        the first vertex; the BSDF-only baseline none, so its emitter hits keep MIS weight 1)."""
+        nee_here = mi.has_flag(flags, mi.BSDFFlags.Smooth)
+        if not self.nee_first_bounce:
+            nee_here &= depth > 0
+        if not self.emitter_sampling:
+            nee_here = mi.Bool(False)
+        return nee_here
+
+    def _mix_with_guide(self, world, cell, si, bsdf, bsdf_ctx, flags, smooth, depth, sampler, active_next,
+                        active_em, ds, bsdf_sample, bsdf_weight, bsdf_pdf_em, guide_amp, step):
+        """The world guide's one-sample mixture with the BSDF at a vertex (module docstring):
+        (the step drawn from the mixture, NEE's BSDF density replaced by the mixture's, the
+        path's guide amplification so far)."""
+        R = self.world_resolution
+        u_sel = sampler.next_1d(active_next)
+        u_dir = sampler.next_2d(active_next)
+        # Only BSDFs with a diffuse lobe are guided: a glossy lobe samples itself better than a
+        # world-space histogram can, and the mixture would halve its useful samples. (Records
+        # are kept at every smooth vertex: the light arriving there is the same.)
+        guidable = smooth & mi.has_flag(flags, mi.BSDFFlags.Diffuse)
+        served = guidable & (depth >= self.world_from_bounce) & (depth < self.world_from_bounce + self.world_bounces)
+        alpha = dr.select(served, wg.alpha(world, cell, served), 0.0)
+        if self.world_weight_bound > 0:
+            # The path's guided weight stays within B of BSDF sampling's (docstring).
+            alpha = dr.minimum(alpha, dr.maximum(1.0 - guide_amp / self.world_weight_bound, 0.0))
+            guide_amp = guide_amp / (1.0 - alpha)
+        mixed = alpha > 0.0
+        pick_guide = mixed & (u_sel < alpha)
+        d_guide = wg.sample(world, cell, u_dir, R, pick_guide)
+        f_guide, pdf_bsdf_guide = bsdf.eval_pdf(bsdf_ctx, si, si.to_local(d_guide), pick_guide)
+
+        # NEE is weighed against the mixture's density at the emitter direction.
+        bsdf_pdf_em = dr.select(mixed, alpha * wg.pdf(world, cell, ds.d, R, mixed & active_em)
+                                + (1.0 - alpha) * bsdf_pdf_em, bsdf_pdf_em)
+
+        wo_world = dr.select(pick_guide, d_guide, step.wo)
+        f_cos = dr.select(pick_guide, f_guide, bsdf_weight * bsdf_sample.pdf)
+        pdf_bsdf = dr.select(pick_guide, pdf_bsdf_guide, bsdf_sample.pdf)
+        pdf_mix = alpha * wg.pdf(world, cell, wo_world, R, mixed) + (1.0 - alpha) * pdf_bsdf
+        mixed_step = _Step(wo_world, dr.select(mixed, pdf_mix, step.pdf),
+                           dr.select(mixed, dr.select(pdf_mix > 0.0, f_cos / pdf_mix, 0.0), step.weight),
+                           step.delta & ~mixed,
+                           dr.select(pick_guide, 1.0, step.eta))  # (only Russian roulette reads eta)
+        return mixed_step, bsdf_pdf_em, guide_amp
+
+
+def _emission(scene, world, mode, si, prev: _Previous, β) -> mi.Spectrum:
+    """β times the emitted radiance the path's last direction found, MIS-weighted against the
+    emitter sample the previous vertex took where it could have found this emitter (NEE's density:
+    the light guide's row where the light guide selects)."""
+    ds = mi.DirectionSample3f(scene, si=si, ref=prev.si)
+    nee_possible = ~prev.bsdf_delta & prev.nee
+    if mode.use_lights:
+        em_pdf = lg.pdf_emitter_direction(world, prev.light_row, prev.si, ds, nee_possible)
+    else:
+        em_pdf = scene.pdf_emitter_direction(prev.si, ds, nee_possible)
+    return β * mis_weight(prev.bsdf_pdf, em_pdf) * ds.emitter.eval(si)
+
+
+def _light_guided_emitter(world, cell, flags, si, sampler, active_em, scene_lane):
+    """NEE with the light guide: (the light-selection row used, whether it is the vertex's own
+    cell's, the emitter sample, its weight, the emitter chosen). ``scene_lane`` (or None): lanes
+    that select as the scene does, to measure what the guide buys."""
+    row = lg.light_row(world, cell, flags)
+    cell_row = row == cell  # the vertex is one the light guide serves
+    if scene_lane is not None:
+        row = dr.select(scene_lane, mi.UInt32(world["light_scene_row"]), row)
+    ds, em_weight, light_e = lg.sample_emitter_direction(world, row, si, sampler.next_2d(), active_em)
+    return row, cell_row, ds, em_weight, light_e
+
+
+class _Step(NamedTuple):
+    """The path's next direction (world space), the density it was drawn with, f cos / density,
+    whether it was a delta lobe's, and its relative index of refraction."""
+
+    wo: mi.Vector3f
+    pdf: mi.Float
+    weight: mi.Spectrum
+    delta: mi.Bool
+    eta: mi.Float
+
+
+@dataclass
+class _Previous:
+    """The previous vertex, for MIS at this one: where it was, its direction's density and whether
+    delta, whether it took an emitter sample, and the light-selection row it used."""
+
+    si: mi.Interaction3f
+    bsdf_pdf: mi.Float
+    bsdf_delta: mi.Bool
+    nee: mi.Bool
+    light_row: mi.UInt32
+
+
+@dataclass
+class _Vertex:
+    """What :meth:`PSSGuidedIntegrator._vertex` found and sampled at one vertex (None: the kernel
+    mode has no world guide, or no light guide)."""
+
+    Le: mi.Spectrum           # β times the emission found, MIS-weighted
+    nee_here: mi.Bool         # the vertex takes an emitter sample
+    active_em: mi.Bool        # ... and it can contribute (visible, BSDF non-zero)
+    ds: mi.DirectionSample3f  # the emitter sample
+    em_weight: mi.Spectrum    # ... L_e / p, 0 where occluded
+    mis_em: mi.Float          # ... its MIS weight against the BSDF (or mixture) density
+    bsdf_value_em: mi.Spectrum  # f cos towards it
+    step: _Step               # the next direction
+    guide_amp: mi.Float       # product of 1 / (1 - alpha) over the guided vertices so far
+    cell: object              # the world guide's cell, its facing normal, whether the BSDF is smooth
+    n_facing: object
+    smooth: object
+    light_row: object         # the light guide's row, whether it is the cell's own, the emitter chosen
+    cell_row: object
+    light_e: object
+    light_tried: mi.Bool      # an emitter sample was tried (before its density was checked)
+
+
+class _KernelMode(NamedTuple):
+    """The Python-level switches of one kernel (each combination is its own kernel)."""
+
+    use_world: bool          # a world guide is passed
+    use_lights: bool         # ... and its cells choose NEE's emitter
+    use_directions: bool     # ... and directions (else the light guide alone)
+    record_world: bool       # the kernel collects the guide's records (a learning pass)
+    record_directions: bool  # ... directional ones (a pass for the light guide alone keeps none)
+    record_lights: bool      # ... the light guide's
+    compare_lights: bool     # every other lane selects NEE's emitters as the scene does
+    every_shadow_ray: bool   # test every emitter sample's visibility (shadow_test)
+
+    @classmethod
+    def of(cls, integrator, world: dict | None, collect_world: bool) -> _KernelMode:
+        use_world = world is not None
+        use_lights = use_world and "light_prob" in world
+        use_directions = use_world and world["directions"]
+        record_world = use_world and collect_world
+        return cls(use_world=use_world, use_lights=use_lights, use_directions=use_directions,
+                   record_world=record_world, record_directions=record_world and use_directions,
+                   record_lights=record_world and use_lights,
+                   # A learning pass measuring what the light guide buys (frame_guide.py).
+                   compare_lights=record_world and use_lights and world.get("compare_lights", False),
+                   # The learning pass's first iteration measures the frame's zero ratio as it always did.
+                   every_shadow_ray=integrator.every_shadow_ray or (use_world and world.get("every_shadow_ray", False)))
+
+
+class _WorldRecords:
+    """The world guide's records of a learning wavefront: K slots a lane, one per vertex depth."""
+
+    def __init__(self, n: int, K: int, mode: _KernelMode):
+        self.K = K
+        if mode.record_directions:
+            self.index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)      # cell * R^2 + bin, or none
+            self.L = dr.zeros(mi.Float, n * K)                      # luminance of L after the vertex
+            self.denom = dr.zeros(mi.Float, n * K)                  # lum(beta_next) * p(w)
+            self.nee_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)  # the vertex's emitter sample: cell * R^2 + bin
+            self.nee_value = dr.zeros(mi.Float, n * K)              # ... its MIS-weighted L_e V / p
+        self.directions = mode.record_directions
+        if mode.record_lights:
+            self.light_index = dr.full(mi.UInt32, 0xFFFFFFFF, n * K)  # cell * lights + emitter sampled
+            self.light_value = dr.zeros(mi.Float, n * K)              # ... lum(f L_e V / p), no MIS weight
+        self.lights = mode.record_lights
+
+    def add_directions(self, slot, depth, β, L, v: _Vertex, R: int) -> None:
+        """The vertex's directional record, and its emitter sample's (β and L: after the vertex)."""
+        cell, n_facing, smooth, step, ds = v.cell, v.n_facing, v.smooth, v.step, v.ds
+        # Diffuse vertices gain most from a guide proportional to L_i |cos|: the cosine of the
+        # record's direction with the vertex's facing normal goes into the record.
+        cos_dir = dr.abs(dr.dot(n_facing, step.wo))
+        denom = luminance(β) * step.pdf / dr.maximum(cos_dir, 1e-4)
+        keep = smooth & (depth < self.K) & (denom > 0.0) & dr.isfinite(denom)
+        dr.scatter(self.index, cell * (R * R) + wg.direction_bin(step.wo, R), slot, keep)
+        dr.scatter(self.L, luminance(L), slot, keep)
+        dr.scatter(self.denom, denom, slot, keep)
+        # The emitter sample is a record too, in its own direction, with its MIS weight: the two
+        # records together are the one-sample MIS estimate of the light arriving at the vertex.
+        # Without it, where NEE carries the direct light (MIS weights the BSDF's emitter hits
+        # down), the guide would never learn where the light is.
+        keep_nee = smooth & (depth < self.K) & v.active_em & ~ds.delta
+        dr.scatter(self.nee_index, cell * (R * R) + wg.direction_bin(ds.d, R), slot, keep_nee)
+        dr.scatter(self.nee_value, luminance(v.em_weight) * v.mis_em * dr.abs(dr.dot(n_facing, ds.d)), slot, keep_nee)
+
+    def add_light(self, slot, depth, v: _Vertex, light_count: int) -> None:
+        """The light guide's record at a vertex its own cell's row served: which emitter, and the
+        direct light it brought (0 when occluded or missed), whichever strategy carries it."""
+        keep = v.light_tried & (depth < self.K) & v.cell_row
+        dr.scatter(self.light_index, v.cell * light_count + v.light_e, slot, keep)
+        dr.scatter(self.light_value, dr.select(v.active_em, luminance(v.bsdf_value_em * v.em_weight), 0.0), slot, keep)
+
+    def outputs(self, L_lum) -> dict:
+        out = {}
+        if self.directions:
+            out.update(world_index=self.index, world_L=self.L, world_denom=self.denom, L_lum=L_lum,
+                       world_nee_index=self.nee_index, world_nee_value=self.nee_value)
+        if self.lights:
+            out.update(light_index=self.light_index, light_value=self.light_value)
+        return out
 
 
 mi.register_integrator("pss_guided", lambda props: PSSGuidedIntegrator(props))
