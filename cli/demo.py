@@ -6,7 +6,7 @@
 4. prints a summary (time, spp, how often paths found no light before and after guiding learnt);
 5. stops the farm.
 
-Run: ``python -m cli.demo [--frames 12-13] [--spp 128] [--resolution 320x180] [--workers 2]``.
+Run: ``python -m cli.demo [--frames 12-13] [--spp 128] [--res 320x180] [--workers 2]``.
 The farm's own log goes to ``out/farm.log``.
 """
 
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", default="12-13", help="door opening angles in degrees, one per frame")
     parser.add_argument("--spp", type=int, default=128)
-    parser.add_argument("--resolution", default="320x180")
+    parser.add_argument("--res", "--resolution", dest="resolution", default="320x180", help="WIDTHxHEIGHT")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=REPO / "out")
     args = parser.parse_args(argv)

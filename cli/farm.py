@@ -8,7 +8,6 @@ are read when a command starts; options on the command line win over them.
 from __future__ import annotations
 
 import json
-import logging
 import os
 import signal
 import sys
@@ -19,6 +18,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from cli import options as o
 from cli.connection import ApiOption, TokenOption, fail
 from cli.parsing import parse_params, parse_resolution
 from services.settings import get_settings
@@ -148,32 +148,13 @@ def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
 
 def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a folder (zipped for upload)",
                                                 exists=True)],
-           frames: Annotated[str, typer.Option(help='"1-24", "1,3,5"')] = "1",
-           spp: Annotated[Optional[int], typer.Option()] = None,
-           resolution: Annotated[Optional[str], typer.Option(help="WIDTHxHEIGHT (default: the film's)")] = None,
-           max_depth: Annotated[Optional[int], typer.Option()] = None,
-           tile_size: Annotated[Optional[int], typer.Option()] = None,
-           integrator: Annotated[Optional[str], typer.Option(help="pss_guided or path")] = None,
-           guiding: Annotated[Optional[bool], typer.Option("--guiding/--no-guiding")] = None,
-           noise_threshold: Annotated[Optional[float], typer.Option(
-               help="adaptive sampling: a 16x16 region stops below this relative standard error (e.g. 0.02)")] = None,
-           min_spp: Annotated[Optional[int], typer.Option(help="adaptive sampling: samples per pixel before the "
-                                                               "first stop")] = None,
-           reuse: Annotated[Optional[str], typer.Option(help="previous_frame: an animation's frames reuse the "
-                                                             "world guide of their group's first frame")] = None,
-           time_limit: Annotated[Optional[float], typer.Option(
-               help="seconds per frame: each frame renders at the spp that fits (--spp is then the most)")] = None,
-           param: Annotated[Optional[list[str]], typer.Option(help="scene parameter NAME=VALUE (repeatable)")] = None,
+           frames: o.Frames = "1", spp: o.Spp = None, res: o.Res = None, integrator: o.Integrator = None,
+           guiding: o.Guiding = None, preset: o.Preset = None, guide: o.Guide = None, reuse: o.Reuse = None,
+           max_depth: o.MaxDepth = None, tile_size: o.TileSize = None, noise_threshold: o.NoiseThreshold = None,
+           min_spp: o.MinSpp = None, time_limit: o.TimeLimit = None, param: o.Param = None, seed: o.Seed = None,
+           half: o.Half = False, compression: o.Compression = None, aov: o.Aov = None, aov_spp: o.AovSpp = None,
+           denoise: o.Denoise = False,
            priority: Annotated[Optional[str], typer.Option(help="high, normal or low")] = None,
-           half: Annotated[bool, typer.Option(help="half-float colour channels in the EXR (default: the film's "
-                                                   "component_format)")] = False,
-           compression: Annotated[Optional[str], typer.Option(help="EXR compression (zip by default; none, rle, "
-                                                                   "zips, piz, pxr24, b44, b44a, dwaa, dwab)")] = None,
-           seed: Annotated[Optional[str], typer.Option(help="noise seed (default: the job id)")] = None,
-           aov: Annotated[Optional[list[str]], typer.Option("--aov", help="first-hit channel as an EXR layer "
-                                                              "(repeatable): albedo, normal, geo_normal, depth, "
-                                                              "position, uv")] = None,
-           denoise: Annotated[bool, typer.Option(help="also write a layer denoised by Open Image Denoise")] = False,
            spec_json: Annotated[Optional[str], typer.Option("--spec", help="more spec fields as JSON")] = None,
            wait: Annotated[bool, typer.Option(help="follow the job with a progress bar")] = False,
            out: Annotated[Optional[Path], typer.Option(help="download the frames here (implies --wait)")] = None,
@@ -190,22 +171,15 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
 
     spec: dict = json.loads(spec_json) if spec_json else {}
     spec["frames"] = frames
-    options = {"spp": spp, "resolution": parse_resolution(resolution, "--resolution"), "max_depth": max_depth,
+    options = {"spp": spp, "resolution": parse_resolution(res), "max_depth": max_depth,
                "tile_size": tile_size, "integrator": integrator, "priority": priority, "seed": seed,
-               "noise_threshold": noise_threshold, "min_spp": min_spp, "time_limit_s": time_limit}
+               "noise_threshold": noise_threshold, "min_spp": min_spp, "time_limit_s": time_limit,
+               "compression": compression, "aovs": aov or None, "aov_spp": aov_spp,
+               "half": half or None, "denoise": denoise or None}
     spec.update({k: v for k, v in options.items() if v is not None})
-    if half:
-        spec["half"] = True
-    if compression is not None:
-        spec["compression"] = compression
-    if aov:
-        spec["aovs"] = list(aov)
-    if denoise:
-        spec["denoise"] = True
-    if guiding is not None:
-        spec.setdefault("guiding", {})["enabled"] = guiding
-    if reuse is not None:
-        spec.setdefault("guiding", {})["reuse"] = reuse
+    guiding_fields = o.guiding_fields(guiding, preset, reuse, guide)
+    if guiding_fields:
+        spec["guiding"] = {**spec.get("guiding", {}), **guiding_fields}
     if param:
         spec.setdefault("params", {}).update(parse_params(param))
     with farm_client(api_url, token) as client:

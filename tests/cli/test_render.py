@@ -68,7 +68,7 @@ def test_guiding_presets_reach_the_frame(tmp_path):
     # An option given wins over the preset.
     out = tmp_path / "override"
     result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "32", "--out", str(out),
-                                 "--preset", "paper", "--combine", "all"])
+                                 "--preset", "paper", "--guide", "combine=all"])
     assert result.exit_code == 0, result.output
     assert json.loads(read_exr(out / "frame_0000.exr")[1]["pssfarm_guiding"])["combine"] == "all"
 
@@ -79,9 +79,10 @@ def test_bad_input_exits_2_with_a_message(tmp_path):
         (["render", DOOR, "--res", "wide"], "WIDTHxHEIGHT"),
         (["render", DOOR, "--integrator", "bdpt"], "pss_guided or path"),
         (["render", DOOR, "--frames", "5-1"], "frames"),
-        (["render", DOOR, "--guide-prob", "1.5"], "guide_prob"),
-        (["render", DOOR, "--combine", "median"], "combine"),
-        (["render", DOOR, "--adaptive-cost", "0.5"], "adaptive_cost"),
+        (["render", DOOR, "--guide", "guide_prob=1.5"], "guide_prob"),
+        (["render", DOOR, "--guide", "guide_probability=0.3"], "the fields: adaptive"),
+        (["render", DOOR, "--guide", "combine=median"], "combine"),
+        (["render", DOOR, "--guide", "adaptive_cost=0.5"], "adaptive_cost"),
         (["render", DOOR, "--preset", "fast"], "'farm', 'paper' or 'relay'"),
         (["render", DOOR, "--compression", "lzw"], "choose from none, rle"),
         (["render", DOOR, "--reuse", "always"], "'none' or 'previous_frame'"),
