@@ -22,11 +22,13 @@ ENV PATH=/opt/pssfarm/bin:$PATH \
 WORKDIR /app
 # Dependencies first, so code changes do not reinstall Mitsuba.
 COPY pyproject.toml README.m[d] ./
-RUN mkdir -p api services worker cli && touch api/__init__.py services/__init__.py worker/__init__.py cli/__init__.py \
+RUN mkdir -p api services worker compositor cli \
+    && touch api/__init__.py services/__init__.py worker/__init__.py compositor/__init__.py cli/__init__.py \
     && pip install . && pip uninstall -y pssfarm
 COPY api ./api
 COPY services ./services
 COPY worker ./worker
+COPY compositor ./compositor
 COPY cli ./cli
 COPY scenes ./scenes
 RUN pip install --no-deps .

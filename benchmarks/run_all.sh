@@ -21,5 +21,5 @@ $P bench quality --scene scenes/direct/scene.xml --res 128x128 --seconds 10 --re
 $P bench quality --scene $SH/cornell-box/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --variant "$FARM" --out $R/quality-cornell-box
 $P bench quality --scene $SH/staircase2/scene.xml --res 320x180 --seconds 15 --ref-spp 4096 --variant "$BEST" --variant "$FARM" --out $R/quality-staircase2
 $P bench quality --scene $SH/veach-bidir/scene.xml --res 128x128 --seconds 10 --ref-spp 4096 --variant "$BEST" --variant "$FARM" --out $R/quality-veach-bidir
-.venv/bin/python benchmarks/guiding_gain.py --spp 512 --out $R/guiding-gain
+.venv/bin/python benchmarks/experiments/guiding_gain.py --spp 512 --out $R/guiding-gain
 $P bench zero-radiance --scene $SH/veach-ajar/scene.xml --res 160x90 --out $R/zero-radiance-veach-ajar

@@ -1,17 +1,27 @@
 """Markdown tables from benchmarks/results/*: what BENCHMARKS.md quotes.
 
-    .venv/bin/python benchmarks/summarize.py
-    .venv/bin/python benchmarks/summarize.py --runs REV   # equal-time ratios of two runs side by side
+    .venv/bin/python benchmarks/summarize.py                      # every table, printed
+    .venv/bin/python benchmarks/summarize.py --runs REV           # equal-time ratios of two runs side by side
+    .venv/bin/python benchmarks/summarize.py --block NAME         # one generated block, printed
+    .venv/bin/python benchmarks/summarize.py --write BENCHMARKS.md  # rewrite the generated blocks in place
+    .venv/bin/python benchmarks/summarize.py --check BENCHMARKS.md  # exit 1 naming every stale block
 
 ``--runs REV`` reads the results committed at git revision REV as a first run and the
 working tree's as a second, and prints each method's "vs path" in both and their geometric
 mean: one ladder's ratio is noisy (+-10-15% here), two independent runs halve the doubt.
+
+A generated block is the text between ``<!-- summarize:NAME -->`` and ``<!-- /summarize:NAME -->``
+on lines of their own; ``BLOCKS`` names what each one is made from, so a table in the document
+is the committed result files' and cannot drift from them (tests/test_docs.py runs ``--check``).
 """
 
 import argparse
 import json
 import math
+import re
+import statistics
 import subprocess
+import sys
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -46,6 +56,18 @@ def gain_table(path: Path) -> str:
     return "\n".join(lines)
 
 
+def throughput_table(path: Path) -> str:
+    doc = json.loads(path.read_text())
+    lines = [f"**throughput** {Path(doc['scene']).parent.name} {doc['resolution'][0]}x{doc['resolution'][1]}, "
+             f"{doc['spp']} spp, median of {doc['repeats']} warm frames", "",
+             "| method | Msamples/s | vs path | tree share | kernel share | kernels 1st / warm |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for name, m in doc["methods"].items():
+        lines.append(f"| {name} | {m['samples_per_s'] / 1e6:.3f} | {m['vs_path']:.3f} | {100 * m['tree_share']:.1f}% "
+                     f"| {100 * m['kernel_share']:.1f}% | {m['kernels_compiled_first']} / {m['kernels_compiled_warm']} |")
+    return "\n".join(lines)
+
+
 def runs_table(rev: str) -> str:
     lines = [f"| scene | method | vs path, run 1 (`{rev}`) | vs path, run 2 | geometric mean |",
              "|---|---|---:|---:|---:|"]
@@ -65,28 +87,195 @@ def runs_table(rev: str) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
+# --- the blocks BENCHMARKS.md embeds ------------------------------------------------------------
+
+#: The methods of the committed quality ladders, in column order, with their column titles.
+TREE_METHODS = {"unguided": "unguided", "guided": "paper", "unguided_nonee1": "unguided, no NEE 1st",
+                "guided_nonee1": "paper, no NEE 1st", "guided_all": "paper, combine all",
+                "guided_best": "1st bounce, thr. 512", "farm": "farm"}
+
+
+def trees_equal_time() -> str:
+    """One row per committed quality ladder: each method's equal-time ratio to Mitsuba's path."""
+    lines = ["| scene | res | T s | ref spp | " + " | ".join(TREE_METHODS.values()) + " |",
+             "|---|---|---:|---:|" + "---:|" * len(TREE_METHODS)]
+    for path in sorted(RESULTS.glob("quality-*/result.json")):
+        doc = json.loads(path.read_text())
+        cells = []
+        for name in TREE_METHODS:
+            m = doc["methods"].get(name)
+            cells.append("" if m is None or m["vs_path"] is None else f"{m['vs_path']:.2f}")
+        w, h = doc["resolution"]
+        lines.append(f"| {Path(doc['scene']).parent.name} | {w}x{h} | {doc['seconds']:g} | {doc['reference']['spp']} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def trees_gain() -> str:
+    path = RESULTS / "guiding-gain" / "guiding_gain.json"
+    doc = json.loads(path.read_text())
+    configs = list(doc["configs"])
+    lines = ["| scene | unguided relvar | " + " | ".join(configs) + " |",
+             "|---|---:|" + "---:|" * len(configs)]
+    for scene, rows in doc["results"].items():
+        cells = [f"{rows[c]['gain_per_sample']:.2f} ({rows[c]['seconds_vs_unguided']:.2f}x)" for c in configs]
+        lines.append(f"| {scene} | {rows['unguided']['relvar_last']:.4g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _pct(value) -> str:
+    return "n/a" if value is None else f"{100 * value:.2f}%"
+
+
+def trees_zero_radiance() -> str:
+    doc = json.loads((RESULTS / "zero-radiance-veach-ajar" / "zero_radiance.json").read_text())
+    lines = ["| spp | unguided | guided (paper) | guided, 1st collection iteration | reduction "
+             "| paper's Ajar PT | paper's Ajar guided |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]
+    for row in doc["rows"]:
+        paper = ["" if row[k] is None else f"{row[k]:.2f}%" for k in ("paper_ajar_pt", "paper_ajar_ours")]
+        lines.append(f"| {row['spp']} | {_pct(row['unguided'])} | {_pct(row['guided'])} | "
+                     f"{_pct(row.get('guided_first_iteration'))} | {_pct(row.get('reduction'))} | "
+                     f"{paper[0]} | {paper[1]} |")
+    return "\n".join(lines)
+
+
+def kernel_recorded() -> str:
+    """every_scene_recorded.json: per scene, both kernels recorded, unguided pss_guided over path."""
+    doc = json.loads((RESULTS / "every_scene_recorded.json").read_text())
+    rows = [(r["scene"], "yes" if r["path_recorded"] and r["unguided_recorded"] else "**no**", r["ratio"])
+            for r in doc["rows"]]
+    half = (len(rows) + 1) // 2
+    lines = ["| scene | recorded | unguided / path | | scene | recorded | unguided / path |",
+             "|---|---|---:|---|---|---|---:|"]
+    for i in range(half):
+        left = rows[i]
+        right = rows[i + half] if i + half < len(rows) else ("", "", None)
+        lines.append(f"| {left[0]} | {left[1]} | {left[2]:.2f} | | {right[0]} | {right[1]} | "
+                     + ("" if right[2] is None else f"{right[2]:.2f}") + " |")
+    ratios = [r[2] for r in rows]
+    args = doc["args"]
+    lines += ["", f"{len(rows)} scenes at {args['res']}, {args['spp']} spp, median of {args['repeats']} warm "
+                  f"frames each: samples per second {min(ratios):.2f}-{max(ratios):.2f}x `path`'s, "
+                  f"{sum(r[1] == 'yes' for r in rows)} of {len(rows)} scenes recorded."]
+    return "\n".join(lines)
+
+
+def vertex_cost() -> str:
+    """vertex_cost.json: the guided kernel's time per path vertex over path's, per scene, two scenes a row."""
+    doc = json.loads((RESULTS / "vertex_cost.json").read_text())
+    rows = [(r["scene"], f"{r['time_ratio']:.2f}", f"{r['vertex_ratio']:.2f}", f"{r['vertex_cost']:.2f}")
+            for r in doc["rows"]]
+    half = (len(rows) + 1) // 2
+    lines = ["| scene | time ratio | vertex ratio | per vertex | | scene | time ratio | vertex ratio | per vertex |",
+             "|---|---:|---:|---:|---|---|---:|---:|---:|"]
+    for i in range(half):
+        right = rows[i + half] if i + half < len(rows) else ("", "", "", "")
+        lines.append("| " + " | ".join(rows[i]) + " | | " + " | ".join(right) + " |")
+    costs = [r["vertex_cost"] for r in doc["rows"]]
+    args = doc["args"]
+    lines += ["", f"Per vertex: median **{statistics.median(costs):.2f}**, range {min(costs):.2f}-{max(costs):.2f} "
+                  f"({len(costs)} scenes at {args['res']}, {args['spp']} spp, {args['repeats']} timed repeats)."]
+    return "\n".join(lines)
+
+
+def farm_speed() -> str:
+    doc = json.loads((RESULTS / "farm-speed" / "farm_speed.json").read_text())
+    lines = ["| configuration | local s | farm s | ratio |", "|---|---:|---:|---:|"]
+    for name, r in doc["rows"].items():
+        local = f"{r['local_s']:.2f}" if "local_s" in r else ""
+        if "ratio" in r:
+            ratio = f"{r['ratio']:.2f}x local"
+        else:
+            ratio = f"{r['speedup_vs_one_worker']:.2f}x faster than one 1-thread worker"
+        lines.append(f"| {name} | {local} | {r['farm_s']:.2f} | {ratio} |")
+    w, h = doc["resolution"]
+    lines += ["", f"{Path(doc['scene']).parent.name} {w}x{h}, {doc['spp']} spp, {doc['tiles']} tiles, "
+                  f"{doc['cpus']} cores."]
+    return "\n".join(lines)
+
+
+#: Block name -> (the result files it reads, relative to benchmarks/results, and its maker).
+BLOCKS = {
+    "trees-equal-time": ("quality-*/result.json", trees_equal_time),
+    "trees-gain": ("guiding-gain/guiding_gain.json", trees_gain),
+    "trees-zero-radiance": ("zero-radiance-veach-ajar/zero_radiance.json", trees_zero_radiance),
+    "kernel-recorded": ("every_scene_recorded.json", kernel_recorded),
+    "vertex-cost": ("vertex_cost.json", vertex_cost),
+    "farm-speed": ("farm-speed/farm_speed.json", farm_speed),
+}
+
+BLOCK = re.compile(r"^<!-- summarize:(?P<name>[\w-]+) -->\n(?P<body>.*?)^<!-- /summarize:(?P=name) -->$",
+                   re.DOTALL | re.MULTILINE)
+OPENING = re.compile(r"^<!-- summarize:([\w-]+) -->$", re.MULTILINE)
+
+
+def render_blocks(text: str) -> tuple[str, list[str]]:
+    """``text`` with every generated block made afresh, and the names of the blocks that changed.
+
+    Raises ValueError for a block of an unknown name or an opening marker without its closing one."""
+    found = [m.group("name") for m in BLOCK.finditer(text)]
+    unclosed = sorted(set(OPENING.findall(text)) - set(found))
+    if unclosed:
+        raise ValueError(f"no closing <!-- /summarize:NAME --> for: {', '.join(unclosed)}")
+    unknown = sorted(set(found) - set(BLOCKS))
+    if unknown:
+        raise ValueError(f"unknown block(s) {', '.join(unknown)}; known: {', '.join(BLOCKS)}")
+    stale = []
+
+    def fresh(match: re.Match) -> str:
+        name = match.group("name")
+        body = BLOCKS[name][1]() + "\n"
+        if body != match.group("body"):
+            stale.append(name)
+        return f"<!-- summarize:{name} -->\n{body}<!-- /summarize:{name} -->"
+
+    return BLOCK.sub(fresh, text), stale
+
+
+def main() -> int:
     parser = argparse.ArgumentParser(description="Markdown tables of benchmarks/results")
-    parser.add_argument("--runs", metavar="REV", help="also compare with the results committed at REV")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--runs", metavar="REV", help="also compare with the results committed at REV")
+    group.add_argument("--block", metavar="NAME", choices=sorted(BLOCKS), help="print one generated block")
+    group.add_argument("--write", metavar="FILE", type=Path, help="rewrite FILE's generated blocks in place")
+    group.add_argument("--check", metavar="FILE", type=Path,
+                       help="exit 1 if any generated block of FILE differs from the committed results")
     args = parser.parse_args()
     if args.runs:
         print(runs_table(args.runs))
-        return
+        return 0
+    if args.block:
+        print(BLOCKS[args.block][1]())
+        return 0
+    if args.write or args.check:
+        path = args.write or args.check
+        text = path.read_text()
+        try:
+            new, stale = render_blocks(text)
+        except ValueError as error:
+            print(f"{path}: {error}", file=sys.stderr)
+            return 2
+        if args.check:
+            if stale:
+                print(f"{path}: stale generated block(s): {', '.join(stale)} (from benchmarks/results/"
+                      f"{', '.join(BLOCKS[n][0] for n in stale)}); run "
+                      f"`.venv/bin/python benchmarks/summarize.py --write {path}`", file=sys.stderr)
+                return 1
+            print(f"{path}: {len(BLOCK.findall(text))} generated block(s) up to date")
+            return 0
+        if new != text:
+            path.write_text(new)
+        print(f"{path}: rewrote {', '.join(stale) or 'nothing (all up to date)'}")
+        return 0
     for path in sorted(RESULTS.glob("quality-*/result.json")):
         print(quality_table(path), end="\n\n")
     for path in sorted(RESULTS.glob("throughput-*/throughput.json")):
-        doc = json.loads(path.read_text())
-        print(f"**throughput** {Path(doc['scene']).parent.name} {doc['resolution'][0]}x{doc['resolution'][1]}, "
-              f"{doc['spp']} spp, median of {doc['repeats']} warm frames\n")
-        print("| method | Msamples/s | vs path | tree share | kernel share | kernels 1st / warm |")
-        print("|---|---:|---:|---:|---:|---:|")
-        for name, m in doc["methods"].items():
-            print(f"| {name} | {m['samples_per_s'] / 1e6:.3f} | {m['vs_path']:.3f} | {100 * m['tree_share']:.1f}% "
-                  f"| {100 * m['kernel_share']:.1f}% | {m['kernels_compiled_first']} / {m['kernels_compiled_warm']} |")
-        print()
+        print(throughput_table(path), end="\n\n")
     for path in sorted(RESULTS.glob("guiding-gain/guiding_gain.json")):
         print(gain_table(path), end="\n\n")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,7 +1,7 @@
 """``pssfarm bench reference | quality | zero-radiance | throughput``: the benchmarks (see BENCHMARKS.md).
 
 The commands parse options, draw rich progress bars and print tables; the work
-is in ``benchmarks.lib`` (one module per benchmark). Bad input exits with code 2
+is in ``bench`` (one module per benchmark). Bad input exits with code 2
 and a line that says how to fix it. Settings (variant, threads, data folder)
 come from the environment like every other command (``PSSFARM_*``).
 """
@@ -59,8 +59,8 @@ def _progress():
 
 def _run(work):
     """Run ``work()``; bad input (BenchError) becomes a usage error (exit 2), a Mitsuba failure exit 1."""
-    from benchmarks.lib.frames import BenchError
-    from worker.mitsuba_env import VariantError
+    from bench.frames import BenchError
+    from worker.engine.mitsuba_env import VariantError
 
     try:
         return work()
@@ -105,7 +105,7 @@ def reference(
 
     Example: pssfarm bench reference --scene ../shared/scenes/veach-ajar/scene.xml --res 160x90 --spp 16384
     """
-    from benchmarks.lib.reference import get_reference
+    from bench.reference import get_reference
 
     scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     if spp < 1:
@@ -148,9 +148,9 @@ def quality(
     """
     from rich.table import Table
 
-    from benchmarks.lib.frames import base_spec, select_methods
-    from benchmarks.lib.quality import run_quality
-    from benchmarks.lib.reference import get_reference
+    from bench.frames import base_spec, select_methods
+    from bench.quality import run_quality
+    from bench.reference import get_reference
 
     scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     if seconds <= 0:
@@ -210,8 +210,8 @@ def zero_radiance(
 
     Example: pssfarm bench zero-radiance --scene ../shared/scenes/veach-ajar/scene.xml
     """
-    from benchmarks.lib.frames import write_json
-    from benchmarks.lib.zero_radiance import markdown_table, run_zero_radiance
+    from bench.frames import write_json
+    from bench.zero_radiance import markdown_table, run_zero_radiance
 
     scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     spp_values = _int_list(spp_list, "--spp-list")
@@ -249,8 +249,8 @@ def throughput(
     """
     from rich.table import Table
 
-    from benchmarks.lib.frames import base_spec, standard_method, write_json
-    from benchmarks.lib.throughput import farm_job_spec, measure_farm, not_measured, run_throughput
+    from bench.frames import base_spec, standard_method, write_json
+    from bench.throughput import farm_job_spec, measure_farm, not_measured, run_throughput
 
     scene, resolution, params = _scene(scene), parse_resolution(res), parse_params(param)
     if spp < 1 or repeats < 1:

@@ -77,8 +77,8 @@ def worker(threads: Annotated[Optional[int], typer.Option(help="Dr.Jit threads, 
         os.nice(settings.worker_nice)
 
     from services.farm import Farm, NoRedisConfigured
-    from worker.farm_worker import FarmWorker, handle_stop_signals
-    from worker.mitsuba_env import VariantError
+    from worker.farm.process import FarmWorker, handle_stop_signals
+    from worker.engine.mitsuba_env import VariantError
 
     _logging()
     try:
@@ -99,7 +99,7 @@ def compositor() -> None:
 
     Example: PSSFARM_REDIS_URL=redis://127.0.0.1:6379/0 pssfarm compositor
     """
-    from services.compositor_service import Compositor
+    from compositor.service import Compositor
     from services.farm import Farm, NoRedisConfigured
 
     _logging()

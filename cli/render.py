@@ -89,16 +89,16 @@ class _LocalRun:
         self.key_guides: dict = {}  # reuse: the current group's key frame -> its world guide
 
     def renderer(self, frame):
-        from worker.tile_runner import FrameRenderer
+        from worker.engine.tile_runner import FrameRenderer
 
         frame_params = dict(self.params) if frame is None else {**self.params, "frame": str(frame)}
         return FrameRenderer(self.scene, self.spec, frame_params, variant=self.variant, threads=self.threads)
 
     def render_frame(self, frame, bar, out: Path, half: bool, compression: str) -> dict:
         """Render every tile of ``frame`` (None: the scene as it is), write its files; its stats."""
-        from services.compositor import assemble_frame, summarize, write_frame
-        from worker.mitsuba_env import VariantError
-        from worker.tile_runner import SceneError
+        from compositor.assembly import assemble_frame, summarize, write_frame
+        from worker.engine.mitsuba_env import VariantError
+        from worker.engine.tile_runner import SceneError
 
         spec = self.spec
         try:
@@ -114,7 +114,7 @@ class _LocalRun:
         plan = frame_spp = None
         frame_guide = self._reused_guide(renderer, frame, number)
         if spec.time_limit_s is not None:  # one process: the pilot's speed is the frame's
-            from worker.frame_budget import plan_frame
+            from worker.engine.frame_budget import plan_frame
             bar.update(task, description=f"frame {number:04d} (pilot)")
             plan = plan_frame(renderer, (self.job, number), spec.time_limit_s, 1.0, t0)
             frame_spp = plan.spp

@@ -58,7 +58,7 @@ def tile_result(job_id: str, frame: int, tile: int) -> str:
 
 def frame_guide(job_id: str, frame: int) -> str:
     """String: a frame's world guide (``WorldGuide.to_bytes``), learnt once by one worker and
-    read by the others (``world_scope`` frame; worker/shared_frame_guide.py)."""
+    read by the others (``world_scope`` frame; worker/farm/shared_frame_guide.py)."""
     return f"{PREFIX}:job:{job_id}:frame:{frame}:world-guide"
 
 
@@ -68,7 +68,7 @@ def frame_guide_lock(job_id: str, frame: int) -> str:
 
 
 def frame_plan(job_id: str, frame: int) -> str:
-    """String: a frame's time-budget plan (``worker.frame_budget.FramePlan`` JSON: the spp every
+    """String: a frame's time-budget plan (``worker.engine.frame_budget.FramePlan`` JSON: the spp every
     tile of the frame renders at), made once by one worker (``RenderSpec.time_limit_s``)."""
     return f"{PREFIX}:job:{job_id}:frame:{frame}:plan"
 

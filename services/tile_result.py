@@ -15,7 +15,7 @@ import numpy as np
 from services.render_spec import Tile
 
 #: Tile timings that describe the frame, not the tile (every tile of a frame has the same: the film's filter and
-#: relay preset's decision, worker/frame_guide.py): whoever sums tile timings over a frame, or
+#: relay preset's decision, worker/engine/frame_guide.py): whoever sums tile timings over a frame, or
 #: summarises its stats, takes these from one tile.
 FRAME_DECISION_KEYS = ("renders_as", "world_zero_ratio", "light_gain", "direction_gain", "direction_cost",
                        "learning_spp_in_image", "world_guide_reused", "scene_skips", "film_filter",
@@ -30,7 +30,7 @@ class TileResult:
     variance: np.ndarray   # (height, width) float32: variance of each pixel's mean (luminance, box)
     regions: list[dict] = field(default_factory=list)  # one stats record per guiding region
     timings: dict = field(default_factory=dict)        # seconds: compile, render, tree, total
-    # What the compositor adds up (worker/film_filter.py): the film filter's weighted sums of the
+    # What the compositor adds up (worker/engine/film_filter.py): the film filter's weighted sums of the
     # tile's samples over the tile and a margin of ``margin`` pixels on every side, (height + 2
     # margin, width + 2 margin, 3) and (height + 2 margin, width + 2 margin), float32. None: the
     # box filter's, ``rgb`` with weight 1.
@@ -41,7 +41,7 @@ class TileResult:
     # width) and its weighted sums over the block, as rgb and rgb_sum. None: opaque.
     alpha: np.ndarray | None = None
     alpha_sum: np.ndarray | None = None
-    # The AOVs (worker/aov_pass.py): their EXR channel names, their filter-weighted sums over the
+    # The AOVs (worker/engine/aov_pass.py): their EXR channel names, their filter-weighted sums over the
     # block (height + 2 margin, width + 2 margin, channels) and the sums of their weights (their
     # own samples, not the beauty's). None: the job asked for none.
     aov_channels: list[str] | None = None

@@ -1,4 +1,4 @@
-"""The architecture the folders name: api -> services <- worker, the command line on top.
+"""The architecture the folders name: api -> compositor -> services <- worker, the command line on top.
 
 Parsed from the sources (every import statement, lazy ones inside functions too), so a new
 import that crosses the layers fails here rather than in a newcomer's head."""
@@ -15,9 +15,11 @@ ROOT = Path(__file__).resolve().parents[1]
 ALLOWED = {
     "services": set(),
     "worker": {"services"},
-    "api": {"services"},
-    "cli": {"services", "worker", "api", "benchmarks"},
-    "benchmarks": {"services", "worker", "cli"},
+    "compositor": {"services"},
+    "api": {"services", "compositor"},
+    "bench": {"services", "worker", "compositor"},
+    "cli": {"services", "worker", "compositor", "api", "bench"},
+    "benchmarks": {"services", "worker", "compositor", "bench"},
 }
 
 
@@ -94,7 +96,7 @@ def test_no_module_imports_itself_through_others():
 MAX_FUNCTION_LINES = 100
 
 
-@pytest.mark.parametrize("package", ["api", "services", "worker", "cli"])
+@pytest.mark.parametrize("package", ["api", "services", "worker", "compositor", "cli"])
 def test_no_function_is_longer_than_a_screenful_or_two(package):
     long = []
     for path in sorted((ROOT / package).rglob("*.py")):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tests.worker.render_helpers import SCENES
-from worker.mitsuba_env import init_mitsuba
+from worker.engine.mitsuba_env import init_mitsuba
 
 
 @pytest.mark.parametrize("name, params", [

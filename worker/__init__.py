@@ -1,1 +1,1 @@
-"""pssfarm's Mitsuba worker: guiding trees, the guided integrator and the tile runner."""
+"""The Mitsuba worker: the render engine (``worker.engine``) and the farm process around it (``worker.farm``)."""

@@ -14,9 +14,9 @@ from pydantic import ValidationError
 from api.deps import FarmDep, JobDep, get_job, require_token
 from api.schemas import (DEFAULT_FRAMES_PAGE, LIST_FRAMES_PAGE, MAX_FRAMES_PAGE, FrameTilesPublic, JobCreate,
                          JobPublic)
-from services.compositor import frame_paths
+from compositor.assembly import frame_paths
 from services.farm import Farm, job_dir
-from services.frame_maps import frame_maps
+from compositor.frame_maps import frame_maps
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
 from services.render_spec import cropped_film_message, tile_count
 from services.scene_probe import ProbeError, param_set_key, probe_upload
@@ -238,7 +238,7 @@ def frame_spp_map(job: JobDep, farm: FarmDep, frame: int):
 @router.get("/{job_id}/frames/{frame}/stats")
 def frame_stats(job: JobDep, farm: FarmDep, frame: int) -> dict:
     """The frame's statistics: its summary, one object per tile, and where its regions' columns
-    are (``regions``: GET .../regions.npz; services/frame_stats.py says how to read them)."""
+    are (``regions``: GET .../regions.npz; compositor/frame_stats.py says how to read them)."""
     return json.loads(_frame_file(job, farm, frame, "stats").read_text())
 
 
@@ -256,7 +256,7 @@ def frame_regions(job: JobDep, farm: FarmDep, frame: int):
 
 @router.get("/{job_id}/frames/{frame}/maps")
 def frame_heat_maps(job: JobDep, farm: FarmDep, frame: int) -> dict:
-    """The frame's statistics as heat maps (services/frame_maps.py): per tile its time and
+    """The frame's statistics as heat maps (compositor/frame_maps.py): per tile its time and
     samples per pixel, per guiding region its zero-radiance ratio, samples and sampler."""
     return frame_maps(_frame_file(job, farm, frame, "stats"))
 

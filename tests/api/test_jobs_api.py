@@ -235,7 +235,7 @@ def test_a_job_of_billions_of_tiles_is_refused_before_anything_is_built(api):
 def test_a_job_of_ten_thousand_frames_lists_its_frames_a_page_at_a_time(api):
     """GET /jobs/{id} holds one page of frames (1000 unless asked), with the counts of all; the
     pages together are every frame once, in order. The job's whole JSON is 1.26 MB, a page
-    126 KB (benchmarks/job_page_size.py)."""
+    126 KB (benchmarks/experiments/job_page_size.py)."""
     # (Each of the 10,000 frames sets another `frame` parameter, which reaches no file name: the
     # scene's files are checked once, not 10,000 times, 8 s before. The timeout is generous.)
     response = submit(api, {"frames": "1-10000", "spp": 1, "resolution": [32, 18], "tile_size": 32}, timeout=60)
@@ -375,7 +375,7 @@ def test_a_frame_written_before_the_region_columns_still_has_its_maps(redis_url,
 
     from services import keys
     from services.client import FarmClient
-    from services.compositor import frame_paths
+    from compositor.assembly import frame_paths
     from services.farm import job_dir
     from services.imageio import write_exr, write_preview_png
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from benchmarks.lib import metrics
-from benchmarks.lib.frames import BenchError, base_spec, parse_variant, select_methods
+from bench import metrics
+from bench.frames import BenchError, base_spec, parse_variant, select_methods
 
 REF = np.array([[[0.0, 1.0, 2.0], [0.5, 0.25, 4.0]]])  # (1, 2, 3)
 

@@ -143,7 +143,7 @@ def test_reference_is_cached(data_dir):
 
 
 def test_reference_cache_hit_returns_the_same_pixels(data_dir):
-    from benchmarks.lib.reference import get_reference
+    from bench.reference import get_reference
 
     kwargs = dict(spp=16, resolution=(32, 32), params={}, max_depth=None, data_dir=data_dir)
     fresh = get_reference(SCENE, **kwargs)

@@ -110,9 +110,9 @@ def test_render_failure_exits_1(tmp_path):
 
 
 def test_an_animation_reuses_its_key_frames_guide_with_the_pixels_of_the_farms_renderer(tmp_path):
-    from services.compositor import assemble_frame
+    from compositor.assembly import assemble_frame
     from services.render_spec import GuidingSpec, RenderSpec, split_tiles
-    from worker.tile_runner import FrameRenderer
+    from worker.engine.tile_runner import FrameRenderer
 
     out = tmp_path / "out"
     result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "16", "--frames", "3-5",

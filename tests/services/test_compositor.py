@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from services import keys
-from services.compositor import AssemblyError, assemble_frame, frame_paths, write_frame
-from services.compositor_service import Compositor
+from compositor.assembly import AssemblyError, assemble_frame, frame_paths, write_frame
+from compositor.service import Compositor
 from services.farm import job_dir
 from services.imageio import read_exr
 from services.jobs import FrameStatus, JobStatus

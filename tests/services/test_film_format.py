@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from services.imageio import read_exr
-from worker.mitsuba_env import init_mitsuba
+from worker.engine.mitsuba_env import init_mitsuba
 
 mi = init_mitsuba("llvm_ad_rgb", 0)
 

@@ -1,9 +1,9 @@
-"""services.frame_maps: a frame's stats as the monitor's heat-map columns (known answers)."""
+"""compositor.frame_maps: a frame's stats as the monitor's heat-map columns (known answers)."""
 
 import numpy as np
 
-from services.compositor import write_frame
-from services.frame_maps import frame_maps
+from compositor.assembly import write_frame
+from compositor.frame_maps import frame_maps
 
 
 def _maps(tmp_path, width, height, rows):
@@ -46,7 +46,7 @@ def test_a_frame_written_before_the_region_columns_has_the_same_maps(tmp_path):
     and a client's download still work for them."""
     import json
 
-    from services.frame_stats import frame_rows
+    from compositor.frame_stats import frame_rows
 
     rows = [_row(0, 0, 0, 0, 1024, "guided", 0.25, 2.0), _row(0, 0, 1, 16, 1024, "uniform", 0.5, 2.0),
             _row(1, 32, 0, 32, 512, "path", None, 0.5), _row(1, 32, 1, 48, 512, "path", None, 0.5)]

@@ -1,4 +1,4 @@
-"""services.frame_stats: a frame's stats as a small JSON document plus region columns, read back
+"""compositor.frame_stats: a frame's stats as a small JSON document plus region columns, read back
 exactly as the compositor's rows, from frames the tile runner really rendered."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.compositor import assemble_frame, write_frame
-from services.frame_stats import frame_rows, read_columns, read_region_rows, read_stats, split_rows, write_regions
+from compositor.assembly import assemble_frame, write_frame
+from compositor.frame_stats import frame_rows, read_columns, read_region_rows, read_stats, split_rows, write_regions
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 
 DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
@@ -31,7 +31,7 @@ def _same(a, b) -> bool:
 
 @pytest.fixture(scope="module", params=["relay", "farm"])
 def rendered(request):
-    from worker.tile_runner import FrameRenderer
+    from worker.engine.tile_runner import FrameRenderer
 
     spec = RenderSpec(spp=16, resolution=(64, 36), tile_size=32, guiding=GuidingSpec(preset=request.param))
     renderer = FrameRenderer(DOOR_GAP, spec, {"frame": "5"})

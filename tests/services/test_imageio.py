@@ -45,7 +45,7 @@ def test_exr_compression_is_chosen_and_provenance_is_written(tmp_path):
     write_frame's header names the software that rendered it."""
     import OpenEXR
 
-    from services.compositor import write_frame
+    from compositor.assembly import write_frame
     from services.imageio import COMPRESSIONS
 
     rng = np.random.default_rng(1)

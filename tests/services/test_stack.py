@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from services import keys
-from benchmarks.lib.throughput import farm_job_spec, measure_farm
+from bench.throughput import farm_job_spec, measure_farm
 from services.client import FarmClient
 from services.render_spec import RenderSpec
 from tests.conftest import child_env, free_port, pssfarm, start_up
@@ -135,7 +135,7 @@ def test_up_starts_again_a_worker_and_the_redis_that_died_and_the_job_completes(
 
 #: The time limit of the frame below, and how far from it one frame may end. Issue #13's target is
 #: 10%: over repeated frames on this 2-core VM the median is within 5% of the limit and single
-#: frames spread from -11% to +23% (BENCHMARKS.md, benchmarks/time_limit_accuracy.py), so one
+#: frames spread from -11% to +23% (BENCHMARKS.md, benchmarks/experiments/time_limit_accuracy.py), so one
 #: frame here is held to 25%: what a plan that ignored the workers, the guide or the limit misses.
 TIME_LIMIT_S = 30.0
 TIME_TOLERANCE = 0.25

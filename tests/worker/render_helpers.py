@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.lib.metrics import relmse  # noqa: F401 - re-exported for the tests
+from bench.metrics import relmse  # noqa: F401 - re-exported for the tests
 from services.render_spec import RenderSpec, split_tiles
-from worker.accumulate import LUMINANCE
-from worker.tile_runner import FrameRenderer
+from worker.engine.accumulate import LUMINANCE
+from worker.engine.tile_runner import FrameRenderer
 
 REPO = Path(__file__).resolve().parents[2]
 SCENES = REPO / "scenes"

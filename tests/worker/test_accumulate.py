@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from worker.accumulate import LUMINANCE, PixelSums, combine
+from worker.engine.accumulate import LUMINANCE, PixelSums, combine
 
 
 def _sums(values_per_pixel):
@@ -79,7 +79,7 @@ def test_a_band_of_pixels_and_a_selection_of_its_lanes():
 
 
 def test_a_learnt_image_keeps_mean_and_variance_through_float32():
-    from worker.accumulate import LearntImage
+    from worker.engine.accumulate import LearntImage
 
     rng = np.random.default_rng(3)
     first, second = PixelSums(5), PixelSums(5)

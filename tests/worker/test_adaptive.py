@@ -6,12 +6,12 @@ from pydantic import ValidationError
 
 from services.render_spec import GuidingSpec, RenderSpec, Tile
 from tests.worker.render_helpers import SCENES
-from worker.accumulate import PixelSums
-from worker.adaptive import RELMSE_EPSILON, decide
-from worker.guided_samples import draw_guided
-from worker.guiding import KDForest
-from worker.schedule import plan_iterations
-from worker.tile_runner import FrameRenderer
+from worker.engine.accumulate import PixelSums
+from worker.engine.adaptive import RELMSE_EPSILON, decide
+from worker.engine.guided_samples import draw_guided
+from worker.engine.guiding import KDForest
+from worker.engine.schedule import plan_iterations
+from worker.engine.tile_runner import FrameRenderer
 
 DOOR = SCENES / "door-gap" / "scene.xml"
 DIRECT = SCENES / "direct" / "scene.xml"

@@ -1,4 +1,4 @@
-"""Adaptive sampling (worker/adaptive_sampling.py, RenderSpec.noise_threshold): regions stop where
+"""Adaptive sampling (worker/engine/adaptive_sampling.py, RenderSpec.noise_threshold): regions stop where
 their noise is low, the noisy ones take the budget, and the frame agrees with Mitsuba's path."""
 
 from __future__ import annotations
@@ -8,12 +8,12 @@ import pytest
 
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from tests.worker.render_helpers import SCENES, SHARED_SCENES, block_z_scores, render_frame
-from worker.accumulate import PixelSums
+from worker.engine.accumulate import PixelSums
 from types import SimpleNamespace
 
-from worker.adaptive_sampling import region_relative_error, sample_adaptively
-from worker.schedule import plan_iterations
-from worker.tile_runner import FrameRenderer
+from worker.engine.adaptive_sampling import region_relative_error, sample_adaptively
+from worker.engine.schedule import plan_iterations
+from worker.engine.tile_runner import FrameRenderer
 
 Z_MAX = 4.5  # as tests/worker/test_unbiased.py
 

@@ -1,4 +1,4 @@
-"""AOVs (worker/aov_pass.py) and the denoised layer (services/denoise.py).
+"""AOVs (worker/engine/aov_pass.py) and the denoised layer (compositor/denoise.py).
 
 Known answers come from Mitsuba: ``mi.render`` of its ``aov`` integrator with the scene's own film
 is what the farm's tiles, with their margins, must add up to; the denoiser is judged by its error
@@ -9,14 +9,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks.lib.metrics import relmse
-from services.compositor import assemble_frame, write_frame
+from bench.metrics import relmse
+from compositor.assembly import assemble_frame, write_frame
 from services.imageio import read_exr
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from tests.worker.render_helpers import SCENES
-from worker.mitsuba_env import init_mitsuba
+from worker.engine.mitsuba_env import init_mitsuba
 from services.tile_result import TileResult
-from worker.tile_runner import FrameRenderer
+from worker.engine.tile_runner import FrameRenderer
 
 mi = init_mitsuba("llvm_ad_rgb", 0)
 
@@ -153,7 +153,7 @@ def test_the_denoised_layer_has_less_error_than_the_noisy_beauty_and_the_beauty_
 
 
 def test_denoising_a_frame_without_albedo_and_normal_says_what_is_missing(tmp_path):
-    from services.denoise import DenoiseError
+    from compositor.denoise import DenoiseError
 
     rgb = np.ones((4, 4, 3), np.float32)
     with pytest.raises(DenoiseError, match="needs the albedo and normal AOVs.*normal.X"):

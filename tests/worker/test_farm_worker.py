@@ -20,7 +20,7 @@ import redis
 
 from services import keys
 from services.client import FarmAPIError, FarmClient
-from services.compositor import assemble_frame
+from compositor.assembly import assemble_frame
 from services.imageio import read_exr
 from services.jobs import JobStore
 from services.settings import Settings
@@ -153,7 +153,7 @@ def test_two_frame_animation_gives_two_exrs_equal_to_a_one_process_render(farm, 
     assert (Path(farm.settings.data_dir) / "jobs" / job["id"] / "frame_0002.stats.json").is_file()
 
     # The same frame rendered in this process, tile by tile, assembled by the same function.
-    from worker.tile_runner import FrameRenderer
+    from worker.engine.tile_runner import FrameRenderer
 
     record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
     renderer = FrameRenderer(DOOR_GAP, record.frame_spec(2), record.frame_params(2))
@@ -199,7 +199,7 @@ def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_rend
     r = redis.Redis.from_url(farm.redis_url)
     assert r.exists(keys.frame_guide(job["id"], 5)) == 0
 
-    from worker.tile_runner import FrameRenderer
+    from worker.engine.tile_runner import FrameRenderer
 
     record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
     renderer = FrameRenderer(DOOR_GAP, record.frame_spec(5), record.frame_params(5))
@@ -230,7 +230,7 @@ def test_a_worker_waiting_for_a_frame_guide_learns_the_next_frames_and_the_pixel
     job, logs = three_frames_each_guide_learnt_once(farm, guiding, "learn-ahead")
     assert f"job {job['id']} frame 1: learnt frame 2's guide ahead" in logs, farm.log_tail()
 
-    from worker.tile_runner import FrameRenderer
+    from worker.engine.tile_runner import FrameRenderer
 
     record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
     for frame in (1, 2, 3):
@@ -294,7 +294,7 @@ def test_a_time_limited_frame_is_planned_once_and_gives_the_pixels_of_its_plan(f
     assert header["pssfarm_spp"] == spp and header["pssfarm_time_limit_s"] == 6
     assert (channels["spp"] >= spp).all()  # (the learning pass's samples are in the image too)
 
-    from worker.tile_runner import FrameRenderer
+    from worker.engine.tile_runner import FrameRenderer
 
     record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
     renderer = FrameRenderer(DOOR_GAP, record.frame_spec(5), record.frame_params(5))
@@ -318,7 +318,7 @@ def test_frames_that_reuse_a_key_frames_guide_give_the_pixels_of_a_one_process_r
               for f in (1, 2, 3)}
     assert reused == {1: False, 2: True, 3: False}
 
-    from worker.tile_runner import FrameRenderer
+    from worker.engine.tile_runner import FrameRenderer
 
     record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
     key_guide = None

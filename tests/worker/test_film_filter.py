@@ -9,17 +9,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.compositor import assemble_frame
+from compositor.assembly import assemble_frame
 from services.render_spec import GuidingSpec, RenderSpec, Tile, split_tiles
-from worker.mitsuba_env import init_mitsuba
+from worker.engine.mitsuba_env import init_mitsuba
 from services.tile_result import TileResult
 
 mi = init_mitsuba("llvm_ad_rgb", 0)
 
 from services.tile_result import develop  # noqa: E402
-from worker.film_filter import FilmFilter, FilteredSums  # noqa: E402
-from worker.frame_guide import learn_frame_guide  # noqa: E402
-from worker.tile_runner import FrameRenderer  # noqa: E402
+from worker.engine.film_filter import FilmFilter, FilteredSums  # noqa: E402
+from worker.engine.frame_guide import learn_frame_guide  # noqa: E402
+from worker.engine.tile_runner import FrameRenderer  # noqa: E402
 
 FILTERS = ["box", "tent", "gaussian", "mitchell", "catmullrom", "lanczos"]
 

@@ -1,4 +1,4 @@
-"""The time budget's decision (worker/frame_budget.py), against a frame of known costs.
+"""The time budget's decision (worker/engine/frame_budget.py), against a frame of known costs.
 
 ``CostedRenderer`` is a frame whose learning pass and tiles take known times on a clock the test
 owns (a fixed cost per iteration plus a cost per spp, the shape measured on door-gap), so the plan
@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import pytest
 
 from services.render_spec import RenderSpec
-from worker.frame_budget import (AIM, FINISH_MARGIN_S, FIRST_RUNG_SPP, FramePlan, farm_parallelism, largest_spp,
+from worker.engine.frame_budget import (AIM, FINISH_MARGIN_S, FIRST_RUNG_SPP, FramePlan, farm_parallelism, largest_spp,
                                  line, plan_frame)
 
 

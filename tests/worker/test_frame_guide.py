@@ -1,4 +1,4 @@
-"""A frame's world guide (worker/frame_guide.py, worker/shared_frame_guide.py): its schedule, its
+"""A frame's world guide (worker/engine/frame_guide.py, worker/farm/shared_frame_guide.py): its schedule, its
 determinism, and one learning per frame across workers sharing a real Redis."""
 
 from __future__ import annotations
@@ -11,11 +11,11 @@ import pytest
 import redis
 
 from services import keys
-from services.compositor import assemble_frame, summarize
+from compositor.assembly import assemble_frame, summarize
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
-from worker.frame_guide import learn_frame_guide, learn_schedule, learn_spp
-from worker.shared_frame_guide import SharedFrameGuides
-from worker.tile_runner import FrameRenderer
+from worker.engine.frame_guide import learn_frame_guide, learn_schedule, learn_spp
+from worker.farm.shared_frame_guide import SharedFrameGuides
+from worker.engine.tile_runner import FrameRenderer
 from tests.worker.render_helpers import SCENES
 
 DOOR_GAP = SCENES / "door-gap" / "scene.xml"
@@ -190,7 +190,7 @@ def test_the_measurement_is_for_frame_scoped_guides():
 
 
 def test_a_measured_learning_pass_decides_after_one_sample_per_pixel():
-    from worker.frame_guide import measured_schedule
+    from worker.engine.frame_guide import measured_schedule
 
     assert measured_schedule(128) == [1, 18, 36, 73]
     assert measured_schedule(8) == [1, 1, 2, 4]
@@ -246,7 +246,7 @@ def reuse_renderer(frame: int, **guiding):
 
 
 def test_a_reused_guide_is_its_key_frames_refreshed_over_the_frame_with_the_same_bits_on_any_worker():
-    from worker.frame_guide import refresh_frame_guide
+    from worker.engine.frame_guide import refresh_frame_guide
 
     key_renderer, renderer = reuse_renderer(4), reuse_renderer(5)
     key = learn_frame_guide(key_renderer, ("seed", 4), 16, key_frame=True)
@@ -284,7 +284,7 @@ def test_a_reused_guide_is_its_key_frames_refreshed_over_the_frame_with_the_same
 
 
 def test_a_guide_of_another_layout_or_scene_is_refused_when_seeding():
-    from worker.guiding.world_guide import GridLayout
+    from worker.engine.guiding.world_guide import GridLayout
 
     renderer = reuse_renderer(5)
     key = learn_frame_guide(renderer, ("seed", 5), 16, key_frame=True)
@@ -305,7 +305,7 @@ def test_a_groups_key_frame_may_be_its_middle_one():
 
 
 def test_the_directions_cost_is_counted_from_the_two_halves_vertices():
-    from worker.frame_guide import direction_cost
+    from worker.engine.frame_guide import direction_cost
 
     assert direction_cost(np.array([300, 200]), 1.35) == pytest.approx(1.35 * 1.5)
     assert direction_cost(np.array([200, 200]), 1.2) == pytest.approx(1.2)
@@ -315,7 +315,7 @@ def test_the_directions_cost_is_counted_from_the_two_halves_vertices():
 def test_a_directional_frame_keeps_its_guide_only_where_the_measured_efficiency_pays():
     """After learning, a measuring pass draws from the learnt guide with its odd lanes the plain path
     tracer; the frame keeps the directions iff gain >= world_min_efficiency x cost
-    (worker/frame_guide.py). door-gap through its gap: the guide measures a gain; a bar no guide
+    (worker/engine/frame_guide.py). door-gap through its gap: the guide measures a gain; a bar no guide
     can pass drops it, and the frame renders with Mitsuba's path, every learning sample in its
     image."""
     def learn(min_efficiency):

@@ -3,8 +3,8 @@
 import numpy as np
 from scipy import stats
 
-from worker.guided_samples import draw_guided
-from worker.guiding import KDForest
+from worker.engine.guided_samples import draw_guided
+from worker.engine.guiding import KDForest
 
 
 def _trained_forest(num_trees=4, dims=2):

@@ -13,8 +13,8 @@ import pytest
 
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from tests.worker.render_helpers import SCENES, SHARED_SCENES, block_z_scores, render_frame
-from worker.accumulate import LUMINANCE
-from worker.tile_runner import FrameRenderer
+from worker.engine.accumulate import LUMINANCE
+from worker.engine.tile_runner import FrameRenderer
 
 Z_MAX = 4.5
 MANY_LIGHTS = SCENES / "many-lights" / "scene.xml"
@@ -86,7 +86,7 @@ def test_a_light_guide_from_bytes_renders_the_same_bits():
 
 # ------------------------------------------- does the light guide pay for the frame? ---
 def _learnt(scene, res, spp, **guiding):
-    from worker.frame_guide import learn_frame_guide
+    from worker.engine.frame_guide import learn_frame_guide
 
     renderer = FrameRenderer(scene, RenderSpec(spp=spp, resolution=res, tile_size=32,
                                                guiding=GuidingSpec(**guiding)))
@@ -152,7 +152,7 @@ def test_a_light_guide_frame_adds_its_guided_learning_samples_to_the_image():
     guided samples to every pixel with count weights (not the unguided first iteration, nor the
     measuring iteration's lanes that selected as the scene does); the tiles' own samples do not
     change. The mean stays path's (test_agrees_with_native_path renders these frames)."""
-    from worker.frame_guide import learn_schedule
+    from worker.engine.frame_guide import learn_schedule
 
     _skip_if_absent(MANY_LIGHTS)
     renderer, guide = _learnt(MANY_LIGHTS, RES, SPP, world_cells=64)

@@ -9,9 +9,9 @@ import sys
 
 import pytest
 
-from worker.mitsuba_env import VariantError, find_libllvm
+from worker.engine.mitsuba_env import VariantError, find_libllvm
 
-START = "from worker.mitsuba_env import init_mitsuba; init_mitsuba({variant!r}); print('started')"
+START = "from worker.engine.mitsuba_env import init_mitsuba; init_mitsuba({variant!r}); print('started')"
 
 
 def _start(variant, **env):

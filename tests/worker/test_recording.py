@@ -1,4 +1,4 @@
-"""Frozen recording with several scenes loaded in one process (worker/live_scenes.py).
+"""Frozen recording with several scenes loaded in one process (worker/engine/live_scenes.py).
 
 A traced virtual call over BSDFs dispatches over every BSDF of the process; a frozen function
 reaches only what its inputs lead to. A second loaded scene whose unreferenced BSDF (an unnamed
@@ -12,8 +12,8 @@ import pytest
 
 from services.render_spec import GuidingSpec, RenderSpec, Tile
 from tests.worker.render_helpers import SHARED_SCENES
-from worker import live_scenes
-from worker.tile_runner import FrameRenderer
+from worker.engine import live_scenes
+from worker.engine.tile_runner import FrameRenderer
 
 REPRO = SHARED_SCENES / "freeze-repro" / "scene.xml"
 TORUS = SHARED_SCENES / "torus" / "scene.xml"

@@ -1,4 +1,4 @@
-"""Work a scene cannot use is skipped (worker/scene_features.py): tiles that see only the
+"""Work a scene cannot use is skipped (worker/engine/scene_features.py): tiles that see only the
 background, frames with nothing to guide. Each skip is exact: checked against rays and pixels."""
 
 from __future__ import annotations
@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.compositor import assemble_frame, summarize
+from compositor.assembly import assemble_frame, summarize
 from services.render_spec import RenderSpec, split_tiles
-from worker.scene_features import frustum_misses_box
-from worker.tile_runner import FrameRenderer
+from worker.engine.scene_features import frustum_misses_box
+from worker.engine.tile_runner import FrameRenderer
 
 SCENE = """<scene version="3.0.0">
   <sensor type="perspective">

@@ -23,12 +23,12 @@ FLOOR_AND_TWO_LIGHTS = """<scene version="3.0.0">
 
 
 def test_only_samples_the_bsdf_can_use_are_tested_and_the_contribution_is_unchanged(tmp_path):
-    from worker.mitsuba_env import init_mitsuba
+    from worker.engine.mitsuba_env import init_mitsuba
 
     mi = init_mitsuba("llvm_ad_rgb", 0)
     import drjit as dr
 
-    from worker.integrators.pss_guided import shadow_test
+    from worker.engine.integrators.pss_guided import shadow_test
 
     path = tmp_path / "scene.xml"
     path.write_text(FLOOR_AND_TWO_LIGHTS)
@@ -64,10 +64,10 @@ def test_the_kernel_gives_the_pixels_of_the_test_of_every_sample():
     samples' terms are exact zeros, the others are computed in another order) as with every
     shadow ray cast, on a scene with a light inside a closed box."""
     from tests.worker.render_helpers import SCENES
-    from worker.mitsuba_env import init_mitsuba
+    from worker.engine.mitsuba_env import init_mitsuba
 
     mi = init_mitsuba("llvm_ad_rgb", 0)
-    import worker.integrators.pss_guided  # noqa: F401 - registers pss_guided
+    import worker.engine.integrators.pss_guided  # noqa: F401 - registers pss_guided
 
     scene = mi.load_file(str(SCENES / "direct" / "scene.xml"), resx=32, resy=32)
     images = [np.array(mi.render(scene, spp=8, seed=seed, integrator=mi.load_dict(

@@ -1,4 +1,4 @@
-"""The farm's one-maker-per-value rule for frame guides (worker/shared_frame_guide.py), on a real
+"""The farm's one-maker-per-value rule for frame guides (worker/farm/shared_frame_guide.py), on a real
 Redis: a worker that finds the lock taken does other work once (``meanwhile``), then waits;
 learning ahead (``wait=False``) never waits and never makes what another worker is making."""
 
@@ -9,7 +9,7 @@ import time
 
 import redis
 
-from worker.shared_frame_guide import SharedFrameGuides
+from worker.farm.shared_frame_guide import SharedFrameGuides
 
 
 def guides(redis_url: str, name: str) -> SharedFrameGuides:

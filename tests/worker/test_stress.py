@@ -51,7 +51,7 @@ def test_hostile_scenes_stay_finite(tmp_path, name, max_depth):
     assert np.isfinite(rgb).all() and np.isfinite(var).all()
     assert (rgb >= 0).all() and (var >= 0).all()
     for res in results:
-        if name == "all-black":  # no emitter: nothing to guide, Mitsuba's path (worker/scene_features.py)
+        if name == "all-black":  # no emitter: nothing to guide, Mitsuba's path (worker/engine/scene_features.py)
             assert res.timings["scene_skips"] == ["guiding and NEE: the scene has no emitter"]
             continue
         for region in res.regions:

@@ -22,7 +22,7 @@ from services.queue import SubmitOutcome
 from tests.conftest import free_port
 from tests.services.farm_helpers import fake_result, make_record
 from tests.services.test_queue import take
-from worker.farm_worker import FarmWorker
+from worker.farm.process import FarmWorker
 
 
 def _redis_server(port: int, folder) -> subprocess.Popen:

@@ -14,7 +14,7 @@ import pytest
 
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from tests.worker.render_helpers import SCENES
-from worker.tile_runner import FrameRenderer
+from worker.engine.tile_runner import FrameRenderer
 
 
 def _png(path, size: int, seed: int, channels: int = 1) -> None:
@@ -124,7 +124,7 @@ def test_a_scene_dr_freeze_cannot_record_renders_unfrozen_with_the_same_bits(tmp
     that its ``traverse`` does not list (only ``to_world``), so ``dr.freeze`` meets a variable
     "created before recording was started, but not specified as an input". The tracer falls back
     to the unfrozen trace once, with a warning, and the pixels are those of an unfrozen renderer."""
-    from worker.wavefront import _trace_body
+    from worker.engine.wavefront import _trace_body
 
     scene = tmp_path / "orthographic.xml"
     scene.write_text(ORTHOGRAPHIC)

@@ -5,8 +5,8 @@ import pytest
 
 from services.render_spec import GuidingSpec, RenderSpec, Tile, split_tiles
 from tests.worker.render_helpers import SCENES
-from worker.schedule import plan_iterations
-from worker.tile_runner import FrameRenderer, SceneError
+from worker.engine.schedule import plan_iterations
+from worker.engine.tile_runner import FrameRenderer, SceneError
 
 DOOR = SCENES / "door-gap" / "scene.xml"
 
@@ -86,7 +86,7 @@ def test_a_resolution_renders_the_scene_as_if_its_film_had_that_size():
     (within 30%); the square view squeezed into 2:1 would miss by far more."""
     import mitsuba as mi
 
-    from benchmarks.lib.metrics import relmse
+    from bench.metrics import relmse
 
     direct = SCENES / "direct" / "scene.xml"
     renderer = FrameRenderer(direct, RenderSpec(resolution=(32, 16), spp=256, tile_size=8, integrator="path",
@@ -256,7 +256,7 @@ def test_an_interrupted_tile_stops_before_its_next_wavefront_and_the_renderer_re
     """FrameRenderer.interruptible: the check runs before every wavefront (the relay's frame
     learning pass included); True stops the work there, and outside the block the same renderer
     renders the same bits as one never interrupted."""
-    from worker.wavefront import WavefrontInterrupted
+    from worker.engine.wavefront import WavefrontInterrupted
 
     spec = RenderSpec(spp=32, resolution=(64, 36), tile_size=32,
                       guiding=GuidingSpec(preset=preset, collect_iterations=4, collect_fraction=0.5))

@@ -49,16 +49,16 @@ def _native(scene, res, params, spp):
                              world_min_records=4, world_alpha=0.8, collect_fraction=0.25), id="world-from-bounce-0"),
     pytest.param(GuidingSpec(preset="relay", world_scope="tile", world_cells=8, world_min_records=4,
                              adaptive_cost=1.0), id="relay-tile-adaptive"),
-    # Every tile starts from the frame's guide, learnt before them (worker/frame_guide.py).
+    # Every tile starts from the frame's guide, learnt before them (worker/engine/frame_guide.py).
     # (world_auto off: these must sample the guide even where the frame would not need it.)
     pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, adaptive_cost=1.0,
                              world_auto=False), id="relay-frame-guide"),
     pytest.param(GuidingSpec(preset="relay", pss_trees=False, adaptive=False, world_cells=8, world_min_records=4,
                              world_alpha=0.8, world_auto=False), id="frame-guide-from-bounce-0"),
     # The relay preset as it is: door-gap keeps the frame's guide, direct and mitsuba-cbox
-    # render as the farm preset (worker/frame_guide.py).
+    # render as the farm preset (worker/engine/frame_guide.py).
     pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4), id="relay-auto"),
-    # ... deciding the directions by their measured efficiency (worker/frame_guide.py): the
+    # ... deciding the directions by their measured efficiency (worker/engine/frame_guide.py): the
     # measuring iteration's BSDF lanes reach the image of a frame that drops the guide.
     pytest.param(GuidingSpec(preset="relay", world_cells=8, world_min_records=4, world_min_efficiency=1.0),
                  id="relay-measured"),
@@ -90,7 +90,7 @@ def test_a_frame_that_reuses_another_frames_guide_agrees_with_native_path():
     # door-gap's door swings with `frame`: frame 6 draws from frame 3's guide (its key frame,
     # GuidingSpec.reuse), refreshed over frame 6. Any fixed guide keeps the estimator unbiased.
     from tests.worker.render_helpers import SCENES
-    from worker.tile_runner import FrameRenderer
+    from worker.engine.tile_runner import FrameRenderer
     from services.render_spec import split_tiles
 
     scene, res, spp = SCENES / "door-gap" / "scene.xml", (64, 36), 512

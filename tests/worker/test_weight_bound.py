@@ -1,4 +1,4 @@
-"""The world guide's weight bound (``world_weight_bound``, worker/integrators/pss_guided.py).
+"""The world guide's weight bound (``world_weight_bound``, worker/engine/integrators/pss_guided.py).
 
 Known answers: a bound of 1 leaves the guide no room at all (every vertex is BSDF-sampled, the
 same bits as a guide probability of 0), a bound no path reaches changes no bit, and a bound in
@@ -8,7 +8,7 @@ import pytest
 
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from tests.worker.render_helpers import SCENES
-from worker.tile_runner import FrameRenderer
+from worker.engine.tile_runner import FrameRenderer
 
 DOOR_GAP = SCENES / "door-gap" / "scene.xml"
 

@@ -1,4 +1,4 @@
-"""Functional tests of worker.guiding.KDForest: API, validation, numerics,
+"""Functional tests of worker.engine.guiding.KDForest: API, validation, numerics,
 memory bounds, bit-exact sample/pdf agreement, batching.
 
 Statistical tests (chi-square, normalisation, unbiasedness) are in
@@ -8,8 +8,8 @@ test_kdforest_statistics.py.  All tests use fixed seeds.
 import numpy as np
 import pytest
 
-from worker.guiding import KDForest
-from worker.guiding import kdtree_kernels as kern
+from worker.engine.guiding import KDForest
+from worker.engine.guiding import kdtree_kernels as kern
 
 F32_BELOW_ONE = np.nextafter(np.float32(1.0), np.float32(0.0))
 F64_BELOW_ONE = np.nextafter(1.0, 0.0)
@@ -489,7 +489,7 @@ def test_zero_records_can_be_kept_out_of_the_split_counts():
 def test_multithreaded_sampling_gives_the_same_bits_as_one_thread():
     # Above PARALLEL_CHUNK samples the forest uses the prange drivers; chunks of independent
     # samples must come back exactly as the single-threaded kernels give them.
-    from worker.guiding import kdtree_kernels as kern
+    from worker.engine.guiding import kdtree_kernels as kern
 
     rng = np.random.default_rng(11)
     n = 3 * kern.PARALLEL_CHUNK + 17

@@ -1,4 +1,4 @@
-"""Statistical tests of worker.guiding.KDForest: the samples follow the
+"""Statistical tests of worker.engine.guiding.KDForest: the samples follow the
 density that pdf reports (chi-square), the density is normalised, and the
 guided estimator is unbiased.
 
@@ -12,7 +12,7 @@ import pytest
 from scipy.special import erf
 from scipy.stats import chi2
 
-from worker.guiding import KDForest
+from worker.engine.guiding import KDForest
 
 P_VALUE_MIN = 0.01   # chi-square goodness of fit threshold
 MIN_EXPECTED = 5.0   # cells expecting fewer samples are merged into one bin

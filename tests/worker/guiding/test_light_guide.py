@@ -1,4 +1,4 @@
-"""The light guide (worker/guiding/light_guide.py and its kernel twin): emitter selection per
+"""The light guide (worker/engine/guiding/light_guide.py and its kernel twin): emitter selection per
 cell is a distribution with a defensive floor, alias sampling follows it, it learns which
 light lights a cell, and the kernel's NEE density is the one MIS is given.
 
@@ -13,8 +13,8 @@ import pytest
 from scipy import stats
 
 from tests.worker.render_helpers import SCENES
-from worker.guiding.light_guide import LightGuide
-from worker.guiding.world_guide import ORIENTATIONS, GridLayout, WorldGuide
+from worker.engine.guiding.light_guide import LightGuide
+from worker.engine.guiding.world_guide import ORIENTATIONS, GridLayout, WorldGuide
 
 MANY_LIGHTS = SCENES / "many-lights" / "scene.xml"
 
@@ -112,15 +112,15 @@ def test_a_world_guide_with_lights_travels_as_bytes():
 def many_lights():
     if not MANY_LIGHTS.exists():
         pytest.skip("scenes/many-lights is missing")
-    from worker.mitsuba_env import init_mitsuba
+    from worker.engine.mitsuba_env import init_mitsuba
 
     mi = init_mitsuba("llvm_ad_rgb", 0)
     return mi, mi.load_file(str(MANY_LIGHTS), optimize=False)
 
 
 def _kernel_world(mi, scene, guide):
-    from worker.integrators import light_guide_kernel as lg
-    from worker.wavefront import _jit_float, _jit_uint
+    from worker.engine.integrators import light_guide_kernel as lg
+    from worker.engine.wavefront import _jit_float, _jit_uint
 
     keep: list = []
     return lg.kernel_inputs(lg.EmitterTable.of(scene), guide.arrays, keep, _jit_float, _jit_uint), keep
@@ -128,7 +128,7 @@ def _kernel_world(mi, scene, guide):
 
 def test_kernel_selection_matches_the_reference(many_lights):
     mi, scene = many_lights
-    from worker.integrators import light_guide_kernel as lg
+    from worker.engine.integrators import light_guide_kernel as lg
 
     count = len(scene.emitters())
     guide, rng = random_lights(seed=5, count=count)
@@ -151,7 +151,7 @@ def test_the_nee_density_is_the_one_mis_is_given(many_lights):
     """pdf_emitter_direction (what the BSDF's emitter hits are weighed with) equals the density
     sample_emitter_direction drew with, for every area light; the weight is L_e / pdf."""
     mi, scene = many_lights
-    from worker.integrators import light_guide_kernel as lg
+    from worker.engine.integrators import light_guide_kernel as lg
 
     count = len(scene.emitters())
     guide, rng = random_lights(seed=6, count=count)
@@ -179,7 +179,7 @@ def test_only_vertices_with_a_diffuse_lobe_use_their_cell(many_lights):
     """Glossy and other vertices select as the scene does (the scene row): a cell's mean over
     its vertices could starve the light a glossy lobe needs (light_guide.py)."""
     mi, scene = many_lights
-    from worker.integrators import light_guide_kernel as lg
+    from worker.engine.integrators import light_guide_kernel as lg
 
     guide, _ = random_lights(seed=7, count=len(scene.emitters()))
     world, _ = _kernel_world(mi, scene, guide)
@@ -191,7 +191,7 @@ def test_only_vertices_with_a_diffuse_lobe_use_their_cell(many_lights):
 
 def test_the_light_guide_serves_scenes_of_two_to_sixty_four_emitters(tmp_path):
     from services.render_spec import GuidingSpec, RenderSpec
-    from worker.tile_runner import FrameRenderer
+    from worker.engine.tile_runner import FrameRenderer
 
     def scene_with(lights: int):
         emitters = "".join(f'<emitter type="point"><point name="position" x="{i * 0.1}" y="1" z="0"/></emitter>'
@@ -214,7 +214,7 @@ def test_the_light_guide_serves_scenes_of_two_to_sixty_four_emitters(tmp_path):
 def _meter_with(rng, width, height, spp, scene_sd, guided_sd, mean=1.0):
     """A GainMeter fed Gaussian samples: odd lanes (scene selection) with standard deviation
     ``scene_sd``, even lanes with ``guided_sd``, around one mean per pixel."""
-    from worker.guiding.gain_meter import GainMeter
+    from worker.engine.guiding.gain_meter import GainMeter
 
     meter = GainMeter(width, height)
     pixels = np.repeat(np.arange(width * height), spp)
@@ -235,7 +235,7 @@ def test_the_gain_meter_reads_the_ratio_of_the_two_halves_variances():
     # Equal halves read 1; a meter that saw nothing reads nan (no frame decides from that).
     same, pixels, lum = _meter_with(rng, 40, 20, 100, scene_sd=1.0, guided_sd=1.0)
     assert same.gain(np.bincount(pixels, weights=lum) / 100) == pytest.approx(1.0, rel=0.05)
-    from worker.guiding.gain_meter import GainMeter
+    from worker.engine.guiding.gain_meter import GainMeter
     assert np.isnan(GainMeter(4, 4).gain(np.zeros(16)))
 
 
@@ -243,7 +243,7 @@ def test_the_gain_meter_weighs_pixels_as_relmse_does():
     """A dark pixel's noise weighs more than the same noise on a bright one: the scene half has
     4x the variance on the dark pixels only; weighted as relMSE weighs, the dark pixels rule and
     the gain reads about 4 (the plain ratio of the variance sums would read 2.5)."""
-    from worker.guiding.gain_meter import GainMeter
+    from worker.engine.guiding.gain_meter import GainMeter
 
     rng = np.random.default_rng(12)
     width, height, spp = 40, 20, 64
@@ -261,7 +261,7 @@ def test_the_gain_meter_weighs_pixels_as_relmse_does():
 
 def test_one_firefly_does_not_decide_the_gain():
     """Equal halves and one sample of 10^4 on a scene lane: uncapped it would read about 2,000."""
-    from worker.guiding.gain_meter import GainMeter
+    from worker.engine.guiding.gain_meter import GainMeter
 
     rng = np.random.default_rng(13)
     _, pixels, lum = _meter_with(rng, 40, 20, 64, scene_sd=1.0, guided_sd=1.0)

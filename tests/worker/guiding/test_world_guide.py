@@ -1,4 +1,4 @@
-"""The world-space guide (worker/guiding/world_guide.py and its kernel twin): layout, equal-area
+"""The world-space guide (worker/engine/guiding/world_guide.py and its kernel twin): layout, equal-area
 bins, alias sampling against its pdf (chi-square), normalisation, and what it learns.
 
 Tolerances: chi-square tests at significance 1e-4 (fixed seeds, so deterministic); Monte Carlo
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from worker.guiding.world_guide import (ORIENTATIONS, GridLayout, WorldGuide, direction_to_bin,
+from worker.engine.guiding.world_guide import (ORIENTATIONS, GridLayout, WorldGuide, direction_to_bin,
                                         square_to_direction)
 
 
@@ -135,11 +135,11 @@ def test_bad_records_are_dropped():
 
 
 def test_kernel_matches_the_reference_implementation():
-    from worker.mitsuba_env import init_mitsuba
+    from worker.engine.mitsuba_env import init_mitsuba
 
     mi = init_mitsuba("llvm_ad_rgb", 0)
-    from worker.integrators import world_guide_kernel as wg
-    from worker.wavefront import _jit_float, _jit_uint
+    from worker.engine.integrators import world_guide_kernel as wg
+    from worker.engine.wavefront import _jit_float, _jit_uint
 
     guide, rng = random_guide(seed=11, resolution=16, records=20_000, cells=27)
     n = 50_000

@@ -1,0 +1,430 @@
+"""One world-space guide per frame, learnt before its tiles and shared by all of them.
+
+A grid cell of the world guide sees the light that reaches it through every pixel of the frame,
+not only through one tile's, so a tile's own collection paths are too few to learn it from (the
+per-sample gain grows with the area learnt over: BENCHMARKS.md). With ``world_scope`` "frame"
+a learning pass traces the whole frame first, with no PSS trees:
+
+    learning iterations that double (a seventh of ``world_learn_fraction * spp`` first, the
+    last takes the rest), each over the whole frame, with the guide built from all records
+    so far (Mueller et al. 2017's doubling iterations)
+
+and every tile then samples that guide as it is (its own collection paths train its PSS trees
+only). Learning samples whose variance per sample is close to the tiles' also reach the image
+with count weights (:func:`image_share`); a directional frame's, noisier, at a fixed lower
+weight per sample, which keeps the pixel unbiased.
+
+**Invariants.** Everything is seeded from (job seed, frame), and every decision below counts
+samples, never time: the frame's guide, its decisions and the tiles rendered from it are the
+same bits on every worker, whether it learnt the guide or took it from the farm's cache
+(``worker.farm.shared_frame_guide``). Unbiasedness is unchanged: the guide is fixed before any
+image sample is drawn from it, and the kernel weights each sample by the density it was drawn
+with. The decisions travel with the guide (``WorldGuide.pays``, ``zero_ratio``, ... in its
+bytes) and into the tiles' statistics (``renders_as``).
+
+**Does the frame need the guide?** (``world_auto``.) The guide exists to find light that BSDF
+sampling and NEE rarely find. The learning pass's first iteration is unguided and 1 spp
+(:func:`measured_schedule`), so it measures the paper's zero-radiance ratio (Table 1)
+
+    zero_ratio = (paths that gathered no emission + emitter samples that brought nothing)
+                 / (paths + emitter samples)
+
+and the frame keeps its world guide iff ``zero_ratio >= world_zero_ratio``. Otherwise it stops
+learning there and its tiles render exactly as the farm preset would (first-bounce trees,
+adaptive), or, below ``trees_zero_ratio``, with Mitsuba's path alone.
+
+**Several lights.** Below ``world_zero_ratio`` the noise is in how much light the samples
+bring, and with several emitters much of it is NEE choosing emitters that bring little. Such a
+frame (2 to ``MAX_LIGHTS`` emitters, ``light_guide`` on) learns on for the light guide alone
+(``WorldGuide.directions`` False: every direction is the BSDF's, the cells choose NEE's
+emitters; ``renders_as`` "lights"), at least ``light_learn_min_spp`` a pixel.
+
+**Does the light guide pay?** Its frame costs more than the farm preset's, and where the noise
+is not NEE's choice it buys nothing for that. So the last learning iteration measures it: every
+other lane selects NEE's emitters as the scene does (``WorldGuide.compare_lights``), and
+``gain_meter.GainMeter`` compares the two halves' relative variance per sample; below
+``light_min_gain`` the frame renders as it would without the world guide. Both halves are
+unbiased, so the measuring samples may still reach the image.
+
+**Do the directions pay?** (``world_min_efficiency``, off by default.) After learning, a
+measuring pass from the learnt guide with every other lane the plain path tracer
+(:func:`_measure_directions`) weighs the directions' gain per sample against their cost in
+vertices times ``guided_vertex_cost``; a frame whose directions do not pay renders with
+Mitsuba's path, every learning sample in its image.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from worker.engine.accumulate import LUMINANCE, LearntImage, PixelSums
+from worker.engine.adaptive import region_mean_luminance
+from worker.engine.guiding.gain_meter import GainMeter
+from worker.engine.sample_layout import MAX_RECORD_WAVEFRONT, derive_seed, pixel_regions, split_spp
+
+
+def learn_schedule(total_spp: int) -> list[int]:
+    """Doubling iterations summing to ``total_spp``, about three of them: the first takes a
+    seventh, each next one twice as much, the last also what a further doubling would not fit
+    (8 -> [1, 2, 5], 32 -> [4, 8, 20]). Every iteration costs a build of the guide and its own
+    small wavefronts (at 128x128 and 32 spp, five iterations from 1 spp spent half of the
+    learning time on the host), and the guide of a seventh of the samples is already a fair
+    one to draw the next from."""
+    if total_spp < 1:
+        return []
+    schedule, spp = [], max(1, total_spp // 7)
+    while sum(schedule) + spp + 2 * spp <= total_spp:
+        schedule.append(spp)
+        spp *= 2
+    schedule.append(total_spp - sum(schedule))
+    return schedule
+
+
+def measured_schedule(total_spp: int) -> list[int]:
+    """The schedule when the first iteration decides whether the frame needs the guide
+    (``world_auto``): 1 spp to measure (the frame's zero-radiance ratio needs no more: 1 spp of
+    128x128 pixels puts its standard error under 0.5%), then :func:`learn_schedule` of the rest
+    (128 -> [1, 18, 36, 73] instead of [18, 36, 74]: a frame that drops the guide pays for one
+    sample per pixel, not for 18)."""
+    return [1] + learn_schedule(total_spp - 1) if total_spp >= 2 else learn_schedule(total_spp)
+
+
+def learn_spp(spec_spp: int, fraction: float) -> int:
+    """Samples per pixel of the learning pass for a frame of ``spec_spp``."""
+    return max(1, round(spec_spp * fraction))
+
+
+def learn_frame_guide(renderer, seed_key: tuple, spp: int, key_frame: bool = False):
+    """The frame's world guide, learnt by ``renderer`` (a ``FrameRenderer``) from seeds of
+    ``seed_key``, at the learning share of ``spp`` (``world_learn_fraction``; a ``key_frame``
+    whose guide other frames reuse, ``reuse_key_learn_fraction``; with adaptive sampling, of
+    ``RenderSpec.learning_basis_spp``); returns the built ``WorldGuide``, with the
+    first iteration's ``zero_ratio``. With ``world_auto`` its ``pays`` says whether the frame
+    uses it (the module docstring); one that does not is returned after that iteration. Its
+    ``learning_image`` holds the learning samples that reach the image (:func:`image_share`).
+
+    Each iteration traces the frame in bands of whole rows, as few wavefronts as the record
+    buffers allow (a wavefront has a fixed cost of a few ms: per tile, it was a quarter of the
+    learning time at 320x180).
+    """
+    traced = LearningSamples()
+    world = _learn(renderer, seed_key, spp, traced, key_frame)
+    guiding = renderer.spec.guiding
+    if guiding.learning_in_image:
+        world.learning_image = LearntImage.pooled(*image_share(world, traced, guiding.directional_learning_weight))
+    return world
+
+
+def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_guide):
+    """This frame's world guide when it reuses ``key_guide``, the built guide of its key frame
+    (``GuidingSpec.reuse``): the key frame's records and decisions, refreshed by one learning
+    iteration over this frame at ``reuse_refresh`` of ``spp``, drawn from the key frame's guide.
+
+    The frame skips the learning pass (a quarter of its spp on top, with the doubling
+    iterations' host work), and its refresh samples are guided from the start, by a guide
+    learnt from a whole pass: they reach the image as a learnt frame's guided iterations do
+    (:func:`image_share`). The decisions (``pays``, lights only, ``light_gain``) are the key
+    frame's: a frame whose key renders without the guide does too, and learns nothing.
+    Unbiased as any frame guide is: it is fixed before the tiles draw from it, and a pure
+    function of (the key frame's guide, this frame's seeds), so every worker gets its bits.
+    """
+    guiding = renderer.spec.guiding
+    world = renderer.new_world_guide(key_guide.layout).seed_from(key_guide)
+    refresh_spp = learn_spp(renderer.spec.learning_basis_spp(spp), guiding.reuse_refresh) \
+        if guiding.reuse_refresh > 0 else 0
+    if not world.pays or refresh_spp == 0:
+        return world
+    width, height = renderer.width, renderer.height
+    # The guide-driven roulette compares a path with its region's mean: the key frame's, where
+    # its learning image covers a frame of this size (else Mitsuba's rule alone).
+    lane_pixel = None
+    learnt = key_guide.learning_image
+    if learnt is not None and len(learnt.mean) == width * height:
+
+        pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
+        region_mean = region_mean_luminance(learnt.mean.astype(np.float64) @ LUMINANCE, pixel_region, num_regions)
+        lane_pixel = region_mean[pixel_region].astype(np.float32)
+    sums = renderer.new_pixel_sums(0, 0, width, height)
+    _trace_frame(renderer, world, world.arrays, tuple(seed_key) + ("world-refresh",), refresh_spp, lane_pixel,
+                 sums, np.zeros(width * height))
+    sums.count = refresh_spp
+    world.build()
+    if guiding.learning_in_image:
+        weight = guiding.directional_learning_weight if world.directions else 1.0
+        world.learning_image = LearntImage.pooled([sums], weight)
+    return world
+
+
+@dataclass
+class LearningSamples:
+    """The samples of a learning pass that :func:`image_share` chooses from (the middle
+    iterations pooled: at 1920x1080 one PixelSums is 66 MB)."""
+    first: PixelSums | None = None     # the unguided first iteration
+    guided: PixelSums | None = None    # the iterations after it, before the measuring one
+    measured: PixelSums | None = None  # the iteration that measured the light guide, every lane
+    # ... and of it the lanes that selected emitters with the guide (not as the scene does),
+    # the same number from every pixel.
+    measured_with_guide: PixelSums | None = None
+    # The pass that measured a directional frame's guide (_measure_directions), every lane, and of
+    # it the plain path tracer's lanes (the same number from every pixel).
+    measured_directions: PixelSums | None = None
+    measured_unguided: PixelSums | None = None
+
+    def file(self, sums: PixelSums, first: bool, measuring: bool) -> None:
+        if first:
+            self.first = sums
+        elif measuring:
+            self.measured = sums
+        elif self.guided is None:
+            self.guided = sums
+        else:
+            self.guided.merge(sums)
+
+
+def image_share(world, traced: LearningSamples, directional_weight: float) -> tuple[list[PixelSums], float]:
+    """The learning samples that reach the image, beside the tiles' own, and what each of them
+    weighs against a tile sample there (``directional_weight`` for a directional frame, else 1).
+
+    Every learning sample is unbiased, so any of them may join the tiles' samples with count
+    weights (the tiles' ``combine`` "all"); a set whose relative variance per sample is r times
+    the tiles' lowers the pixel's variance iff r < 2 + (its samples / the tiles'). Measured
+    (``benchmarks/experiments/learning_share.py``, r per iteration, two seeds each):
+
+    - a frame that keeps the directional guide: r 2.1-3.6 for every iteration (veach-ajar
+      160x90, 256 spp; door-gap 320x180, 256 spp: 2.0-2.3; no PSS trees, a guide from fewer
+      samples): with count weights they would raise the variance, so the iterations after the
+      unguided first one (on veach-ajar r 3.2 and 9.3: a firefly) reach the image at a fixed
+      weight per sample, ``directional_learning_weight`` (1/2) of a tile's. Any fixed weight
+      keeps the pixel unbiased; with 1/4 of the spp learnt (``world_learn_fraction``), 1/2
+      lowers the variance for every r below 4.2 (10% at r = 2.2, 6% at r = 3). Measured against
+      references at 256 spp with 1/8 learnt, the same seeds (``benchmarks/experiments/relmse_seeds.py``):
+      relMSE -5.7 to -8.0% on veach-ajar (4 seeds), -5.2 to -5.6% on door-gap (3 seeds);
+      weight 1/3 read -5.0 to -6.1% and -4.5 to -4.7%, weight 1 -1.8 to -9.7% and -1.8 to -3.4%;
+    - a frame that keeps the light guide alone: the unguided first iteration r 2.0-3.6
+      (staircase2 320x180 at 128 spp, many-lights 160x90 at 256), the guided ones 0.9-1.9, but
+      the measuring one, half of whose lanes select emitters as the scene does, 1.6 on
+      staircase2 and 2.2 on many-lights (the bigger the light guide's gain, the worse that
+      half): the guided iterations, and of the measuring one the lanes that selected with the
+      guide;
+    - a frame whose measured directions did not pay (``direction_gain`` below the cost): every
+      learning sample, at full weight (it renders with Mitsuba's path: below);
+    - a frame that renders without the world guide (veach-mis, farm preset): r 0.6-1.0 (the
+      tiles' first-bounce trees gain little, the light guide a little): all of them, but the
+      light guide's only where its learning measured it no worse than the scene's own
+      selection (``light_gain`` >= 1; else the unguided first iteration alone).
+    """
+    weight = 1.0
+    if world.pays and world.directions:
+        chosen, weight = [traced.guided, traced.measured_directions], directional_weight
+    elif world.pays:
+        # (A lights-only frame that pays was measured: it keeps the light guide on its gain.)
+        chosen = [traced.guided, traced.measured_with_guide]
+    elif world.light_gain is not None and world.light_gain >= 1.0:
+        chosen = [traced.first, traced.guided, traced.measured]
+    elif traced.measured_directions is not None:
+        # The directions measured no gain worth their cost: the frame renders with Mitsuba's path
+        # and every learning sample joins it at full weight. Each is unbiased; the guided ones
+        # measured at least path's variance per sample where gain >= 1 (veach-bidir 1.23-1.35),
+        # and a set with r < 2 + (its samples / the tiles') lowers the pixel's variance anyway.
+        chosen = [traced.first, traced.guided, traced.measured_directions]
+    else:
+        chosen = [traced.first]
+    return [sums for sums in chosen if sums is not None], weight
+
+
+def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_frame: bool = False):
+    """:func:`learn_frame_guide`'s iterations; their samples go into ``traced``."""
+
+    guiding = renderer.spec.guiding
+    world = renderer.new_world_guide()
+    width, height = renderer.width, renderer.height
+    # Guiding regions of the whole frame: the guide-driven Russian roulette compares a path
+    # with its region's mean so far, as in a tile.
+    pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
+    lum_sum = np.zeros(width * height)
+    samples_so_far = 0
+    zero = np.zeros(3, dtype=np.int64)  # first iteration: zero paths, zero emitter samples, emitter samples
+
+    meter = None  # the light guide's gain, measured on the lights-only iterations (GainMeter)
+    # A key frame's guide serves its whole group (GuidingSpec.reuse): worth learning longer.
+    basis = renderer.spec.learning_basis_spp(spp)  # (spp, or less with adaptive sampling)
+    total = learn_spp(basis, guiding.reuse_key_learn_fraction if key_frame else guiding.world_learn_fraction)
+    schedule = measured_schedule(total) if guiding.world_auto else learn_schedule(total)
+    it_index = 0
+    while it_index < len(schedule):  # (a while: the first iteration may shorten the schedule)
+        iteration_spp = schedule[it_index]
+        sums = renderer.new_pixel_sums(0, 0, width, height)
+        lane_pixel = None
+        if samples_so_far:
+            region_mean = region_mean_luminance(lum_sum / samples_so_far, pixel_region, num_regions)
+            lane_pixel = region_mean[pixel_region].astype(np.float32)
+        # The first iteration's zero ratio is measured with a shadow ray for every emitter
+        # sample, as the thresholds were (pss_guided.shadow_test); the others skip the useless ones.
+        arrays = replace(world.arrays, every_shadow_ray=True) if it_index == 0 else world.arrays
+        def per_band(band, pass_spp, out, rgb, lum):
+            if meter is not None:  # (lanes as the kernel numbers them: odd ones select as the scene)
+                lanes = np.arange(len(lum))
+                scene_lane = (lanes & 1) == 1
+                meter.add_samples(band.start + lanes // pass_spp, lum, scene_lane)
+                # The image takes the first pass_spp // 2 lanes of each pixel that selected
+                # with the guide (an odd pass_spp gives every other pixel one more).
+                with_guide = ~scene_lane.reshape(-1, pass_spp)
+                keep = with_guide & (np.cumsum(with_guide, axis=1) <= pass_spp // 2)
+                measured_with_guide.add_band(band.start, rgb, pass_spp, keep, out.film_offset, out.alpha)
+            if it_index == 0:
+                zero[:] += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))
+
+        spp_passes = _trace_frame(renderer, world, arrays, seed_key + ("world-learn", it_index), iteration_spp,
+                                  lane_pixel, sums, lum_sum, per_band)
+        samples_so_far += iteration_spp
+        sums.count = iteration_spp
+        traced.file(sums, first=it_index == 0, measuring=meter is not None)
+        if meter is not None:
+            measured_with_guide.count = sum(pass_spp // 2 for pass_spp in split_spp(iteration_spp, spp_passes))
+            traced.measured_with_guide = measured_with_guide
+        if it_index == 0:
+            world.zero_ratio = float(zero[0] + zero[1]) / max(width * height * iteration_spp + int(zero[2]), 1)
+            if guiding.world_auto and world.zero_ratio < guiding.world_zero_ratio:
+                if world.lights is None:
+                    world.pays = False
+                    return world  # the frame renders without it: learning further is wasted
+                # Several emitters: learn on, for the light guide alone, which needs fewer
+                # samples than the directions (staircase2: the same gain per sample from 1/16 of
+                # spp as from 1/8).
+                world.directions = False
+                light_spp = max(guiding.light_learn_min_spp,
+                                min(learn_spp(basis, guiding.light_learn_fraction), guiding.light_learn_max_spp))
+                schedule = schedule[:1] + learn_schedule(light_spp - 1)
+        if meter is not None:
+            # This was the last iteration, and it measured what the light guide buys: the frame
+            # renders with it only where that pays for its kernel and learning (light_min_gain).
+            world.light_gain = meter.gain(lum_sum / samples_so_far)
+            world.compare_lights = False
+            if not world.light_gain >= guiding.light_min_gain:  # (nan: nothing to tell it by -> no)
+                world.pays = False
+                return world
+        if world.lights_only and it_index + 1 == len(schedule) - 1:
+            # The next iteration is the last: half its lanes select emitters as the scene does
+            # (GainMeter). Its guide is the closest to the tiles' one (measured after the
+            # first guided iteration, staircase2 read 1.14-1.25 there, 1.39-1.60 after the last).
+            world.compare_lights = True
+            meter = GainMeter(width, height)
+            measured_with_guide = renderer.new_pixel_sums(0, 0, width, height)
+        world.build()
+        it_index += 1
+    if world.lights_only and world.light_gain is None:
+        world.pays = False  # no iteration measured the light guide (1 or 2 spp of it: light_learn_min_spp set below 3)
+    if world.pays and world.directions and guiding.world_auto and guiding.world_min_efficiency > 0:
+        _measure_directions(renderer, world, seed_key, learn_spp(total, guiding.world_measure_fraction),
+                            lum_sum, samples_so_far, traced)
+    return world
+
+
+def _measure_directions(renderer, world, seed_key: tuple, measure_spp: int, lum_sum: np.ndarray,
+                        samples_so_far: int, traced: "LearningSamples") -> None:
+    """Whether the frame keeps the directions it learnt: one more pass over the frame, drawn from
+    the learnt guide, whose odd lanes are the plain path tracer (``world_guide_kernel.PLAIN_LANE``).
+    ``GainMeter`` compares the two halves' relative variance per sample (``direction_gain``), their
+    vertex counts give the time (:func:`direction_cost`), and the frame keeps the guide iff
+
+        direction_gain >= world_min_efficiency x direction_cost
+
+    i.e. the guided kernel's efficiency, 1 / (variance x time) per sample, is at least that of
+    Mitsuba's path. Measured after learning, with the guide the tiles will use: on veach-ajar
+    (160x90) the gain per sample read 1.65 with a guide of 28 spp of records and 1.91 with one of
+    64 (2.05 with 256), so a measurement drawn from a guide still learning under-reads it. The
+    pass's records join the guide (it is rebuilt) and its samples the image (``image_share``):
+    both halves are unbiased. Every number is counted from samples: every worker decides the same."""
+
+    guiding = renderer.spec.guiding
+    width, height = renderer.width, renderer.height
+    pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
+    region_mean = region_mean_luminance(lum_sum / max(samples_so_far, 1), pixel_region, num_regions)
+    meter = GainMeter(width, height)
+    vertices = np.zeros(2, dtype=np.int64)  # [guided lanes, plain lanes]: their paths' vertices
+    plain_sums = renderer.new_pixel_sums(0, 0, width, height)
+
+    def per_band(band, pass_spp, out, rgb, lum):
+        lanes = np.arange(len(lum))
+        plain = (lanes & 1) == 1
+        meter.add_samples(band.start + lanes // pass_spp, lum, plain)
+        vertices[0] += int(out.path_vertices[~plain].sum())
+        vertices[1] += int(out.path_vertices[plain].sum())
+        # A frame that drops the guide takes these lanes into the image: they are path's samples.
+        per_pixel = plain.reshape(-1, pass_spp)
+        keep = per_pixel & (np.cumsum(per_pixel, axis=1) <= pass_spp // 2)
+        plain_sums.add_band(band.start, rgb, pass_spp, keep, out.film_offset, out.alpha)
+
+    sums = renderer.new_pixel_sums(0, 0, width, height)
+    measure_sum = np.zeros_like(lum_sum)
+    passes = _trace_frame(renderer, world, world.arrays, tuple(seed_key) + ("world-measure",), measure_spp,
+                          region_mean[pixel_region].astype(np.float32), sums, measure_sum, per_band,
+                          alternate_directions=True)
+    sums.count = measure_spp
+    plain_sums.count = sum(pass_spp // 2 for pass_spp in split_spp(measure_spp, passes))
+    traced.measured_directions, traced.measured_unguided = sums, plain_sums
+    pixel_mean = (lum_sum + measure_sum) / (samples_so_far + measure_spp)
+    world.direction_gain = meter.gain(pixel_mean)
+    world.direction_cost = direction_cost(vertices, guiding.guided_vertex_cost)
+    if not world.direction_gain >= guiding.world_min_efficiency * world.direction_cost:  # (nan: no)
+        world.pays = False
+    world.build()
+
+
+def direction_cost(vertices: np.ndarray, vertex_cost: float) -> float:
+    """Time per sample of the guided kernel over Mitsuba's ``path``, modelled from the vertex
+    counts of the measuring iteration's two halves ([guided lanes, BSDF lanes], the same number
+    of lanes each):
+
+        cost = vertex_cost x vertices_guided / vertices_BSDF
+
+    ``vertex_cost`` is the guided kernel's time per vertex over ``path``'s, a property of the two
+    kernels on the machine (``benchmarks/experiments/vertex_cost.py`` measures it per scene); the vertex
+    ratio is the frame's own: the guide-driven roulette and the guide's directions make paths
+    longer or shorter. Counted, not timed: every worker that learns the frame decides the same.
+    nan when the BSDF lanes traced no vertex."""
+    guided, plain = (float(v) for v in vertices)
+    return vertex_cost * guided / plain if plain > 0 else math.nan
+
+
+def _trace_frame(renderer, world, arrays, seed_tag: tuple, iteration_spp: int, lane_pixel, sums: PixelSums,
+                 lum_sum: np.ndarray, per_band=None, alternate_directions: bool = False) -> int:
+    """One learning iteration over the whole frame at ``iteration_spp``, drawn from ``arrays``
+    (the guide as built so far): its records go into ``world``, its samples into ``sums`` and
+    each pixel's summed luminance into ``lum_sum``; ``per_band(band, pass_spp, out, rgb, lum)``
+    sees every wavefront. Seeds come from ``seed_tag`` and the wavefront's place. Returns the
+    number of spp passes the iteration was split into. With ``alternate_directions`` the odd
+    lanes are the plain path tracer (``world_guide_kernel.PLAIN_LANE``: BSDF directions,
+    Mitsuba's roulette), the even ones guided as usual: the two halves ``GainMeter`` compares.
+
+    Bands of whole rows x spp passes, each at most MAX_RECORD_WAVEFRONT samples: as few
+    wavefronts as the record buffers allow (a wavefront has a fixed cost of a few ms)."""
+    from worker.engine.integrators.world_guide_kernel import PLAIN_LANE
+
+    width, height = renderer.width, renderer.height
+    spp_passes = max(1, math.ceil(width * iteration_spp / MAX_RECORD_WAVEFRONT))
+    for pass_index, pass_spp in enumerate(split_spp(iteration_spp, spp_passes)):
+        rows = max(1, MAX_RECORD_WAVEFRONT // (width * pass_spp))
+        for y0 in range(0, height, rows):
+            band = slice(y0 * width, min(y0 + rows, height) * width)
+            band_height = min(rows, height - y0)
+            seed = derive_seed(*seed_tag, pass_index, y0)
+            lane_alpha = None
+            if alternate_directions:
+                odd = (np.arange(band_height * width * pass_spp) & 1) == 1
+                lane_alpha = np.where(odd, np.float32(PLAIN_LANE), np.float32(1.0))
+            out = renderer.tracer.trace(
+                0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=arrays, collect_world=True,
+                lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp),
+                lane_alpha=lane_alpha, count_vertices=alternate_directions)
+            rgb = np.where(np.isfinite(out.rgb).all(axis=1, keepdims=True), out.rgb, 0.0)
+            lum = rgb @ LUMINANCE
+            lum_sum[band] += lum.reshape(-1, pass_spp).sum(axis=1)
+            sums.add_band(band.start, rgb, pass_spp, offsets=out.film_offset, alpha=out.alpha)
+            if per_band is not None:
+                per_band(band, pass_spp, out, rgb, lum)
+            world.add(*out.world_records)
+    return spp_passes

@@ -1,1 +1,0 @@
-"""Mitsuba integrators. Import only after ``worker.mitsuba_env.init_mitsuba()`` has set the variant."""
