@@ -26,8 +26,8 @@ GUIDING_PRESETS: dict[str, dict[str, Any]] = {
     # region's tree only where it measured a gain (Mitsuba's path renders tiles with none).
     "farm": {"guided_bounces": 1, "combine": "all", "adaptive": True},
     # The default. The paper's future work, the relay race: the farm preset's first-bounce trees, and a
-    # world-space guide (worker/guiding/world_guide.py) for every later bounce, learnt once per
-    # frame (worker/frame_guide.py: per tile, records were too few; BENCHMARKS.md).
+    # world-space guide (worker/engine/guiding/world_guide.py) for every later bounce, learnt once per
+    # frame (worker/engine/frame_guide.py: per tile, records were too few; BENCHMARKS.md).
     # Not adaptive: with the frame's guide, adaptive guiding lost on every scene measured
     # (its uniform iteration, and regions it switched off that did gain; BENCHMARKS.md).
     # world_auto: the learning pass measures whether the frame needs the world guide (most
@@ -49,8 +49,8 @@ class GuidingSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     preset: Literal["farm", "paper", "relay"] = Field(
-        "relay", description="defaults for the fields not given: relay (measured best: the farm preset plus a "
-                             "world-space guide after the first bounce on frames that need one), farm "
+        "relay", description="defaults for the fields not given: relay (the farm preset plus a world-space guide "
+                             "after the first bounce on frames that need one), farm "
                              "(first-bounce trees only) or paper (Guo et al.)")
     enabled: bool = True
     pss_trees: bool = Field(True, description="guide the first guided_bounces in primary sample space (k-d trees)")
@@ -71,27 +71,25 @@ class GuidingSpec(BaseModel):
                                                      "light (the literature's BSDF-only baseline)")
     combine: Literal["last", "all", "inverse_variance"] = Field(
         "last", description="which iterations reach the image: the paper's last only, all samples, or "
-                            "inverse-variance weights (see worker/accumulate.py)")
+                            "inverse-variance weights (see worker/engine/accumulate.py)")
     adaptive: bool = Field(
-        False, description="measure before guiding (worker/adaptive.py): the first collection iteration is "
+        False, description="measure before guiding (worker/engine/adaptive.py): the first collection iteration is "
                            "uniform, the second guided; a region keeps its tree for the render iteration "
                            "only where the guided samples measured less error per unit of cost, and a tile "
                            "with no such region renders the rest with Mitsuba's path")
     adaptive_cost: float = Field(
         1.25, ge=1.0, le=10.0, description="cost of a guided sample relative to one of Mitsuba's path "
-                                           "(measured: guided runs at 0.80x path's samples per second)")
+                                           "(adaptive guiding's break-even)")
 
     world_guide: bool = Field(
         False, description="the relay race: a world-space directional guide per tile for the bounces after "
-                           "the PSS trees (worker/guiding/world_guide.py)")
+                           "the PSS trees (worker/engine/guiding/world_guide.py)")
     world_from_bounce: int | None = Field(
         None, ge=0, le=64, description="first bounce the world guide serves; default: the one after the PSS "
                                        "trees' bounces (0 when pss_trees is false)")
     world_bounces: int = Field(
         4, ge=1, le=64, description="world guide: how many bounces it serves, from world_from_bounce on (each "
-                                    "guided vertex can double a path's weight: deep paths stay with the BSDF; "
-                                    "veach-ajar 160x90 at 512 spp read 3, 4, 5 bounces at relMSE 0.064, 0.059, "
-                                    "0.064 within 5% of the same time, door-gap the same for 3 to 5)")
+                                    "guided vertex can double a path's weight: deep paths stay with the BSDF)")
     world_rr: float = Field(
         4.0, ge=0.0, le=1000.0, description="world guide: guide-driven Russian roulette window (0 = Mitsuba's "
                                             "throughput rule only); a path survives with at least this times "
@@ -105,71 +103,59 @@ class GuidingSpec(BaseModel):
                                                                 "(else the BSDF) where a cell learnt one")
     world_weight_bound: float = Field(
         4.0, ge=0.0, description="world guide: the most the guide may multiply a path's weight over BSDF "
-                                 "sampling's, over all its guided vertices (worker/integrators/pss_guided.py); "
-                                 "0 = no bound (each vertex alone is bounded by 1 / (1 - world_alpha)). 4: "
-                                 "veach-bidir's median over six seeds 1.27x path at equal time against about "
-                                 "0.6x without (two seeds still below), veach-ajar 2.05x (six seeds) against "
-                                 "2.14x, bathroom2 1.61x either way (BENCHMARKS.md)")
+                                 "sampling's, over all its guided vertices (worker/engine/integrators/pss_guided.py); "
+                                 "0 = no bound (each vertex alone is bounded by 1 / (1 - world_alpha))")
     world_min_records: int = Field(32, ge=1, description="world guide: lit records a cell needs before it guides")
     light_guide: bool = Field(
         True, description="world guide: its cells also choose which emitter next-event estimation samples, in "
                           "proportion to the direct light each brought there (scenes with 2 to 64 emitters; "
-                          "worker/guiding/light_guide.py)")
+                          "worker/engine/guiding/light_guide.py)")
     light_mix: float = Field(
         0.1, gt=0.0, le=1.0, description="light guide: share of the scene's own emitter selection kept in "
                                          "every cell's (a defensive mixture: no emitter's probability falls "
-                                         "below this times the scene's; 0.1 left 4.5% (staircase2) and 7.4% "
-                                         "(many-lights) less variance than 0.25, BENCHMARKS.md)")
+                                         "below this times the scene's)")
     light_learn_fraction: float = Field(
         0.0625, gt=0.0, le=1.0, description="world_auto: the learning pass's samples per pixel, as a share of "
                                             "spp, of a frame that keeps the light guide alone")
     light_learn_max_spp: int = Field(
         16, ge=2, description="world_auto: at most this many samples per pixel for a learning pass of the "
-                              "light guide alone (many-lights at 1024 spp: the same variance from 16 as from "
-                              "64; veach-mis, which then renders without it, 8% sooner)")
+                              "light guide alone (beyond it the guide gains nothing measurable)")
     light_learn_min_spp: int = Field(
         4, ge=1, description="world_auto: at least this many samples per pixel for a learning pass of the "
-                             "light guide alone (below 4 it measures too little to pass light_min_gain: "
-                             "staircase2 rendered its 8-32 spp frames without the light guide)")
+                             "light guide alone (fewer measure too little to pass light_min_gain)")
     light_min_gain: float = Field(
         1.4, ge=0.0, description="world_auto: a frame that learnt the light guide alone renders with it only "
                                  "where its learning pass measured at least this cut in relative variance per "
-                                 "sample (gain_meter.GainMeter), else as it would without it: its frame "
-                                 "costs 1.17-1.28x the farm preset's, and the measurement does not see the "
-                                 "rare fireflies that favour the cheaper frame (veach-mis reads 1.26-1.31, "
-                                 "staircase2 1.41-1.69, many-lights 3.6-3.7)")
+                                 "sample (gain_meter.GainMeter), else as it would without it (the light "
+                                 "guide's frame costs more than the farm preset's)")
     world_scope: Literal["tile", "frame"] = Field(
         "tile", description="world guide: learnt by each tile from its own paths (tile), or once per frame "
                             "from a learning pass over the whole frame that every tile starts from (frame; "
-                            "worker/frame_guide.py)")
+                            "worker/engine/frame_guide.py)")
     world_auto: bool = Field(
         False, description="world_scope frame: keep the world guide only on a frame that needs it, where most "
                            "unguided paths and emitter samples find no light (the learning pass's first "
                            "iteration measures it against world_zero_ratio); any other frame stops learning "
-                           "there and renders as the farm preset would (worker/frame_guide.py)")
+                           "there and renders as the farm preset would (worker/engine/frame_guide.py)")
     world_min_efficiency: float = Field(
         0.0, ge=0.0, description="world_auto: a frame keeps the world guide's directions only where a measuring pass "
                                  "after its learning found their efficiency, 1 / (variance x time) per sample, at "
-                                 "least this times Mitsuba's path's, else renders with path (worker/frame_guide.py; "
+                                 "least this times Mitsuba's path's, else renders with path (worker/engine/frame_guide.py; "
                                  "1 is the break-even); 0, the default = do not measure, keep them on the zero ratio "
-                                 "(a frame that drops them has spent its learning: veach-bidir read 0.77x path by "
-                                 "trimmed relMSE so, 1.64x keeping them; BENCHMARKS.md)")
+                                 "(a frame that drops them has already spent its learning)")
     world_measure_fraction: float = Field(
         0.25, gt=0.0, le=1.0, description="world_min_efficiency: the measuring pass's samples per pixel, as a share "
                                           "of the learning pass's (its samples reach the image)")
     guided_vertex_cost: float = Field(
         1.30, gt=0.0, description="the guided kernel's time per path vertex over Mitsuba's path's, on this kind of "
-                                  "machine (benchmarks/vertex_cost.py): world_min_efficiency's cost model")
+                                  "machine (benchmarks/experiments/vertex_cost.py): world_min_efficiency's cost model")
     world_zero_ratio: float = Field(
         0.6, ge=0.0, le=1.0, description="world_auto: the zero-radiance ratio (paths and emitter samples that "
                                          "brought back nothing, over all) from which a frame keeps its world "
-                                         "guide (shared scenes: 0.71-0.97 where the relay won, 0.16-0.50 "
-                                         "where it lost)")
+                                         "guide")
     trees_zero_ratio: float = Field(
         0.25, ge=0.0, le=1.0, description="world_auto: below this zero-radiance ratio a frame that drops its "
-                                          "world guide drops the PSS trees too and renders with Mitsuba's path "
-                                          "(mitsuba-matpreview, 0.16, lost 12-15% with the farm preset in two "
-                                          "of three runs)")
+                                          "world guide drops the PSS trees too and renders with Mitsuba's path")
     learning_in_image: bool = Field(
         True, description="world_scope frame: the learning pass's samples whose variance is close to the "
                           "tiles' also reach the image, with count weights, a directional frame's at "
@@ -177,8 +163,8 @@ class GuidingSpec(BaseModel):
     directional_learning_weight: float = Field(
         0.5, ge=0.0, le=1.0, description="world_scope frame, a frame that keeps its directional guide: the "
                                          "weight of each of its learning samples after the first iteration "
-                                         "against one of the tiles' in the image (they have 2-3.6x their "
-                                         "variance: frame_guide.image_share); a fixed weight keeps every "
+                                         "against one of the tiles' in the image (they are noisier: "
+                                         "frame_guide.image_share); a fixed weight keeps every "
                                          "pixel unbiased; 0: none reaches the image")
     world_learn_fraction: float = Field(
         0.25, gt=0.0, le=1.0, description="world_scope frame: the learning pass's samples per pixel, as a "
@@ -189,25 +175,18 @@ class GuidingSpec(BaseModel):
         "none", description="world_scope frame, an animation: a frame reuses the world guide of an earlier "
                             "frame instead of learning its own (previous_frame: the key frame of its group "
                             "of reuse_frames, refreshed by a short pass over this frame; "
-                            "worker/frame_guide.refresh_frame_guide); every frame stays bit-identical on "
+                            "worker/engine/frame_guide.refresh_frame_guide); every frame stays bit-identical on "
                             "any worker")
     reuse_frames: int = Field(
         12, ge=1, le=1 << 20, description="reuse: frames per group (in the job's frame order); the group's key "
-                                          "frame (reuse_key) learns its guide, the others reuse it (door-gap "
-                                          "160x90, 24 frames, 3 seeds, two runs each: the whole animation's "
-                                          "gain 1.18, 1.18 with 8, 1.26, 1.20 with 12, 1.23 with 24: "
-                                          "BENCHMARKS.md)")
+                                          "frame (reuse_key) learns its guide, the others reuse it")
     reuse_key: Literal["first", "middle"] = Field(
         "middle", description="reuse: which frame of a group learns the guide the others reuse (middle: "
-                              "the frames it serves are at most half a group away; door-gap 160x90, 24 frames, "
-                              "3 seeds: a median gain of 1.20 for the reused frames against 1.13 with the first; "
-                              "BENCHMARKS.md)")
+                              "the frames it serves are at most half a group away)")
     reuse_key_learn_fraction: float = Field(
         1.0, gt=0.0, le=4.0, description="reuse: the learning pass of a group's key frame, as a share of spp "
                                          "(its guide serves the group: learnt longer than a frame's own, "
-                                         "world_learn_fraction; door-gap, 24 frames: the reused frames' median "
-                                         "gain 1.26 with 1, 1.20 with 1/2, the whole animation's 1.16 with "
-                                         "either: BENCHMARKS.md)")
+                                         "world_learn_fraction)")
     reuse_refresh: float = Field(
         0.0625, ge=0.0, le=1.0, description="reuse: samples per pixel of the refresh pass over a frame that "
                                             "reuses a guide, as a share of spp (0: the key frame's guide as "
@@ -323,7 +302,7 @@ class RenderSpec(BaseModel):
         None, gt=0.0, le=1.0, description="adaptive sampling: a guiding region (16x16 pixels) stops taking "
                                           "samples once its estimated relative standard error is below this "
                                           "(e.g. 0.02); spp is then the most a pixel gets, min_spp the "
-                                          "fewest; null: every pixel gets spp (worker/tile_runner.py)")
+                                          "fewest; null: every pixel gets spp (worker/engine/tile_runner.py)")
     min_spp: int | None = Field(
         None, ge=2, le=1 << 20, description="adaptive sampling: samples per pixel of the render iteration "
                                             "before the first stop decision (every pixel also has the "
@@ -332,13 +311,13 @@ class RenderSpec(BaseModel):
     background_spp: int | None = Field(
         16, ge=1, le=1 << 20, description="samples per pixel of a tile whose camera rays cannot reach the "
                                           "scene's bounding box (only the environment; pinhole cameras; "
-                                          "worker/scene_features.py), if fewer than spp; null: such tiles "
+                                          "worker/engine/scene_features.py), if fewer than spp; null: such tiles "
                                           "render at spp like the others")
     time_limit_s: float | None = Field(
         None, gt=0.0, le=7 * 86400.0, description="a time budget per frame, in seconds: the frame renders "
                                                    "at the spp that fits it (spp is then the most it gets), "
                                                    "chosen once per frame from pilot renders and the farm's "
-                                                   "live workers (worker/frame_budget.py); null: spp")
+                                                   "live workers (worker/engine/frame_budget.py); null: spp")
     denoise: bool = Field(False, description="also write a layer denoised by Intel Open Image Denoise with the "
                                              "albedo and normal AOVs (rendered for it if not asked for); the "
                                              "noisy beauty stays")

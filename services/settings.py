@@ -20,46 +20,43 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="PSSFARM_", extra="ignore")
 
-    # Where the queue lives. Unset: `pssfarm up` starts an embedded redis-server.
-    redis_url: str | None = None
-    # The API binds to loopback unless told otherwise.
-    api_host: str = "127.0.0.1"
-    api_port: int = Field(8000, ge=1, le=65535)
-    # Bearer token for the API. Unset: `pssfarm up` generates one and prints it.
-    api_token: str | None = None
-    # Job outputs (EXR, previews, stats) and the scene blob store.
-    data_dir: Path = Path("data")
-    # Mitsuba variant the workers render with.
-    variant: Variant = "llvm_ad_rgb"
-    # Dr.Jit worker threads per worker process (0 = Dr.Jit's default: all cores).
-    worker_threads: int = Field(0, ge=0)
-    # Workers lower their CPU priority by this much (nice) when they start: rendering is batch
-    # work, and on a machine it shares with the API, Redis and the compositor those must answer
-    # promptly (RELIABILITY.md: the API's p99 under load). 0 leaves it as it is.
-    worker_nice: int = Field(10, ge=0, le=19)
-    # A worker that waits for the frame guide another worker is learning learns the next
-    # frame's guide meanwhile (worker/shared_frame_guide.py). Off only to measure what it buys.
-    worker_learn_ahead: bool = True
-    # A queued task whose worker sent no heartbeat for this long is handed to another worker.
-    task_idle_timeout_s: float = Field(60.0, gt=0)
-    # A tile that fails this many times fails its frame and job.
-    max_attempts: int = Field(3, ge=1)
-    # Submissions (POST /jobs) the API reads at once (each upload may hold up to 256 MiB while
-    # it is checked); more wait for a slot, unread, up to upload_wait_s, then are answered 503
-    # with Retry-After.
-    max_concurrent_uploads: int = Field(4, ge=1)
-    upload_wait_s: float = Field(5.0, ge=0, le=60)
-    # GET /jobs/{id} answers this old at most are shared by the polls of the same job and page
-    # (api/status_cache.py: 200 concurrent polls of a job compute one answer); 0 computes each.
-    api_status_cache_s: float = Field(0.25, ge=0, le=10)
-    # A machine's cache of unpacked scenes (workers) is held under this many bytes.
-    scene_cache_bytes: int = Field(8 << 30, ge=0)
-    # Scenes no queued or running job uses are deleted from Redis this long after their last
-    # submission (the compositor sweeps every scene_gc_interval_s).
-    scene_grace_s: float = Field(3600.0, ge=0)
-    scene_gc_interval_s: float = Field(300.0, gt=0)
-    # The farm processes' log lines: text, or one JSON object per line (services/logs.py).
-    log_format: Literal["text", "json"] = "text"
+    redis_url: str | None = Field(None, description=(
+        "Redis URL; unset, `pssfarm up` starts an embedded redis-server. A password and TLS: "
+        "`rediss://:PASSWORD@HOST:PORT/0?ssl_ca_certs=/path/ca.crt` (banners show the password as `***`)"))
+    api_host: str = Field("127.0.0.1", description="where the API listens (loopback unless told otherwise)")
+    api_port: int = Field(8000, ge=1, le=65535, description="the API's port")
+    api_token: str | None = Field(None, description="bearer token for the API; unset, `pssfarm up` generates one "
+                                                    "and prints it")
+    data_dir: Path = Field(Path("data"), description="job outputs (EXR, previews, stats) and the scene store")
+    variant: Variant = Field("llvm_ad_rgb", description="Mitsuba variant the workers render with (`cuda_ad_rgb` "
+                                                        "on an NVIDIA GPU)")
+    worker_threads: int = Field(0, ge=0, description="Dr.Jit and tree-kernel (numba) threads per worker (0: all "
+                                                     "cores)")
+    # (Rendering is batch work: on a machine it shares with the API, Redis and the compositor,
+    # those must answer promptly; RELIABILITY.md, the API's p99 under load.)
+    worker_nice: int = Field(10, ge=0, le=19, description="how far a worker lowers its CPU priority (nice) when "
+                                                          "it starts; 0 leaves it")
+    worker_learn_ahead: bool = Field(True, description=(
+        "a worker waiting for the frame guide another worker learns learns the job's next frame's "
+        "guide meanwhile (worker/farm/shared_frame_guide.py); off only to measure what it buys"))
+    task_idle_timeout_s: float = Field(60.0, gt=0, description="a task whose worker sent no heartbeat for this "
+                                                               "long is handed to another worker")
+    max_attempts: int = Field(3, ge=1, description="a tile that fails this many times fails its frame and job")
+    max_concurrent_uploads: int = Field(4, ge=1, description=(
+        "submissions (POST /jobs) read at once (each may hold up to 256 MiB while it is checked); "
+        "one more waits for a slot, unread, up to upload_wait_s, then gets 503 with Retry-After"))
+    upload_wait_s: float = Field(5.0, ge=0, le=60, description="how long a submission waits for an upload slot")
+    api_status_cache_s: float = Field(0.25, ge=0, le=10, description=(
+        "GET /jobs/{id} answers at most this old are shared by the polls of the same job and page "
+        "(api/status_cache.py; a cancel shows at once); 0 computes every answer"))
+    scene_cache_bytes: int = Field(8 << 30, ge=0, description="a worker machine's cache of unpacked scenes is "
+                                                              "held under this many bytes")
+    scene_grace_s: float = Field(3600.0, ge=0, description="scenes no queued or running job uses are deleted "
+                                                           "from Redis this long after their last submission")
+    scene_gc_interval_s: float = Field(300.0, gt=0, description="how often the compositor sweeps unused scenes")
+    log_format: Literal["text", "json"] = Field("text", description=(
+        "the farm processes' log lines: text, or one JSON object per line (`time`, `level`, `logger`, "
+        "`message`, and `job`, `frame`, `tile` on a tile's lines; services/logs.py)"))
 
     @field_validator("redis_url")
     @classmethod
@@ -87,3 +84,26 @@ def redact_url(url: str) -> str:
 def get_settings(**overrides) -> Settings:
     """Read the settings from the environment now; keyword arguments win over it."""
     return Settings(**overrides)
+
+
+def settings_table() -> str:
+    """The Markdown table of every setting (docs/settings.md is this, checked by the tests)."""
+    rows = ["| variable | default | meaning |", "|---|---|---|"]
+    for name, field in Settings.model_fields.items():
+        default = field.default
+        shown = "unset" if default is None else f"`{default}`"
+        rows.append(f"| `PSSFARM_{name.upper()}` | {shown} | {field.description} |")
+    return "\n".join(rows) + "\n"
+
+
+def settings_page() -> str:
+    """docs/settings.md: the settings table with its heading (``python -m services.settings``)."""
+    return ("# Settings\n\nEvery setting comes from the environment (`PSSFARM_` + the name); nothing is "
+            "read at import time. Generated from `services/settings.py` by `python -m services.settings "
+            "> docs/settings.md` (the tests check it is current).\n\n" + settings_table()
+            + "\n`DRJIT_LIBLLVM_PATH`: the libLLVM >= 19 Dr.Jit loads (the Makefile and the worker find "
+              "Debian's).\n")
+
+
+if __name__ == "__main__":
+    print(settings_page(), end="")
