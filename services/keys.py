@@ -57,8 +57,8 @@ def tile_result(job_id: str, frame: int, tile: int) -> str:
 
 
 def frame_guide(job_id: str, frame: int) -> str:
-    """String: a frame's world guide (``WorldGuide.to_bytes``), learnt once by one worker and
-    read by the others (``world_scope`` frame; worker/farm/shared_frame_guide.py)."""
+    """String: a frame's learnt guide (``LearntFrame.to_bytes``: the world guide and the frame's
+    decisions), learnt once by one worker and read by the others (``world_scope`` frame; worker/farm/shared_frame_guide.py)."""
     return f"{PREFIX}:job:{job_id}:frame:{frame}:world-guide"
 
 

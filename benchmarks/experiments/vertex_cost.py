@@ -46,7 +46,7 @@ def measure(scene: Path, width: int, height: int, spp: int, repeats: int) -> dic
     guided_s, path_s = [], []
     path_tracer = renderer.path_tracer()
     for repeat in range(repeats + 1):
-        g = renderer.tracer.trace(x0, y0, size, size, spp, 11, world=guide.arrays, lane_alpha=ones, lane_pixel=pixel)
+        g = renderer.tracer.trace(x0, y0, size, size, spp, 11, world=guide.world.arrays, lane_alpha=ones, lane_pixel=pixel)
         p = path_tracer.trace(x0, y0, size, size, spp, 11)
         if repeat:
             guided_s.append(g.kernel_s - g.compile_s)
@@ -55,7 +55,7 @@ def measure(scene: Path, width: int, height: int, spp: int, repeats: int) -> dic
     from worker.engine.integrators.world_guide_kernel import PLAIN_LANE
 
     for name, alpha in (("guided", ones), ("path", np.full(n, PLAIN_LANE, np.float32))):
-        out = renderer.tracer.trace(x0, y0, size, size, spp, 11, world=guide.arrays, lane_alpha=alpha,
+        out = renderer.tracer.trace(x0, y0, size, size, spp, 11, world=guide.world.arrays, lane_alpha=alpha,
                                     lane_pixel=pixel, collect_world=True, count_vertices=True)
         walks[name] = float(out.path_vertices.mean())
     time_ratio = statistics.median(guided_s) / statistics.median(path_s)

@@ -167,7 +167,7 @@ def test_the_learning_samples_in_the_image_are_splatted_with_the_film_filter_too
     assert relay.film_filter.margin == 1
     guide = learn_frame_guide(relay, ("seed", 1), 64)
     assert not guide.pays
-    shipped = relay.new_world_guide().load_bytes(guide.to_bytes())
+    shipped = relay.load_frame_guide(guide.to_bytes())
     learnt = shipped.learning_image
     assert learnt.count == 1 and learnt.filtered_rgb.shape == (32, 32, 3)
     np.testing.assert_array_equal(learnt.filtered_weight, guide.learning_image.filtered_weight)

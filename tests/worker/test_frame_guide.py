@@ -51,12 +51,12 @@ def renderer():
 
 def test_every_tile_starts_from_the_same_frame_guide_and_gets_the_same_bits_from_its_bytes(renderer):
     guide = learn_frame_guide(renderer, ("seed", 5), 16)
-    assert guide.learnt_cells > 0
+    assert guide.world.learnt_cells > 0
     again = learn_frame_guide(renderer, ("seed", 5), 16)
-    np.testing.assert_array_equal(again.arrays.prob, guide.arrays.prob)   # deterministic
+    np.testing.assert_array_equal(again.world.arrays.prob, guide.world.arrays.prob)   # deterministic
     other_seed = learn_frame_guide(renderer, ("seed", 6), 16)
-    assert not np.array_equal(other_seed.arrays.prob, guide.arrays.prob)  # ... from its seeds
-    shipped = renderer.new_world_guide().load_bytes(guide.to_bytes())
+    assert not np.array_equal(other_seed.world.arrays.prob, guide.world.arrays.prob)  # ... from its seeds
+    shipped = renderer.load_frame_guide(guide.to_bytes())
     for tile in split_tiles(32, 18, 16):
         a = renderer.render_tile(tile, ("seed", 5), frame_guide=guide)
         b = renderer.render_tile(tile, ("seed", 5), frame_guide=shipped)
@@ -65,9 +65,9 @@ def test_every_tile_starts_from_the_same_frame_guide_and_gets_the_same_bits_from
             np.testing.assert_array_equal(other.rgb, a.rgb)
             np.testing.assert_array_equal(other.variance, a.variance)
             assert other.regions == a.regions
-        assert a.timings["world_learnt_cells"] >= guide.learnt_cells
+        assert a.timings["world_learnt_cells"] >= guide.world.learnt_cells
     # The tiles only read it: the frame's guide is what it was.
-    np.testing.assert_array_equal(guide.arrays.prob, again.arrays.prob)
+    np.testing.assert_array_equal(guide.world.arrays.prob, again.world.arrays.prob)
 
 
 def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redis_url):
@@ -97,7 +97,7 @@ def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redi
     beating.set()
     heart.join()
     assert first.learnt + second.learnt == 1 and first.loaded + second.loaded == 1
-    np.testing.assert_array_equal(got["worker-a"].arrays.prob, got["worker-b"].arrays.prob)
+    np.testing.assert_array_equal(got["worker-a"].world.arrays.prob, got["worker-b"].world.arrays.prob)
     assert client.get(keys.frame_guide("job1", 5)) is not None
     assert client.get(keys.frame_guide_lock("job1", 5)) is None  # released
     # Asked again, a worker uses the guide its renderer holds: no Redis read, no learning.
@@ -111,7 +111,7 @@ def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redi
     guide = second.get("job1", 6, renderers["worker-b"], ("seed", 6))
     assert time.monotonic() - start >= 0.5  # it waited for the dead worker's lock
     assert second.learnt == learnt_before + 1
-    assert guide.learnt_cells > 0 and client.get(keys.frame_guide("job1", 6)) is not None
+    assert guide.world.learnt_cells > 0 and client.get(keys.frame_guide("job1", 6)) is not None
 
 
 # ------------------------------------------- world_auto: does the frame need the guide? ---
@@ -129,8 +129,8 @@ def test_a_frame_whose_samples_find_their_light_drops_the_guide_and_renders_as_t
     relay = FrameRenderer(DIRECT, spec)
     guide = learn_frame_guide(relay, ("seed", 1), 64)
     assert guide.zero_ratio < spec.guiding.world_zero_ratio and not guide.pays
-    assert guide.learnt_cells == 0  # learning stopped after the first (unguided) iteration
-    shipped = relay.new_world_guide().load_bytes(guide.to_bytes())
+    assert guide.world.learnt_cells == 0  # learning stopped after the first (unguided) iteration
+    shipped = relay.load_frame_guide(guide.to_bytes())
     assert not shipped.pays and shipped.zero_ratio == guide.zero_ratio
     learnt = shipped.learning_image
     assert learnt.count == 1
@@ -162,10 +162,10 @@ def test_a_frame_lit_through_a_door_gap_keeps_its_guide_and_weighs_its_learning_
     guide = learn_frame_guide(renderer, ("seed", 5), 64)  # 16 learning spp: [1, 2, 4, 9]
     assert renderer.spec.guiding.world_auto
     assert guide.zero_ratio >= renderer.spec.guiding.world_zero_ratio and guide.pays
-    assert guide.learnt_cells > 0
-    learnt = renderer.new_world_guide().load_bytes(guide.to_bytes()).learning_image  # (as shipped)
+    assert guide.world.learnt_cells > 0
+    learnt = renderer.load_frame_guide(guide.to_bytes()).learning_image  # (as shipped)
     assert learnt.count == 15 and learnt.sample_weight == 0.5
-    none = renderer.new_world_guide().load_bytes(guide.to_bytes())
+    none = renderer.load_frame_guide(guide.to_bytes())
     none.learning_image = None
     for tile in split_tiles(32, 18, 16):
         ours = renderer.render_tile(tile, ("seed", 5), frame_guide=guide)
@@ -251,21 +251,21 @@ def test_a_reused_guide_is_its_key_frames_refreshed_over_the_frame_with_the_same
     key_renderer, renderer = reuse_renderer(4), reuse_renderer(5)
     key = learn_frame_guide(key_renderer, ("seed", 4), 16, key_frame=True)
     own = learn_frame_guide(key_renderer, ("seed", 4), 16)
-    assert key.records > own.records  # a key frame learns longer (reuse_key_learn_fraction 1, not 1/4)
+    assert key.world.records > own.world.records  # a key frame learns longer (reuse_key_learn_fraction 1, not 1/4)
     assert key.pays and key.learning_image is not None
 
     reused = refresh_frame_guide(renderer, ("seed", 5), 16, key)
     again = refresh_frame_guide(renderer, ("seed", 5), 16, key)
     # A worker that read the key frame's guide from Redis gets the same guide, and the same tiles.
-    shipped_key = renderer.load_world_guide(key.to_bytes())
+    shipped_key = renderer.load_frame_guide(key.to_bytes())
     from_bytes = refresh_frame_guide(renderer, ("seed", 5), 16, shipped_key)
     for other in (again, from_bytes):
-        np.testing.assert_array_equal(other.arrays.prob, reused.arrays.prob)
+        np.testing.assert_array_equal(other.world.arrays.prob, reused.world.arrays.prob)
         np.testing.assert_array_equal(other.learning_image.mean, reused.learning_image.mean)
     # The key frame's records, and the refresh's on top of them; the decision is the key frame's.
-    assert reused.records > key.records and reused.pays == key.pays and reused.zero_ratio == key.zero_ratio
-    for name in key.STATE_FIELDS:
-        assert (getattr(reused, name) >= getattr(key, name)).all()
+    assert reused.world.records > key.world.records and reused.pays == key.pays and reused.zero_ratio == key.zero_ratio
+    for name in key.world.STATE_FIELDS:
+        assert (getattr(reused.world, name) >= getattr(key.world, name)).all()
     # Only this frame's samples reach its image: the refresh's 1 spp (1/16 of 16), never the key's.
     assert reused.learning_image.count == learn_spp(16, 0.0625) == 1
     assert key.learning_image.count > 1
@@ -275,12 +275,12 @@ def test_a_reused_guide_is_its_key_frames_refreshed_over_the_frame_with_the_same
         np.testing.assert_array_equal(a.rgb, b.rgb)
         assert a.regions == b.regions
     # The key frame's guide is read, never changed.
-    np.testing.assert_array_equal(shipped_key.arrays.prob, key.arrays.prob)
+    np.testing.assert_array_equal(shipped_key.world.arrays.prob, key.world.arrays.prob)
 
     # Without a refresh the frame draws from the key frame's guide as it is, with none of its pixels.
     bare = refresh_frame_guide(reuse_renderer(5, reuse_refresh=0.0), ("seed", 5), 16, key)
-    np.testing.assert_array_equal(bare.arrays.prob, key.arrays.prob)
-    assert bare.records == key.records and bare.learning_image is None
+    np.testing.assert_array_equal(bare.world.arrays.prob, key.world.arrays.prob)
+    assert bare.world.records == key.world.records and bare.learning_image is None
 
 
 def test_a_guide_of_another_layout_or_scene_is_refused_when_seeding():
@@ -290,7 +290,7 @@ def test_a_guide_of_another_layout_or_scene_is_refused_when_seeding():
     key = learn_frame_guide(renderer, ("seed", 5), 16, key_frame=True)
     other = renderer.new_world_guide(GridLayout((0, 0, 0), (1, 1, 1), (1, 1, 1)))
     with pytest.raises(ValueError, match="make this guide on the key frame's layout"):
-        other.seed_from(key)
+        key.seed(other)
     # The guide's bytes name the grid it was learnt on: a frame whose scene box moved seeds on it.
     assert renderer.new_world_guide().layout_in(key.to_bytes()) == key.layout
 
@@ -328,7 +328,7 @@ def test_a_directional_frame_keeps_its_guide_only_where_the_measured_efficiency_
     renderer, kept = learn(1e-3)
     assert kept.pays and kept.direction_gain > 1.0 and 1.0 < kept.direction_cost < 3.0
     assert kept.learning_image.count == 15 + 4 and kept.learning_image.sample_weight == 0.5
-    shipped = renderer.new_world_guide().load_bytes(kept.to_bytes())
+    shipped = renderer.load_frame_guide(kept.to_bytes())
     assert (shipped.direction_gain, shipped.direction_cost) == (kept.direction_gain, kept.direction_cost)
     renderer, dropped = learn(1e3)
     assert not dropped.pays

@@ -74,9 +74,9 @@ def test_a_light_guide_from_bytes_renders_the_same_bits():
     spec = RenderSpec(spp=64, resolution=RES, tile_size=32, guiding=GuidingSpec(world_cells=64))
     first = FrameRenderer(MANY_LIGHTS, spec)
     guide = first.frame_guide(("bytes", 0))
-    assert guide.lights is not None and not guide.directions
+    assert guide.world.lights is not None and not guide.directions
     second = FrameRenderer(MANY_LIGHTS, spec)
-    copy = second.new_world_guide().load_bytes(guide.to_bytes())
+    copy = second.load_frame_guide(guide.to_bytes())
     tile = split_tiles(*RES, 32)[0]
     a = first.render_tile(tile, ("bytes", 0))
     b = second.render_tile(tile, ("bytes", 0), frame_guide=copy)
@@ -101,7 +101,7 @@ def test_the_learning_pass_measures_the_light_guide_against_the_scenes_own_selec
     _skip_if_absent(MANY_LIGHTS)
     _, guide = _learnt(MANY_LIGHTS, RES, SPP, world_cells=64)
     assert guide.light_gain > 1.8 and guide.pays and not guide.directions
-    assert not guide.arrays.compare_lights  # the tiles' guide selects with the cells on every lane
+    assert not guide.world.arrays.compare_lights  # the tiles' guide selects with the cells on every lane
     _, alike = _learnt(MANY_LIGHTS, RES, SPP, world_cells=64, light_mix=1.0, light_min_gain=0.0)
     assert 0.75 < alike.light_gain < 1.3
 
@@ -115,7 +115,7 @@ def test_a_frame_where_the_light_guide_does_not_pay_renders_without_it():
     _skip_if_absent(scene)
     renderer, guide = _learnt(scene, (80, 45), 256)
     assert guide.light_gain < renderer.spec.guiding.light_min_gain and not guide.pays
-    shipped = renderer.new_world_guide().load_bytes(guide.to_bytes())
+    shipped = renderer.load_frame_guide(guide.to_bytes())
     assert not shipped.pays and shipped.light_gain == guide.light_gain
     result = renderer.render_tile(split_tiles(80, 45, 32)[0], ("gain", 0), frame_guide=shipped)
     assert result.timings["renders_as"] == "farm" and result.timings["light_gain"] == guide.light_gain
@@ -131,7 +131,7 @@ def test_a_lights_only_learning_pass_is_capped_in_samples_per_pixel():
     for cap in (16, 64):
         _, guide = _learnt(MANY_LIGHTS, (32, 18), 1024, world_cells=64, light_learn_max_spp=cap)
         assert not guide.directions
-        counts[cap] = int(guide.lights.light_samples.sum())
+        counts[cap] = int(guide.world.lights.light_samples.sum())
     # 15 spp of records after the 1-spp measurement, against 63 (emitter samples per vertex: same).
     assert 0.15 < counts[16] / counts[64] < 0.35, counts
 
@@ -160,7 +160,7 @@ def test_a_light_guide_frame_adds_its_guided_learning_samples_to_the_image():
     learnt_spp = max(4, round(SPP * renderer.spec.guiding.light_learn_fraction))  # 16
     schedule = [1] + learn_schedule(learnt_spp - 1)  # [1, 2, 4, 9]: 9 measures
     assert guide.learning_image.count == sum(schedule[1:-1]) + schedule[-1] // 2 == 10
-    without = renderer.new_world_guide().load_bytes(guide.to_bytes())
+    without = renderer.load_frame_guide(guide.to_bytes())
     without.learning_image = None
     tile = split_tiles(*RES, 32)[1]
     ours = renderer.render_tile(tile, ("image", 0), frame_guide=guide)

@@ -100,7 +100,7 @@ def test_a_frame_that_reuses_another_frames_guide_agrees_with_native_path():
     key_guide = FrameRenderer(scene, spec, {"frame": "3"}).frame_guide(("ours", 3), key_frame=True)
     renderer = FrameRenderer(scene, spec, {"frame": "6"})
     guide = renderer.reused_frame_guide(("ours", 6), key_guide)
-    assert guide.learnt_cells > 0 and guide.records > key_guide.records
+    assert guide.world.learnt_cells > 0 and guide.world.records > key_guide.world.records
     rgb, var = np.zeros((36, 64, 3)), np.zeros((36, 64))
     for tile in split_tiles(64, 36, 32):
         result = renderer.render_tile(tile, ("ours", 6), frame_guide=guide)

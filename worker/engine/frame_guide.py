@@ -19,8 +19,8 @@ samples, never time: the frame's guide, its decisions and the tiles rendered fro
 same bits on every worker, whether it learnt the guide or took it from the farm's cache
 (``worker.farm.shared_frame_guide``). Unbiasedness is unchanged: the guide is fixed before any
 image sample is drawn from it, and the kernel weights each sample by the density it was drawn
-with. The decisions travel with the guide (``WorldGuide.pays``, ``zero_ratio``, ... in its
-bytes) and into the tiles' statistics (``renders_as``).
+with. The decisions travel with the guide (``LearntFrame``: ``pays``, ``zero_ratio``, ... in one
+blob) and into the tiles' statistics (``renders_as``).
 
 **Does the frame need the guide?** (``world_auto``.) The guide exists to find light that BSDF
 sampling and NEE rarely find. The learning pass's first iteration is unguided and 1 spp
@@ -63,6 +63,7 @@ import numpy as np
 from worker.engine.accumulate import LUMINANCE, LearntImage, PixelSums
 from worker.engine.adaptive import region_mean_luminance
 from worker.engine.guiding.gain_meter import GainMeter
+from worker.engine.learnt_frame import LearntFrame
 from worker.engine.sample_layout import MAX_RECORD_WAVEFRONT, derive_seed, pixel_regions, split_spp
 
 
@@ -101,25 +102,25 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int, key_frame: bool = Fal
     """The frame's world guide, learnt by ``renderer`` (a ``FrameRenderer``) from seeds of
     ``seed_key``, at the learning share of ``spp`` (``world_learn_fraction``; a ``key_frame``
     whose guide other frames reuse, ``reuse_key_learn_fraction``; with adaptive sampling, of
-    ``RenderSpec.learning_basis_spp``); returns the built ``WorldGuide``, with the
-    first iteration's ``zero_ratio``. With ``world_auto`` its ``pays`` says whether the frame
-    uses it (the module docstring); one that does not is returned after that iteration. Its
-    ``learning_image`` holds the learning samples that reach the image (:func:`image_share`).
+    ``RenderSpec.learning_basis_spp``); returns a ``LearntFrame``: the built guide, the
+    first iteration's ``zero_ratio`` and, with ``world_auto``, ``pays``, whether the frame
+    uses it (the module docstring; one that does not is returned after that iteration), and the
+    ``learning_image``, the learning samples that reach the image (:func:`image_share`).
 
     Each iteration traces the frame in bands of whole rows, as few wavefronts as the record
     buffers allow (a wavefront has a fixed cost of a few ms: per tile, it was a quarter of the
     learning time at 320x180).
     """
     traced = LearningSamples()
-    world = _learn(renderer, seed_key, spp, traced, key_frame)
+    frame = _learn(renderer, seed_key, spp, traced, key_frame)
     guiding = renderer.spec.guiding
     if guiding.learning_in_image:
-        world.learning_image = LearntImage.pooled(*image_share(world, traced, guiding.directional_learning_weight))
-    return world
+        frame.learning_image = LearntImage.pooled(*image_share(frame, traced, guiding.directional_learning_weight))
+    return frame
 
 
-def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_guide):
-    """This frame's world guide when it reuses ``key_guide``, the built guide of its key frame
+def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_frame):
+    """This frame's ``LearntFrame`` when it reuses ``key_frame``'s (its key frame's
     (``GuidingSpec.reuse``): the key frame's records and decisions, refreshed by one learning
     iteration over this frame at ``reuse_refresh`` of ``spp``, drawn from the key frame's guide.
 
@@ -132,16 +133,17 @@ def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_guide):
     function of (the key frame's guide, this frame's seeds), so every worker gets its bits.
     """
     guiding = renderer.spec.guiding
-    world = renderer.new_world_guide(key_guide.layout).seed_from(key_guide)
+    frame = key_frame.seed(renderer.new_world_guide(key_frame.layout))
+    world = frame.world
     refresh_spp = learn_spp(renderer.spec.learning_basis_spp(spp), guiding.reuse_refresh) \
         if guiding.reuse_refresh > 0 else 0
-    if not world.pays or refresh_spp == 0:
-        return world
+    if not frame.pays or refresh_spp == 0:
+        return frame
     width, height = renderer.width, renderer.height
     # The guide-driven roulette compares a path with its region's mean: the key frame's, where
     # its learning image covers a frame of this size (else Mitsuba's rule alone).
     lane_pixel = None
-    learnt = key_guide.learning_image
+    learnt = key_frame.learning_image
     if learnt is not None and len(learnt.mean) == width * height:
 
         pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
@@ -154,8 +156,8 @@ def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_guide):
     world.build()
     if guiding.learning_in_image:
         weight = guiding.directional_learning_weight if world.directions else 1.0
-        world.learning_image = LearntImage.pooled([sums], weight)
-    return world
+        frame.learning_image = LearntImage.pooled([sums], weight)
+    return frame
 
 
 @dataclass
@@ -184,7 +186,7 @@ class LearningSamples:
             self.guided.merge(sums)
 
 
-def image_share(world, traced: LearningSamples, directional_weight: float) -> tuple[list[PixelSums], float]:
+def image_share(frame, traced: LearningSamples, directional_weight: float) -> tuple[list[PixelSums], float]:
     """The learning samples that reach the image, beside the tiles' own, and what each of them
     weighs against a tile sample there (``directional_weight`` for a directional frame, else 1).
 
@@ -217,12 +219,12 @@ def image_share(world, traced: LearningSamples, directional_weight: float) -> tu
       selection (``light_gain`` >= 1; else the unguided first iteration alone).
     """
     weight = 1.0
-    if world.pays and world.directions:
+    if frame.pays and frame.directions:
         chosen, weight = [traced.guided, traced.measured_directions], directional_weight
-    elif world.pays:
+    elif frame.pays:
         # (A lights-only frame that pays was measured: it keeps the light guide on its gain.)
         chosen = [traced.guided, traced.measured_with_guide]
-    elif world.light_gain is not None and world.light_gain >= 1.0:
+    elif frame.light_gain is not None and frame.light_gain >= 1.0:
         chosen = [traced.first, traced.guided, traced.measured]
     elif traced.measured_directions is not None:
         # The directions measured no gain worth their cost: the frame renders with Mitsuba's path
@@ -239,7 +241,8 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_fra
     """:func:`learn_frame_guide`'s iterations; their samples go into ``traced``."""
 
     guiding = renderer.spec.guiding
-    world = renderer.new_world_guide()
+    frame = LearntFrame(renderer.new_world_guide())
+    world = frame.world
     width, height = renderer.width, renderer.height
     # Guiding regions of the whole frame: the guide-driven Russian roulette compares a path
     # with its region's mean so far, as in a tile.
@@ -286,11 +289,11 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_fra
             measured_with_guide.count = sum(pass_spp // 2 for pass_spp in split_spp(iteration_spp, spp_passes))
             traced.measured_with_guide = measured_with_guide
         if it_index == 0:
-            world.zero_ratio = float(zero[0] + zero[1]) / max(width * height * iteration_spp + int(zero[2]), 1)
-            if guiding.world_auto and world.zero_ratio < guiding.world_zero_ratio:
+            frame.zero_ratio = float(zero[0] + zero[1]) / max(width * height * iteration_spp + int(zero[2]), 1)
+            if guiding.world_auto and frame.zero_ratio < guiding.world_zero_ratio:
                 if world.lights is None:
-                    world.pays = False
-                    return world  # the frame renders without it: learning further is wasted
+                    frame.pays = False
+                    return frame  # the frame renders without it: learning further is wasted
                 # Several emitters: learn on, for the light guide alone, which needs fewer
                 # samples than the directions (staircase2: the same gain per sample from 1/16 of
                 # spp as from 1/8).
@@ -301,11 +304,11 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_fra
         if meter is not None:
             # This was the last iteration, and it measured what the light guide buys: the frame
             # renders with it only where that pays for its kernel and learning (light_min_gain).
-            world.light_gain = meter.gain(lum_sum / samples_so_far)
+            frame.light_gain = meter.gain(lum_sum / samples_so_far)
             world.compare_lights = False
-            if not world.light_gain >= guiding.light_min_gain:  # (nan: nothing to tell it by -> no)
-                world.pays = False
-                return world
+            if not frame.light_gain >= guiding.light_min_gain:  # (nan: nothing to tell it by -> no)
+                frame.pays = False
+                return frame
         if world.lights_only and it_index + 1 == len(schedule) - 1:
             # The next iteration is the last: half its lanes select emitters as the scene does
             # (GainMeter). Its guide is the closest to the tiles' one (measured after the
@@ -315,15 +318,15 @@ def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_fra
             measured_with_guide = renderer.new_pixel_sums(0, 0, width, height)
         world.build()
         it_index += 1
-    if world.lights_only and world.light_gain is None:
-        world.pays = False  # no iteration measured the light guide (1 or 2 spp of it: light_learn_min_spp set below 3)
-    if world.pays and world.directions and guiding.world_auto and guiding.world_min_efficiency > 0:
-        _measure_directions(renderer, world, seed_key, learn_spp(total, guiding.world_measure_fraction),
+    if world.lights_only and frame.light_gain is None:
+        frame.pays = False  # no iteration measured the light guide (1 or 2 spp of it: light_learn_min_spp set below 3)
+    if frame.pays and world.directions and guiding.world_auto and guiding.world_min_efficiency > 0:
+        _measure_directions(renderer, frame, seed_key, learn_spp(total, guiding.world_measure_fraction),
                             lum_sum, samples_so_far, traced)
-    return world
+    return frame
 
 
-def _measure_directions(renderer, world, seed_key: tuple, measure_spp: int, lum_sum: np.ndarray,
+def _measure_directions(renderer, frame, seed_key: tuple, measure_spp: int, lum_sum: np.ndarray,
                         samples_so_far: int, traced: "LearningSamples") -> None:
     """Whether the frame keeps the directions it learnt: one more pass over the frame, drawn from
     the learnt guide, whose odd lanes are the plain path tracer (``world_guide_kernel.PLAIN_LANE``).
@@ -339,7 +342,7 @@ def _measure_directions(renderer, world, seed_key: tuple, measure_spp: int, lum_
     pass's records join the guide (it is rebuilt) and its samples the image (``image_share``):
     both halves are unbiased. Every number is counted from samples: every worker decides the same."""
 
-    guiding = renderer.spec.guiding
+    guiding, world = renderer.spec.guiding, frame.world
     width, height = renderer.width, renderer.height
     pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
     region_mean = region_mean_luminance(lum_sum / max(samples_so_far, 1), pixel_region, num_regions)
@@ -367,10 +370,10 @@ def _measure_directions(renderer, world, seed_key: tuple, measure_spp: int, lum_
     plain_sums.count = sum(pass_spp // 2 for pass_spp in split_spp(measure_spp, passes))
     traced.measured_directions, traced.measured_unguided = sums, plain_sums
     pixel_mean = (lum_sum + measure_sum) / (samples_so_far + measure_spp)
-    world.direction_gain = meter.gain(pixel_mean)
-    world.direction_cost = direction_cost(vertices, guiding.guided_vertex_cost)
-    if not world.direction_gain >= guiding.world_min_efficiency * world.direction_cost:  # (nan: no)
-        world.pays = False
+    frame.direction_gain = meter.gain(pixel_mean)
+    frame.direction_cost = direction_cost(vertices, guiding.guided_vertex_cost)
+    if not frame.direction_gain >= guiding.world_min_efficiency * frame.direction_cost:  # (nan: no)
+        frame.pays = False
     world.build()
 
 

@@ -36,7 +36,7 @@ class TilePlan:
     guiding: GuidingSpec      # the spec's, or the farm preset's where the frame's guide does not pay
     native_path: bool         # Mitsuba's path traces every iteration
     world: object = None      # the WorldGuide the kernel samples after the first bounce, or None
-    frame_world: object = None  # the frame's WorldGuide (world_scope frame), used or not
+    frame: object = None      # the frame's LearntFrame (world_scope frame), its guide used or not
     frame_guide_s: float = 0.0  # learning the frame's guide, when this tile was the frame's first
     iterations: list[Iteration] = field(default_factory=list)
     report: dict = field(default_factory=dict)  # what the frame decided, into the tile's timings
@@ -82,18 +82,18 @@ def _follow_the_frame(renderer, plan: TilePlan, seed_key: tuple, frame_guide) ->
     guiding = plan.guiding
     t0 = time.perf_counter()
     # (Without the job's frames, a frame that reuses guides is its own group's key frame.)
-    frame_world = frame_guide if frame_guide is not None else renderer.frame_guide(
+    frame = frame_guide if frame_guide is not None else renderer.frame_guide(
         seed_key, plan.budget, key_frame=guiding.reuse != "none")
     plan.frame_guide_s = time.perf_counter() - t0
-    plan.world = plan.frame_world = frame_world
-    zero_ratio = frame_world.zero_ratio
-    if not frame_world.pays:
+    plan.frame, plan.world = frame, frame.world
+    zero_ratio = frame.zero_ratio
+    if not frame.pays:
         # Most of the frame's unguided samples already find light: it renders as the farm preset
         # would, with adaptive first-bounce trees, or, where hardly any sample misses the light,
         # with Mitsuba's path alone. (A frame whose learnt directions measured no gain worth
         # their cost has spent its learning: Mitsuba's path, the cheapest kernel, renders it.)
         plan.native_path = (zero_ratio is not None and zero_ratio < guiding.trees_zero_ratio) or \
-            frame_world.direction_gain is not None
+            frame.direction_gain is not None
         plan.world = None
         plan.guiding = guiding.model_copy(update={"world_guide": False, "adaptive": True})
         plan.guided = plan.guiding.pss_trees and not plan.native_path
@@ -101,10 +101,10 @@ def _follow_the_frame(renderer, plan: TilePlan, seed_key: tuple, frame_guide) ->
         renders_as = ("path" if plan.native_path else "farm") if plan.world is None else (
             "relay" if plan.world.directions else "lights")
         plan.report.update(renders_as=renders_as, world_zero_ratio=zero_ratio)
-        if frame_world.light_gain is not None:
-            plan.report["light_gain"] = frame_world.light_gain
-        if frame_world.direction_gain is not None:  # the directions' measured efficiency
-            plan.report.update(direction_gain=frame_world.direction_gain,
-                               direction_cost=frame_world.direction_cost)
+        if frame.light_gain is not None:
+            plan.report["light_gain"] = frame.light_gain
+        if frame.direction_gain is not None:  # the directions' measured efficiency
+            plan.report.update(direction_gain=frame.direction_gain,
+                               direction_cost=frame.direction_cost)
     if guiding.reuse != "none":  # drawn from its key frame's guide (refreshed), or its own
-        plan.report["world_guide_reused"] = frame_world.reused
+        plan.report["world_guide_reused"] = frame.reused

@@ -258,15 +258,16 @@ class FrameRenderer:
             guide = self.keep_frame_guide(seed_key, learn_frame_guide(self, seed_key, key[1], key_frame), key[1])
         return guide
 
-    def load_world_guide(self, blob: bytes):
-        """A world guide from its bytes (``WorldGuide.to_bytes``, e.g. the farm's cache), on the
-        grid it was learnt on."""
+    def load_frame_guide(self, blob: bytes):
+        """A frame's learnt guide from its bytes (``LearntFrame.to_bytes``, e.g. the farm's
+        cache), on the grid it was learnt on."""
         from worker.engine.guiding.world_guide import WorldGuide
+        from worker.engine.learnt_frame import LearntFrame
 
-        return self.new_world_guide(WorldGuide.layout_in(blob)).load_bytes(blob)
+        return LearntFrame.from_bytes(self.new_world_guide(WorldGuide.layout_in(blob)), blob)
 
-    def reused_frame_guide(self, seed_key: tuple, key_guide, spp: int | None = None):
-        """This frame's world guide seeded by ``key_guide``, its key frame's (GuidingSpec.reuse;
+    def reused_frame_guide(self, seed_key: tuple, key_frame, spp: int | None = None):
+        """This frame's learnt guide seeded by ``key_frame``, its key frame's (GuidingSpec.reuse;
         worker/engine/frame_guide.refresh_frame_guide), kept as the frame's guide like a learnt one."""
         from worker.engine.frame_guide import refresh_frame_guide
 
@@ -274,7 +275,7 @@ class FrameRenderer:
         key = (tuple(seed_key), budget)
         guide = self._frame_guides.get(key)
         if guide is None:
-            guide = self.keep_frame_guide(seed_key, refresh_frame_guide(self, seed_key, budget, key_guide), budget)
+            guide = self.keep_frame_guide(seed_key, refresh_frame_guide(self, seed_key, budget, key_frame), budget)
         return guide
 
     def keep_frame_guide(self, seed_key: tuple, guide, spp: int | None = None):
@@ -302,7 +303,7 @@ class FrameRenderer:
         regions = TileRegions(tile.width, tile.height, plan.guiding.region_size)
         iterations = TileIterations(self, tile, plan, regions, seed_key).run()
         pixels = combine_tile_pixels(self, tile, plan, iterations.pixel_sums, regions)
-        if plan.guiding.world_auto and plan.frame_world is not None:
+        if plan.guiding.world_auto and plan.frame is not None:
             plan.report["learning_spp_in_image"] = pixels.learning_spp_in_image
         errors = errors_per_sample(iterations.pixel_sums, pixels.mean, regions)
         stats = region_statistics(tile, regions, iterations, errors, native=self.spec.integrator == "path")

@@ -53,7 +53,7 @@ class SharedFrameGuides:
 
     def get(self, job_id: str, frame: int, renderer, seed_key: tuple, learn=None, spp: int | None = None,
             meanwhile=None):
-        """The frame's built WorldGuide for ``renderer`` (a FrameRenderer of the job's spec) at a
+        """The frame's LearntFrame for ``renderer`` (a FrameRenderer of the job's spec) at a
         frame budget of ``spp`` (default: the spec's); ``learn()`` makes it where no worker has
         (default: the frame's learning pass; a frame that reuses a key frame's guide passes its
         refresh, GuidingSpec.reuse). ``meanwhile()`` is called once if another worker is making
@@ -67,7 +67,7 @@ class SharedFrameGuides:
         if made:
             return made[0]
         self.loaded += 1
-        return renderer.keep_frame_guide(seed_key, renderer.load_world_guide(blob), spp)
+        return renderer.keep_frame_guide(seed_key, renderer.load_frame_guide(blob), spp)
 
     def learn_ahead(self, job_id: str, frame: int, renderer, seed_key: tuple) -> bool:
         """Learn the frame's guide (the frame's own learning pass, the spec's budget) and store it
@@ -95,7 +95,7 @@ class SharedFrameGuides:
             self.learnt += 1
             log.info("job %s frame %d: learnt the frame's world guide in %.2f s (%d cells, %d kB; "
                      "zero-radiance ratio %s: %s)", job_id, frame, time.perf_counter() - started,
-                     guide.learnt_cells, len(blob) // 1024,
+                     guide.world.learnt_cells, len(blob) // 1024,
                      "?" if guide.zero_ratio is None else f"{guide.zero_ratio:.2f}",
                      "used" if guide.pays else "not needed")
             return blob

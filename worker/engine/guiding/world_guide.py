@@ -148,16 +148,9 @@ class GuideArrays:
     every_shadow_ray: bool = False  # learning's first iteration: NEE tests every sample (pss_guided.shadow_test)
 
 
-def _nan_for_none(value: float | None) -> np.float64:
-    return np.float64(math.nan if value is None else value)
-
-
-def _none_for_nan(value: float) -> float | None:
-    return None if math.isnan(value) else value
-
-
 class WorldGuide:
-    """One tile's world-space guide: records in, alias tables out (see the module docstring)."""
+    """A world-space guide: records in, alias tables out (see the module docstring). Only the
+    distribution: what a frame decided with it is worker.engine.learnt_frame.LearntFrame's."""
 
     def __init__(self, layout: GridLayout, capacity: int, resolution: int = 16, alpha: float = 0.5,
                  min_records: int = 32, uniform_mix: float = 0.1, shrinkage: float = 64.0,
@@ -195,24 +188,6 @@ class WorldGuide:
             from worker.engine.guiding.light_guide import LightGuide
             self.lights = LightGuide(layout.dims, ORIENTATIONS, capacity, light_prob, uniform_mix=light_mix)
         self.arrays = self._empty_arrays()
-        # A frame's learning pass sets these (worker/engine/frame_guide.py): whether the frame uses the
-        # guide (world_auto), and the zero-radiance ratio of its unguided first iteration.
-        self.pays = True
-        self.zero_ratio: float | None = None
-        # ... and, for a frame that learnt the light guide alone, its measured gain per sample
-        # (gain_meter.GainMeter): below GuidingSpec.light_min_gain the frame does not use it.
-        self.light_gain: float | None = None
-        # ... and, for a frame that learnt directions, what they buy: the relative variance per
-        # sample of BSDF-sampled over guided directions (gain_meter.GainMeter) and the time per
-        # sample of the guided kernel over Mitsuba's path (frame_guide.direction_cost); the frame
-        # keeps the directions iff the gain exceeds the cost (worker/engine/frame_guide.py).
-        self.direction_gain: float | None = None
-        self.direction_cost: float | None = None
-        # ... and the learning samples that reach the image (worker.engine.accumulate.LearntImage, or
-        # None): they travel with the guide to every tile of the frame.
-        self.learning_image = None
-        # True for a frame's guide seeded by its key frame's (seed_from, GuidingSpec.reuse).
-        self.reused = False
 
     @property
     def lights_only(self) -> bool:
@@ -223,34 +198,22 @@ class WorldGuide:
     #: The statistics a guide is built from: everything :meth:`add` accumulates.
     STATE_FIELDS = ("energy", "lit_bins", "irradiance_sum", "vertices")
 
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """What the guide is built from (the accumulated records, the layout, the light guide's
+        records, ``directions``): :meth:`load_state` rebuilds the same guide from it."""
+        lights = {} if self.lights is None else {name: getattr(self.lights, name)
+                                                  for name in self.lights.STATE_FIELDS}
+        layout = {"bbox_min": np.asarray(self.layout.bbox_min), "bbox_max": np.asarray(self.layout.bbox_max),
+                  "dims": np.asarray(self.layout.dims, dtype=np.int64)}
+        return {"records": np.int64(self.records), **layout, "directions": np.bool_(self.directions), **lights,
+                **{name: getattr(self, name) for name in self.STATE_FIELDS}}
+
     def to_bytes(self) -> bytes:
-        """The accumulated records, compressed (most cells of a frame's grid stay empty), with the
-        frame's decisions and its learning image."""
+        """:meth:`state_arrays`, compressed (most cells of a frame's grid stay empty)."""
         import io
 
         buffer = io.BytesIO()
-        lights = {} if self.lights is None else {name: getattr(self.lights, name)
-                                                  for name in self.lights.STATE_FIELDS}
-        image = {} if self.learning_image is None else {
-            "learning_mean": self.learning_image.mean, "learning_variance": self.learning_image.variance,
-            "learning_count": np.int64(self.learning_image.count),
-            "learning_sample_weight": np.float64(self.learning_image.sample_weight)}
-        if self.learning_image is not None and self.learning_image.alpha is not None:
-            image.update(learning_alpha=self.learning_image.alpha)
-        if self.learning_image is not None and self.learning_image.filtered_rgb is not None:
-            image.update(learning_filtered_rgb=self.learning_image.filtered_rgb,
-                         learning_filtered_weight=self.learning_image.filtered_weight,
-                         learning_filtered_alpha=self.learning_image.filtered_alpha)
-        layout = {"bbox_min": np.asarray(self.layout.bbox_min), "bbox_max": np.asarray(self.layout.bbox_max),
-                  "dims": np.asarray(self.layout.dims, dtype=np.int64)}
-        np.savez_compressed(buffer, records=np.int64(self.records), pays=np.bool_(self.pays), **layout,
-                            reused=np.bool_(self.reused),
-                            directions=np.bool_(self.directions),
-                            zero_ratio=_nan_for_none(self.zero_ratio),
-                            light_gain=_nan_for_none(self.light_gain),
-                            direction_gain=_nan_for_none(self.direction_gain),
-                            direction_cost=_nan_for_none(self.direction_cost), **lights, **image,
-                            **{name: getattr(self, name) for name in self.STATE_FIELDS})
+        np.savez_compressed(buffer, **self.state_arrays())
         return buffer.getvalue()
 
     @staticmethod
@@ -266,9 +229,8 @@ class WorldGuide:
                               tuple(int(v) for v in blob["dims"]))
 
     def seed_from(self, key: "WorldGuide") -> "WorldGuide":
-        """This empty guide with the records and decisions of ``key``, another frame's guide
-        (GuidingSpec.reuse), built; its learning image stays None (``key``'s pixels are another
-        frame's). Same layout, capacity and emitters required: make this guide on ``key.layout``."""
+        """This empty guide with the records of ``key``, another frame's guide (GuidingSpec.reuse),
+        built. Same layout, capacity and emitters required: make this guide on ``key.layout``."""
         if self.records:
             raise ValueError("seed_from needs an empty guide")
         if self.layout != key.layout:
@@ -287,50 +249,33 @@ class WorldGuide:
         for mine, theirs, name in owners:
             setattr(mine, name, getattr(theirs, name).copy())
         self.records = key.records
-        self.pays, self.directions = key.pays, key.directions
-        self.zero_ratio, self.light_gain = key.zero_ratio, key.light_gain
-        self.direction_gain, self.direction_cost = key.direction_gain, key.direction_cost
-        self.reused = True
+        self.directions = key.directions
         self.build()
         return self
 
     def load_bytes(self, data: bytes) -> "WorldGuide":
-        """Replace this guide's records with those of :meth:`to_bytes` and build; same layout and
-        resolution required (the blob of another spec or scene is refused)."""
+        """This guide from :meth:`to_bytes` (or any blob holding its :meth:`state_arrays`), built."""
         import io
 
         with np.load(io.BytesIO(data)) as blob:
-            owners = [(self, name) for name in self.STATE_FIELDS]
-            if self.lights is not None:
-                owners += [(self.lights, name) for name in self.lights.STATE_FIELDS]
-            for owner, name in owners:
-                if name not in blob:
-                    raise ValueError(f"world guide state has no {name}: it was built for another scene or spec")
-                value = blob[name]
-                if value.shape != getattr(owner, name).shape:
-                    raise ValueError(f"world guide state {name} has shape {value.shape}, this guide "
-                                     f"{getattr(owner, name).shape}: it was built for another scene or spec")
-                setattr(owner, name, value.astype(getattr(owner, name).dtype))
-            self.records = int(blob["records"])
-            self.pays = bool(blob["pays"])
-            self.directions = bool(blob["directions"])
-            self.reused = bool(blob["reused"]) if "reused" in blob else False
-            self.zero_ratio = _none_for_nan(float(blob["zero_ratio"]))
-            # (A blob older than one of these decisions has no field for it: None.)
-            self.light_gain, self.direction_gain, self.direction_cost = (
-                _none_for_nan(float(blob[name])) if name in blob else None
-                for name in ("light_gain", "direction_gain", "direction_cost"))
-            self.learning_image = None
-            if "learning_count" in blob:
-                from worker.engine.accumulate import LearntImage
+            return self.load_state(blob)
 
-                self.learning_image = LearntImage(blob["learning_mean"], blob["learning_variance"],
-                                                  int(blob["learning_count"]),
-                                                  float(blob["learning_sample_weight"]),
-                                                  blob["learning_filtered_rgb"] if "learning_filtered_rgb" in blob else None,
-                                                  blob["learning_filtered_weight"] if "learning_filtered_weight" in blob else None,
-                                                  blob["learning_alpha"] if "learning_alpha" in blob else None,
-                                                  blob["learning_filtered_alpha"] if "learning_filtered_alpha" in blob else None)
+    def load_state(self, blob) -> "WorldGuide":
+        """Replace this guide's records with those of a :meth:`state_arrays` mapping and build; same
+        layout and resolution required (the state of another spec or scene is refused)."""
+        owners = [(self, name) for name in self.STATE_FIELDS]
+        if self.lights is not None:
+            owners += [(self.lights, name) for name in self.lights.STATE_FIELDS]
+        for owner, name in owners:
+            if name not in blob:
+                raise ValueError(f"world guide state has no {name}: it was built for another scene or spec")
+            value = blob[name]
+            if value.shape != getattr(owner, name).shape:
+                raise ValueError(f"world guide state {name} has shape {value.shape}, this guide "
+                                 f"{getattr(owner, name).shape}: it was built for another scene or spec")
+            setattr(owner, name, value.astype(getattr(owner, name).dtype))
+        self.records = int(blob["records"])
+        self.directions = bool(blob["directions"])
         self.build()
         return self
 

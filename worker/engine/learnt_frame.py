@@ -1,0 +1,101 @@
+"""A frame's learnt guide: the world guide its tiles sample, and what its learning pass decided.
+
+The learning pass (worker/engine/frame_guide.py) leaves two things for every tile of a frame:
+the distribution (``WorldGuide``: records in, alias tables out) and the frame's decisions with
+it: whether the frame uses it at all (``pays``), what it measured on the way (the zero-radiance
+ratio, the light guide's and the directions' gains), whether it was seeded from a key frame's
+(``reused``), and the learning samples that reach the image. Both travel together, as one blob,
+from the worker that learnt them to the others (worker/farm/shared_frame_guide.py).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from worker.engine.accumulate import LearntImage
+
+
+@dataclass
+class LearntFrame:
+    """A frame's world guide with its learning pass's decisions (see the module docstring)."""
+
+    world: object                        # the WorldGuide (worker/engine/guiding/world_guide.py)
+    pays: bool = True                    # the frame renders with the guide (world_auto)
+    zero_ratio: float | None = None      # the unguided first iteration's zero-radiance ratio
+    light_gain: float | None = None      # a lights-only frame's measured gain per sample
+    direction_gain: float | None = None  # the measured decision: the directions' gain per sample ...
+    direction_cost: float | None = None  # ... and their cost per sample, both against path
+    reused: bool = False                 # seeded from its key frame's guide (GuidingSpec.reuse)
+    learning_image: LearntImage | None = None  # the learning samples that reach the image
+
+    DECISIONS = ("zero_ratio", "light_gain", "direction_gain", "direction_cost")
+
+    @property
+    def directions(self) -> bool:
+        """The guide samples directions (False: it chooses NEE's emitters only)."""
+        return self.world.directions
+
+    @property
+    def layout(self):
+        return self.world.layout
+
+    def to_bytes(self) -> bytes:
+        """The guide's state, the decisions and the learning image, compressed, in one blob."""
+        buffer = io.BytesIO()
+        decisions = {name: np.float64(math.nan if getattr(self, name) is None else getattr(self, name))
+                     for name in self.DECISIONS}
+        np.savez_compressed(buffer, **self.world.state_arrays(), pays=np.bool_(self.pays),
+                            reused=np.bool_(self.reused), **decisions, **_image_arrays(self.learning_image))
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, guide, data: bytes) -> LearntFrame:
+        """The frame of a :meth:`to_bytes` blob, its state loaded into ``guide`` (an empty
+        WorldGuide on the blob's layout, ``WorldGuide.layout_in``)."""
+        with np.load(io.BytesIO(data)) as blob:
+            guide.load_state(blob)
+            # (A blob older than one of the decisions has no field for it: None.)
+            decisions = {name: _none_for_nan(float(blob[name])) if name in blob else None for name in cls.DECISIONS}
+            return cls(guide, pays=bool(blob["pays"]), reused=bool(blob["reused"]) if "reused" in blob else False,
+                       learning_image=_image_of(blob), **decisions)
+
+    def seed(self, guide) -> LearntFrame:
+        """Another frame's start from this key frame (GuidingSpec.reuse): ``guide`` (empty, on
+        this one's layout) takes this guide's records, the decisions are this frame's, and its
+        learning image stays None (this frame's pixels are not the other's)."""
+        return LearntFrame(guide.seed_from(self.world), pays=self.pays, reused=True,
+                           **{name: getattr(self, name) for name in self.DECISIONS})
+
+
+def _none_for_nan(value: float) -> float | None:
+    return None if math.isnan(value) else value
+
+
+def _image_arrays(image: LearntImage | None) -> dict:
+    if image is None:
+        return {}
+    arrays = {"learning_mean": image.mean, "learning_variance": image.variance,
+              "learning_count": np.int64(image.count), "learning_sample_weight": np.float64(image.sample_weight)}
+    if image.alpha is not None:
+        arrays["learning_alpha"] = image.alpha
+    if image.filtered_rgb is not None:
+        arrays.update(learning_filtered_rgb=image.filtered_rgb, learning_filtered_weight=image.filtered_weight,
+                      learning_filtered_alpha=image.filtered_alpha)
+    return arrays
+
+
+def _image_of(blob) -> LearntImage | None:
+    if "learning_count" not in blob:
+        return None
+
+    def optional(name):
+        return blob[name] if name in blob else None
+
+    return LearntImage(blob["learning_mean"], blob["learning_variance"], int(blob["learning_count"]),
+                       float(blob["learning_sample_weight"]), optional("learning_filtered_rgb"),
+                       optional("learning_filtered_weight"), optional("learning_alpha"),
+                       optional("learning_filtered_alpha"))
