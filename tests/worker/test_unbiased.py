@@ -8,6 +8,8 @@ deterministic; Z_MAX = 4.5 leaves a false-alarm chance below 1e-4 for the ~100
 z-scores of this file, while a missing 1/q weight shows up as |z| > 20.
 """
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -24,8 +26,17 @@ OWN_SCENES = [
 
 
 def _native(scene, res, params, spp):
+    """Mitsuba's path frame every estimator of a scene is compared with (one render per scene)."""
+    return _native_once(scene, res, tuple(sorted(params.items())), spp)
+
+
+@functools.lru_cache(maxsize=None)
+def _native_once(scene, res, params, spp):
     spec = RenderSpec(spp=spp, resolution=res, integrator="path", tile_size=32)
-    return render_frame(scene, spec, params, seed_key=("native", 1))
+    rgb, var, _ = render_frame(scene, spec, dict(params), seed_key=("native", 1))
+    rgb.setflags(write=False)
+    var.setflags(write=False)
+    return rgb, var, None
 
 
 @pytest.mark.parametrize("scene, res, params", OWN_SCENES)
