@@ -5,8 +5,9 @@ Both commands build a ``RenderSpec`` (services/render_spec.py): ``render`` in th
 drift (``tests/cli/test_options.py`` checks that both commands take every one of them). A
 command's own default (``render --spp 64``, ``submit`` leaving it to the API) is its parameter's.
 
-``--guide KEY=VALUE`` sets any field of ``GuidingSpec`` (the research knobs: ``guide_prob``,
-``combine``, ``world_scope``...), checked by the spec itself, so a new knob needs no new option.
+``--guide KEY=VALUE`` sets any guiding knob by its place in the tree (services/guiding_tree.py,
+docs/knobs.md: ``trees.guide_prob``, ``world.alpha``...; a flat field name works too), checked by
+the spec itself, so a new knob needs no new option.
 """
 
 from __future__ import annotations
@@ -32,9 +33,10 @@ Preset = Annotated[Optional[str], typer.Option(help="guiding defaults: relay (th
                                                     "guide after the first bounce where the frame needs one), "
                                                     "farm (first bounce, all samples, adaptive) or paper "
                                                     "(Guo et al. as published)")]
-Guide = Annotated[Optional[list[str]], typer.Option("--guide", help="any guiding field KEY=VALUE (repeatable), "
-                                                                    "e.g. --guide guide_prob=0.3 --guide "
-                                                                    "combine=last")]
+Guide = Annotated[Optional[list[str]], typer.Option("--guide", help="any guiding knob KEY=VALUE by its place in "
+                                                                    "the tree (repeatable, docs/knobs.md), e.g. "
+                                                                    "--guide trees.guide_prob=0.3 --guide "
+                                                                    "world.alpha=0.4")]
 Reuse = Annotated[Optional[str], typer.Option(help="previous_frame: each frame reuses the world guide of its "
                                                    "group's key frame (the middle of each group of "
                                                    "GuidingSpec.reuse_frames), refreshed over the frame")]
@@ -67,20 +69,26 @@ SHARED = ("spp", "res", "frames", "integrator", "guiding", "preset", "guide", "r
 
 
 def parse_guide(values: list[str] | None) -> dict:
-    """``["guide_prob=0.3", "adaptive=true"]`` -> {"guide_prob": 0.3, "adaptive": True}: each KEY a
-    GuidingSpec field, each VALUE JSON where it parses as JSON (numbers, true/false, null), else
-    the string; GuidingSpec validates the values."""
+    """``["world.alpha=0.4", "trees.adaptive=true"]`` -> {"world_alpha": 0.4, "adaptive": True}:
+    each KEY a knob's place in the guiding tree (docs/knobs.md; ``expert.`` may be left out) or its
+    flat field name, each VALUE JSON where it parses as JSON (numbers, true/false, null), else the
+    string; GuidingSpec validates the values."""
+    from services.guiding_tree import EXPERT, PLACE
+
+    by_place = {place: flat for flat, place in PLACE.items()}
     fields = {}
     for item in values or []:
         key, sep, value = item.partition("=")
-        if not sep or key not in GuidingSpec.model_fields:
-            known = ", ".join(sorted(GuidingSpec.model_fields))
-            raise typer.BadParameter(f"{item!r} is not KEY=VALUE with KEY a guiding field; the fields: {known}",
+        key = key.removeprefix("expert.")
+        flat = key if key in PLACE else by_place.get(key)
+        if not sep or flat is None:
+            known = "; ".join(f"{group}.{{{','.join(names)}}}" for group, names in EXPERT.items())
+            raise typer.BadParameter(f"{item!r} is not KEY=VALUE with KEY a guiding knob (docs/knobs.md): {known}",
                                      param_hint="--guide")
         try:
-            fields[key] = json.loads(value)
+            fields[flat] = json.loads(value)
         except ValueError:
-            fields[key] = value
+            fields[flat] = value
     return fields
 
 

@@ -12,7 +12,9 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
+
+from services.guiding_tree import flatten, to_tree, tree_model
 
 # What a preset changes from the field defaults below (which are the paper's). A field the
 # caller gives always wins over its preset.
@@ -38,12 +40,17 @@ GUIDING_PRESETS: dict[str, dict[str, Any]] = {
 
 
 class GuidingSpec(BaseModel):
-    """Primary sample space guiding knobs (Guo et al. 2018).
+    """Primary sample space guiding knobs (Guo et al. 2018), and the relay's world and light guides.
 
-    ``preset`` fills the fields a caller leaves out: ``"relay"`` (the default, the best
-    configuration measured), ``"farm"`` (its first-bounce trees alone) or ``"paper"`` (the
-    published method; the field defaults below are the paper's). ``GuidingSpec(preset="paper", combine="all")`` is the paper's method
-    with one lever changed.
+    ``preset`` fills the fields a caller leaves out: ``"relay"`` (the default), ``"farm"`` (its
+    first-bounce trees alone) or ``"paper"`` (the published method; the field defaults below are
+    the paper's). ``GuidingSpec(preset="paper", combine="all")`` is the paper's method with one
+    lever changed.
+
+    One flat model for the engine (``guiding.world_alpha``); people write and read it as a tree,
+    three choices on top and the research knobs under ``expert`` by part (services/guiding_tree.py:
+    ``{"preset": "relay", "expert": {"world": {"alpha": 0.4}}}``; docs/knobs.md lists them). It is
+    validated from the tree or from flat fields, and dumps as the tree.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -52,7 +59,7 @@ class GuidingSpec(BaseModel):
         "relay", description="defaults for the fields not given: relay (the farm preset plus a world-space guide "
                              "after the first bounce on frames that need one), farm "
                              "(first-bounce trees only) or paper (Guo et al.)")
-    enabled: bool = True
+    enabled: bool = Field(True, description="guide at all (false: the guided kernel with uniform numbers)")
     pss_trees: bool = Field(True, description="guide the first guided_bounces in primary sample space (k-d trees)")
     guided_bounces: int = Field(2, ge=1, le=4, description="n: bounces whose BSDF samples come from the tree")
     dims_per_bounce: Literal[2, 3] = Field(2, description="m: 2 = BSDF direction sample, 3 adds the lobe choice")
@@ -60,7 +67,7 @@ class GuidingSpec(BaseModel):
     collect_fraction: float = Field(0.125, gt=0.0, lt=1.0, description="share of the spp budget spent on collection")
     collect_iterations: int | None = Field(
         None, ge=1, le=16, description="collection iterations; default: 1, or 2 above 1024 spp (the paper)")
-    max_tree_depth: int = Field(20, ge=1, le=30)
+    max_tree_depth: int = Field(20, ge=1, le=30, description="deepest level of a k-d tree")
     split_threshold: int = Field(64, ge=2, description="records in a leaf before it splits")
     split_on: Literal["records", "light"] = Field(
         "records", description="what counts toward a split: every record (the paper) or only records "
@@ -195,6 +202,7 @@ class GuidingSpec(BaseModel):
     @model_validator(mode="before")
     @classmethod
     def _fill_from_preset(cls, data: Any) -> Any:
+        data = flatten(data)  # the tree people write (services/guiding_tree.py), or flat fields
         if isinstance(data, dict):
             preset = data.get("preset", "relay")
             if preset in GUIDING_PRESETS:  # an unknown name fails the field's own validation
@@ -230,6 +238,16 @@ class GuidingSpec(BaseModel):
                              "to render unguided")
         return self
 
+    @model_serializer(mode="wrap")
+    def _as_tree(self, handler) -> dict:
+        """Written as the tree (job records, the API's answers, the EXR header), read back as it."""
+        return to_tree(handler(self))
+
+    @classmethod
+    def __get_pydantic_json_schema__(cls, core_schema, handler):
+        # The API's schema shows the tree (its models made from these fields), not the flat fields.
+        return handler(_GUIDING_TREE.__pydantic_core_schema__)
+
     @property
     def world_first_bounce(self) -> int:
         """The first bounce the world guide serves."""
@@ -245,6 +263,10 @@ class GuidingSpec(BaseModel):
     @property
     def dims(self) -> int:
         return self.guided_bounces * self.dims_per_bounce
+
+
+#: The nested models of the guiding tree (the API's schema), made from GuidingSpec's own fields.
+_GUIDING_TREE = tree_model(GuidingSpec)
 
 
 @dataclass(frozen=True)
@@ -433,3 +455,9 @@ def split_tiles(width: int, height: int, tile_size: int) -> list[Tile]:
         for x0 in range(0, width, tile_size):
             tiles.append(Tile(len(tiles), x0, y0, min(tile_size, width - x0), min(tile_size, height - y0)))
     return tiles
+
+
+if __name__ == "__main__":  # python -m services.render_spec > docs/knobs.md
+    from services.guiding_tree import knobs_page
+
+    print(knobs_page(GuidingSpec), end="")

@@ -29,10 +29,15 @@ MAX_TILES_PER_JOB = 200_000
 
 
 def _validation_message(exc: ValidationError) -> str:
-    """One line per problem: "spec.guiding.guide_prob: Input should be less than 1 (got 1.5)"."""
+    """One line per problem: "spec.guiding.expert.trees.guide_prob: Input should be less than 1 (got 1.5)"."""
+    from services.guiding_tree import PLACE
+
     lines = []
     for error in exc.errors():
-        where = ".".join(str(p) for p in ("spec", *error["loc"]))
+        loc = list(error["loc"])
+        if len(loc) >= 2 and loc[0] == "guiding" and loc[1] in PLACE and "." in PLACE[loc[1]]:
+            loc[1:2] = ["expert", *PLACE[loc[1]].split(".")]  # the knob's name in the tree people write
+        where = ".".join(str(p) for p in ("spec", *loc))
         got = f" (got {error['input']!r})" if "input" in error and not isinstance(error["input"], dict) else ""
         lines.append(f"{where}: {error['msg']}{got}")
     return "; ".join(lines)

@@ -54,7 +54,7 @@ def test_submit_queues_the_tiles_of_every_frame(api):
     assert [(f["frame"], f["width"], f["height"], f["tiles_total"]) for f in job["frames"]] == \
         [(1, 32, 18, 4), (2, 32, 18, 4)]
     assert job["params"] == {"max_depth": "6"} and job["per_frame"] == {"2": {"max_depth": "4"}}
-    assert job["spec"]["guiding"]["guide_prob"] == 0.25 and job["seed"] == job["id"]
+    assert job["spec"]["guiding"]["expert"]["trees"]["guide_prob"] == 0.25 and job["seed"] == job["id"]
     assert api.get(f"/jobs/{job['id']}").json()["id"] == job["id"]
     assert [j["id"] for j in api.get("/jobs").json()] == [job["id"]]
     assert api.get("/jobs", params={"status": "done"}).json() == []
@@ -91,7 +91,10 @@ def test_any_resolution_is_accepted_but_not_one_that_resizes_a_cropped_film(api)
     ({**SPEC, "spp": 0}, 422, "spec.spp: Input should be greater than or equal to 1"),
     ({**SPEC, "colour": "red"}, 422, "spec.colour: Extra inputs are not permitted"),
     ({**SPEC, "frames": "5-1"}, 422, "the range must go up"),
-    ({**SPEC, "guiding": {"guide_prob": 1.5}}, 422, "spec.guiding.guide_prob: Input should be less than 1"),
+    ({**SPEC, "guiding": {"guide_prob": 1.5}}, 422, "spec.guiding.expert.trees.guide_prob: Input should be less than 1"),
+    ({**SPEC, "guiding": {"expert": {"trees": {"guide_prob": 1.5}}}}, 422,
+     "spec.guiding.expert.trees.guide_prob: Input should be less than 1"),
+    ({**SPEC, "guiding": {"expert": {"world": {"alfa": 0.4}}}}, 422, "expert.world.alfa is not a guiding knob"),
     ({**SPEC, "params": {"frame": "3"}}, 422, "'frame' is set from the frame number"),
     ({**SPEC, "params": {"exposure": "2"}}, 422, "params ['exposure'] are not parameters of scene.xml"),
     ({**SPEC, "per_frame": {"7": {"spp": "2"}}}, 422, "per_frame has frames [7]"),

@@ -80,8 +80,8 @@ def test_quality_result_json_follows_the_schema(quality_run):
         assert times == sorted(times), f"{name}: curve not monotone in time"
         assert entry["spp"] == entry["rungs"][-1]["spp"] and entry["time_s"] == entry["rungs"][-1]["time_s"]
         assert (out / entry["image"]).is_file()
-    assert doc["methods"]["guided_1b"]["spec"]["guiding"]["guided_bounces"] == 1
-    assert not doc["methods"]["guided_nonee1"]["spec"]["guiding"]["nee_first_bounce"]
+    assert doc["methods"]["guided_1b"]["spec"]["guiding"]["expert"]["trees"]["guided_bounces"] == 1
+    assert not doc["methods"]["guided_nonee1"]["spec"]["guiding"]["expert"]["paths"]["nee_first_bounce"]
     assert doc["reference"]["spp"] == 256 and Path(doc["reference"]["path"]).is_file()
 
 

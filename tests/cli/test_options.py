@@ -39,9 +39,10 @@ def test_every_shared_option_is_declared_once():
                 == inspect.signature(submit).parameters[name].annotation), name
 
 
-def test_guide_sets_any_guiding_field_as_json_or_text():
-    assert parse_guide(["guide_prob=0.3", "adaptive=true", "combine=last", "collect_iterations=null"]) == {
-        "guide_prob": 0.3, "adaptive": True, "combine": "last", "collect_iterations": None}
-    for bad in ("guide_prob", "not_a_field=1", "=3"):
-        with pytest.raises(typer.BadParameter, match="KEY=VALUE with KEY a guiding field"):
+def test_guide_sets_any_guiding_knob_by_its_place_in_the_tree_or_its_field_name():
+    assert parse_guide(["trees.guide_prob=0.3", "expert.trees.adaptive=true", "combine=last",
+                        "trees.collect_iterations=null", "world.scope=frame"]) == {
+        "guide_prob": 0.3, "adaptive": True, "combine": "last", "collect_iterations": None, "world_scope": "frame"}
+    for bad in ("trees.guide_prob", "not_a_field=1", "=3", "world.guide_prob=0.3"):
+        with pytest.raises(typer.BadParameter, match="KEY=VALUE with KEY a guiding knob"):
             parse_guide([bad])

@@ -60,7 +60,8 @@ def test_guiding_presets_reach_the_frame(tmp_path):
         assert result.exit_code == 0, result.output
         channels, header = read_exr(out / "frame_0000.exr")
         guiding = json.loads(header["pssfarm_guiding"])  # non-scalar attributes are stored as JSON
-        assert (guiding["preset"], guiding["combine"], guiding["adaptive"]) == (name, combine, adaptive)
+        trees = guiding["expert"]["trees"]
+        assert (guiding["preset"], trees["combine"], trees["adaptive"]) == (name, combine, adaptive)
         assert (channels["spp"] == spp).all()
         samplers = json.loads((out / "stats.json").read_text())["frames"][0]["render_iteration_samplers"]
         assert sum(samplers.values()) == 2 * 2  # 16 px regions over 32x18
@@ -68,9 +69,9 @@ def test_guiding_presets_reach_the_frame(tmp_path):
     # An option given wins over the preset.
     out = tmp_path / "override"
     result = runner.invoke(app, ["render", DOOR, "--res", "32x18", "--spp", "32", "--out", str(out),
-                                 "--preset", "paper", "--guide", "combine=all"])
+                                 "--preset", "paper", "--guide", "trees.combine=all"])
     assert result.exit_code == 0, result.output
-    assert json.loads(read_exr(out / "frame_0000.exr")[1]["pssfarm_guiding"])["combine"] == "all"
+    assert json.loads(read_exr(out / "frame_0000.exr")[1]["pssfarm_guiding"])["expert"]["trees"]["combine"] == "all"
 
 
 def test_bad_input_exits_2_with_a_message(tmp_path):
@@ -79,8 +80,8 @@ def test_bad_input_exits_2_with_a_message(tmp_path):
         (["render", DOOR, "--res", "wide"], "WIDTHxHEIGHT"),
         (["render", DOOR, "--integrator", "bdpt"], "pss_guided or path"),
         (["render", DOOR, "--frames", "5-1"], "frames"),
-        (["render", DOOR, "--guide", "guide_prob=1.5"], "guide_prob"),
-        (["render", DOOR, "--guide", "guide_probability=0.3"], "the fields: adaptive"),
+        (["render", DOOR, "--guide", "trees.guide_prob=1.5"], "guide_prob"),
+        (["render", DOOR, "--guide", "guide_probability=0.3"], "is not KEY=VALUE"),
         (["render", DOOR, "--guide", "combine=median"], "combine"),
         (["render", DOOR, "--guide", "adaptive_cost=0.5"], "adaptive_cost"),
         (["render", DOOR, "--preset", "fast"], "'farm', 'paper' or 'relay'"),

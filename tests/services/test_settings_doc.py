@@ -1,4 +1,4 @@
-"""docs/settings.md is the settings table generated from services/settings.py, every setting in it."""
+"""The generated pages are current: docs/settings.md from services/settings.py, docs/knobs.md from GuidingSpec."""
 
 from __future__ import annotations
 
@@ -18,3 +18,18 @@ def test_every_setting_is_described():
     assert all(field.description for field in Settings.model_fields.values())
     page = settings_page()
     assert all(f"`PSSFARM_{name.upper()}`" in page for name in Settings.model_fields)
+
+
+def test_the_knobs_page_is_generated_from_the_guiding_spec():
+    from services.guiding_tree import knobs_page
+    from services.render_spec import GuidingSpec
+
+    page = (REPO / "docs" / "knobs.md").read_text()
+    assert page == knobs_page(GuidingSpec), "docs/knobs.md is stale: run python -m services.render_spec > docs/knobs.md"
+    assert all(f"`{place}`" in page or f"`expert.{place}`" in page for place in _places())
+
+
+def _places():
+    from services.guiding_tree import PLACE
+
+    return PLACE.values()
