@@ -24,8 +24,10 @@ $(STAMP): pyproject.toml
 	$(PIP) install -q -e '.[test,bench]'
 	touch $(STAMP)
 
+# The suite, then each package's line coverage (pytest-cov; the farm processes the tests start
+# are not traced: their code is covered by the in-process tests of the same modules).
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --cov --cov-report=term:skip-covered
 
 # Random kill -9 trials against a local `pssfarm up` (PSSFARM_FAULT_TRIALS, default 20): minutes.
 faults: setup
