@@ -77,33 +77,13 @@ class FrameRenderer:
         self.mi, self.dr = mi, dr
         self.spec = spec
         self.params = {k: str(v) for k, v in (params or {}).items()}
-        scene_path = Path(scene_path)
-        if not scene_path.is_file():
-            raise SceneError(f"scene file {scene_path} does not exist")
-        try:
-            # optimize=False: Mitsuba's shape merging orders the merged shapes (and so the
-            # emitters NEE picks from) differently from one load to the next, so two workers
-            # loading the same scene would trace different samples from the same seeds.
-            if confine_to is None:
-                self.scene = mi.load_file(str(scene_path), optimize=False, **self.params)
-            else:
-                self.scene = _load_confined(mi, Path(confine_to), scene_path, self.params)
-        except SceneError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - Mitsuba raises RuntimeError with the parser's text
-            raise SceneError(f"cannot load scene {scene_path.name}: {exc}") from exc
+        self.scene = self._load(Path(scene_path), confine_to)
         from worker.engine import live_scenes
         live_scenes.register(self, self.scene)  # other scenes' frozen recordings must see it
         if not self.scene.sensors():
-            raise SceneError(f"scene {scene_path.name} has no sensor")
+            raise SceneError(f"scene {Path(scene_path).name} has no sensor")
         self.sensor = self.scene.sensors()[0]
-        film = self.sensor.film()
-        film_w, film_h = (int(v) for v in film.crop_size())  # the film's crop window is the frame
-        if spec.resolution is None or tuple(spec.resolution) == (film_w, film_h):
-            self.width, self.height = film_w, film_h
-        else:
-            self.width, self.height = spec.resolution
-            self._resize_film(film)
+        film = self._frame_film()
         # What the scene can use (after the resize: the camera's projection follows the film).
         from worker.engine.scene_features import probe
         self.features = probe(mi, self.scene, self.sensor)
@@ -113,23 +93,13 @@ class FrameRenderer:
         from services.film_format import FilmFormat
         self.film_format = FilmFormat.of_film(film)  # the EXR's channels and their type
         self.max_depth = spec.max_depth if spec.max_depth is not None else (_scene_max_depth(self.scene) or 8)
-        guiding = spec.guiding
-        if spec.integrator == "path":
-            self.integrator = mi.load_dict({"type": "path", "max_depth": self.max_depth, "rr_depth": spec.rr_depth})
-        else:
-            self.integrator = mi.load_dict({
-                "type": "pss_guided", "max_depth": self.max_depth, "rr_depth": spec.rr_depth,
-                "guided_bounces": guiding.guided_bounces, "dims_per_bounce": guiding.dims_per_bounce,
-                "nee_first_bounce": guiding.nee_first_bounce, "emitter_sampling": guiding.emitter_sampling,
-                "world_from_bounce": guiding.world_first_bounce, "world_bounces": guiding.world_bounces,
-                "world_rr": guiding.world_rr, "world_weight_bound": guiding.world_weight_bound,
-                "world_resolution": guiding.world_resolution})
+        self.integrator = self._integrator()
         # The world guide's grid spans the scene's bounding box (one layout for every tile).
         self.world_layout = None
-        if spec.guided and guiding.world_guide:
+        if spec.guided and spec.guiding.world_guide:
             from worker.engine.guiding.world_guide import GridLayout
             box = self.scene.bbox()
-            self.world_layout = GridLayout.for_box(list(box.min), list(box.max), guiding.world_cells)
+            self.world_layout = GridLayout.for_box(list(box.min), list(box.max), spec.guiding.world_cells)
         self.light_prob = self._light_selection()
         self.sampler = mi.load_dict({"type": "independent"})
         dr.set_flag(dr.JitFlag.KernelHistory, True)
@@ -144,7 +114,49 @@ class FrameRenderer:
             from worker.engine.aov_pass import AovPass
             self.aov_pass = AovPass(mi, self.scene, self.sensor, self.sampler, (self.width, self.height),
                                     spec.rendered_aovs, self.film_filter, freeze=freeze)
-        self._frame_guides: dict = {}  # (seed key, spp) -> the frame's WorldGuide (world_scope frame)
+        self._frame_guides: dict = {}  # (seed key, spp) -> the frame's LearntFrame (world_scope frame)
+
+    def _load(self, scene_path: Path, confine_to):
+        """The scene, loaded with the job's parameters (only its upload's files with ``confine_to``)."""
+        if not scene_path.is_file():
+            raise SceneError(f"scene file {scene_path} does not exist")
+        try:
+            # optimize=False: Mitsuba's shape merging orders the merged shapes (and so the
+            # emitters NEE picks from) differently from one load to the next, so two workers
+            # loading the same scene would trace different samples from the same seeds.
+            if confine_to is None:
+                return self.mi.load_file(str(scene_path), optimize=False, **self.params)
+            return _load_confined(self.mi, Path(confine_to), scene_path, self.params)
+        except SceneError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - Mitsuba raises RuntimeError with the parser's text
+            raise SceneError(f"cannot load scene {scene_path.name}: {exc}") from exc
+
+    def _frame_film(self):
+        """The sensor's film, resized to the spec's resolution if it asks for another; sets the
+        frame's width and height (the film's crop window is the frame)."""
+        film = self.sensor.film()
+        film_w, film_h = (int(v) for v in film.crop_size())
+        resolution = self.spec.resolution
+        if resolution is None or tuple(resolution) == (film_w, film_h):
+            self.width, self.height = film_w, film_h
+        else:
+            self.width, self.height = resolution
+            self._resize_film(film)
+        return film
+
+    def _integrator(self):
+        """Mitsuba's path for a ``path`` job, else the guided kernel with the spec's knobs."""
+        spec, guiding = self.spec, self.spec.guiding
+        if spec.integrator == "path":
+            return self.mi.load_dict({"type": "path", "max_depth": self.max_depth, "rr_depth": spec.rr_depth})
+        return self.mi.load_dict({
+            "type": "pss_guided", "max_depth": self.max_depth, "rr_depth": spec.rr_depth,
+            "guided_bounces": guiding.guided_bounces, "dims_per_bounce": guiding.dims_per_bounce,
+            "nee_first_bounce": guiding.nee_first_bounce, "emitter_sampling": guiding.emitter_sampling,
+            "world_from_bounce": guiding.world_first_bounce, "world_bounces": guiding.world_bounces,
+            "world_rr": guiding.world_rr, "world_weight_bound": guiding.world_weight_bound,
+            "world_resolution": guiding.world_resolution})
 
     def _resize_film(self, film) -> None:
         """Set the film's size to the spec's resolution, as if its width and height said so in the
