@@ -26,8 +26,11 @@ $(STAMP): pyproject.toml
 
 # The suite, then each package's line coverage (pytest-cov; the farm processes the tests start
 # are not traced: their code is covered by the in-process tests of the same modules).
+# Two processes share the machine (pytest-xdist, a file per process: module fixtures stay shared);
+# the tests that assert on wall-clock time run after them, alone.
 test: setup
-	$(PY) -m pytest -q --cov --cov-report=term:skip-covered
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not serial" --cov --cov-report=
+	$(PY) -m pytest -q -m serial --cov --cov-append --cov-report=term:skip-covered
 
 # Random kill -9 trials against a local `pssfarm up` (PSSFARM_FAULT_TRIALS, default 20): minutes.
 faults: setup

@@ -225,6 +225,7 @@ def test_with_redis_unreachable_every_endpoint_answers_503_with_retry_after(make
             process.kill()
 
 
+@pytest.mark.serial  # asserts on wall-clock time: run alone (Makefile)
 def test_a_job_of_billions_of_tiles_is_refused_before_anything_is_built(api):
     # 10,000 frames of 16384x9216 in 8-pixel tiles: 23.6 billion tiles, counted, never built.
     start = time.monotonic()
@@ -235,6 +236,7 @@ def test_a_job_of_billions_of_tiles_is_refused_before_anything_is_built(api):
     assert api.get("/jobs").json() == []  # nothing was accepted
 
 
+@pytest.mark.serial  # asserts on wall-clock time: run alone (Makefile)
 def test_a_job_of_ten_thousand_frames_lists_its_frames_a_page_at_a_time(api):
     """GET /jobs/{id} holds one page of frames (1000 unless asked), with the counts of all; the
     pages together are every frame once, in order. The job's whole JSON is 1.26 MB, a page

@@ -91,6 +91,7 @@ def test_a_body_over_the_limit_is_refused_as_it_arrives():
         assert app.state.read == 1  # the route never finished reading a refused body
 
 
+@pytest.mark.serial  # asserts on wall-clock time: run alone (Makefile)
 def test_an_announced_body_over_the_limit_is_refused_before_it_is_sent():
     """A client that announces 10 GB and sends nothing more gets its 413 at once."""
     app = limited_app(max_body=1 << 20)
@@ -129,6 +130,7 @@ def test_without_a_wait_a_submission_beyond_the_bound_gets_503_and_retry_after_u
         assert httpx.post(f"{url}/jobs", files={"scene": ("s.xml", b"<scene/>")}).status_code == 200
 
 
+@pytest.mark.serial  # asserts on wall-clock time: run alone (Makefile)
 def test_a_submission_beyond_the_bound_waits_for_a_slot_unread_up_to_its_wait():
     gate = threading.Event()
     app = limited_app(max_body=1 << 20, max_concurrent=1, gate=gate, wait_s=1.0)

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -133,6 +134,7 @@ def test_an_animation_reuses_its_key_frames_guide_with_the_pixels_of_the_farms_r
     np.testing.assert_array_equal(channels["RGB"], rgb.astype(channels["RGB"].dtype))
 
 
+@pytest.mark.serial  # asserts on wall-clock time: run alone (Makefile)
 def test_a_time_limited_frame_says_what_it_decided(tmp_path):
     """--time-limit: the frame renders at the spp its plan chose (the EXR header and the spp
     channel say it; the learning pass's samples come on top), and does not run past the limit."""

@@ -67,6 +67,7 @@ def test_every_frame_is_checked_for_the_files_it_reads():
         check_scene_files("s.zip", missing, inspect_upload("s.zip", missing), [{"w": "8"}])
 
 
+@pytest.mark.serial  # asserts on wall-clock time: run alone (Makefile)
 def test_an_animation_is_checked_once_per_file_set_not_once_per_frame():
     """10,000 frames that differ in a parameter no file name uses read the same files: checked
     in well under a second (8 s when every frame was resolved); a parameter that reaches a file

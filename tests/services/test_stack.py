@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import signal
 import subprocess
 import time
@@ -141,6 +143,7 @@ TIME_LIMIT_S = 30.0
 TIME_TOLERANCE = 0.25
 
 
+@pytest.mark.serial  # asserts on wall-clock time: run alone (Makefile)
 def test_a_time_limited_frame_ends_near_its_limit_on_up_with_two_workers(tmp_path):
     """`pssfarm up --workers 2`: a one-frame job with ``time_limit_s`` (and an spp cap it cannot
     reach) ends near its limit, counted from its first tile's claim to the frame written."""

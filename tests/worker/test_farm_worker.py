@@ -268,6 +268,7 @@ def test_learning_ahead_a_next_frame_that_does_not_load_fails_only_that_frame(fa
     assert job["frames"][0]["status"] != "failed", job["frames"]
 
 
+@pytest.mark.serial  # asserts on wall-clock time: run alone (Makefile)
 def test_a_time_limited_frame_is_planned_once_and_gives_the_pixels_of_its_plan(farm, tmp_path):
     # time_limit_s: one of the two workers pilots the frame and decides its spp (and its guide's
     # budget); every tile renders at it, and the frame is what one process renders with that plan.
