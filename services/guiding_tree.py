@@ -92,22 +92,6 @@ def to_tree(flat: dict) -> dict:
     return tree
 
 
-def set_in_tree(tree: dict, place: str, value: Any) -> dict:
-    """``tree`` with the knob at ``place`` ("world.alpha", "preset", or a flat field's name) set."""
-    if place in PLACE:  # a flat field's name
-        place = PLACE[place]
-    group, _, name = place.partition(".")
-    if not name:
-        if place not in TOP:
-            raise KeyError(place)
-        tree[place] = value
-    elif group in EXPERT and name in EXPERT[group]:
-        tree.setdefault("expert", {}).setdefault(group, {})[name] = value
-    else:
-        raise KeyError(place)
-    return tree
-
-
 def tree_model(flat_model: type[BaseModel]) -> type[BaseModel]:
     """The nested models of the tree, each knob with its flat field's type, limits and description."""
     fields = flat_model.model_fields

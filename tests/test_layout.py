@@ -23,15 +23,21 @@ ALLOWED = {
 }
 
 
-def imported_packages(path: Path) -> set[str]:
-    tree = ast.parse(path.read_text(), filename=str(path))
+def imported_names(path: Path) -> set[str]:
+    """Every absolute import in ``path``, lazy ones too: ``import a.b`` gives a.b, ``from a.b import
+    c`` gives a.b and a.b.c (c may be a module)."""
     names = set()
-    for node in ast.walk(tree):
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
         if isinstance(node, ast.Import):
-            names.update(alias.name.split(".")[0] for alias in node.names)
+            names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.add(node.module.split(".")[0])
-    return names & set(ALLOWED)
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return names
+
+
+def imported_packages(path: Path) -> set[str]:
+    return {name.split(".")[0] for name in imported_names(path)} & set(ALLOWED)
 
 
 @pytest.mark.parametrize("package", sorted(ALLOWED))
@@ -55,16 +61,8 @@ def _modules() -> dict[str, Path]:
 
 
 def _module_imports(path: Path, modules: dict[str, Path]) -> set[str]:
-    """The project modules ``path`` imports (``from a.b import c`` counts a.b, and a.b.c where a module)."""
-    found = set()
-    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
-        names = []
-        if isinstance(node, ast.Import):
-            names = [alias.name for alias in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names = [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
-        found.update(name for name in names if name in modules)
-    return found
+    """The project modules ``path`` imports."""
+    return imported_names(path) & set(modules)
 
 
 def test_no_module_imports_itself_through_others():

@@ -16,6 +16,7 @@ from api.schemas import (DEFAULT_FRAMES_PAGE, LIST_FRAMES_PAGE, MAX_FRAMES_PAGE,
                          JobPublic)
 from compositor.assembly import frame_paths
 from services.farm import Farm, job_dir
+from services.guiding_tree import PLACE
 from compositor.frame_maps import frame_maps
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
 from services.render_spec import cropped_film_message, tile_count
@@ -30,8 +31,6 @@ MAX_TILES_PER_JOB = 200_000
 
 def _validation_message(exc: ValidationError) -> str:
     """One line per problem: "spec.guiding.expert.trees.guide_prob: Input should be less than 1 (got 1.5)"."""
-    from services.guiding_tree import PLACE
-
     lines = []
     for error in exc.errors():
         loc = list(error["loc"])

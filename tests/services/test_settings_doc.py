@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from services.guiding_tree import PLACE, knobs_page
+from services.render_spec import GuidingSpec
 from services.settings import Settings, settings_page
 
 REPO = Path(__file__).resolve().parents[2]
@@ -21,15 +23,7 @@ def test_every_setting_is_described():
 
 
 def test_the_knobs_page_is_generated_from_the_guiding_spec():
-    from services.guiding_tree import knobs_page
-    from services.render_spec import GuidingSpec
-
     page = (REPO / "docs" / "knobs.md").read_text()
     assert page == knobs_page(GuidingSpec), "docs/knobs.md is stale: run python -m services.render_spec > docs/knobs.md"
-    assert all(f"`{place}`" in page or f"`expert.{place}`" in page for place in _places())
+    assert all(f"`{place}`" in page or f"`expert.{place}`" in page for place in PLACE.values())
 
-
-def _places():
-    from services.guiding_tree import PLACE
-
-    return PLACE.values()
