@@ -139,7 +139,9 @@ def test_up_starts_again_a_worker_and_the_redis_that_died_and_the_job_completes(
 #: 10%: over repeated frames on this 2-core VM the median is within 5% of the limit and single
 #: frames spread from -11% to +23% (BENCHMARKS.md, benchmarks/experiments/time_limit_accuracy.py), so one
 #: frame here is held to 25%: what a plan that ignored the workers, the guide or the limit misses.
-TIME_LIMIT_S = 30.0
+#: 20 s, not more: three runs here ended at 19.5-20.3 s (the plan made after 9 s), and the suite
+#: waits on this test alone.
+TIME_LIMIT_S = 20.0
 TIME_TOLERANCE = 0.25
 
 
