@@ -191,32 +191,23 @@ def image_share(frame, traced: LearningSamples, directional_weight: float) -> tu
     weighs against a tile sample there (``directional_weight`` for a directional frame, else 1).
 
     Every learning sample is unbiased, so any of them may join the tiles' samples with count
-    weights (the tiles' ``combine`` "all"); a set whose relative variance per sample is r times
-    the tiles' lowers the pixel's variance iff r < 2 + (its samples / the tiles'). Measured
-    (``benchmarks/experiments/learning_share.py``, r per iteration, two seeds each):
+    weights (the tiles' ``combine`` "all"), and any fixed weight keeps the pixel unbiased. A set
+    whose relative variance per sample is r times the tiles' lowers the pixel's variance iff
+    r < 2 + (its samples / the tiles'), so each kind of frame takes the sets whose r was measured
+    below that (the measurements: docs/findings.md, "The learning pass"):
 
-    - a frame that keeps the directional guide: r 2.1-3.6 for every iteration (veach-ajar
-      160x90, 256 spp; door-gap 320x180, 256 spp: 2.0-2.3; no PSS trees, a guide from fewer
-      samples): with count weights they would raise the variance, so the iterations after the
-      unguided first one (on veach-ajar r 3.2 and 9.3: a firefly) reach the image at a fixed
-      weight per sample, ``directional_learning_weight`` (1/2) of a tile's. Any fixed weight
-      keeps the pixel unbiased; with 1/4 of the spp learnt (``world_learn_fraction``), 1/2
-      lowers the variance for every r below 4.2 (10% at r = 2.2, 6% at r = 3). Measured against
-      references at 256 spp with 1/8 learnt, the same seeds (``benchmarks/experiments/relmse_seeds.py``):
-      relMSE -5.7 to -8.0% on veach-ajar (4 seeds), -5.2 to -5.6% on door-gap (3 seeds);
-      weight 1/3 read -5.0 to -6.1% and -4.5 to -4.7%, weight 1 -1.8 to -9.7% and -1.8 to -3.4%;
-    - a frame that keeps the light guide alone: the unguided first iteration r 2.0-3.6
-      (staircase2 320x180 at 128 spp, many-lights 160x90 at 256), the guided ones 0.9-1.9, but
-      the measuring one, half of whose lanes select emitters as the scene does, 1.6 on
-      staircase2 and 2.2 on many-lights (the bigger the light guide's gain, the worse that
-      half): the guided iterations, and of the measuring one the lanes that selected with the
-      guide;
-    - a frame whose measured directions did not pay (``direction_gain`` below the cost): every
-      learning sample, at full weight (it renders with Mitsuba's path: below);
-    - a frame that renders without the world guide (veach-mis, farm preset): r 0.6-1.0 (the
-      tiles' first-bounce trees gain little, the light guide a little): all of them, but the
-      light guide's only where its learning measured it no worse than the scene's own
-      selection (``light_gain`` >= 1; else the unguided first iteration alone).
+    - a frame that keeps the directional guide: the iterations after the unguided first one, and
+      the measuring pass's samples, at ``directional_weight`` each (their r is 2 to 4: a guide
+      from fewer samples and no PSS trees; at half weight they still lower the variance for any
+      r below about 4 with a quarter of the spp learnt);
+    - a frame that keeps the light guide alone: the guided iterations, and of the measuring one
+      the lanes that selected with the guide (the half that selected as the scene does is worse,
+      the more so the more the light guide gains);
+    - a frame whose measured directions did not pay: every learning sample, at full weight (it
+      renders with Mitsuba's path, whose variance per sample they are close to);
+    - a frame that renders without the world guide: all of them, but the light guide's only where
+      its learning measured it no worse than the scene's own selection (``light_gain`` >= 1; else
+      the unguided first iteration alone).
     """
     weight = 1.0
     if frame.pays and frame.directions:
@@ -336,9 +327,8 @@ def _measure_directions(renderer, frame, seed_key: tuple, measure_spp: int, lum_
         direction_gain >= world_min_efficiency x direction_cost
 
     i.e. the guided kernel's efficiency, 1 / (variance x time) per sample, is at least that of
-    Mitsuba's path. Measured after learning, with the guide the tiles will use: on veach-ajar
-    (160x90) the gain per sample read 1.65 with a guide of 28 spp of records and 1.91 with one of
-    64 (2.05 with 256), so a measurement drawn from a guide still learning under-reads it. The
+    Mitsuba's path. Measured after learning, with the guide the tiles will use: a measurement
+    drawn from a guide still learning under-reads its gain (docs/findings.md, "The world guide"). The
     pass's records join the guide (it is rebuilt) and its samples the image (``image_share``):
     both halves are unbiased. Every number is counted from samples: every worker decides the same."""
 
