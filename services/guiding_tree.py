@@ -34,7 +34,8 @@ EXPERT: dict[str, dict[str, str]] = {
     # The relay's world-space directional guide.
     "world": {"enabled": "world_guide", "scope": "world_scope", "auto": "world_auto",
               "from_bounce": "world_from_bounce", "bounces": "world_bounces", "rr": "world_rr",
-              "cells": "world_cells", "resolution": "world_resolution", "alpha": "world_alpha",
+              "cells": "world_cells", "extent": "world_extent", "resolution": "world_resolution",
+              "alpha": "world_alpha",
               "weight_bound": "world_weight_bound", "min_records": "world_min_records"},
     # The light guide: NEE's emitter chosen per cell.
     "lights": {"enabled": "light_guide", "mix": "light_mix", "learn_fraction": "light_learn_fraction",

@@ -103,7 +103,14 @@ class GuidingSpec(BaseModel):
                                             "its expected contribution over the pixel's value (where the guide "
                                             "samples directions; a frame with the light guide alone uses "
                                             "Mitsuba's rule)")
-    world_cells: int = Field(512, ge=1, le=1 << 14, description="world guide: grid cells over the scene's box (each holds 6 distributions, one per normal orientation)")
+    world_cells: int = Field(512, ge=1, le=1 << 14, description="world guide: grid cells over its box "
+                                                                 "(world_extent; each holds 6 distributions, "
+                                                                 "one per normal orientation)")
+    world_extent: Literal["paths", "scene"] = Field(
+        "paths", description="world guide: the box its grid spans: where a probe of camera paths finds its "
+                             "vertices (paths: the trimmed box of their positions, worker/engine/path_extent.py; "
+                             "an interior keeps its cells when the scene also holds its surroundings) or the "
+                             "scene's whole bounding box (scene)")
     world_resolution: Literal[4, 8, 16, 32] = Field(
         16, description="world guide: R x R direction bins per cell (refined from 8 x 8 where records say)")
     world_alpha: float = Field(0.5, ge=0.0, lt=1.0, description="world guide: probability of sampling the guide "

@@ -94,12 +94,7 @@ class FrameRenderer:
         self.film_format = FilmFormat.of_film(film)  # the EXR's channels and their type
         self.max_depth = spec.max_depth if spec.max_depth is not None else (_scene_max_depth(self.scene) or 8)
         self.integrator = self._integrator()
-        # The world guide's grid spans the scene's bounding box (one layout for every tile).
-        self.world_layout = None
-        if spec.guided and spec.guiding.world_guide:
-            from worker.engine.guiding.world_guide import GridLayout
-            box = self.scene.bbox()
-            self.world_layout = GridLayout.for_box(list(box.min), list(box.max), spec.guiding.world_cells)
+        self.world_layout = self._world_layout() if spec.guided and spec.guiding.world_guide else None
         self.light_prob = self._light_selection()
         self.sampler = mi.load_dict({"type": "independent"})
         dr.set_flag(dr.JitFlag.KernelHistory, True)
@@ -144,6 +139,21 @@ class FrameRenderer:
             self.width, self.height = resolution
             self._resize_film(film)
         return film
+
+    def _world_layout(self):
+        """The world guide's grid (one layout for every tile of the frame): over where the camera's
+        paths go (``world_extent`` paths, worker/engine/path_extent.py) or the scene's box."""
+        from worker.engine.guiding.world_guide import GridLayout
+
+        box = self.scene.bbox()
+        lo, hi = list(box.min), list(box.max)
+        if self.spec.guiding.world_extent == "paths":
+            from worker.engine.path_extent import path_vertices, trimmed_box
+
+            trimmed = trimmed_box(path_vertices(self.mi, self.dr, self.scene, self.sensor), lo, hi)
+            if trimmed is not None:
+                lo, hi = trimmed
+        return GridLayout.for_box(lo, hi, self.spec.guiding.world_cells)
 
     def _integrator(self):
         """Mitsuba's path for a ``path`` job, else the guided kernel with the spec's knobs."""

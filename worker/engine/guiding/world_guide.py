@@ -7,8 +7,9 @@ per frame by a learning pass over the whole frame (``world_scope`` frame, the re
 worker/engine/frame_guide.py) or per queued tile from the tile's own collection paths (``tile``);
 either way a pure function of seeded samples, so tiles are bit-identical on any worker.
 
-**Structure.** A regular grid over the scene's bounding box (about ``cells`` grid cells,
-split in proportion to the box's sides); each grid cell holds one distribution per
+**Structure.** A regular grid over a box (about ``cells`` grid cells, split in proportion to
+the box's sides; the renderer's box is where the camera's paths go, worker/engine/path_extent.py,
+and points outside it clamp to the nearest cell); each grid cell holds one distribution per
 orientation of the surface normal (+x, -x, +y, -y, +z, -z of the normal facing the incoming
 ray), so a floor and the wall beside it, or the two sides of a door, never share a
 distribution (without that, a guide sends half its samples below the surface). A
