@@ -195,6 +195,35 @@ def farm_speed() -> str:
     return "\n".join(lines)
 
 
+def default_vs_path() -> str:
+    """default-vs-path/*/result.json (benchmarks/run_default.sh): per scene the default preset's
+    equal-time ratio to Mitsuba's path, median and range over the seeds, trimmed and with the
+    reference's noise out, and what the frame rendered as."""
+    lines = ["| scene | film | renders as | vs `path` (range) | trimmed (range) | noise out | seeds below 0.8 |",
+             "|---|---|---|---:|---:|---:|---:|"]
+    docs = [json.loads(path.read_text()) for path in sorted(RESULTS.glob("default-vs-path/*/result.json"))]
+    for doc in docs:
+        m = doc["methods"]["relay"]
+        w, h = doc["resolution"]
+        below = sum(seed["vs_path"] < 0.8 for seed in m["seeds"])
+        f = {key: "n/a" if m.get(key) is None else f"{m[key]:.2f}" for key in
+             ("vs_path_median", "vs_path_min", "vs_path_max", "vs_path_trimmed_median", "vs_path_trimmed_min",
+              "vs_path_trimmed_max", "vs_path_noise_subtracted_median")}
+        lines.append(f"| {Path(doc['scene']).parent.name} | {w}x{h} | {m.get('renders_as') or 'n/a'} "
+                     f"| **{f['vs_path_median']}** ({f['vs_path_min']}-{f['vs_path_max']}) "
+                     f"| {f['vs_path_trimmed_median']} ({f['vs_path_trimmed_min']}-{f['vs_path_trimmed_max']}) "
+                     f"| {f['vs_path_noise_subtracted_median']} | {below} of {len(m['seeds'])} |")
+    if docs:
+        seconds = sorted({doc["seconds"] for doc in docs})
+        refs = sorted({doc["reference"]["spp"] for doc in docs})
+        medians = [doc["methods"]["relay"]["vs_path_median"] for doc in docs]
+        lines += ["", f"{len(docs)} scenes, {', '.join(f'{v:g}' for v in seconds)} s a method, "
+                      f"{len(docs[0]['methods']['relay']['seeds'])} seeds, references of "
+                      f"{', '.join(str(v) for v in refs)} spp: medians {min(medians):.2f}-{max(medians):.2f}, "
+                      f"{sum(v >= 0.95 for v in medians)} of {len(docs)} at 0.95 or more."]
+    return "\n".join(lines)
+
+
 #: Block name -> (the result files it reads, relative to benchmarks/results, and its maker).
 BLOCKS = {
     "trees-equal-time": ("quality-*/result.json", trees_equal_time),
@@ -203,6 +232,7 @@ BLOCKS = {
     "kernel-recorded": ("every_scene_recorded.json", kernel_recorded),
     "vertex-cost": ("vertex_cost.json", vertex_cost),
     "farm-speed": ("farm-speed/farm_speed.json", farm_speed),
+    "default-vs-path": ("default-vs-path/*/result.json", default_vs_path),
 }
 
 BLOCK = re.compile(r"^<!-- summarize:(?P<name>[\w-]+) -->\n(?P<body>.*?)^<!-- /summarize:(?P=name) -->$",
