@@ -14,6 +14,7 @@ from services import keys
 from compositor.assembly import assemble_frame, summarize
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from worker.engine.frame_guide import learn_frame_guide, learn_schedule, learn_spp
+from worker.engine.learnt_frame import LearntFrame
 from worker.farm.shared_frame_guide import SharedFrameGuides
 from worker.engine.tile_runner import FrameRenderer
 from tests.worker.render_helpers import SCENES
@@ -292,7 +293,7 @@ def test_a_guide_of_another_layout_or_scene_is_refused_when_seeding():
     with pytest.raises(ValueError, match="make this guide on the key frame's layout"):
         key.seed(other)
     # The guide's bytes name the grid it was learnt on: a frame whose scene box moved seeds on it.
-    assert renderer.new_world_guide().layout_in(key.to_bytes()) == key.layout
+    assert LearntFrame.layout_in(key.to_bytes()) == key.layout
 
 
 def test_a_groups_key_frame_may_be_its_middle_one():

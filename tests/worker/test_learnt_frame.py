@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 
 from tests.worker.guiding.test_world_guide import random_guide
@@ -32,8 +30,7 @@ def test_the_decisions_and_the_learning_image_travel_with_the_guide():
 
 def test_the_world_guide_carries_no_decision_of_a_frame():
     guide, _ = random_guide(seed=5)
-    with np.load(io.BytesIO(guide.to_bytes())) as blob:
-        assert not {"pays", "zero_ratio", "light_gain", "direction_gain", "reused", "learning_count"} & set(blob)
+    assert not {"pays", "zero_ratio", "light_gain", "direction_gain", "reused", "learning_count"} & set(guide.state_arrays())
     assert not any(hasattr(guide, name) for name in ("pays", "zero_ratio", "learning_image", "reused"))
     # A frame without decisions of its own yet: the guide uses it, nothing measured.
     plain = LearntFrame.from_bytes(empty_like(guide), LearntFrame(guide).to_bytes())

@@ -52,10 +52,23 @@ class LearntFrame:
                             reused=np.bool_(self.reused), **decisions, **_image_arrays(self.learning_image))
         return buffer.getvalue()
 
+    @staticmethod
+    def layout_in(data: bytes):
+        """The grid layout (``GridLayout``) a :meth:`to_bytes` blob was learnt on (None in a blob
+        older than the layout's field): a reused key frame's guide keeps its own cells
+        (GuidingSpec.reuse)."""
+        from worker.engine.guiding.world_guide import GridLayout
+
+        with np.load(io.BytesIO(data)) as blob:
+            if "dims" not in blob:
+                return None
+            return GridLayout(tuple(float(v) for v in blob["bbox_min"]), tuple(float(v) for v in blob["bbox_max"]),
+                              tuple(int(v) for v in blob["dims"]))
+
     @classmethod
     def from_bytes(cls, guide, data: bytes) -> LearntFrame:
         """The frame of a :meth:`to_bytes` blob, its state loaded into ``guide`` (an empty
-        WorldGuide on the blob's layout, ``WorldGuide.layout_in``)."""
+        WorldGuide on the blob's layout, :meth:`layout_in`)."""
         with np.load(io.BytesIO(data)) as blob:
             guide.load_state(blob)
             # (A blob older than one of the decisions has no field for it: None.)

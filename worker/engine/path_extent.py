@@ -78,7 +78,6 @@ def trimmed_box(points: np.ndarray, scene_min, scene_max) -> tuple[list[float], 
     lo, hi = lo - MARGIN * extent, hi + MARGIN * extent
     scene_min, scene_max = np.asarray(scene_min, np.float64), np.asarray(scene_max, np.float64)
     lo, hi = np.maximum(lo, scene_min), np.minimum(hi, scene_max)
-    if not (hi > lo).all():  # (a flat scene: that axis keeps the scene's extent)
-        flat = ~(hi > lo)
-        lo[flat], hi[flat] = scene_min[flat], scene_max[flat]
+    flat = ~(hi > lo)  # (a flat scene: that axis keeps the scene's extent)
+    lo[flat], hi[flat] = scene_min[flat], scene_max[flat]
     return [float(v) for v in lo], [float(v) for v in hi]

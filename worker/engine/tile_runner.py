@@ -147,7 +147,8 @@ class FrameRenderer:
 
         box = self.scene.bbox()
         lo, hi = list(box.min), list(box.max)
-        if self.spec.guiding.world_extent == "paths":
+        # (A scene with nothing to guide renders with Mitsuba's path: the probe would be wasted.)
+        if self.spec.guiding.world_extent == "paths" and not self.features.nothing_to_guide:
             from worker.engine.path_extent import path_vertices, trimmed_box
 
             trimmed = trimmed_box(path_vertices(self.mi, self.dr, self.scene, self.sensor), lo, hi)
@@ -283,10 +284,9 @@ class FrameRenderer:
     def load_frame_guide(self, blob: bytes):
         """A frame's learnt guide from its bytes (``LearntFrame.to_bytes``, e.g. the farm's
         cache), on the grid it was learnt on."""
-        from worker.engine.guiding.world_guide import WorldGuide
         from worker.engine.learnt_frame import LearntFrame
 
-        return LearntFrame.from_bytes(self.new_world_guide(WorldGuide.layout_in(blob)), blob)
+        return LearntFrame.from_bytes(self.new_world_guide(LearntFrame.layout_in(blob)), blob)
 
     def reused_frame_guide(self, seed_key: tuple, key_frame, spp: int | None = None):
         """This frame's learnt guide seeded by ``key_frame``, its key frame's (GuidingSpec.reuse;

@@ -88,7 +88,7 @@ def test_bad_records_are_dropped():
     assert guide.light_samples.sum() == 0 and guide.light_sum.sum() == 0
 
 
-def test_a_world_guide_with_lights_travels_as_bytes():
+def test_a_world_guide_with_lights_is_rebuilt_from_its_state():
     layout = GridLayout.for_box([0, 0, 0], [1, 1, 1], 8)
     guide = WorldGuide(layout, capacity=layout.num_cells, resolution=8, light_prob=np.ones(4))
     rng = np.random.default_rng(2)
@@ -97,14 +97,14 @@ def test_a_world_guide_with_lights_travels_as_bytes():
     guide.directions = False
     guide.build()
     clone = WorldGuide(layout, capacity=layout.num_cells, resolution=8,
-                       light_prob=np.ones(4)).load_bytes(guide.to_bytes())
+                       light_prob=np.ones(4)).load_state(guide.state_arrays())
     for name in ("prob", "threshold", "alias"):
         np.testing.assert_array_equal(getattr(clone.arrays.lights, name), getattr(guide.arrays.lights, name))
     assert not clone.directions and (clone.arrays.cell_alpha == 0).all()
     # A guide without lights cannot stand in for one with them (another spec or scene).
     plain = WorldGuide(layout, capacity=layout.num_cells, resolution=8)
     with pytest.raises(ValueError, match="another scene or spec"):
-        clone.load_bytes(plain.to_bytes())
+        clone.load_state(plain.state_arrays())
 
 
 # ------------------------------------------------------------------- the kernel twin ---

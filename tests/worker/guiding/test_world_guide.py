@@ -165,14 +165,15 @@ def test_kernel_matches_the_reference_implementation():
     assert np.mean(cells_kernel == guide.layout.cell_of(points, normals)) > 0.999
 
 
-def test_a_guide_travels_as_bytes():
+def test_a_guide_is_rebuilt_from_its_state():
+    # (The state travels inside a frame's blob: worker/engine/learnt_frame.py, tested there.)
     guide, _ = random_guide(seed=3)
     clone = WorldGuide(guide.layout, capacity=guide.capacity, resolution=guide.resolution,
-                       min_records=guide.min_records).load_bytes(guide.to_bytes())
+                       min_records=guide.min_records).load_state(guide.state_arrays())
     for name in ("prob", "threshold", "alias", "cell_alpha", "cell_radiance"):
         np.testing.assert_array_equal(getattr(clone.arrays, name), getattr(guide.arrays, name))
     assert clone.records == guide.records
     # The state of another grid is refused, not silently reshaped.
     other = WorldGuide(GridLayout.for_box([0, 0, 0], [1, 1, 1], 27), capacity=27 * ORIENTATIONS, resolution=8)
     with pytest.raises(ValueError, match="another scene or spec"):
-        other.load_bytes(guide.to_bytes())
+        other.load_state(guide.state_arrays())

@@ -209,26 +209,6 @@ class WorldGuide:
         return {"records": np.int64(self.records), **layout, "directions": np.bool_(self.directions), **lights,
                 **{name: getattr(self, name) for name in self.STATE_FIELDS}}
 
-    def to_bytes(self) -> bytes:
-        """:meth:`state_arrays`, compressed (most cells of a frame's grid stay empty)."""
-        import io
-
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, **self.state_arrays())
-        return buffer.getvalue()
-
-    @staticmethod
-    def layout_in(data: bytes) -> GridLayout | None:
-        """The grid layout a :meth:`to_bytes` blob was learnt on (None in a blob older than the
-        layout's field): a reused key frame's guide keeps its own cells (GuidingSpec.reuse)."""
-        import io
-
-        with np.load(io.BytesIO(data)) as blob:
-            if "dims" not in blob:
-                return None
-            return GridLayout(tuple(float(v) for v in blob["bbox_min"]), tuple(float(v) for v in blob["bbox_max"]),
-                              tuple(int(v) for v in blob["dims"]))
-
     def seed_from(self, key: "WorldGuide") -> "WorldGuide":
         """This empty guide with the records of ``key``, another frame's guide (GuidingSpec.reuse),
         built. Same layout, capacity and emitters required: make this guide on ``key.layout``."""
@@ -253,13 +233,6 @@ class WorldGuide:
         self.directions = key.directions
         self.build()
         return self
-
-    def load_bytes(self, data: bytes) -> "WorldGuide":
-        """This guide from :meth:`to_bytes` (or any blob holding its :meth:`state_arrays`), built."""
-        import io
-
-        with np.load(io.BytesIO(data)) as blob:
-            return self.load_state(blob)
 
     def load_state(self, blob) -> "WorldGuide":
         """Replace this guide's records with those of a :meth:`state_arrays` mapping and build; same
