@@ -224,6 +224,23 @@ def default_vs_path() -> str:
     return "\n".join(lines)
 
 
+def queue_scale() -> str:
+    """queue-scale/queue.json (pssfarm bench queue): per number of simulated workers, tiles per
+    second, claim latency, Redis's and the clients' CPU per tile, the exactly-once check."""
+    doc = json.loads((RESULTS / "queue-scale" / "queue.json").read_text())
+    lines = ["| workers (processes) | tiles/s | claim p50 / p99 ms | Redis CPU per tile | its one-core ceiling "
+             "| clients' CPU per tile | exactly once |", "|---|---:|---:|---:|---:|---:|---|"]
+    for r in doc["rows"]:
+        lines.append(f"| {r['workers']} ({r['processes']}) | **{r['tiles_per_s']:.0f}** "
+                     f"| {r['claim_p50_ms']:.1f} / {r['claim_p99_ms']:.0f} | {r['redis_cpu_us']:.0f} us "
+                     f"| {r['redis_ceiling_tiles_per_s']:.0f} tiles/s | {r['client_cpu_us']:.0f} us "
+                     f"| {'yes' if r['exactly_once']['ok'] else 'NO'} |")
+    p = doc["protocol"]
+    lines += ["", f"{p['seconds']:g}-s windows after {p['warmup_s']:g} s, {p['result_bytes']}-byte results, "
+                  f"Redis {doc['rows'][0]['redis_version']}, {doc['machine']['cpus']} cores shared by Redis and the clients."]
+    return "\n".join(lines)
+
+
 #: Block name -> (the result files it reads, relative to benchmarks/results, and its maker).
 BLOCKS = {
     "trees-equal-time": ("quality-*/result.json", trees_equal_time),
@@ -233,6 +250,7 @@ BLOCKS = {
     "vertex-cost": ("vertex_cost.json", vertex_cost),
     "farm-speed": ("farm-speed/farm_speed.json", farm_speed),
     "default-vs-path": ("default-vs-path/*/result.json", default_vs_path),
+    "queue-scale": ("queue-scale/queue.json", queue_scale),
 }
 
 BLOCK = re.compile(r"^<!-- summarize:(?P<name>[\w-]+) -->\n(?P<body>.*?)^<!-- /summarize:(?P=name) -->$",

@@ -1,4 +1,4 @@
-"""``pssfarm bench reference | quality | zero-radiance | throughput``: the benchmarks (see BENCHMARKS.md).
+"""``pssfarm bench reference | quality | zero-radiance | throughput | queue``: the benchmarks (see BENCHMARKS.md).
 
 The commands parse options, draw rich progress bars and print tables; the work
 is in ``bench`` (one module per benchmark). Bad input exits with code 2
@@ -16,7 +16,7 @@ import typer
 from cli.parsing import parse_params, parse_resolution
 
 bench_app = typer.Typer(name="bench", no_args_is_help=True,
-                        help="Benchmarks: references, equal-time quality, zero-radiance ratios, throughput.")
+                        help="Benchmarks: references, equal-time quality, zero-radiance ratios, throughput, the queue at scale.")
 
 # Options shared by the commands.
 SceneOpt = Annotated[Path, typer.Option("--scene", help="Mitsuba 3 scene XML")]
@@ -307,6 +307,49 @@ def throughput(
     else:
         console.print(f"farm overhead: {farm['status']} ({farm['reason']})")
     typer.echo(f"wrote {out / 'throughput.json'}")
+
+
+@bench_app.command("queue")
+def queue(
+    out: OutOpt,
+    workers: Annotated[str, typer.Option(help="comma-separated numbers of simulated workers, one Redis each")] = "10,100,1000",
+    seconds: Annotated[float, typer.Option(help="measured window per worker count (after a 2-s warm-up)")] = 15.0,
+    processes: Annotated[Optional[int], typer.Option(
+        help="processes the simulated workers are spread over; default: one per 125 workers, 2 to 16")] = None,
+    result_bytes: Annotated[int, typer.Option(help="size of each submitted result")] = 256,
+) -> None:
+    """Tiles per second and claim latency of one Redis with N workers that render nothing.
+
+    Example: pssfarm bench queue --workers 10,100,1000 --seconds 15 --out benchmarks/results/queue-scale
+    """
+    from rich.table import Table
+
+    from bench.frames import write_json
+    from bench.queue import run_queue
+
+    counts = _int_list(workers, "--workers")
+    if seconds <= 0:
+        raise typer.BadParameter(f"{seconds}: give a positive number of seconds, e.g. 15", param_hint="--seconds")
+    if processes is not None and processes < 1:
+        raise typer.BadParameter(f"{processes}: give at least 1 process", param_hint="--processes")
+    with _progress() as bar:
+        result = run_queue(counts, seconds=seconds, processes=processes, result_bytes=result_bytes, progress=bar)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "queue.json", result)
+    table = Table(title=f"the queue: one Redis, {seconds:g}-s windows")
+    for column in ("workers", "processes", "tiles/s", "claim p50 ms", "claim p99 ms", "cycle p99 ms",
+                   "Redis us/tile", "Redis ceiling tiles/s", "clients us/tile", "exactly once"):
+        table.add_column(column, justify="right")
+    for row in result["rows"]:
+        table.add_row(str(row["workers"]), str(row["processes"]), f"{row['tiles_per_s']:.0f}",
+                      _fmt(row["claim_p50_ms"], ".1f"), _fmt(row["claim_p99_ms"], ".1f"), _fmt(row["cycle_p99_ms"], ".1f"),
+                      f"{row['redis_cpu_us']:.0f}", _fmt(row["redis_ceiling_tiles_per_s"], ".0f"),
+                      f"{row['client_cpu_us']:.0f}", "yes" if row["exactly_once"]["ok"] else "NO")
+    _console().print(table)
+    typer.echo(f"wrote {out / 'queue.json'}")
+    if not all(row["exactly_once"]["ok"] for row in result["rows"]):
+        typer.secho("error: a tile was counted twice or lost (exactly_once in queue.json)", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
 
 
 def register(app: typer.Typer) -> None:

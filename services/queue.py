@@ -4,7 +4,8 @@ One task (a stream entry) per tile, in the stream of the job's priority lane.
 A task's life, each step one atomic Lua script unless noted::
 
     XADD (job creation, in the job's MULTI)
-      -> XREADGROUP by a worker, or XAUTOCLAIM of a task idle past the timeout (plain commands)
+      -> XREADGROUP by a worker (script next: the lanes in priority order, one round trip), or
+         XCLAIM of a task idle past the timeout (script reclaim, at most every reclaim_every_s)
       -> claim:     bump the tile's fencing token, make the worker its owner
       -> heartbeat: while rendering, XCLAIM the entry to itself (JUSTID) so it stays fresh
       -> submit:    store the result under the tile's key if the token is still current,
@@ -34,8 +35,11 @@ from services import keys
 from services.jobs import LANES, JobRecord, lua
 from services.render_spec import Tile
 
-# XAUTOCLAIM scans at most 10 x COUNT pending entries per call; workers keep a cursor per lane.
-_CURSOR_START = "0-0"
+#: A worker looks for stale tasks at most this often (a fraction of the idle timeout): a tile is
+#: stale only after the timeout anyway, so looking before every tile costs Redis a scan of every
+#: lane per tile (a third of its time per tile at 10 workers; BENCHMARKS.md, the queue at scale)
+#: and adds at most this much to a takeover.
+RECLAIM_SHARE_OF_TIMEOUT = 0.25
 
 
 @dataclass(frozen=True)
@@ -169,7 +173,7 @@ if redis.call('HGET', KEYS[1], 'token') ~= ARGV[2] or redis.call('HGET', KEYS[1]
   return 'lost'
 end
 if not active(redis.call('HGET', KEYS[3], 'status')) then return 'inactive' end
--- Re-claiming the entry to ourselves resets its idle time, so XAUTOCLAIM leaves it alone.
+-- Re-claiming the entry to ourselves resets its idle time, so reclaim leaves it alone.
 redis.call('XCLAIM', KEYS[2], ARGV[3], ARGV[1], 0, ARGV[4], 'JUSTID')
 redis.call('HSET', KEYS[1], 'heartbeat_at', ARGV[5])
 return 'ok'
@@ -282,6 +286,36 @@ return 1
 """)
 
 
+# KEYS: the lanes' streams, highest first.  ARGV: group, consumer
+# A new entry from the highest lane that has one (XREADGROUP without BLOCK inside a script), or
+# false: {lane number, id, flat field list}.
+_NEXT = lua("""
+for lane, stream in ipairs(KEYS) do
+  local reply = redis.call('XREADGROUP', 'GROUP', ARGV[1], ARGV[2], 'COUNT', 1, 'STREAMS', stream, '>')
+  if reply then
+    local entry = reply[1][2][1]
+    return {lane, entry[1], entry[2]}
+  end
+end
+return false
+""")
+
+# KEYS: the lanes' streams, highest first.  ARGV: group, consumer, idle timeout (ms)
+# The first entry idle past the timeout (its worker went silent), taken over with XCLAIM, whose
+# min-idle check makes two workers racing for it safe; XPENDING's IDLE filter scans the whole
+# pending list in Redis (no cursor to keep). Same reply as next.
+_RECLAIM = lua("""
+for lane, stream in ipairs(KEYS) do
+  local stale = redis.call('XPENDING', KEYS[lane], ARGV[1], 'IDLE', ARGV[3], '-', '+', 10)
+  for _, pending in ipairs(stale) do
+    local claimed = redis.call('XCLAIM', stream, ARGV[1], ARGV[2], ARGV[3], pending[1])
+    if claimed[1] and claimed[1][2] then return {lane, claimed[1][1], claimed[1][2]} end
+  end
+end
+return false
+""")
+
+
 def _pairs(fields: dict) -> list:
     return [x for item in fields.items() for x in item]
 
@@ -297,7 +331,11 @@ class TaskQueue:
         self.r = client
         self.idle_timeout_ms = max(1, int(idle_timeout_s * 1000))
         self.max_attempts = max_attempts
-        self._cursors = {lane: _CURSOR_START for lane in LANES}
+        self.reclaim_every_s = RECLAIM_SHARE_OF_TIMEOUT * idle_timeout_s
+        self._reclaim_due = 0.0  # monotonic time of the next look for stale tasks
+        self._streams = [keys.task_stream(lane) for lane in LANES]
+        self._next = client.register_script(_NEXT)
+        self._reclaim = client.register_script(_RECLAIM)
         self._claim = client.register_script(_CLAIM)
         self._heartbeat = client.register_script(_HEARTBEAT)
         self._submit = client.register_script(_SUBMIT)
@@ -321,28 +359,31 @@ class TaskQueue:
 
     # ----------------------------------------------------------- taking ---
     def next_task(self, consumer: str, block_ms: int = 1000) -> Task | None:
-        """A task for ``consumer``: a stale one taken over first, then new ones from the highest lane.
+        """A task for ``consumer``: a stale one taken over first (looked for at most every
+        ``reclaim_every_s``), then a new one from the highest lane that has one.
 
         The returned task is delivered (pending on ``consumer``) but not yet claimed:
         call :meth:`claim` before rendering it.
         """
-        for lane in LANES:
-            stream = keys.task_stream(lane)
-            cursor, entries, *_ = self.r.xautoclaim(stream, keys.WORKER_GROUP, consumer, self.idle_timeout_ms,
-                                                    start_id=self._cursors[lane], count=1)
-            self._cursors[lane] = cursor
-            entries = [e for e in entries if e and e[1]]  # entries deleted meanwhile come back empty
-            if entries:
-                message_id, fields = entries[0]
-                return Task.from_entry(lane, message_id, fields, reclaimed=True)
-        for lane in LANES:
-            reply = self.r.xreadgroup(keys.WORKER_GROUP, consumer, {keys.task_stream(lane): ">"}, count=1)
-            if reply:
-                return self._first(reply)
+        now = time.monotonic()
+        if now >= self._reclaim_due:
+            self._reclaim_due = now + self.reclaim_every_s
+            stale = self._reclaim(keys=self._streams, args=[keys.WORKER_GROUP, consumer, self.idle_timeout_ms])
+            if stale:
+                return self._from_script(stale, reclaimed=True)
+        fresh = self._next(keys=self._streams, args=[keys.WORKER_GROUP, consumer])
+        if fresh:
+            return self._from_script(fresh)
         # Nothing anywhere: wait on all lanes at once.
         reply = self.r.xreadgroup(keys.WORKER_GROUP, consumer, {keys.task_stream(lane): ">" for lane in LANES},
                                   count=1, block=block_ms)
         return self._first(reply) if reply else None
+
+    @staticmethod
+    def _from_script(reply, reclaimed: bool = False) -> Task:
+        """A task from the next / reclaim scripts' reply: lane number (from 1), id, flat fields."""
+        lane, message_id, flat = reply
+        return Task.from_entry(LANES[int(lane) - 1], message_id, dict(zip(flat[::2], flat[1::2])), reclaimed)
 
     def _first(self, reply) -> Task:
         """The first delivered entry. A read over several streams can deliver one entry per stream:

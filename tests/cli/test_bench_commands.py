@@ -192,6 +192,8 @@ def test_throughput(data_dir, tmp_path):
     (("quality", "--scene", str(SCENE), "--seconds", "1", "--out", "x", "--variant", "v:{bad"), "not JSON"),
     (("reference", "--scene", str(SCENE), "--res", "32by32"), "WIDTHxHEIGHT"),
     (("zero-radiance", "--scene", str(SCENE), "--spp-list", "64,x", "--out", "x"), "comma-separated"),
+    (("queue", "--workers", "10,x", "--out", "x"), "comma-separated"),
+    (("queue", "--seconds", "0", "--out", "x"), "positive number"),
 ])
 def test_bad_input_exits_2_with_a_fix(data_dir, args, message):
     result = invoke(*args)

@@ -181,3 +181,27 @@ def test_a_tile_counts_in_the_first_histogram_bucket_it_does_not_exceed():
     assert [tile_seconds_bucket(s) for s in (0.0, 0.1, 0.11, 7.0, 600.0, 600.5)] == \
         ["0.1", "0.1", "0.25", "10", "600", "+Inf"]
     assert TILE_SECONDS_LABELS[0] == "0.1" and TILE_SECONDS_LABELS[-1] == "+Inf"
+
+
+def test_a_stale_task_behind_many_live_ones_is_found_in_one_look(farm):
+    """The reclaim script scans the whole pending list (XPENDING's IDLE filter), not a window of it:
+    two silent tiles among 25 whose worker keeps beating for the rest are taken over, one per look,
+    and a look is due at most every reclaim_every_s (a quarter of the idle timeout)."""
+    queue = TaskQueue(farm.redis, idle_timeout_s=0.4, max_attempts=3)
+    assert queue.reclaim_every_s == 0.1
+    record = make_record(size=(80, 80))  # 25 tiles
+    farm.jobs.create(record, queue)
+    taken = [take(queue, "worker-a") for _ in range(25)]
+    silent = [taken[20][0], taken[22][0]]
+    deadline = time.monotonic() + 0.6
+    while time.monotonic() < deadline:  # A beats for every tile but one
+        for task, token in taken:
+            if task not in silent:
+                assert queue.heartbeat(task, token, "worker-a") == HeartbeatOutcome.ok
+        time.sleep(0.05)
+    task_b = queue.next_task("worker-b", block_ms=10)
+    assert task_b is not None and task_b.reclaimed and task_b.message_id == silent[0].message_id
+    assert queue.next_task("worker-b", block_ms=10) is None  # the second is stale too, but no look is due
+    time.sleep(queue.reclaim_every_s)
+    task_c = queue.next_task("worker-b", block_ms=10)
+    assert task_c is not None and task_c.reclaimed and task_c.message_id == silent[1].message_id
