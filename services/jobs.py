@@ -367,7 +367,8 @@ class JobStore:
             keep_guides = set(reuse_key_frames(record.frames, guiding.reuse_frames, guiding.reuse_key))
         with self.r.pipeline(transaction=False) as pipe:
             for frame in record.frames if frames is None else frames:
-                pipe.delete(keys.frame_done(record.id, frame), keys.frame_plan(record.id, frame))
+                pipe.delete(keys.frame_done(record.id, frame), keys.frame_plan(record.id, frame),
+                            keys.frame_learning(record.id, frame))
                 if frame not in keep_guides:
                     pipe.delete(keys.frame_guide(record.id, frame))
                 for index in range(record.tile_count(frame)):

@@ -67,6 +67,19 @@ def frame_guide_lock(job_id: str, frame: int) -> str:
     return f"{PREFIX}:job:{job_id}:frame:{frame}:world-guide:lock"
 
 
+def frame_learning(job_id: str, frame: int) -> str:
+    """Hash: the parts of a frame's learning pass as its workers trace them (worker/engine/learning_pass.py):
+    field ``<iteration>:<part>`` a part's records and luminance sums (every learner of the frame reads
+    them to go on), ``<iteration>:<part>:pixels`` its samples (read once, by the worker that finishes
+    the pass and stores the frame's guide)."""
+    return f"{PREFIX}:job:{job_id}:frame:{frame}:learning"
+
+
+def frame_learning_part_lock(job_id: str, frame: int, iteration: int, part: int) -> str:
+    """String: the worker tracing one part of a frame's learning iteration; expires unless renewed."""
+    return f"{PREFIX}:job:{job_id}:frame:{frame}:learning:{iteration}:{part}:lock"
+
+
 def frame_plan(job_id: str, frame: int) -> str:
     """String: a frame's time-budget plan (``worker.engine.frame_budget.FramePlan`` JSON: the spp every
     tile of the frame renders at), made once by one worker (``RenderSpec.time_limit_s``)."""

@@ -209,12 +209,25 @@ def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_rend
     np.testing.assert_array_equal(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"], rgb.astype(np.float16))
 
 
-def three_frames_each_guide_learnt_once(farm: E2EFarm, guiding: dict, seed: str) -> tuple[dict, str]:
+def hold_a_learning_part(farm: E2EFarm, job_id: str, frame: int, seconds: float) -> None:
+    """What a worker that died while tracing the first part of a frame's learning pass leaves:
+    the part's lock, held until it expires, and no result. The frame's other workers cannot go
+    on for ``seconds``: they wait (learning ahead meanwhile), then take the part over."""
+    redis.Redis.from_url(farm.redis_url).set(keys.frame_learning_part_lock(job_id, frame, 0, 0), "a-dead-worker",
+                                             px=int(seconds * 1000))
+
+
+def three_frames_each_guide_learnt_once(farm: E2EFarm, guiding: dict, seed: str,
+                                        held_s: float = 0.0) -> tuple[dict, str]:
     """Frames 1-3 of door-gap at 32x18 on two workers: the finished job, and the farm's logs,
-    in which each frame's world guide was learnt exactly once."""
+    in which each frame's world guide was learnt exactly once. With ``held_s`` frame 1's learning
+    is held up that long (:func:`hold_a_learning_part`), before the workers start."""
     spec = {"frames": "1-3", "spp": 16, "resolution": [32, 18], "tile_size": 16, "seed": seed, "guiding": guiding}
+    job = farm.client.submit(DOOR_GAP, spec)
+    if held_s:
+        hold_a_learning_part(farm, job["id"], 1, held_s)
     start_two_workers(farm)
-    job = finish(farm, farm.client.submit(DOOR_GAP, spec))
+    job = finish(farm, job)
     assert job["status"] == "done", (job, farm.log_tail())
     logs = "".join(log.read_text() for log in set(farm.logs) if log.exists())
     for frame in (1, 2, 3):
@@ -223,11 +236,12 @@ def three_frames_each_guide_learnt_once(farm: E2EFarm, guiding: dict, seed: str)
 
 
 def test_a_worker_waiting_for_a_frame_guide_learns_the_next_frames_and_the_pixels_stay_the_same(farm, tmp_path):
-    # Three frames, two workers: while one learns frame 1's guide, the other (which claimed a
-    # tile of frame 1 too) learns frame 2's meanwhile. Each guide is learnt once in the farm, and
-    # every frame has the pixels of a one-process render, whoever learnt its guide when.
+    # Three frames, two workers: while frame 1's learning waits (for a part a dead worker held),
+    # the workers (which claimed tiles of frame 1) learn frame 2's guide meanwhile. Each guide is
+    # learnt once in the farm, and every frame has the pixels of a one-process render, whoever
+    # learnt its guide when.
     guiding = {"world_cells": 8, "world_min_records": 4, "world_auto": False}
-    job, logs = three_frames_each_guide_learnt_once(farm, guiding, "learn-ahead")
+    job, logs = three_frames_each_guide_learnt_once(farm, guiding, "learn-ahead", held_s=3.0)
     assert f"job {job['id']} frame 1: learnt frame 2's guide ahead" in logs, farm.log_tail()
 
     from worker.engine.tile_runner import FrameRenderer
@@ -242,7 +256,7 @@ def test_a_worker_waiting_for_a_frame_guide_learns_the_next_frames_and_the_pixel
 
 def test_learning_ahead_a_next_frame_that_does_not_load_fails_only_that_frame(farm):
     # Frame 2's parameters break its scene (queued past the API, which would refuse them). The
-    # worker that learns ahead while another learns frame 1's guide logs the failure and goes
+    # worker that learns ahead while frame 1's guide waits logs the failure and goes
     # on: frame 1 is not failed by it; frame 2's own tile fails the job, with the scene's error.
     from services.farm import Farm
     from services.jobs import JobRecord, new_job_id
@@ -255,17 +269,83 @@ def test_learning_ahead_a_next_frame_that_does_not_load_fails_only_that_frame(fa
     record = JobRecord(id=new_job_id(), created_at=time.time(), frames=[1, 2], spec=spec,
                        sizes={1: (32, 18), 2: (32, 18)}, per_frame={2: {"max_depth": "banana"}},
                        seed="ahead-broken", scene=scene_ref("scene.xml", data, inspect_upload("scene.xml", data)))
-    start_two_workers(farm)
     direct = Farm.from_settings(farm.settings)
     direct.scenes.put(record.scene, data)
     direct.jobs.create(record, direct.queue)
     direct.close()
+    hold_a_learning_part(farm, record.id, 1, 3.0)  # the workers wait for frame 1: they learn ahead
+    start_two_workers(farm)
     job = finish(farm, {"id": record.id}, timeout_s=90)
     logs = "".join(log.read_text() for log in set(farm.logs) if log.exists())
     assert f"job {record.id} frame 1: learning the next frame's guide ahead failed" in logs, farm.log_tail()
     assert job["status"] == "failed" and "banana" in job["error"], (job, farm.log_tail())
     assert {e["frame"] for e in job["errors"]} == {2}, job["errors"]
     assert job["frames"][0]["status"] != "failed", job["frames"]
+
+
+#: One frame whose learning pass has 3 parts an iteration (96 rows) and takes a few seconds.
+LEARNT_TOGETHER = {"frames": [5], "spp": 512, "resolution": [48, 96], "tile_size": 16}
+
+
+def one_process_frame(farm: E2EFarm, job: dict, frame: int):
+    from worker.engine.tile_runner import FrameRenderer
+
+    record = JobStore(redis.Redis.from_url(farm.redis_url, decode_responses=True)).record(job["id"])
+    renderer = FrameRenderer(DOOR_GAP, record.frame_spec(frame), record.frame_params(frame))
+    local = [renderer.render_tile(tile, seed_key=(record.seed, frame)) for tile in record.tiles(frame)]
+    width, height = record.sizes[frame]
+    rgb, _, _, _ = assemble_frame(width, height, local)
+    return rgb.astype(np.float16)
+
+
+def learners(farm: E2EFarm, job: dict) -> int:
+    """How many worker processes traced parts of the job's learning passes."""
+    line = f"job {job['id']} frame 5: traced part"
+    return sum(line in log.read_text() for log in set(farm.logs) if log.exists() and "worker" in log.name)
+
+
+def test_a_frame_learnt_by_one_two_or_three_workers_has_the_pixels_of_a_one_process_render(farm, tmp_path):
+    # The frame's learning pass is shared: each of its iterations' parts is traced by whichever
+    # worker takes it, and merged in one order. The same frame (same seed) on one, two, then
+    # three fresh workers (a worker keeps the guides it learnt: fresh ones must learn again):
+    # the same bits every time.
+    pixels, sharing = [], []
+    for workers in (1, 2, 3):
+        for _ in range(workers):
+            farm.start_worker()
+        wait_until(lambda: len(farm.live_workers()) == workers, 30, farm, f"{workers} workers")
+        job = finish(farm, farm.client.submit(DOOR_GAP, {**LEARNT_TOGETHER, "seed": "together"}), timeout_s=180)
+        assert job["status"] == "done", (job, farm.log_tail())
+        pixels.append(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"])
+        sharing.append(learners(farm, job))
+        assert farm.stop_workers() == [0] * workers
+    assert sharing[0] == 1 and max(sharing[1:]) >= 2, (sharing, farm.log_tail())
+    for other in pixels[1:]:
+        np.testing.assert_array_equal(other, pixels[0])
+    np.testing.assert_array_equal(pixels[0], one_process_frame(farm, job, 5))
+
+
+def test_a_worker_killed_while_it_learns_leaves_the_others_the_same_pixels(farm, tmp_path):
+    # kill -9 a worker while it holds a part of the frame's learning pass: its part's lock
+    # expires and another worker traces that part (the same bits), its tile is taken over.
+    start_two_workers(farm)
+    job = farm.client.submit(DOOR_GAP, {**LEARNT_TOGETHER, "seed": "killed-learner"})
+    r = redis.Redis.from_url(farm.redis_url, decode_responses=True)
+    pattern = keys.frame_learning_part_lock(job["id"], 5, 0, 0).replace(":0:0:lock", ":*:lock")
+
+    def learner():
+        if not r.hlen(keys.frame_learning(job["id"], 5)):
+            return None  # not into the pass yet: a part stored before the kill
+        names = [r.get(lock) for lock in r.scan_iter(pattern)]
+        pids = {w["name"]: w["pid"] for w in farm.live_workers()}
+        return next((pids[n] for n in names if n in pids), None)
+
+    victim = wait_until(learner, 60, farm, "a worker tracing a learning part")
+    os.kill(victim, signal.SIGKILL)
+    job = finish(farm, job, timeout_s=180)
+    assert job["status"] == "done", (job, farm.log_tail())
+    assert any("went silent" in e["error"] for e in job["errors"]), job["errors"]
+    np.testing.assert_array_equal(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"], one_process_frame(farm, job, 5))
 
 
 @pytest.mark.serial  # asserts on wall-clock time: run alone (Makefile)

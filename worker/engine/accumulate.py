@@ -105,6 +105,16 @@ class PixelSums:
         if self.filtered is not None:
             self.filtered.merge(other.filtered)
 
+    def merge_rows(self, other: "PixelSums", first_pixel: int) -> None:
+        """Add ``other``, the sums of whole rows of the same frame starting at ``first_pixel``
+        (a learning part's, worker/engine/learning_pass.py); the count stays the caller's."""
+        rows = slice(first_pixel, first_pixel + len(other.lum_sq))
+        self.rgb[rows] += other.rgb
+        self.alpha[rows] += other.alpha
+        self.lum_sq[rows] += other.lum_sq
+        if self.filtered is not None:
+            self.filtered.merge_rows(other.filtered, first_pixel // self.filtered.width)
+
     def mean(self) -> np.ndarray:
         if self.extra is not None:
             return self.rgb / np.maximum(self.pixel_count, 1)[:, None]

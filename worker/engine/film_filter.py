@@ -112,6 +112,13 @@ class FilteredSums:
         self.alpha += scale * other.alpha
         self.weight += scale * other.weight
 
+    def merge_rows(self, other: "FilteredSums", first_row: int) -> None:
+        """Add ``other``, the sums of this rectangle's rows from ``first_row`` on (same width), its
+        margin included: the margins of neighbouring row blocks overlap, and add."""
+        rows = slice(first_row, first_row + other._sums.values.shape[0])
+        self._sums.values[rows] += other._sums.values
+        self._sums.weight[rows] += other._sums.weight
+
     def interior(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rgb, alpha, weight) of the rectangle's own pixels (no margin)."""
         m = self.filter.margin

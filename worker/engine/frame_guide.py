@@ -56,46 +56,14 @@ Mitsuba's path, every learning sample in its image.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-
 import numpy as np
 
 from worker.engine.accumulate import LUMINANCE, LearntImage, PixelSums
 from worker.engine.adaptive import region_mean_luminance
 from worker.engine.guiding.gain_meter import GainMeter
-from worker.engine.learnt_frame import LearntFrame
-from worker.engine.sample_layout import MAX_RECORD_WAVEFRONT, derive_seed, pixel_regions, split_spp
-
-
-def learn_schedule(total_spp: int) -> list[int]:
-    """Doubling iterations summing to ``total_spp``, about three of them: the first takes a
-    seventh, each next one twice as much, the last also what a further doubling would not fit
-    (8 -> [1, 2, 5], 32 -> [4, 8, 20]). Every iteration costs a build of the guide and its own
-    small wavefronts (at 128x128 and 32 spp, five iterations from 1 spp spent half of the
-    learning time on the host), and the guide of a seventh of the samples is already a fair
-    one to draw the next from."""
-    if total_spp < 1:
-        return []
-    schedule, spp = [], max(1, total_spp // 7)
-    while sum(schedule) + spp + 2 * spp <= total_spp:
-        schedule.append(spp)
-        spp *= 2
-    schedule.append(total_spp - sum(schedule))
-    return schedule
-
-
-def measured_schedule(total_spp: int) -> list[int]:
-    """The schedule when the first iteration decides whether the frame needs the guide
-    (``world_auto``): 1 spp to measure (the frame's zero-radiance ratio needs no more: 1 spp of
-    128x128 pixels puts its standard error under 0.5%), then :func:`learn_schedule` of the rest
-    (128 -> [1, 18, 36, 73] instead of [18, 36, 74]: a frame that drops the guide pays for one
-    sample per pixel, not for 18)."""
-    return [1] + learn_schedule(total_spp - 1) if total_spp >= 2 else learn_schedule(total_spp)
-
-
-def learn_spp(spec_spp: int, fraction: float) -> int:
-    """Samples per pixel of the learning pass for a frame of ``spec_spp``."""
-    return max(1, round(spec_spp * fraction))
+from worker.engine.learning_pass import (LearningPass, LearningSamples, learn_schedule, learn_spp,  # noqa: F401
+                                         measured_schedule, trace_rows)
+from worker.engine.sample_layout import pixel_regions, split_spp
 
 
 def learn_frame_guide(renderer, seed_key: tuple, spp: int, key_frame: bool = False):
@@ -111,9 +79,21 @@ def learn_frame_guide(renderer, seed_key: tuple, spp: int, key_frame: bool = Fal
     buffers allow (a wavefront has a fixed cost of a few ms: per tile, it was a quarter of the
     learning time at 320x180).
     """
-    traced = LearningSamples()
-    frame = _learn(renderer, seed_key, spp, traced, key_frame)
-    guiding = renderer.spec.guiding
+    learning = LearningPass(renderer, seed_key, spp, key_frame)
+    learning.run()
+    return finish_learning(learning)
+
+
+def finish_learning(learning: LearningPass):
+    """A finished learning pass's ``LearntFrame``: the guide and its decisions, the directions'
+    measuring pass if asked for (``world_min_efficiency``), and the learning samples that reach
+    the image (:func:`image_share`)."""
+    frame, guiding = learning.frame, learning.guiding
+    traced = learning.learning_samples()
+    if frame.pays and frame.directions and guiding.world_auto and guiding.world_min_efficiency > 0:
+        _measure_directions(learning.renderer, frame, learning.seed_key,
+                            learn_spp(learning.total, guiding.world_measure_fraction),
+                            learning.lum_sum, learning.samples_so_far, traced)
     if guiding.learning_in_image:
         frame.learning_image = LearntImage.pooled(*image_share(frame, traced, guiding.directional_learning_weight))
     return frame
@@ -160,32 +140,6 @@ def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_frame):
     return frame
 
 
-@dataclass
-class LearningSamples:
-    """The samples of a learning pass that :func:`image_share` chooses from (the middle
-    iterations pooled: at 1920x1080 one PixelSums is 66 MB)."""
-    first: PixelSums | None = None     # the unguided first iteration
-    guided: PixelSums | None = None    # the iterations after it, before the measuring one
-    measured: PixelSums | None = None  # the iteration that measured the light guide, every lane
-    # ... and of it the lanes that selected emitters with the guide (not as the scene does),
-    # the same number from every pixel.
-    measured_with_guide: PixelSums | None = None
-    # The pass that measured a directional frame's guide (_measure_directions), every lane, and of
-    # it the plain path tracer's lanes (the same number from every pixel).
-    measured_directions: PixelSums | None = None
-    measured_unguided: PixelSums | None = None
-
-    def file(self, sums: PixelSums, first: bool, measuring: bool) -> None:
-        if first:
-            self.first = sums
-        elif measuring:
-            self.measured = sums
-        elif self.guided is None:
-            self.guided = sums
-        else:
-            self.guided.merge(sums)
-
-
 def image_share(frame, traced: LearningSamples, directional_weight: float) -> tuple[list[PixelSums], float]:
     """The learning samples that reach the image, beside the tiles' own, and what each of them
     weighs against a tile sample there (``directional_weight`` for a directional frame, else 1).
@@ -226,95 +180,6 @@ def image_share(frame, traced: LearningSamples, directional_weight: float) -> tu
     else:
         chosen = [traced.first]
     return [sums for sums in chosen if sums is not None], weight
-
-
-def _learn(renderer, seed_key: tuple, spp: int, traced: LearningSamples, key_frame: bool = False):
-    """:func:`learn_frame_guide`'s iterations; their samples go into ``traced``."""
-
-    guiding = renderer.spec.guiding
-    frame = LearntFrame(renderer.new_world_guide())
-    world = frame.world
-    width, height = renderer.width, renderer.height
-    # Guiding regions of the whole frame: the guide-driven Russian roulette compares a path
-    # with its region's mean so far, as in a tile.
-    pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)
-    lum_sum = np.zeros(width * height)
-    samples_so_far = 0
-    zero = np.zeros(3, dtype=np.int64)  # first iteration: zero paths, zero emitter samples, emitter samples
-
-    meter = None  # the light guide's gain, measured on the lights-only iterations (GainMeter)
-    # A key frame's guide serves its whole group (GuidingSpec.reuse): worth learning longer.
-    basis = renderer.spec.learning_basis_spp(spp)  # (spp, or less with adaptive sampling)
-    total = learn_spp(basis, guiding.reuse_key_learn_fraction if key_frame else guiding.world_learn_fraction)
-    schedule = measured_schedule(total) if guiding.world_auto else learn_schedule(total)
-    it_index = 0
-    while it_index < len(schedule):  # (a while: the first iteration may shorten the schedule)
-        iteration_spp = schedule[it_index]
-        sums = renderer.new_pixel_sums(0, 0, width, height)
-        lane_pixel = None
-        if samples_so_far:
-            region_mean = region_mean_luminance(lum_sum / samples_so_far, pixel_region, num_regions)
-            lane_pixel = region_mean[pixel_region].astype(np.float32)
-        # The first iteration's zero ratio is measured with a shadow ray for every emitter
-        # sample, as the thresholds were (pss_guided.shadow_test); the others skip the useless ones.
-        arrays = replace(world.arrays, every_shadow_ray=True) if it_index == 0 else world.arrays
-        def per_band(band, pass_spp, out, rgb, lum):
-            if meter is not None:  # (lanes as the kernel numbers them: odd ones select as the scene)
-                lanes = np.arange(len(lum))
-                scene_lane = (lanes & 1) == 1
-                meter.add_samples(band.start + lanes // pass_spp, lum, scene_lane)
-                # The image takes the first pass_spp // 2 lanes of each pixel that selected
-                # with the guide (an odd pass_spp gives every other pixel one more).
-                with_guide = ~scene_lane.reshape(-1, pass_spp)
-                keep = with_guide & (np.cumsum(with_guide, axis=1) <= pass_spp // 2)
-                measured_with_guide.add_band(band.start, rgb, pass_spp, keep, out.film_offset, out.alpha)
-            if it_index == 0:
-                zero[:] += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))
-
-        spp_passes = _trace_frame(renderer, world, arrays, seed_key + ("world-learn", it_index), iteration_spp,
-                                  lane_pixel, sums, lum_sum, per_band)
-        samples_so_far += iteration_spp
-        sums.count = iteration_spp
-        traced.file(sums, first=it_index == 0, measuring=meter is not None)
-        if meter is not None:
-            measured_with_guide.count = sum(pass_spp // 2 for pass_spp in split_spp(iteration_spp, spp_passes))
-            traced.measured_with_guide = measured_with_guide
-        if it_index == 0:
-            frame.zero_ratio = float(zero[0] + zero[1]) / max(width * height * iteration_spp + int(zero[2]), 1)
-            if guiding.world_auto and frame.zero_ratio < guiding.world_zero_ratio:
-                if world.lights is None:
-                    frame.pays = False
-                    return frame  # the frame renders without it: learning further is wasted
-                # Several emitters: learn on, for the light guide alone, which needs fewer
-                # samples than the directions (staircase2: the same gain per sample from 1/16 of
-                # spp as from 1/8).
-                world.directions = False
-                light_spp = max(guiding.light_learn_min_spp,
-                                min(learn_spp(basis, guiding.light_learn_fraction), guiding.light_learn_max_spp))
-                schedule = schedule[:1] + learn_schedule(light_spp - 1)
-        if meter is not None:
-            # This was the last iteration, and it measured what the light guide buys: the frame
-            # renders with it only where that pays for its kernel and learning (light_min_gain).
-            frame.light_gain = meter.gain(lum_sum / samples_so_far)
-            world.compare_lights = False
-            if not frame.light_gain >= guiding.light_min_gain:  # (nan: nothing to tell it by -> no)
-                frame.pays = False
-                return frame
-        if world.lights_only and it_index + 1 == len(schedule) - 1:
-            # The next iteration is the last: half its lanes select emitters as the scene does
-            # (GainMeter). Its guide is the closest to the tiles' one (measured after the
-            # first guided iteration, staircase2 read 1.14-1.25 there, 1.39-1.60 after the last).
-            world.compare_lights = True
-            meter = GainMeter(width, height)
-            measured_with_guide = renderer.new_pixel_sums(0, 0, width, height)
-        world.build()
-        it_index += 1
-    if world.lights_only and frame.light_gain is None:
-        frame.pays = False  # no iteration measured the light guide (1 or 2 spp of it: light_learn_min_spp set below 3)
-    if frame.pays and world.directions and guiding.world_auto and guiding.world_min_efficiency > 0:
-        _measure_directions(renderer, frame, seed_key, learn_spp(total, guiding.world_measure_fraction),
-                            lum_sum, samples_so_far, traced)
-    return frame
 
 
 def _measure_directions(renderer, frame, seed_key: tuple, measure_spp: int, lum_sum: np.ndarray,
@@ -385,39 +250,6 @@ def direction_cost(vertices: np.ndarray, vertex_cost: float) -> float:
 
 def _trace_frame(renderer, world, arrays, seed_tag: tuple, iteration_spp: int, lane_pixel, sums: PixelSums,
                  lum_sum: np.ndarray, per_band=None, alternate_directions: bool = False) -> int:
-    """One learning iteration over the whole frame at ``iteration_spp``, drawn from ``arrays``
-    (the guide as built so far): its records go into ``world``, its samples into ``sums`` and
-    each pixel's summed luminance into ``lum_sum``; ``per_band(band, pass_spp, out, rgb, lum)``
-    sees every wavefront. Seeds come from ``seed_tag`` and the wavefront's place. Returns the
-    number of spp passes the iteration was split into. With ``alternate_directions`` the odd
-    lanes are the plain path tracer (``world_guide_kernel.PLAIN_LANE``: BSDF directions,
-    Mitsuba's roulette), the even ones guided as usual: the two halves ``GainMeter`` compares.
-
-    Bands of whole rows x spp passes, each at most MAX_RECORD_WAVEFRONT samples: as few
-    wavefronts as the record buffers allow (a wavefront has a fixed cost of a few ms)."""
-    from worker.engine.integrators.world_guide_kernel import PLAIN_LANE
-
-    width, height = renderer.width, renderer.height
-    spp_passes = max(1, math.ceil(width * iteration_spp / MAX_RECORD_WAVEFRONT))
-    for pass_index, pass_spp in enumerate(split_spp(iteration_spp, spp_passes)):
-        rows = max(1, MAX_RECORD_WAVEFRONT // (width * pass_spp))
-        for y0 in range(0, height, rows):
-            band = slice(y0 * width, min(y0 + rows, height) * width)
-            band_height = min(rows, height - y0)
-            seed = derive_seed(*seed_tag, pass_index, y0)
-            lane_alpha = None
-            if alternate_directions:
-                odd = (np.arange(band_height * width * pass_spp) & 1) == 1
-                lane_alpha = np.where(odd, np.float32(PLAIN_LANE), np.float32(1.0))
-            out = renderer.tracer.trace(
-                0, y0, width, band_height, pass_spp, seed & 0xFFFFFFFF, world=arrays, collect_world=True,
-                lane_pixel=None if lane_pixel is None else np.repeat(lane_pixel[band], pass_spp),
-                lane_alpha=lane_alpha, count_vertices=alternate_directions)
-            rgb = np.where(np.isfinite(out.rgb).all(axis=1, keepdims=True), out.rgb, 0.0)
-            lum = rgb @ LUMINANCE
-            lum_sum[band] += lum.reshape(-1, pass_spp).sum(axis=1)
-            sums.add_band(band.start, rgb, pass_spp, offsets=out.film_offset, alpha=out.alpha)
-            if per_band is not None:
-                per_band(band, pass_spp, out, rgb, lum)
-            world.add(*out.world_records)
-    return spp_passes
+    """:func:`trace_rows` over the whole frame."""
+    return trace_rows(renderer, world, arrays, seed_tag, iteration_spp, lane_pixel, sums, lum_sum,
+                      (0, renderer.height), per_band, alternate_directions)

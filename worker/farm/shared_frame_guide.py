@@ -1,33 +1,41 @@
-"""A frame's world guide, learnt by one worker and shared with the others through Redis.
+"""A frame's world guide, learnt by the workers that render the frame and shared through Redis.
 
 With ``world_scope`` frame every tile of a frame starts from the same world guide
 (worker/engine/frame_guide.py). The guide is a pure function of (scene, spec, job seed, frame), so
-any worker could learn it and would get the same bits; this module only keeps the farm from
-learning it once per worker:
+any worker could learn it and would get the same bits; this module makes the frame's workers
+learn it **together**, once:
 
 1. a guide this worker already holds (its FrameRenderer keeps the last two) is used;
 2. else the one in Redis (``keys.frame_guide``) is read;
-3. else the worker that wins ``SET NX`` on ``keys.frame_guide_lock`` learns it and stores it,
-   renewing the lock while it learns (``renew``, from the heartbeat thread); the others wait
-   for the guide, and take the learning over if the lock expires (its worker died).
+3. else the worker joins the frame's learning pass (worker/engine/learning_pass.py). Each
+   iteration is a fixed set of parts (blocks of rows); a worker takes a part nobody traces
+   (``SET NX`` on the part's lock, renewed by its heartbeat, so a dead worker's part is taken
+   over when the lock expires), traces it and stores its result in the frame's learning hash
+   (``keys.frame_learning``); when every part of the iteration is in, each worker merges them in
+   part order (the same bits whoever traced what) and goes on to the next iteration. A worker that
+   arrives late replays the iterations already in, from the hash. The pass's last step, the
+   learning image from every part's samples, is one worker's: the one that wins ``SET NX`` on
+   ``keys.frame_guide_lock`` stores the guide, the others wait for it and read it.
 
-Nothing here decides a pixel: a missing or evicted guide is learnt again, identically.
+Nothing here decides a pixel: a missing or evicted guide is learnt again, identically, and a part
+traced twice (a lock that expired under a slow worker) gives the same bytes.
 
-A worker that waits for another's guide does not idle: it learns the guide of the job's next
-frame meanwhile, if no worker has started that one (``meanwhile``, :meth:`learn_ahead`; the
-farm worker decides which frame). Learning a frame's guide takes one worker a quarter of a
-frame, during which the others could render nothing of it; in an animation, the frame after
-is then ready when its tiles come (BENCHMARKS.md, "Learning ahead").
+A worker with no part left to take in an iteration does other work once (``meanwhile``,
+:meth:`learn_ahead`: the guide of the job's next frame, if no worker has started it; the farm
+worker decides which frame); in an animation the frame after is then ready when its tiles come
+(BENCHMARKS.md, "Learning ahead").
 
-A frame's time-budget plan (``RenderSpec.time_limit_s``, worker/engine/frame_budget.py) is shared the
-same way (``keys.frame_plan``): one worker pilots the frame and decides its spp; the others read
-it. Unlike a guide it does depend on the machine, so it is made once and then only read.
+A refreshed guide (``GuidingSpec.reuse``: one iteration from the key frame's) and a frame's
+time-budget plan (``RenderSpec.time_limit_s``, worker/engine/frame_budget.py) are made by one
+worker under a lock and read by the others (``_once``). A plan, unlike a guide, depends on the
+machine, so it is made once and then only read.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+import zlib
 
 import redis
 
@@ -50,17 +58,20 @@ class SharedFrameGuides:
         self.poll_s = poll_s
         self._held_locks: set[str] = set()  # the locks this worker renews while it learns
         self.learnt = self.loaded = 0       # counts, for tests and logs
+        self.parts_traced = 0
 
     def get(self, job_id: str, frame: int, renderer, seed_key: tuple, learn=None, spp: int | None = None,
             meanwhile=None):
         """The frame's LearntFrame for ``renderer`` (a FrameRenderer of the job's spec) at a
-        frame budget of ``spp`` (default: the spec's); ``learn()`` makes it where no worker has
-        (default: the frame's learning pass; a frame that reuses a key frame's guide passes its
-        refresh, GuidingSpec.reuse). ``meanwhile()`` is called once if another worker is making
-        it, before this one waits (other useful work: :meth:`learn_ahead`)."""
+        frame budget of ``spp`` (default: the spec's): kept, read, or learnt with the frame's
+        other workers (module docstring). ``learn()``, where given, makes it instead, by one worker
+        under the lock (a frame that reuses a key frame's guide passes its refresh, GuidingSpec.reuse).
+        ``meanwhile()`` is called once where this worker would wait (other useful work: :meth:`learn_ahead`)."""
         guide = renderer.frame_guide(seed_key, spp, learn=False)
         if guide is not None:
             return guide
+        if learn is None:
+            return self._learn_together(job_id, frame, renderer, seed_key, spp, meanwhile, wait=True)
         made = []
         make = self._maker(job_id, frame, renderer, seed_key, learn, spp, made)
         blob = self._once(keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame), make, meanwhile)
@@ -70,33 +81,143 @@ class SharedFrameGuides:
         return renderer.keep_frame_guide(seed_key, renderer.load_frame_guide(blob), spp)
 
     def learn_ahead(self, job_id: str, frame: int, renderer, seed_key: tuple) -> bool:
-        """Learn the frame's guide (the frame's own learning pass, the spec's budget) and store it
-        for the farm, unless a worker has it or is making it: never waits. True if it learnt."""
+        """Trace the parts of the frame's learning pass (its own budget) that no worker traces,
+        iteration after iteration, and store the guide if this worker gets to the end alone: never
+        waits for another worker. True if it stored the guide."""
         if renderer.frame_guide(seed_key, learn=False) is not None:
             return False
-        made = []
-        make = self._maker(job_id, frame, renderer, seed_key, None, None, made)
-        self._once(keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame), make, wait=False)
-        return bool(made)
+        return self._learn_together(job_id, frame, renderer, seed_key, None, None, wait=False) is not None
+
+    # ------------------------------------------------------- learning together ---
+    def _learn_together(self, job_id: str, frame: int, renderer, seed_key: tuple, spp, meanwhile, wait: bool):
+        """The frame's guide, learnt part by part with whichever workers join (module docstring);
+        with ``wait`` False, None where this worker would have to wait for another."""
+        from worker.engine.learning_pass import LearningPass
+
+        guide_key = keys.frame_guide(job_id, frame)
+        budget = renderer.spec.spp if spp is None else int(spp)
+        learning = LearningPass(renderer, seed_key, budget)
+        parts_by_iteration: dict[int, dict] = {}
+        started, traced = time.perf_counter(), 0
+        while not learning.done:
+            got = parts_by_iteration.setdefault(learning.iteration, {})
+            while True:
+                blob = self.r.get(guide_key)
+                if blob is not None:  # another worker finished the pass meanwhile
+                    self.loaded += 1
+                    return renderer.keep_frame_guide(seed_key, renderer.load_frame_guide(blob), spp)
+                if self._read_parts(job_id, frame, learning, got):
+                    break
+                index = self._take_part(job_id, frame, learning, got)
+                if index is not None:
+                    got[index] = self._trace_part(job_id, frame, learning, index)
+                    traced += 1
+                elif not wait:
+                    return None
+                elif meanwhile is not None:
+                    meanwhile, work = None, meanwhile
+                    work()
+                else:
+                    time.sleep(self.poll_s)
+            learning.merge([got[index] for index in range(len(got))])
+
+        def finish() -> bytes:
+            from worker.engine.frame_guide import finish_learning
+
+            self._read_pixels(job_id, frame, learning, parts_by_iteration)
+            made.append(renderer.keep_frame_guide(seed_key, finish_learning(learning), spp))
+            blob = made[0].to_bytes()
+            self.learnt += 1
+            log.info("job %s frame %d: learnt the frame's world guide (%d of its parts traced here) in %.2f s "
+                     "(%d cells, %d kB; zero-radiance ratio %s: %s)", job_id, frame, traced,
+                     time.perf_counter() - started, made[0].world.learnt_cells, len(blob) // 1024,
+                     "?" if made[0].zero_ratio is None else f"{made[0].zero_ratio:.2f}",
+                     "used" if made[0].pays else "not needed")
+            return blob
+
+        made: list = []
+        blob = self._once(guide_key, keys.frame_guide_lock(job_id, frame), finish, wait=wait)
+        if made:
+            return made[0]
+        if blob is None:
+            return None
+        self.loaded += 1
+        return renderer.keep_frame_guide(seed_key, renderer.load_frame_guide(blob), spp)
+
+    def _read_parts(self, job_id: str, frame: int, learning, got: dict) -> bool:
+        """Add to ``got`` the current iteration's parts that are in Redis; True when all are."""
+        from worker.engine.learning_pass import LearningPart
+
+        count, iteration = len(learning.parts()), learning.iteration
+        missing = [index for index in range(count) if index not in got]
+        if missing:
+            stored = self.r.hmget(keys.frame_learning(job_id, frame), [f"{iteration}:{i}" for i in missing])
+            for index, data in zip(missing, stored):
+                if data is not None:
+                    got[index] = LearningPart.from_bytes(learning, zlib.decompress(data))
+        return len(got) == count
+
+    def _take_part(self, job_id: str, frame: int, learning, got: dict) -> int | None:
+        """A part of the current iteration that is not in and that no worker traces, now locked
+        by this one; None if there is none. Workers start at different parts (by name)."""
+        count, iteration = len(learning.parts()), learning.iteration
+        start = zlib.crc32(self.name.encode()) % count
+        for index in [(start + k) % count for k in range(count)]:
+            if index in got:
+                continue
+            lock = keys.frame_learning_part_lock(job_id, frame, iteration, index)
+            if self.r.set(lock, self.name, nx=True, px=self.lock_ttl_ms):
+                self._held_locks.add(lock)
+                return index
+        return None
+
+    def _trace_part(self, job_id: str, frame: int, learning, index: int):
+        """Trace a part this worker locked, store it for the others (unless a faster worker did),
+        free the lock."""
+        lock = keys.frame_learning_part_lock(job_id, frame, learning.iteration, index)
+        started = time.perf_counter()
+        try:
+            part = learning.trace_part(index)
+            key, field = keys.frame_learning(job_id, frame), f"{learning.iteration}:{index}"
+            with self.r.pipeline(transaction=True) as pipe:
+                pipe.hsetnx(key, field, zlib.compress(part.guide_bytes(), 1))
+                pipe.hsetnx(key, field + ":pixels", zlib.compress(part.pixel_bytes(), 1))
+                pipe.expire(key, GUIDE_TTL_S)
+                pipe.execute()
+            self.parts_traced += 1
+            log.info("job %s frame %d: traced part %d of learning iteration %d in %.3f s", job_id, frame, index,
+                     learning.iteration, time.perf_counter() - started)
+            return part
+        finally:
+            self._held_locks.discard(lock)
+            if self.r.get(lock) == self.name.encode():
+                self.r.delete(lock)
+
+    def _read_pixels(self, job_id: str, frame: int, learning, parts_by_iteration: dict) -> None:
+        """The samples of every part this worker did not trace, for the learning image."""
+        for iteration in learning.needs_pixels():
+            parts = parts_by_iteration[iteration]
+            missing = [index for index, part in parts.items() if part.sums is None]
+            stored = self.r.hmget(keys.frame_learning(job_id, frame), [f"{iteration}:{i}:pixels" for i in missing])
+            for index, data in zip(missing, stored):
+                if data is None:
+                    raise RuntimeError(f"job {job_id} frame {frame}: part {index} of learning iteration "
+                                       f"{iteration} has no samples in Redis (its frame was purged?)")
+                parts[index].add_pixels(learning, zlib.decompress(data))
+            learning.add_pixels(iteration, list(parts.values()))
 
     def _maker(self, job_id: str, frame: int, renderer, seed_key: tuple, learn, spp, made: list):
-        """The function that learns the frame's guide, keeps it in ``renderer`` and in ``made``,
-        logs it and returns its bytes."""
+        """The function that makes the frame's guide with ``learn()`` (a reused frame's refresh),
+        keeps it in ``renderer`` and in ``made``, logs it and returns its bytes."""
 
         def make() -> bytes:
             started = time.perf_counter()
-            # (renderer.frame_guide keeps what it learns; another learner's guide is kept here)
-            if learn is None:
-                guide = renderer.frame_guide(seed_key, spp)
-            else:
-                guide = renderer.keep_frame_guide(seed_key, learn(), spp)
+            guide = renderer.keep_frame_guide(seed_key, learn(), spp)
             blob = guide.to_bytes()
             made.append(guide)
             self.learnt += 1
-            log.info("job %s frame %d: learnt the frame's world guide in %.2f s (%d cells, %d kB; "
-                     "zero-radiance ratio %s: %s)", job_id, frame, time.perf_counter() - started,
-                     guide.world.learnt_cells, len(blob) // 1024,
-                     "?" if guide.zero_ratio is None else f"{guide.zero_ratio:.2f}",
+            log.info("job %s frame %d: learnt the frame's world guide in %.2f s (%d cells, %d kB; %s)", job_id, frame,
+                     time.perf_counter() - started, guide.world.learnt_cells, len(blob) // 1024,
                      "used" if guide.pays else "not needed")
             return blob
 

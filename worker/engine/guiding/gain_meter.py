@@ -61,6 +61,13 @@ class GainMeter:
         self.lum_sum += np.bincount(flat, weights=lum, minlength=self.samples.size).reshape(self.samples.shape)
         self.lum_sq += np.bincount(flat, weights=lum * lum, minlength=self.samples.size).reshape(self.samples.shape)
 
+    def merge_rows(self, other: "GainMeter", first_pixel: int) -> None:
+        """Add the samples of ``other``, a meter of whole rows of this frame from ``first_pixel`` on."""
+        rows = slice(first_pixel, first_pixel + other.samples.shape[1])
+        self.samples[:, rows] += other.samples
+        self.lum_sum[:, rows] += other.lum_sum
+        self.lum_sq[:, rows] += other.lum_sq
+
     def gain(self, pixel_mean: np.ndarray) -> float:
         """V_scene / V_guided (class docstring) from each pixel's mean luminance over the whole
         learning pass; nan when either half saw no variance."""

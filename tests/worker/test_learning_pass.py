@@ -1,0 +1,67 @@
+"""A frame's learning pass in parts (worker/engine/learning_pass.py): whatever order the parts are
+traced and merged in, and whether they went through bytes (as between farm workers), the frame's
+guide, decisions and learning image are the bits of a one-process learning pass."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from services.render_spec import RenderSpec
+from worker.engine.frame_guide import finish_learning, learn_frame_guide
+from worker.engine.learning_pass import PART_ROWS, LearningPart, LearningPass, part_rows
+from worker.engine.tile_runner import FrameRenderer
+
+SCENES = Path(__file__).resolve().parents[2] / "scenes"
+
+
+def test_parts_cover_every_row_once():
+    for height in (1, 31, 32, 33, 90, 1080):
+        rows = part_rows(height)
+        assert rows[0][0] == 0 and rows[-1][1] == height
+        assert all(a[1] == b[0] for a, b in zip(rows, rows[1:]))
+        assert all(0 < y1 - y0 <= PART_ROWS for y0, y1 in rows)
+
+
+@pytest.mark.parametrize("scene, params, renders_as", [
+    ("door-gap", {"frame": "5"}, "relay"),     # directions: several iterations of world records
+    ("many-lights", {}, "lights"),             # the light guide: its measuring iteration's GainMeter
+])
+def test_parts_in_any_order_and_through_bytes_give_the_one_process_guide(scene, params, renders_as):
+    spec = RenderSpec(spp=32, resolution=(48, 72), tile_size=16)  # 3 parts of rows
+    renderer = FrameRenderer(str(SCENES / scene / "scene.xml"), spec, params)
+    alone = learn_frame_guide(renderer, ("parts", 1), 32)
+    assert (alone.pays, alone.directions) == ((True, True) if renders_as == "relay" else (True, False))
+
+    shared = LearningPass(renderer, ("parts", 1), 32)
+    arrivals = {}  # iteration -> {part index: (as traced, as it arrived)}
+    while not shared.done:
+        count = len(shared.parts())
+        assert count == 3
+        parts = [shared.trace_part(index) for index in reversed(range(count))]
+        # Every other part arrives as another worker would send it: its guide data now, its
+        # samples only when the pass finishes.
+        arrived = [LearningPart.from_bytes(shared, p.guide_bytes()) if p.index % 2 else p for p in parts]
+        arrivals[shared.iteration] = {p.index: (p, a) for p, a in zip(parts, arrived)}
+        shared.merge(arrived)
+    assert shared.needs_pixels() == sorted(arrivals)
+    for iteration in shared.needs_pixels():
+        for sent, arrived in arrivals[iteration].values():
+            if arrived is not sent:
+                arrived.add_pixels(shared, sent.pixel_bytes())
+        shared.add_pixels(iteration, [arrived for _, arrived in arrivals[iteration].values()])
+    assert finish_learning(shared).to_bytes() == alone.to_bytes()
+
+
+def test_merging_needs_every_part_of_the_iteration():
+    renderer = FrameRenderer(str(SCENES / "door-gap" / "scene.xml"), RenderSpec(spp=16, resolution=(16, 40)),
+                             {"frame": "5"})
+    learning = LearningPass(renderer, ("parts", 2), 16)
+    first = learning.trace_part(0)
+    with pytest.raises(ValueError, match="needs parts 0-1"):
+        learning.merge([first])
+    with pytest.raises(ValueError, match="every part with its samples"):
+        learning.add_pixels(0, [first])
+    with pytest.raises(ValueError, match="at iteration 0"):
+        learning.learning_samples()
