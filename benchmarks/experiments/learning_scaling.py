@@ -6,7 +6,7 @@ For each code tree (``--code``: a checkout of pssfarm, default this one; several
 versions in the same run), preset (the default, and ``farm``, which learns nothing per frame)
 and number of one-thread workers (1, 2), a fresh ``pssfarm up`` renders a warm-up job, then
 ``--rounds`` times the same door-gap frame (320x180, 64 spp, frame 5, each round its own seed),
-timed from the HTTP submit to the job's end, a fresh farm each round; the best round is
+timed from the HTTP submit to the job's ``finished_at`` (same machine, same clock), a fresh farm each round; the best round is
 reported. Every configuration runs once a round, so a slow spell of the machine lands on all. The
 workers' logs give the learning pass's task times (``traced part ... in S s``, the finish) and
 the tiles' (``accepted in S s``), for the critical-path model in BENCHMARKS.md.
@@ -60,10 +60,11 @@ def run_farm(code: Path, workers: int, guiding: dict, rounds: int, logs: Path) -
                 warm = client.submit(scene, {**spec, "seed": "warm-up"})
                 assert client.wait(warm["id"])["status"] == "done"
                 for index in range(rounds):
-                    start = time.perf_counter()
+                    # (the job's end as the farm wrote it: the client polls every half second)
+                    start = time.time()
                     job = client.submit(scene, {**spec, "seed": f"timed-{index}"})
                     final = client.wait(job["id"])
-                    times.append(time.perf_counter() - start)
+                    times.append(final["finished_at"] - start)
                     jobs.append(job["id"])
                     assert final["status"] == "done", final
         finally:

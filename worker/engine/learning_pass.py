@@ -7,7 +7,8 @@ frame's height alone, never by the number of workers. A part's result (:class:`L
 is a pure function of the pass's state before the iteration and the part's rows (its seeds
 come from the pass's seed key and the part's place):
 
-- the records it adds to the guide: a ``WorldGuide`` of its own, the sums per cell and bin;
+- the records it adds to the guide: the sums per cell and bin of a ``WorldGuide`` of its own
+  (:class:`WorldDelta`: only the entries it changed);
 - its pixels' luminance sums (the guide-driven roulette of the next iteration reads the regions'
   means), the first iteration's zero-radiance counts, and in the iteration that measures the light
   guide its pixels' ``GainMeter`` sums;
@@ -107,6 +108,53 @@ def part_rows(height: int) -> list[tuple[int, int]]:
     return [(y0, min(y0 + PART_ROWS, height)) for y0 in range(0, height, PART_ROWS)]
 
 
+class WorldDelta:
+    """A part's records as the sums they add to the frame's guide: for each of the guide's (and
+    its light guide's) accumulated arrays, the flat indices of the entries the part changed and
+    what it adds there (a part's paths touch few cells and bins: 300 kB against 12 MB dense at
+    512 cells), and the count of records. Adding only the changed entries gives the bits a dense
+    addition would (the others would add 0.0)."""
+
+    def __init__(self, changes: dict[str, tuple[np.ndarray, np.ndarray]], records: int):
+        self.changes, self.records = changes, records
+
+    @staticmethod
+    def _owners(guide) -> dict:
+        owners = {name: guide for name in guide.STATE_FIELDS}
+        if guide.lights is not None:
+            owners.update({name: guide.lights for name in guide.lights.STATE_FIELDS})
+        return owners
+
+    @classmethod
+    def of(cls, guide) -> "WorldDelta":
+        """The records a guide (of one part's records only) accumulated."""
+        changes = {}
+        for name, owner in cls._owners(guide).items():
+            flat = getattr(owner, name).reshape(-1)
+            where = np.flatnonzero(flat)
+            changes[name] = (where, flat[where])
+        return cls(changes, guide.records)
+
+    def add_to(self, guide) -> None:
+        for name, owner in self._owners(guide).items():
+            where, value = self.changes[name]
+            getattr(owner, name).reshape(-1)[where] += value
+        guide.records += self.records
+
+    def arrays(self) -> dict:
+        arrays = {"world.records": np.int64(self.records)}
+        for name, (where, value) in self.changes.items():
+            arrays[f"world.{name}.where"], arrays[f"world.{name}.value"] = where, value
+        return arrays
+
+    @classmethod
+    def from_blob(cls, blob) -> "WorldDelta":
+        names = {key[len("world."):-len(".where")] for key in blob.files
+                 if key.startswith("world.") and key.endswith(".where")}
+        return cls({name: (blob[f"world.{name}.where"], blob[f"world.{name}.value"]) for name in names},
+                   int(blob["world.records"]))
+
+
 @dataclass
 class LearningPart:
     """What tracing one part of one learning iteration gave (module docstring)."""
@@ -115,7 +163,7 @@ class LearningPart:
     index: int
     y0: int
     y1: int
-    world: object                        # a WorldGuide of this part's records only (not built)
+    world: WorldDelta                    # the records it adds to the frame's guide
     lum_sum: np.ndarray                  # (rows * width,) summed luminance per pixel
     zero: np.ndarray                     # (3,) int64: zero paths, zero emitter samples, emitter samples
     passes: int                          # spp passes of the iteration (the same for every part)
@@ -128,8 +176,7 @@ class LearningPart:
         """What every learner of the frame reads to go on: the records, luminance sums, counts."""
         arrays = {"meta": np.array([self.iteration, self.index, self.y0, self.y1, self.passes], np.int64),
                   "lum_sum": self.lum_sum, "zero": self.zero}
-        for name, value in self.world.state_arrays().items():
-            arrays.update(_sparse("world." + name, value))
+        arrays.update(self.world.arrays())
         if self.meter is not None:
             arrays.update({"meter.samples": self.meter.samples, "meter.lum_sum": self.meter.lum_sum,
                            "meter.lum_sq": self.meter.lum_sq})
@@ -147,9 +194,7 @@ class LearningPart:
         """A part of ``learning``'s frame from :meth:`guide_bytes` (and :meth:`pixel_bytes`)."""
         with np.load(io.BytesIO(guide)) as blob:
             iteration, index, y0, y1, passes = (int(v) for v in blob["meta"])
-            world = learning.renderer.new_world_guide(learning.world.layout)
-            world.load_state({name: _dense(blob, "world." + name) for name in _sparse_names(blob, "world.")},
-                             build=False)
+            world = WorldDelta.from_blob(blob)
             meter = None
             if "meter.samples" in blob:
                 meter = GainMeter(learning.width, y1 - y0)
@@ -254,7 +299,7 @@ class LearningPass:
         sums.count = spp
         if with_guide is not None:
             with_guide.count = sum(pass_spp // 2 for pass_spp in split_spp(spp, passes))
-        return LearningPart(it, index, y0, y1, world, lum_sum, zero, passes, meter, sums, with_guide)
+        return LearningPart(it, index, y0, y1, WorldDelta.of(world), lum_sum, zero, passes, meter, sums, with_guide)
 
     # ---------------------------------------------------------- merging ---
     def merge(self, parts: list[LearningPart]) -> None:
@@ -268,7 +313,7 @@ class LearningPass:
         guiding, world, it = self.guiding, self.world, self.iteration
         iteration_spp = self.schedule[it]
         for part in parts:  # in part order: the same sums whoever traced them
-            world.add_state(part.world)
+            part.world.add_to(world)
             self.lum_sum[part.y0 * self.width:part.y1 * self.width] += part.lum_sum
             if it == 0:
                 self.zero += part.zero
@@ -418,35 +463,6 @@ def _npz(arrays: dict) -> bytes:
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
     return buffer.getvalue()
-
-
-def _sparse(name: str, value: np.ndarray) -> dict:
-    """A big mostly-zero array as its nonzero entries (a part's records touch few cells and bins)."""
-    value = np.asarray(value)
-    if value.size < 1024:
-        return {name: value}
-    flat = value.ravel()
-    where = np.flatnonzero(flat)
-    return {name + ".where": where.astype(np.int64), name + ".value": flat[where],
-            name + ".shape": np.asarray(value.shape, np.int64)}
-
-
-def _sparse_names(blob, prefix: str) -> list[str]:
-    names = set()
-    for key in blob.files:
-        if key.startswith(prefix):
-            rest = key[len(prefix):]
-            names.add(rest.rsplit(".", 1)[0] if rest.endswith((".where", ".value", ".shape")) else rest)
-    return sorted(names)
-
-
-def _dense(blob, name: str) -> np.ndarray:
-    if name in blob:
-        return blob[name]
-    shape, where, value = blob[name + ".shape"], blob[name + ".where"], blob[name + ".value"]
-    flat = np.zeros(int(np.prod(shape)), dtype=value.dtype)
-    flat[where] = value
-    return flat.reshape(tuple(int(v) for v in shape))
 
 
 def _sums_arrays(prefix: str, sums: PixelSums) -> dict:

@@ -43,6 +43,10 @@ from services import keys
 
 log = logging.getLogger("pssfarm.worker")
 
+#: How often a learner waiting for the other workers' parts (a part takes 0.05-1 s) looks again.
+PART_POLL_S = 0.02
+#: What taking a part gives when its result came in meanwhile: read the parts again.
+STORED_MEANWHILE = -1
 #: How long a stored frame guide is kept (the compositor deletes it with the frame's tiles).
 GUIDE_TTL_S = 24 * 3600
 
@@ -109,6 +113,8 @@ class SharedFrameGuides:
                 if self._read_parts(job_id, frame, learning, got):
                     break
                 index = self._take_part(job_id, frame, learning, got)
+                if index == STORED_MEANWHILE:
+                    continue
                 if index is not None:
                     got[index] = self._trace_part(job_id, frame, learning, index)
                     traced += 1
@@ -118,7 +124,7 @@ class SharedFrameGuides:
                     meanwhile, work = None, meanwhile
                     work()
                 else:
-                    time.sleep(self.poll_s)
+                    time.sleep(PART_POLL_S)
             learning.merge([got[index] for index in range(len(got))])
 
         def finish() -> bytes:
@@ -136,7 +142,7 @@ class SharedFrameGuides:
             return blob
 
         made: list = []
-        blob = self._once(guide_key, keys.frame_guide_lock(job_id, frame), finish, wait=wait)
+        blob = self._once(guide_key, keys.frame_guide_lock(job_id, frame), finish, wait=wait, poll_s=PART_POLL_S)
         if made:
             return made[0]
         if blob is None:
@@ -159,7 +165,8 @@ class SharedFrameGuides:
 
     def _take_part(self, job_id: str, frame: int, learning, got: dict) -> int | None:
         """A part of the current iteration that is not in and that no worker traces, now locked
-        by this one; None if there is none. Workers start at different parts (by name)."""
+        by this one; None if there is none, STORED_MEANWHILE if one came in since ``got`` was
+        read. Workers start at different parts (by name)."""
         count, iteration = len(learning.parts()), learning.iteration
         start = zlib.crc32(self.name.encode()) % count
         for index in [(start + k) % count for k in range(count)]:
@@ -167,6 +174,10 @@ class SharedFrameGuides:
                 continue
             lock = keys.frame_learning_part_lock(job_id, frame, iteration, index)
             if self.r.set(lock, self.name, nx=True, px=self.lock_ttl_ms):
+                # Its tracer may have stored it and freed the lock since we read the hash.
+                if self.r.hexists(keys.frame_learning(job_id, frame), f"{iteration}:{index}"):
+                    self.r.delete(lock)
+                    return STORED_MEANWHILE
                 self._held_locks.add(lock)
                 return index
         return None
@@ -232,7 +243,8 @@ class SharedFrameGuides:
                           lambda: make_plan().to_json())
         return FramePlan.from_json(blob)
 
-    def _once(self, value_key: str, lock_key: str, make, meanwhile=None, wait: bool = True) -> bytes | None:
+    def _once(self, value_key: str, lock_key: str, make, meanwhile=None, wait: bool = True,
+              poll_s: float | None = None) -> bytes | None:
         """The bytes at ``value_key``: read, or made by ``make()`` under ``lock_key`` and stored, by
         exactly one worker at a time; a worker that loses the lock calls ``meanwhile()`` once,
         then waits for the value, and takes the making over if the lock expires (its maker died).
@@ -264,7 +276,7 @@ class SharedFrameGuides:
                 continue
             # Another worker makes it: wait for it. (A stop request meanwhile hands the tile back
             # after the worker's grace period, as during a render.)
-            time.sleep(self.poll_s)
+            time.sleep(self.poll_s if poll_s is None else poll_s)
 
     def renew(self) -> None:
         """Keep this worker's learning lock alive (called from the heartbeat thread)."""

@@ -234,11 +234,9 @@ class WorldGuide:
         self.build()
         return self
 
-    def load_state(self, blob, build: bool = True) -> "WorldGuide":
-        """Replace this guide's records with those of a :meth:`state_arrays` mapping and build
-        (unless ``build`` is False: a learning part's records, added to a guide with
-        :meth:`add_state`); same layout and resolution required (the state of another spec or
-        scene is refused)."""
+    def load_state(self, blob) -> "WorldGuide":
+        """Replace this guide's records with those of a :meth:`state_arrays` mapping and build; same
+        layout and resolution required (the state of another spec or scene is refused)."""
         owners = [(self, name) for name in self.STATE_FIELDS]
         if self.lights is not None:
             owners += [(self.lights, name) for name in self.lights.STATE_FIELDS]
@@ -252,18 +250,8 @@ class WorldGuide:
             setattr(owner, name, value.astype(getattr(owner, name).dtype))
         self.records = int(blob["records"])
         self.directions = bool(blob["directions"])
-        if build:
-            self.build()
+        self.build()
         return self
-
-    def add_state(self, other: "WorldGuide") -> None:
-        """Add the records another guide of the same grid accumulated (a learning part's; not built)."""
-        for name in self.STATE_FIELDS:
-            getattr(self, name)[...] += getattr(other, name)
-        if self.lights is not None:
-            for name in self.lights.STATE_FIELDS:
-                getattr(self.lights, name)[...] += getattr(other.lights, name)
-        self.records += other.records
 
     def _empty_arrays(self) -> GuideArrays:
         size = self.capacity * self.bins
