@@ -241,6 +241,36 @@ def queue_scale() -> str:
     return "\n".join(lines)
 
 
+def learning_scaling() -> str:
+    """learning-scaling/learning_scaling.json and critical_path.json (benchmarks/experiments/learning_scaling.py,
+    critical_path.py): one frame on one and two workers, best round, and the model's predictions."""
+    folder = RESULTS / "learning-scaling"
+    doc = json.loads((folder / "learning_scaling.json").read_text())
+    paths = json.loads((folder / "critical_path.json").read_text())
+    code = next(iter(paths))
+    results = {name.split("/", 1)[1]: entry for name, entry in doc["results"].items() if name.startswith(code + "/")}
+
+    def best(name):
+        index = min(range(len(results[name]["seconds"])), key=results[name]["seconds"].__getitem__)
+        return results[name]["seconds"][index], results[name]["tasks"][index]
+
+    lines = ["| one-thread workers | the default (relay) | its learning pass | the farm preset (learns nothing) | model |",
+             "|---:|---:|---:|---:|---:|"]
+    for workers in ("1", "2"):
+        default, tasks = best(f"default/{workers}")
+        farm, _ = best(f"farm/{workers}")
+        speed = "" if workers == "1" else f" ({best('default/1')[0] / default:.2f}x)"
+        farm_speed = "" if workers == "1" else f" ({best('farm/1')[0] / farm:.2f}x)"
+        lines.append(f"| {workers} | **{default:.2f} s**{speed} | {tasks['learning_s']:.2f} s | {farm:.2f} s{farm_speed} "
+                     f"| {paths[code]['measured_vs_model'][workers]['model_s']:.2f} s |")
+    t1 = best("default/1")[0]
+    predicted = ", ".join(f"{n}: {t1 / s:.1f}x" for n, s in paths[code]["predicted_s"].items())
+    w, h = doc["job"]["resolution"]
+    lines += ["", f"door-gap {w}x{h}, {doc['job']['spp']} spp, best of {len(results['default/1']['seconds'])} rounds, "
+                  f"{doc['cpus']} cores; the model's speed-up on N machines: {predicted}."]
+    return "\n".join(lines)
+
+
 #: Block name -> (the result files it reads, relative to benchmarks/results, and its maker).
 BLOCKS = {
     "trees-equal-time": ("quality-*/result.json", trees_equal_time),
@@ -251,6 +281,7 @@ BLOCKS = {
     "farm-speed": ("farm-speed/farm_speed.json", farm_speed),
     "default-vs-path": ("default-vs-path/*/result.json", default_vs_path),
     "queue-scale": ("queue-scale/queue.json", queue_scale),
+    "learning-scaling": ("learning-scaling/*.json", learning_scaling),
 }
 
 BLOCK = re.compile(r"^<!-- summarize:(?P<name>[\w-]+) -->\n(?P<body>.*?)^<!-- /summarize:(?P=name) -->$",
