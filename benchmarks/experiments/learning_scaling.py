@@ -57,7 +57,7 @@ def run_farm(code: Path, workers: int, guiding: dict, rounds: int, logs: Path) -
             times, jobs = [], []
             with FarmClient(f"http://127.0.0.1:{port}", token, timeout=60) as client:
                 spec = {**JOB, "guiding": guiding} if guiding else dict(JOB)
-                warm = client.submit(scene, {**spec, "seed": "warm-up"})
+                warm = client.submit(scene, {**spec, "frames": str(spec["frames"]).split("-")[0], "seed": "warm-up"})
                 assert client.wait(warm["id"])["status"] == "done"
                 for index in range(rounds):
                     # (the job's end as the farm wrote it: the client polls every half second)
@@ -92,12 +92,19 @@ def main() -> None:
     parser.add_argument("--code", action="append", default=None, help="a pssfarm checkout (repeatable)")
     parser.add_argument("--farm-preset-of", choices=("first", "all", "none"), default="first",
                         help="which code trees also run the farm preset")
+    parser.add_argument("--frames", default=JOB["frames"], help="the job's frames, e.g. 1-12 for an animation")
+    parser.add_argument("--spp", type=int, default=JOB["spp"])
+    parser.add_argument("--workers", default="1,2", help="comma-separated numbers of one-thread workers")
+    parser.add_argument("--presets", default="default,farm", help=f"comma-separated, of {', '.join(PRESETS)}")
     parser.add_argument("--out", default=str(REPO / "benchmarks/results/learning-scaling/learning_scaling.json"))
     args = parser.parse_args()
+    JOB.update(frames=args.frames, spp=args.spp)
+    worker_counts = [int(v) for v in args.workers.split(",")]
+    presets = args.presets.split(",")
     codes = [Path(c).resolve() for c in (args.code or [str(REPO)])]
-    configs = [(code, preset, workers) for index, code in enumerate(codes) for preset in PRESETS
+    configs = [(code, preset, workers) for index, code in enumerate(codes) for preset in presets
                if preset == "default" or args.farm_preset_of == "all" or (args.farm_preset_of == "first" and index == 0)
-               for workers in (1, 2)]
+               for workers in worker_counts]
     results: dict = {}
     with tempfile.TemporaryDirectory() as logs_dir:
         for round_index in range(args.rounds):  # every configuration once a round: the machine's drift lands on all
@@ -111,7 +118,7 @@ def main() -> None:
     for name, entry in results.items():
         entry["best_s"] = min(entry["seconds"])
     for code, preset, workers in configs:
-        if workers == 2:
+        if workers == 2 and f"{code.name}/{preset}/1" in results:
             one, two = results[f"{code.name}/{preset}/1"], results[f"{code.name}/{preset}/2"]
             print(f"{code.name}/{preset}: best {one['best_s']:.2f} s on one worker, {two['best_s']:.2f} s on two: "
                   f"{one['best_s'] / two['best_s']:.2f}x")

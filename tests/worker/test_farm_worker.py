@@ -209,24 +209,33 @@ def test_a_frame_guide_is_learnt_once_and_gives_the_pixels_of_a_one_process_rend
     np.testing.assert_array_equal(frame_pixels(farm, job, 5, tmp_path)[0]["RGB"], rgb.astype(np.float16))
 
 
-def hold_a_learning_part(farm: E2EFarm, job_id: str, frame: int, seconds: float) -> None:
+def hold_a_learning_part(farm: E2EFarm, job_id: str, frame: int):
     """What a worker that died while tracing the first part of a frame's learning pass leaves:
-    the part's lock, held until it expires, and no result. The frame's other workers cannot go
-    on for ``seconds``: they wait (learning ahead meanwhile), then take the part over."""
-    redis.Redis.from_url(farm.redis_url).set(keys.frame_learning_part_lock(job_id, frame, 0, 0), "a-dead-worker",
-                                             px=int(seconds * 1000))
+    the part's lock, and no result. The frame's workers cannot go on: they wait (learning
+    ahead meanwhile). Returns the lock's release (as its expiry would come), for the test to
+    call once it has seen what the workers did meanwhile."""
+    r = redis.Redis.from_url(farm.redis_url)
+    lock = keys.frame_learning_part_lock(job_id, frame, 0, 0)
+    r.set(lock, "a-dead-worker", px=60_000)
+    return lambda: r.delete(lock)
+
+
+def logged(farm: E2EFarm, text: str) -> bool:
+    return any(text in log.read_text() for log in set(farm.logs) if log.exists())
 
 
 def three_frames_each_guide_learnt_once(farm: E2EFarm, guiding: dict, seed: str,
-                                        held_s: float = 0.0) -> tuple[dict, str]:
+                                        held_until: str | None = None) -> tuple[dict, str]:
     """Frames 1-3 of door-gap at 32x18 on two workers: the finished job, and the farm's logs,
-    in which each frame's world guide was learnt exactly once. With ``held_s`` frame 1's learning
-    is held up that long (:func:`hold_a_learning_part`), before the workers start."""
+    in which each frame's world guide was learnt exactly once. With ``held_until`` frame 1's
+    learning is held up (:func:`hold_a_learning_part`) until a log line has that text."""
     spec = {"frames": "1-3", "spp": 16, "resolution": [32, 18], "tile_size": 16, "seed": seed, "guiding": guiding}
     job = farm.client.submit(DOOR_GAP, spec)
-    if held_s:
-        hold_a_learning_part(farm, job["id"], 1, held_s)
+    release = hold_a_learning_part(farm, job["id"], 1) if held_until else None
     start_two_workers(farm)
+    if release is not None:
+        wait_until(lambda: logged(farm, held_until.format(job=job["id"])), 60, farm, repr(held_until))
+        release()
     job = finish(farm, job)
     assert job["status"] == "done", (job, farm.log_tail())
     logs = "".join(log.read_text() for log in set(farm.logs) if log.exists())
@@ -241,7 +250,8 @@ def test_a_worker_waiting_for_a_frame_guide_learns_the_next_frames_and_the_pixel
     # learnt once in the farm, and every frame has the pixels of a one-process render, whoever
     # learnt its guide when.
     guiding = {"world_cells": 8, "world_min_records": 4, "world_auto": False}
-    job, logs = three_frames_each_guide_learnt_once(farm, guiding, "learn-ahead", held_s=3.0)
+    job, logs = three_frames_each_guide_learnt_once(farm, guiding, "learn-ahead",
+                                                    held_until="job {job} frame 1: learnt frame 2's guide ahead")
     assert f"job {job['id']} frame 1: learnt frame 2's guide ahead" in logs, farm.log_tail()
 
     from worker.engine.tile_runner import FrameRenderer
@@ -273,8 +283,11 @@ def test_learning_ahead_a_next_frame_that_does_not_load_fails_only_that_frame(fa
     direct.scenes.put(record.scene, data)
     direct.jobs.create(record, direct.queue)
     direct.close()
-    hold_a_learning_part(farm, record.id, 1, 3.0)  # the workers wait for frame 1: they learn ahead
+    release = hold_a_learning_part(farm, record.id, 1)  # the workers wait for frame 1: they learn ahead
     start_two_workers(farm)
+    wait_until(lambda: logged(farm, f"job {record.id} frame 1: learning the next frame's guide ahead failed"), 60,
+               farm, "a worker learning ahead")
+    release()
     job = finish(farm, {"id": record.id}, timeout_s=90)
     logs = "".join(log.read_text() for log in set(farm.logs) if log.exists())
     assert f"job {record.id} frame 1: learning the next frame's guide ahead failed" in logs, farm.log_tail()
