@@ -80,3 +80,28 @@ def test_a_value_stored_just_before_the_lock_is_won_is_read_not_made_again(redis
 
     assert late._once("value", "lock", must_not_make) == b"first's guide"
     assert redis.Redis.from_url(redis_url).get("lock") is None  # and the lock is freed
+
+
+def test_a_frame_learnt_in_parts_is_the_one_process_guide_and_its_parts_are_dropped(redis_url):
+    """A worker that finds a part's lock held by a worker that died waits for the lock to expire,
+    traces that part itself, and stores the frame's guide: the bits of a one-process learning
+    pass. Once the guide is in, the frame's learning hash is deleted."""
+    from pathlib import Path
+
+    from services import keys
+    from services.render_spec import RenderSpec
+    from worker.engine.frame_guide import learn_frame_guide
+    from worker.engine.tile_runner import FrameRenderer
+
+    scene = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
+    spec = RenderSpec(spp=32, resolution=(32, 40), tile_size=16)  # 2 parts an iteration
+    client = redis.Redis.from_url(redis_url)
+    client.set(keys.frame_learning_part_lock("job", 5, 0, 1), b"a-dead-worker", px=300)
+    survivor = SharedFrameGuides(client, "survivor", lock_ttl_s=5.0, poll_s=0.02)
+    started = time.monotonic()
+    guide = survivor.get("job", 5, FrameRenderer(str(scene), spec, {"frame": "5"}), ("seed", 5))
+    assert time.monotonic() - started >= 0.3  # it waited for the dead worker's lock
+    assert survivor.parts_traced == 2 * 4 and survivor.learnt == 1  # 2 parts x [1, 1, 2, 4] spp iterations
+    alone = learn_frame_guide(FrameRenderer(str(scene), spec, {"frame": "5"}), ("seed", 5), 32)
+    assert guide.to_bytes() == alone.to_bytes() == client.get(keys.frame_guide("job", 5))
+    assert not client.exists(keys.frame_learning("job", 5))

@@ -144,6 +144,8 @@ class SharedFrameGuides:
         made: list = []
         blob = self._once(guide_key, keys.frame_guide_lock(job_id, frame), finish, wait=wait, poll_s=PART_POLL_S)
         if made:
+            # The guide is in: its parts are not needed (a learner still replaying them reads the guide).
+            self.r.delete(keys.frame_learning(job_id, frame))
             return made[0]
         if blob is None:
             return None
