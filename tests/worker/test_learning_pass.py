@@ -65,3 +65,25 @@ def test_merging_needs_every_part_of_the_iteration():
         learning.add_pixels(0, [first])
     with pytest.raises(ValueError, match="at iteration 0"):
         learning.learning_samples()
+
+
+def test_a_world_delta_adds_exactly_what_the_records_did():
+    """WorldDelta keeps only the entries a part's records changed (energy and lit_bins share one
+    support: a bin has energy exactly where it has lit records): added to an empty guide, it gives
+    the dense sums, zero-valued and clamped records included."""
+    import numpy as np
+
+    from worker.engine.guiding.world_guide import GridLayout, WorldGuide
+    from worker.engine.learning_pass import WorldDelta
+
+    layout = GridLayout.for_box((0, 0, 0), (1, 1, 1), 8)
+    dense, rng = WorldGuide(layout, capacity=layout.num_cells), np.random.default_rng(3)
+    for _ in range(3):
+        index = rng.integers(0, dense.energy.size, 5000)
+        value = np.where(rng.random(5000) < 0.3, 0.0, rng.exponential(size=5000) ** 3)  # heavy tail: clamped
+        dense.add(index, value, vertices=3000)
+    again = WorldGuide(layout, capacity=layout.num_cells)
+    WorldDelta.of(dense).add_to(again)
+    for name in WorldGuide.STATE_FIELDS:
+        np.testing.assert_array_equal(getattr(again, name), getattr(dense, name))
+    assert again.records == dense.records == 15000

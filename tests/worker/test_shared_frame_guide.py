@@ -83,9 +83,10 @@ def test_a_value_stored_just_before_the_lock_is_won_is_read_not_made_again(redis
 
 
 def test_a_frame_learnt_in_parts_is_the_one_process_guide_and_its_parts_are_dropped(redis_url):
-    """A worker that finds a part's lock held by a worker that died waits for the lock to expire,
-    traces that part itself, and stores the frame's guide: the bits of a one-process learning
-    pass. Once the guide is in, the frame's learning hash is deleted."""
+    """A worker that finds a part's lock held by a worker that died first does its other work
+    (the learning begun elsewhere: in an animation, the next frame's guide), then waits for the
+    lock to expire, traces that part itself, and stores the frame's guide: the bits of a
+    one-process learning pass. Once the guide is in, the frame's learning hash is deleted."""
     from pathlib import Path
 
     from services import keys
@@ -98,8 +99,10 @@ def test_a_frame_learnt_in_parts_is_the_one_process_guide_and_its_parts_are_drop
     client = redis.Redis.from_url(redis_url)
     client.set(keys.frame_learning_part_lock("job", 5, 0, 1), b"a-dead-worker", px=300)
     survivor = SharedFrameGuides(client, "survivor", lock_ttl_s=5.0, poll_s=0.02)
-    started = time.monotonic()
-    guide = survivor.get("job", 5, FrameRenderer(str(scene), spec, {"frame": "5"}), ("seed", 5))
+    started, other_work = time.monotonic(), []
+    guide = survivor.get("job", 5, FrameRenderer(str(scene), spec, {"frame": "5"}), ("seed", 5),
+                         meanwhile=lambda: other_work.append(survivor.parts_traced))
+    assert other_work == [0]  # before it traced anything, once
     assert time.monotonic() - started >= 0.3  # it waited for the dead worker's lock
     assert survivor.parts_traced == 2 * 4 and survivor.learnt == 1  # 2 parts x [1, 1, 2, 4] spp iterations
     alone = learn_frame_guide(FrameRenderer(str(scene), spec, {"frame": "5"}), ("seed", 5), 32)

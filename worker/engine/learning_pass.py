@@ -131,7 +131,9 @@ class WorldDelta:
         changes = {}
         for name, owner in cls._owners(guide).items():
             flat = getattr(owner, name).reshape(-1)
-            where = np.flatnonzero(flat)
+            # A bin has energy exactly where it has lit records (their clamped values are > 0):
+            # one scan of the largest arrays serves both.
+            where = changes["energy"][0] if name == "lit_bins" else np.flatnonzero(flat)
             changes[name] = (where, flat[where])
         return cls(changes, guide.records)
 

@@ -192,6 +192,7 @@ class WavefrontTracer:
         # frame's stats say so (``kernel_unrecorded``); None while recording works or is off.
         self.recording_failure: str | None = None
         self._emitter_table = None  # the light guide's view of the scene's emitters, read on first use
+        self._world_cache = None  # (the guide's arrays, their kernel inputs, the buffers behind them)
         # A callable asked before every wavefront launch (FrameRenderer.interruptible): True
         # stops the work with WavefrontInterrupted, so a cancelled job's tile ends within one pass.
         self.interrupt = None
@@ -253,14 +254,30 @@ class WavefrontTracer:
                                world_records=world_records, aovs=aovs, path_vertices=path_vertices)
 
     def _world_inputs(self, world, n: int, lane_alpha, lane_pixel, host_buffers: list) -> dict:
-        """The world guide's kernel inputs (worker/engine/integrators/world_guide_kernel.kernel_inputs)."""
+        """The world guide's kernel inputs (worker/engine/integrators/world_guide_kernel.kernel_inputs).
+
+        The guide's own arrays (3 x cells x bins values: 9 MB at 512 cells) are wrapped once per
+        built guide and kept for the next wavefronts that read the same guide (the parts of a
+        learning iteration, the tiles of a frame): copying them cost about 10 ms a wavefront.
+        Only the lanes' arrays are new each time."""
         from worker.engine.integrators.world_guide_kernel import kernel_inputs
         alpha = np.ones(n, np.float32) if lane_alpha is None else lane_alpha
         pixel = np.zeros(n, np.float32) if lane_pixel is None else lane_pixel
         if world.lights is not None and self._emitter_table is None:
             from worker.engine.integrators.light_guide_kernel import EmitterTable
             self._emitter_table = EmitterTable.of(self.scene)
-        return kernel_inputs(world, alpha, pixel, host_buffers, _jit_float, _jit_uint, self._emitter_table)
+        # (The arrays themselves are the key, held by the cache so that their ids stay theirs.)
+        key = (world.prob, world.lights, world.directions, world.compare_lights, world.every_shadow_ray)
+        cached = self._world_cache
+        if cached is None or len(cached[0]) != len(key) or any(a is not b for a, b in zip(cached[0], key)):
+            buffers: list = []
+            inputs = kernel_inputs(world, alpha, pixel, buffers, _jit_float, _jit_uint, self._emitter_table)
+            self._world_cache = cached = (key, inputs, buffers)
+            return inputs
+        inputs = dict(cached[1])
+        inputs["lane_alpha"] = _jit_float(alpha, host_buffers)
+        inputs["lane_pixel"] = _jit_float(pixel, host_buffers)
+        return inputs
 
     def _launch(self, args: tuple):
         """Run the kernel body (frozen unless recording failed) on ``args``; its outputs."""

@@ -20,10 +20,12 @@ learn it **together**, once:
 Nothing here decides a pixel: a missing or evicted guide is learnt again, identically, and a part
 traced twice (a lock that expired under a slow worker) gives the same bytes.
 
-A worker with no part left to take in an iteration does other work once (``meanwhile``,
-:meth:`learn_ahead`: the guide of the job's next frame, if no worker has started it; the farm
-worker decides which frame); in an animation the frame after is then ready when its tiles come
-(BENCHMARKS.md, "Learning ahead").
+A worker that finds the frame's learning begun by another does other work first, once
+(``meanwhile``, :meth:`learn_ahead`: the guide of the job's next frame, alone, if no worker has
+started it; the farm worker decides which frame), and joins the frame's parts only where there is
+none (a one-frame job, an animation's last frame) or once that is done; so in an animation the
+workers learn different frames, with no barrier between them, and the frame after is ready when
+its tiles come (BENCHMARKS.md, "Learning ahead"). It also does it when it has no part left to take.
 
 A refreshed guide (``GuidingSpec.reuse``: one iteration from the key frame's) and a frame's
 time-budget plan (``RenderSpec.time_limit_s``, worker/engine/frame_budget.py) are made by one
@@ -103,6 +105,12 @@ class SharedFrameGuides:
         learning = LearningPass(renderer, seed_key, budget)
         parts_by_iteration: dict[int, dict] = {}
         started, traced = time.perf_counter(), 0
+        if meanwhile is not None and self._started_elsewhere(job_id, frame, learning):
+            # Another worker learns this frame: learning the next frame meanwhile, alone, costs no
+            # barrier and no merge twice (an animation on two workers: 38.5-40.1 s for 12 frames,
+            # against 45.8-50.4 s sharing every frame's parts); where there is none, share this one.
+            meanwhile, work = None, meanwhile
+            work()
         while not learning.done:
             got = parts_by_iteration.setdefault(learning.iteration, {})
             while True:
@@ -151,6 +159,11 @@ class SharedFrameGuides:
             return None
         self.loaded += 1
         return renderer.keep_frame_guide(seed_key, renderer.load_frame_guide(blob), spp)
+
+    def _started_elsewhere(self, job_id: str, frame: int, learning) -> bool:
+        """Another worker has begun the frame's learning pass: a part of it is stored or locked."""
+        locks = [keys.frame_learning_part_lock(job_id, frame, 0, index) for index in range(len(learning.parts()))]
+        return bool(self.r.exists(keys.frame_learning(job_id, frame), *locks))
 
     def _read_parts(self, job_id: str, frame: int, learning, got: dict) -> bool:
         """Add to ``got`` the current iteration's parts that are in Redis; True when all are."""
