@@ -71,7 +71,8 @@ def frame_learning(job_id: str, frame: int) -> str:
     """Hash: the parts of a frame's learning pass as its workers trace them (worker/engine/learning_pass.py):
     field ``<iteration>:<part>`` a part's records and luminance sums (every learner of the frame reads
     them to go on), ``<iteration>:<part>:pixels`` its samples (read once, by the worker that finishes
-    the pass and stores the frame's guide, which then deletes the hash)."""
+    the pass and stores the frame's guide, which then deletes the hash); ``started`` the first
+    learner (a later one learns the next frame ahead first)."""
     return f"{PREFIX}:job:{job_id}:frame:{frame}:learning"
 
 

@@ -216,6 +216,7 @@ def hold_a_learning_part(farm: E2EFarm, job_id: str, frame: int):
     call once it has seen what the workers did meanwhile."""
     r = redis.Redis.from_url(farm.redis_url)
     lock = keys.frame_learning_part_lock(job_id, frame, 0, 0)
+    r.hset(keys.frame_learning(job_id, frame), "started", "a-dead-worker")
     r.set(lock, "a-dead-worker", px=60_000)
     return lambda: r.delete(lock)
 

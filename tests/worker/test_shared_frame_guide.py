@@ -97,6 +97,8 @@ def test_a_frame_learnt_in_parts_is_the_one_process_guide_and_its_parts_are_drop
     scene = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
     spec = RenderSpec(spp=32, resolution=(32, 40), tile_size=16)  # 2 parts an iteration
     client = redis.Redis.from_url(redis_url)
+    # What the dead worker left: the pass marked as begun by it, one part's lock.
+    client.hset(keys.frame_learning("job", 5), "started", b"a-dead-worker")
     client.set(keys.frame_learning_part_lock("job", 5, 0, 1), b"a-dead-worker", px=300)
     survivor = SharedFrameGuides(client, "survivor", lock_ttl_s=5.0, poll_s=0.02)
     started, other_work = time.monotonic(), []

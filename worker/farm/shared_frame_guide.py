@@ -20,7 +20,8 @@ learn it **together**, once:
 Nothing here decides a pixel: a missing or evicted guide is learnt again, identically, and a part
 traced twice (a lock that expired under a slow worker) gives the same bytes.
 
-A worker that finds the frame's learning begun by another does other work first, once
+A worker that finds the frame's learning begun by another (it is not the first to set the
+learning hash's ``started`` field) does other work first, once
 (``meanwhile``, :meth:`learn_ahead`: the guide of the job's next frame, alone, if no worker has
 started it; the farm worker decides which frame), and joins the frame's parts only where there is
 none (a one-frame job, an animation's last frame) or once that is done; so in an animation the
@@ -105,7 +106,7 @@ class SharedFrameGuides:
         learning = LearningPass(renderer, seed_key, budget)
         parts_by_iteration: dict[int, dict] = {}
         started, traced = time.perf_counter(), 0
-        if meanwhile is not None and self._started_elsewhere(job_id, frame, learning):
+        if not self._first_learner(job_id, frame) and meanwhile is not None:
             # Another worker learns this frame: learning the next frame meanwhile, alone, costs no
             # barrier and no merge twice (an animation on two workers: 38.5-40.1 s for 12 frames,
             # against 45.8-50.4 s sharing every frame's parts); where there is none, share this one.
@@ -160,10 +161,15 @@ class SharedFrameGuides:
         self.loaded += 1
         return renderer.keep_frame_guide(seed_key, renderer.load_frame_guide(blob), spp)
 
-    def _started_elsewhere(self, job_id: str, frame: int, learning) -> bool:
-        """Another worker has begun the frame's learning pass: a part of it is stored or locked."""
-        locks = [keys.frame_learning_part_lock(job_id, frame, 0, index) for index in range(len(learning.parts()))]
-        return bool(self.r.exists(keys.frame_learning(job_id, frame), *locks))
+    def _first_learner(self, job_id: str, frame: int) -> bool:
+        """Whether this worker is the first to begin the frame's learning pass (``HSETNX`` of the
+        learning hash's ``started`` field: atomic, so of two workers arriving together one is)."""
+        key = keys.frame_learning(job_id, frame)
+        with self.r.pipeline(transaction=True) as pipe:
+            pipe.hsetnx(key, "started", self.name)
+            pipe.expire(key, GUIDE_TTL_S)
+            first, _ = pipe.execute()
+        return bool(first)
 
     def _read_parts(self, job_id: str, frame: int, learning, got: dict) -> bool:
         """Add to ``got`` the current iteration's parts that are in Redis; True when all are."""
