@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import io
+import zlib
+
 import numpy as np
 
 from tests.worker.guiding.test_world_guide import random_guide
@@ -45,3 +48,19 @@ def test_a_key_frame_seeds_another_with_its_records_and_decisions_but_not_its_pi
     assert seeded.reused and seeded.pays and seeded.zero_ratio == 0.9 and seeded.learning_image is None
     assert seeded.world is not guide and seeded.world.records == guide.records
     np.testing.assert_array_equal(seeded.world.arrays.prob, guide.arrays.prob)
+
+
+def test_an_older_workers_blob_still_loads():
+    """Blobs were compressed .npz files (a zip) before they were zlib'd .npz: a guide an older
+    worker stored in Redis loads the same."""
+    guide, _ = random_guide(seed=7)
+    frame = LearntFrame(guide, pays=True, zero_ratio=0.7)
+    buffer = io.BytesIO()
+    with np.load(io.BytesIO(zlib.decompress(frame.to_bytes()))) as blob:
+        np.savez_compressed(buffer, **{name: blob[name] for name in blob.files})
+    older = buffer.getvalue()
+    assert older[:2] == b"PK" and frame.to_bytes()[:2] != b"PK"
+    loaded = LearntFrame.from_bytes(empty_like(guide), older)
+    assert loaded.zero_ratio == 0.7 and loaded.pays
+    np.testing.assert_array_equal(loaded.world.arrays.prob, guide.arrays.prob)
+    assert LearntFrame.layout_in(older) == LearntFrame.layout_in(frame.to_bytes()) == guide.layout

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import math
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,13 +45,15 @@ class LearntFrame:
         return self.world.layout
 
     def to_bytes(self) -> bytes:
-        """The guide's state, the decisions and the learning image, compressed, in one blob."""
+        """The guide's state, the decisions and the learning image in one blob: an ``.npz``, zlib'd
+        at level 1 (the frame's workers wait for it: 0.075 s against ``savez_compressed``'s 0.14 s
+        at 320x180, 14% larger)."""
         buffer = io.BytesIO()
         decisions = {name: np.float64(math.nan if getattr(self, name) is None else getattr(self, name))
                      for name in self.DECISIONS}
-        np.savez_compressed(buffer, **self.world.state_arrays(), pays=np.bool_(self.pays),
-                            reused=np.bool_(self.reused), **decisions, **_image_arrays(self.learning_image))
-        return buffer.getvalue()
+        np.savez(buffer, **self.world.state_arrays(), pays=np.bool_(self.pays),
+                 reused=np.bool_(self.reused), **decisions, **_image_arrays(self.learning_image))
+        return zlib.compress(buffer.getvalue(), 1)
 
     @staticmethod
     def layout_in(data: bytes):
@@ -59,7 +62,7 @@ class LearntFrame:
         (GuidingSpec.reuse)."""
         from worker.engine.guiding.world_guide import GridLayout
 
-        with np.load(io.BytesIO(data)) as blob:
+        with _load(data) as blob:
             if "dims" not in blob:
                 return None
             return GridLayout(tuple(float(v) for v in blob["bbox_min"]), tuple(float(v) for v in blob["bbox_max"]),
@@ -69,7 +72,7 @@ class LearntFrame:
     def from_bytes(cls, guide, data: bytes) -> LearntFrame:
         """The frame of a :meth:`to_bytes` blob, its state loaded into ``guide`` (an empty
         WorldGuide on the blob's layout, :meth:`layout_in`)."""
-        with np.load(io.BytesIO(data)) as blob:
+        with _load(data) as blob:
             guide.load_state(blob)
             # (A blob older than one of the decisions has no field for it: None.)
             decisions = {name: _none_for_nan(float(blob[name])) if name in blob else None for name in cls.DECISIONS}
@@ -82,6 +85,12 @@ class LearntFrame:
         learning image stays None (this frame's pixels are not the other's)."""
         return LearntFrame(guide.seed_from(self.world), pays=self.pays, reused=True,
                            **{name: getattr(self, name) for name in self.DECISIONS})
+
+
+def _load(data: bytes):
+    """The ``.npz`` of a :meth:`LearntFrame.to_bytes` blob: zlib'd, or (an older worker's) a
+    compressed ``.npz`` itself (a zip: ``PK``)."""
+    return np.load(io.BytesIO(data if data[:2] == b"PK" else zlib.decompress(data)))
 
 
 def _none_for_nan(value: float) -> float | None:
