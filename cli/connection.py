@@ -48,7 +48,7 @@ def farm_client(explicit_url: str | None, token: str | None) -> Iterator:
     and the network's errors become :func:`fail` lines with their exit codes."""
     import httpx
 
-    from services.client import FarmAPIError, FarmClient
+    from services.client import FarmAPIError, FarmClient, FarmError
     from services.settings import get_settings
 
     token = token or get_settings().api_token
@@ -58,11 +58,14 @@ def farm_client(explicit_url: str | None, token: str | None) -> Iterator:
     client = FarmClient(url, token)
     try:
         yield client
-    except httpx.TransportError as exc:
+    except httpx.TransportError as exc:  # (a stream the client reads itself: events)
         fail(f"cannot reach the farm at {url} ({type(exc).__name__}: {exc or 'no answer'}); "
              "start one with `pssfarm up`, or pass --api URL", EXIT_UNREACHABLE)
     except FarmAPIError as exc:
-        fail(explain(exc, url), EXIT_UNREACHABLE if exc.status_code == 503 else EXIT_USAGE)
+        fail(explain(exc, url), exc.exit_code)
+    except FarmError as exc:  # the client's own kinds carry the exit code of their case
+        hint = "; start one with `pssfarm up`, or pass --api URL" if exc.exit_code == EXIT_UNREACHABLE else ""
+        fail(f"{exc}{hint}", exc.exit_code)
     finally:
         client.close()
 

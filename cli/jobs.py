@@ -15,7 +15,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.connection import EXIT_JOB_FAILED, ApiOption, TokenOption, fail, farm_client
+from cli.connection import ApiOption, TokenOption, fail, farm_client
 from services.jobs import JobStatus
 
 JobArgument = Annotated[str, typer.Argument(help="the job's id (`pssfarm jobs` lists them)")]
@@ -50,10 +50,11 @@ def age(seconds: float) -> str:
 
 
 def exit_if_failed(job: dict) -> None:
-    """Exit 1 with the job's error when it failed or was cancelled."""
+    """Exit 1 with the job's error when it failed or was cancelled (the client's JobFailed)."""
+    from services.client import JobFailed
+
     if job["status"] in ("failed", "cancelled"):
-        reason = f": {job['error']}" if job.get("error") else ""
-        fail(f"job {job['id']} {job['status']}{reason}", EXIT_JOB_FAILED)
+        fail(str(JobFailed(job)), JobFailed.exit_code)
 
 
 # ------------------------------------------------------------------ commands ---

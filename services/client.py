@@ -1,4 +1,18 @@
-"""A small HTTP client of the farm API (httpx), used by the command line (``cli.farm``, ``cli.jobs``) and the demo."""
+"""The farm's Python client (httpx): what the command line (``cli.farm``, ``cli.jobs``) and the demo use,
+and what a pipeline imports::
+
+    from services.client import FarmClient, JobFailed
+    with FarmClient("http://127.0.0.1:8000", token) as farm:
+        job = farm.submit("scenes/door-gap", {"frames": "1-3", "spp": 64})
+        done = farm.wait(job["id"], check=True)   # JobFailed if it failed or was cancelled
+        farm.download(done, "out/")
+
+Every error is a :class:`FarmError` whose ``exit_code`` is the command line's for the same case
+(``cli.connection``): 1 a job that failed or was cancelled (:class:`JobFailed`), 2 a request the
+farm refused (:class:`BadRequest`, :class:`Unauthorized`, :class:`NotFound`: the API's message
+says what), 3 a farm that cannot serve (:class:`FarmUnreachable`: nothing answers;
+:class:`FarmUnavailable`: the API has lost its Redis).
+"""
 
 from __future__ import annotations
 
@@ -12,13 +26,62 @@ from typing import Callable, Iterator
 import httpx
 
 
-class FarmAPIError(RuntimeError):
+class FarmError(RuntimeError):
+    """Anything the client could not do; ``exit_code`` is the command line's for it."""
+
+    exit_code = 2
+
+
+class FarmAPIError(FarmError):
     """The API answered with an error; the message is the API's own."""
 
     def __init__(self, status_code: int, detail: str):
         super().__init__(f"HTTP {status_code}: {detail}")
         self.status_code = status_code
         self.detail = detail
+
+    @staticmethod
+    def of(status_code: int, detail: str) -> "FarmAPIError":
+        """The error of the status's kind."""
+        kind = {401: Unauthorized, 403: Unauthorized, 404: NotFound, 503: FarmUnavailable}.get(status_code)
+        if kind is None:
+            kind = BadRequest if 400 <= status_code < 500 else FarmAPIError
+        return kind(status_code, detail)
+
+
+class BadRequest(FarmAPIError):
+    """A spec, upload or parameter the API refused (400, 413, 422, ...): its message names it."""
+
+
+class Unauthorized(FarmAPIError):
+    """A missing, wrong or revoked token (401, 403)."""
+
+
+class NotFound(FarmAPIError):
+    """No such job or frame (404)."""
+
+
+class FarmUnavailable(FarmAPIError):
+    """The API answers but cannot serve: it has lost its Redis (503)."""
+
+    exit_code = 3
+
+
+class FarmUnreachable(FarmError):
+    """Nothing answers at the farm's address (refused, timed out, dropped)."""
+
+    exit_code = 3
+
+
+class JobFailed(FarmError):
+    """A job that ended failed or cancelled (``FarmClient.wait(..., check=True)``); ``job`` is its final state."""
+
+    exit_code = 1
+
+    def __init__(self, job: dict):
+        reason = f": {job['error']}" if job.get("error") else ""
+        super().__init__(f"job {job['id']} {job['status']}{reason}")
+        self.job = job
 
 
 def scene_upload(path: str | Path) -> tuple[str, bytes]:
@@ -53,43 +116,50 @@ class FarmClient:
                 detail = response.json().get("detail", response.text)
             except ValueError:
                 detail = response.text
-            raise FarmAPIError(response.status_code, detail if isinstance(detail, str) else json.dumps(detail))
+            raise FarmAPIError.of(response.status_code, detail if isinstance(detail, str) else json.dumps(detail))
         return response
+
+    def _request(self, method: str, path: str, **kwargs) -> httpx.Response:
+        """One API call, checked; a farm that does not answer is :class:`FarmUnreachable`."""
+        try:
+            return self._check(self.http.request(method, path, **kwargs))
+        except httpx.TransportError as exc:
+            raise FarmUnreachable(f"cannot reach the farm at {self.http.base_url} "
+                                  f"({type(exc).__name__}: {exc or 'no answer'})") from exc
 
     def submit(self, scene: str | Path, spec: dict) -> dict:
         name, data = scene_upload(scene)
-        response = self.http.post("/jobs", files={"scene": (name, data)}, data={"spec": json.dumps(spec)})
-        return self._check(response).json()
+        return self._request("POST", "/jobs", files={"scene": (name, data)}, data={"spec": json.dumps(spec)}).json()
 
     def jobs(self, limit: int = 100, status: str | None = None) -> list[dict]:
         """The newest jobs first (GET /jobs), each with its first frames."""
         params = {"limit": limit, **({"status": status} if status else {})}
-        return self._check(self.http.get("/jobs", params=params)).json()
+        return self._request("GET", "/jobs", params=params).json()
 
     def workers(self) -> list[dict]:
         """The live workers (GET /workers)."""
-        return self._check(self.http.get("/workers")).json()
+        return self._request("GET", "/workers").json()
 
     def job(self, job_id: str, frames_limit: int | None = None) -> dict:
         """The job with the first page of its frames (``frames_limit`` of them, else the API's
         page; ``frames_total`` counts them all)."""
         params = {} if frames_limit is None else {"frames_limit": frames_limit}
-        return self._check(self.http.get(f"/jobs/{job_id}", params=params)).json()
+        return self._request("GET", f"/jobs/{job_id}", params=params).json()
 
     def frames(self, job_id: str) -> Iterator[dict]:
         """Every frame of the job, page by page (GET /jobs/{id}?frames_offset=...)."""
         offset: int | None = 0
         while offset is not None:
-            page = self._check(self.http.get(f"/jobs/{job_id}", params={"frames_offset": offset})).json()
+            page = self._request("GET", f"/jobs/{job_id}", params={"frames_offset": offset}).json()
             yield from page["frames"]
             offset = page["frames_next_offset"]
 
     def cancel(self, job_id: str) -> dict:
-        return self._check(self.http.post(f"/jobs/{job_id}/cancel")).json()
+        return self._request("POST", f"/jobs/{job_id}/cancel").json()
 
     def resubmit(self, job_id: str) -> dict:
         """A new job of the same stored scene, spec and seed (POST /jobs/{id}/resubmit)."""
-        return self._check(self.http.post(f"/jobs/{job_id}/resubmit")).json()
+        return self._request("POST", f"/jobs/{job_id}/resubmit").json()
 
     def events(self, job_id: str) -> Iterator[dict]:
         """Progress events of a job until it ends (reconnecting if the stream drops)."""
@@ -111,12 +181,16 @@ class FarmClient:
             except (httpx.ReadTimeout, httpx.RemoteProtocolError):
                 time.sleep(0.5)
 
-    def wait(self, job_id: str, on_progress: Callable[[dict], None] | None = None) -> dict:
-        """Follow a job until it ends; returns the final job."""
+    def wait(self, job_id: str, on_progress: Callable[[dict], None] | None = None, check: bool = False) -> dict:
+        """Follow a job until it ends; returns the final job (with ``check``, :class:`JobFailed`
+        unless it is done)."""
         for payload in self.events(job_id):
             if on_progress:
                 on_progress(payload)
-        return self.job(job_id)
+        job = self.job(job_id)
+        if check and job["status"] != "done":
+            raise JobFailed(job)
+        return job
 
     def download(self, job: dict, out_dir: str | Path) -> list[Path]:
         """Write every done frame's EXR, preview, stats, regions (and denoised preview) into ``out_dir``;
