@@ -97,10 +97,17 @@ def submit(client: FarmClient, deadline_s: float = 60) -> dict:
 
 
 def frames_of(client: FarmClient, job_id: str, folder: Path) -> list[np.ndarray]:
+    """The job's two frames, downloaded as a client would: a 503 (the API's Redis restarting,
+    when the kill came after the job's end) is retried after its Retry-After."""
     pixels = []
     for frame in (1, 2):
         path = folder / f"{job_id}-{frame}.exr"
-        path.write_bytes(client.http.get(f"/jobs/{job_id}/frames/{frame}.exr").content)
+        deadline = time.monotonic() + 60
+        while (response := client.http.get(f"/jobs/{job_id}/frames/{frame}.exr")).status_code == 503:
+            assert time.monotonic() < deadline, response.text
+            time.sleep(float(response.headers.get("Retry-After", 1)))
+        assert response.status_code == 200, (response.status_code, response.text)
+        path.write_bytes(response.content)
         channels, _header = read_exr(path)
         pixels.append(channels["RGB"])
     return pixels
