@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 
+from bench.args import parse_scene_item  # noqa: E402
 from bench.frames import base_spec, open_renderer, standard_method  # noqa: E402
 from worker.engine.frame_guide import learn_frame_guide  # noqa: E402
 
@@ -31,9 +32,8 @@ def main() -> None:
         sys.exit(__doc__)
     spp = int(sys.argv[1])
     for item in sys.argv[2:]:
-        scene, res, *rest = item.split(":")
-        params = dict(kv.split("=", 1) for kv in rest[0].split(",")) if rest else {}
-        method = standard_method("relay", base_spec(tuple(int(v) for v in res.split("x")), None))
+        scene, resolution, params = parse_scene_item(item)
+        method = standard_method("relay", base_spec(resolution, None))
         renderer = open_renderer(scene, method.spec, params, "llvm_ad_rgb", 0)
         for seed in range(int(os.environ.get("SEEDS", "3"))):
             start = time.perf_counter()
@@ -45,7 +45,7 @@ def main() -> None:
             gain = "" if guide.light_gain is None else f", light guide's gain {guide.light_gain:.2f}"
             if guide.direction_gain is not None:
                 gain += f", directions' gain {guide.direction_gain:.2f} cost {guide.direction_cost:.2f}"
-            print(f"{Path(scene).parent.name:20s} {res:8s} seed {seed}: zero ratio {guide.zero_ratio:.3f}{gain} -> "
+            print(f"{Path(scene).parent.name:20s} {'x'.join(map(str, resolution)):8s} seed {seed}: zero ratio {guide.zero_ratio:.3f}{gain} -> "
                   f"{renders_as} (learning {time.perf_counter() - start:.2f} s)", flush=True)
 
 

@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from bench.args import parse_params, parse_resolution
+from bench.args import parse_scene_item
 from bench.frames import base_spec, open_renderer, standard_method
 from worker.engine import frame_guide
 from worker.engine.adaptive import region_mean_luminance
@@ -61,12 +61,11 @@ def main() -> None:
         sys.exit(__doc__)
     spp, seeds = int(sys.argv[1]), int(sys.argv[2])
     for item in sys.argv[3:]:
-        scene, res, *rest = item.split(":")
-        params = parse_params(rest[0].split(",") if rest else None)
-        method = standard_method("relay", base_spec(parse_resolution(res), None))
+        scene, resolution, params = parse_scene_item(item)
+        method = standard_method("relay", base_spec(resolution, None))
         renderer = open_renderer(scene, method.spec, params, "llvm_ad_rgb", 0)
         for seed in range(seeds):
-            print(f"{scene} {res} seed {seed}: " + " | ".join(curve(renderer, seed, spp)), flush=True)
+            print(f"{scene} {resolution[0]}x{resolution[1]} seed {seed}: " + " | ".join(curve(renderer, seed, spp)), flush=True)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from bench.args import parse_params, parse_resolution
+from bench.args import parse_scene_item
 from bench.frames import base_spec, method_over_relay, open_renderer, render_frame
 from worker.engine.accumulate import LUMINANCE
 
@@ -27,10 +27,9 @@ FACTOR, FLOOR = 3.0, 0.1
 def main() -> None:
     if len(sys.argv) < 5:
         sys.exit(__doc__)
-    spp, seeds, item = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
-    scene, res, *rest = item.split(":")
-    params = parse_params(rest[0].split(",") if rest else None)
-    base = base_spec(parse_resolution(res), None)
+    spp, seeds = int(sys.argv[1]), int(sys.argv[2])
+    scene, resolution, params = parse_scene_item(sys.argv[3])
+    base = base_spec(resolution, None)
     frames = {}
     for text in sys.argv[4:]:
         method = method_over_relay(text, base)

@@ -18,17 +18,16 @@ import time
 
 import numpy as np
 
-from bench.args import parse_params, parse_resolution
+from bench.args import parse_scene_item
 from bench.frames import base_spec, method_over_relay, open_renderer, render_frame
 
 
 def main() -> None:
     if len(sys.argv) < 5:
         sys.exit(__doc__)
-    spp, pairs, item = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
-    scene, res, *rest = item.split(":")
-    params = parse_params(rest[0].split(",") if rest else None)
-    base = base_spec(parse_resolution(res), None)
+    spp, pairs = int(sys.argv[1]), int(sys.argv[2])
+    scene, resolution, params = parse_scene_item(sys.argv[3])
+    base = base_spec(resolution, None)
     frames = {}
     for text in sys.argv[4:]:
         method = method_over_relay(text, base)
@@ -42,7 +41,7 @@ def main() -> None:
         frames[method.name] = (images, float(np.median(times)))
     mean = np.mean([image for images, _ in frames.values() for image in images], axis=0)
     weight = 1.0 / (mean ** 2 + 0.01)
-    print(f"{scene} {res}, {spp} spp, {pairs} pairs")
+    print(f"{scene} {resolution[0]}x{resolution[1]}, {spp} spp, {pairs} pairs")
     first = None
     for name, (images, seconds) in frames.items():
         variance = spp * np.mean([np.mean((images[2 * k] - images[2 * k + 1]) ** 2 / 2 * weight) for k in range(pairs)])
