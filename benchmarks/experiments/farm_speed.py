@@ -16,7 +16,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -27,12 +26,24 @@ REPO = Path(__file__).resolve().parents[2]
 
 from services.client import FarmClient  # noqa: E402
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles  # noqa: E402
+from services.stack import free_port  # noqa: E402
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def start_farm(workers: int, threads: int, env: dict, cwd: Path = REPO, stderr=subprocess.DEVNULL):
+    """A fresh `pssfarm up` on a free loopback port (``env`` adds to this process's environment; no
+    PSSFARM_REDIS_URL: it starts its own Redis): (the process, the API's URL, its token)."""
+    port = free_port()
+    env = {**os.environ, **env, "PSSFARM_API_PORT": str(port)}
+    env.pop("PSSFARM_REDIS_URL", None)
+    up = subprocess.Popen([str(REPO / ".venv/bin/pssfarm"), "up", "--workers", str(workers),
+                           "--worker-threads", str(threads)], env=env, cwd=cwd,
+                          stdout=subprocess.PIPE, stderr=stderr, text=True)
+    while True:
+        line = up.stdout.readline()
+        if not line:
+            raise RuntimeError("pssfarm up ended before printing its token")
+        if line.strip().startswith("token:"):
+            return up, f"http://127.0.0.1:{port}", line.split(":", 1)[1].strip()
 
 
 def local_frame_s(scene: Path, spec: RenderSpec, threads: int) -> float:
@@ -56,22 +67,10 @@ print(time.perf_counter() - t0)
 
 def farm_frame_s(scene: Path, job_spec: dict, workers: int, threads: int) -> float:
     """Submit-to-done time of one frame on a fresh local farm, after a warm-up job."""
-    port = free_port()
     with tempfile.TemporaryDirectory() as data:
-        env = {**os.environ, "PSSFARM_DATA_DIR": data, "PSSFARM_API_PORT": str(port)}
-        env.pop("PSSFARM_REDIS_URL", None)
-        up = subprocess.Popen([str(REPO / ".venv/bin/pssfarm"), "up", "--workers", str(workers),
-                               "--worker-threads", str(threads)], env=env, cwd=REPO,
-                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        up, url, token = start_farm(workers, threads, {"PSSFARM_DATA_DIR": data})
         try:
-            token = None
-            while token is None:
-                line = up.stdout.readline()
-                if not line:
-                    raise RuntimeError("pssfarm up ended before printing its token")
-                if line.strip().startswith("token:"):
-                    token = line.split(":", 1)[1].strip()
-            with FarmClient(f"http://127.0.0.1:{port}", token) as client:
+            with FarmClient(url, token) as client:
                 warm = client.submit(scene.parent, {**job_spec, "seed": "warm-up"})
                 assert client.wait(warm["id"])["status"] == "done"
                 start = time.perf_counter()

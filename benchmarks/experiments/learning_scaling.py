@@ -19,7 +19,6 @@ import json
 import os
 import re
 import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -29,7 +28,7 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))  # noqa: E402 (the client of this tree, whichever code the farm runs)
 
 from services.client import FarmClient  # noqa: E402
-from services.stack import free_port  # noqa: E402
+from benchmarks.experiments.farm_speed import start_farm  # noqa: E402
 
 JOB = {"frames": "5", "spp": 64, "resolution": [320, 180]}
 PRESETS = {"default": {}, "farm": {"preset": "farm"}}
@@ -37,25 +36,15 @@ PRESETS = {"default": {}, "farm": {"preset": "farm"}}
 
 def run_farm(code: Path, workers: int, guiding: dict, rounds: int, logs: Path) -> dict:
     """A fresh farm of ``code``: the warm-up, then ``rounds`` timed frames; times and log lines."""
-    port = free_port()
     with tempfile.TemporaryDirectory() as data:
-        env = {**os.environ, "PSSFARM_DATA_DIR": data, "PSSFARM_API_PORT": str(port), "PYTHONPATH": str(code)}
-        env.pop("PSSFARM_REDIS_URL", None)
         log_path = logs / f"up-{code.name}-{workers}-{'-'.join(guiding.values()) or 'default'}.log"
         log_file = open(log_path, "w")
-        up = subprocess.Popen([str(REPO / ".venv/bin/pssfarm"), "up", "--workers", str(workers), "--worker-threads", "1"],
-                              env=env, cwd=code, stdout=subprocess.PIPE, stderr=log_file, text=True)
+        up, url, token = start_farm(workers, 1, {"PSSFARM_DATA_DIR": data, "PYTHONPATH": str(code)}, cwd=code,
+                                    stderr=log_file)
         try:
-            token = None
-            while token is None:
-                line = up.stdout.readline()
-                if not line:
-                    raise RuntimeError("pssfarm up ended before printing its token")
-                if line.strip().startswith("token:"):
-                    token = line.split(":", 1)[1].strip()
             scene = REPO / "scenes" / "door-gap"
             times, jobs = [], []
-            with FarmClient(f"http://127.0.0.1:{port}", token, timeout=60) as client:
+            with FarmClient(url, token, timeout=60) as client:
                 spec = {**JOB, "guiding": guiding} if guiding else dict(JOB)
                 warm = client.submit(scene, {**spec, "frames": str(spec["frames"]).split("-")[0], "seed": "warm-up"})
                 assert client.wait(warm["id"])["status"] == "done"
