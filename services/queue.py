@@ -306,7 +306,7 @@ return false
 # pending list in Redis (no cursor to keep). Same reply as next.
 _RECLAIM = lua("""
 for lane, stream in ipairs(KEYS) do
-  local stale = redis.call('XPENDING', KEYS[lane], ARGV[1], 'IDLE', ARGV[3], '-', '+', 10)
+  local stale = redis.call('XPENDING', stream, ARGV[1], 'IDLE', ARGV[3], '-', '+', 10)
   for _, pending in ipairs(stale) do
     local claimed = redis.call('XCLAIM', stream, ARGV[1], ARGV[2], ARGV[3], pending[1])
     if claimed[1] and claimed[1][2] then return {lane, claimed[1][1], claimed[1][2]} end
@@ -375,7 +375,7 @@ class TaskQueue:
         if fresh:
             return self._from_script(fresh)
         # Nothing anywhere: wait on all lanes at once.
-        reply = self.r.xreadgroup(keys.WORKER_GROUP, consumer, {keys.task_stream(lane): ">" for lane in LANES},
+        reply = self.r.xreadgroup(keys.WORKER_GROUP, consumer, {stream: ">" for stream in self._streams},
                                   count=1, block=block_ms)
         return self._first(reply) if reply else None
 

@@ -63,7 +63,7 @@ from worker.engine.adaptive import region_mean_luminance
 from worker.engine.guiding.gain_meter import GainMeter
 from worker.engine.learning_pass import (LearningPass, LearningSamples, learn_schedule, learn_spp,  # noqa: F401
                                          measured_schedule, trace_rows)
-from worker.engine.sample_layout import pixel_regions, split_spp
+from worker.engine.sample_layout import half_of_lanes, half_of_lanes_spp, pixel_regions
 
 
 def learn_frame_guide(renderer, seed_key: tuple, spp: int, key_frame: bool = False):
@@ -212,8 +212,7 @@ def _measure_directions(renderer, frame, seed_key: tuple, measure_spp: int, lum_
         vertices[0] += int(out.path_vertices[~plain].sum())
         vertices[1] += int(out.path_vertices[plain].sum())
         # A frame that drops the guide takes these lanes into the image: they are path's samples.
-        per_pixel = plain.reshape(-1, pass_spp)
-        keep = per_pixel & (np.cumsum(per_pixel, axis=1) <= pass_spp // 2)
+        keep = half_of_lanes(plain.reshape(-1, pass_spp))
         plain_sums.add_band(band.start, rgb, pass_spp, keep, out.film_offset, out.alpha)
 
     sums = renderer.new_pixel_sums(0, 0, width, height)
@@ -222,7 +221,7 @@ def _measure_directions(renderer, frame, seed_key: tuple, measure_spp: int, lum_
                           region_mean[pixel_region].astype(np.float32), sums, measure_sum, per_band,
                           alternate_directions=True)
     sums.count = measure_spp
-    plain_sums.count = sum(pass_spp // 2 for pass_spp in split_spp(measure_spp, passes))
+    plain_sums.count = half_of_lanes_spp(measure_spp, passes)
     traced.measured_directions, traced.measured_unguided = sums, plain_sums
     pixel_mean = (lum_sum + measure_sum) / (samples_so_far + measure_spp)
     frame.direction_gain = meter.gain(pixel_mean)

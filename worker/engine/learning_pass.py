@@ -21,7 +21,7 @@ whoever traced them and in whatever order they came, then makes that iteration's
 frame's guide is the same bits whether one worker traced every part or several workers shared
 them (worker/farm/shared_frame_guide.py): addition is done in one fixed order, and each part
 from zero. The pixels' samples are needed only at the end, for the learning image
-(:meth:`LearningPass.finish`), so a farm moves them once, to the worker that finishes the pass.
+(``frame_guide.finish_learning``), so a farm moves them once, to the worker that finishes the pass.
 
 The records' clamp (``WorldGuide.add``: at a quantile of each wavefront's lit records) is
 taken per wavefront of a part, so it needs nothing global.
@@ -39,7 +39,8 @@ from worker.engine.accumulate import LUMINANCE, PixelSums
 from worker.engine.adaptive import region_mean_luminance
 from worker.engine.guiding.gain_meter import GainMeter
 from worker.engine.learnt_frame import LearntFrame
-from worker.engine.sample_layout import MAX_RECORD_WAVEFRONT, derive_seed, pixel_regions, split_spp
+from worker.engine.sample_layout import (MAX_RECORD_WAVEFRONT, derive_seed, half_of_lanes, half_of_lanes_spp,
+                                         pixel_regions, split_spp)
 
 def learn_schedule(total_spp: int) -> list[int]:
     """Doubling iterations summing to ``total_spp``, about three of them: the first takes a
@@ -207,16 +208,19 @@ class LearningPart:
         return part
 
     def add_pixels(self, learning: "LearningPass", pixels: bytes) -> None:
+        """This part's samples, from :meth:`pixel_bytes`."""
+        def rows():
+            return learning.renderer.new_pixel_sums(0, self.y0, learning.width, self.y1 - self.y0)
+
         with np.load(io.BytesIO(pixels)) as blob:
-            self.sums = _sums_of(blob, "sums.", learning.renderer.new_pixel_sums(0, self.y0, learning.width, self.y1 - self.y0))
+            self.sums = _sums_of(blob, "sums.", rows())
             if "with_guide.rgb" in blob:
-                self.with_guide = _sums_of(blob, "with_guide.",
-                                           learning.renderer.new_pixel_sums(0, self.y0, learning.width, self.y1 - self.y0))
+                self.with_guide = _sums_of(blob, "with_guide.", rows())
 
 
 @dataclass
 class _Iteration:
-    """What :meth:`LearningPass.finish` needs of a merged iteration to file its samples."""
+    """What :meth:`LearningPass.learning_samples` needs of a merged iteration to file its samples."""
 
     spp: int
     first: bool
@@ -226,7 +230,7 @@ class _Iteration:
 
 class LearningPass:
     """One frame's learning pass, iteration by iteration: :meth:`parts` to trace, :meth:`trace_part`
-    (pure), :meth:`merge`; when :attr:`done`, :meth:`finish` gives the ``LearntFrame``.
+    (pure), :meth:`merge`; when :attr:`done`, ``frame_guide.finish_learning`` makes the ``LearntFrame``.
     The frame's decisions are made as each iteration merges (frame_guide.py's docstring)."""
 
     def __init__(self, renderer, seed_key: tuple, spp: int, key_frame: bool = False):
@@ -285,10 +289,8 @@ class LearningPass:
                 lanes = np.arange(len(lum))
                 scene_lane = (lanes & 1) == 1
                 meter.add_samples(band.start - first_pixel + lanes // pass_spp, lum, scene_lane)
-                # The image takes the first pass_spp // 2 lanes of each pixel that selected
-                # with the guide (an odd pass_spp gives every other pixel one more).
-                guided = ~scene_lane.reshape(-1, pass_spp)
-                keep = guided & (np.cumsum(guided, axis=1) <= pass_spp // 2)
+                # The image takes the lanes that selected with the guide, the same number a pixel.
+                keep = half_of_lanes(~scene_lane.reshape(-1, pass_spp))
                 with_guide.add_band(band.start - first_pixel, rgb, pass_spp, keep, out.film_offset, out.alpha)
             if it == 0:
                 zero[:] += (int(out.zero_path.sum()), int(out.nee_zero.sum()), int(out.nee_count.sum()))
@@ -300,7 +302,7 @@ class LearningPass:
                             sums, lum_sum, (y0, y1), per_band)
         sums.count = spp
         if with_guide is not None:
-            with_guide.count = sum(pass_spp // 2 for pass_spp in split_spp(spp, passes))
+            with_guide.count = half_of_lanes_spp(spp, passes)
         return LearningPart(it, index, y0, y1, WorldDelta.of(world), lum_sum, zero, passes, meter, sums, with_guide)
 
     # ---------------------------------------------------------- merging ---
@@ -324,7 +326,7 @@ class LearningPass:
         self.samples_so_far += iteration_spp
         measuring = self.meter is not None
         self.merged.append(_Iteration(iteration_spp, it == 0, measuring,
-                                      sum(s // 2 for s in split_spp(iteration_spp, parts[0].passes)) if measuring else 0))
+                                      half_of_lanes_spp(iteration_spp, parts[0].passes) if measuring else 0))
         if all(p.sums is not None for p in parts):
             self.pixels[it] = parts
         frame = self.frame

@@ -39,6 +39,18 @@ def split_spp(spp: int, passes: int) -> list[int]:
     return [spp // passes + (1 if index < spp % passes else 0) for index in range(passes)]
 
 
+def half_of_lanes(lanes: np.ndarray) -> np.ndarray:
+    """Of a pass's lanes of one kind per pixel (``lanes`` (pixels, pass_spp) bool: every other lane,
+    the halves a ``GainMeter`` compares), the first pass_spp // 2: the same number from every pixel
+    (an odd pass_spp would give every other pixel one more)."""
+    return lanes & (np.cumsum(lanes, axis=1) <= lanes.shape[1] // 2)
+
+
+def half_of_lanes_spp(spp: int, passes: int) -> int:
+    """Samples per pixel :func:`half_of_lanes` keeps of ``spp`` traced in ``passes`` passes."""
+    return sum(pass_spp // 2 for pass_spp in split_spp(spp, passes))
+
+
 class TileRegions:
     """A tile's guiding regions: ``size`` x ``size`` pixel squares (the paper's tile, one k-d tree
     each), row-major, the last row and column cut by the tile's edge."""
