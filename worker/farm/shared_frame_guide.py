@@ -84,8 +84,7 @@ class SharedFrameGuides:
         blob = self._once(keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame), make, meanwhile)
         if made:
             return made[0]
-        self.loaded += 1
-        return renderer.keep_frame_guide(seed_key, renderer.load_frame_guide(blob), spp)
+        return self._load(renderer, seed_key, blob, spp)
 
     def learn_ahead(self, job_id: str, frame: int, renderer, seed_key: tuple) -> bool:
         """Trace the parts of the frame's learning pass (its own budget) that no worker traces,
@@ -117,8 +116,7 @@ class SharedFrameGuides:
             while True:
                 blob = self.r.get(guide_key)
                 if blob is not None:  # another worker finished the pass meanwhile
-                    self.loaded += 1
-                    return renderer.keep_frame_guide(seed_key, renderer.load_frame_guide(blob), spp)
+                    return self._load(renderer, seed_key, blob, spp)
                 if self._read_parts(job_id, frame, learning, got):
                     break
                 index = self._take_part(job_id, frame, learning, got)
@@ -158,8 +156,18 @@ class SharedFrameGuides:
             return made[0]
         if blob is None:
             return None
+        return self._load(renderer, seed_key, blob, spp)
+
+    def _load(self, renderer, seed_key: tuple, blob: bytes, spp):
+        """Another worker's guide (its bytes), kept in ``renderer``."""
         self.loaded += 1
         return renderer.keep_frame_guide(seed_key, renderer.load_frame_guide(blob), spp)
+
+    def _release(self, lock: str) -> None:
+        """Stop renewing ``lock`` and delete it if it is still this worker's (an expired one may be another's)."""
+        self._held_locks.discard(lock)
+        if self.r.get(lock) == self.name.encode():
+            self.r.delete(lock)
 
     def _first_learner(self, job_id: str, frame: int) -> bool:
         """Whether this worker is the first to begin the frame's learning pass (``HSETNX`` of the
@@ -221,9 +229,7 @@ class SharedFrameGuides:
                      learning.iteration, time.perf_counter() - started)
             return part
         finally:
-            self._held_locks.discard(lock)
-            if self.r.get(lock) == self.name.encode():
-                self.r.delete(lock)
+            self._release(lock)
 
     def _read_pixels(self, job_id: str, frame: int, learning, parts_by_iteration: dict) -> None:
         """The samples of every part this worker did not trace, for the learning image."""
@@ -286,9 +292,7 @@ class SharedFrameGuides:
                         self.r.set(value_key, blob, ex=GUIDE_TTL_S)
                     return blob
                 finally:
-                    self._held_locks.discard(lock_key)
-                    if self.r.get(lock_key) == self.name.encode():
-                        self.r.delete(lock_key)
+                    self._release(lock_key)
             if not wait:
                 return None
             if meanwhile is not None:
