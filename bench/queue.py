@@ -166,9 +166,10 @@ def measure(workers: int, *, seconds: float, warmup_s: float, processes: int, re
             start = time.time() + 1.0 + 0.002 * workers  # time to start every thread
             window = (start + warmup_s, start + warmup_s + seconds)
             stop_at = window[1] + 0.5
-            results = mp.get_context("spawn").Queue()
+            spawn = mp.get_context("spawn")  # (a fresh interpreter each: nothing of this process's state)
+            results = spawn.Queue()
             names = [f"sim-{i}" for i in range(workers)]
-            children = [mp.get_context("spawn").Process(
+            children = [spawn.Process(
                 target=_worker_process, args=(server.url, names[p::processes], os.urandom(result_bytes), window,
                                               stop_at, heartbeat_s, results)) for p in range(processes)]
             for child in children:

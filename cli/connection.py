@@ -46,8 +46,6 @@ def api_url(explicit: str | None) -> str:
 def farm_client(explicit_url: str | None, token: str | None) -> Iterator:
     """A ``FarmClient`` of the farm at ``explicit_url`` (else the settings' address); the API's
     and the network's errors become :func:`fail` lines with their exit codes."""
-    import httpx
-
     from services.client import FarmAPIError, FarmClient, FarmError
     from services.settings import get_settings
 
@@ -58,9 +56,6 @@ def farm_client(explicit_url: str | None, token: str | None) -> Iterator:
     client = FarmClient(url, token)
     try:
         yield client
-    except httpx.TransportError as exc:  # (a stream the client reads itself: events)
-        fail(f"cannot reach the farm at {url} ({type(exc).__name__}: {exc or 'no answer'}); "
-             "start one with `pssfarm up`, or pass --api URL", EXIT_UNREACHABLE)
     except FarmAPIError as exc:
         fail(explain(exc, url), exc.exit_code)
     except FarmError as exc:  # the client's own kinds carry the exit code of their case

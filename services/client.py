@@ -98,7 +98,8 @@ def scene_upload(path: str | Path) -> tuple[str, bytes]:
 
 class FarmClient:
     def __init__(self, url: str, token: str, timeout: float = 60.0):
-        self.http = httpx.Client(base_url=url.rstrip("/"), timeout=timeout,
+        self.url = url.rstrip("/")
+        self.http = httpx.Client(base_url=self.url, timeout=timeout,
                                  headers={"Authorization": f"Bearer {token}"})
 
     def close(self) -> None:
@@ -124,8 +125,10 @@ class FarmClient:
         try:
             return self._check(self.http.request(method, path, **kwargs))
         except httpx.TransportError as exc:
-            raise FarmUnreachable(f"cannot reach the farm at {self.http.base_url} "
-                                  f"({type(exc).__name__}: {exc or 'no answer'})") from exc
+            raise self._unreachable(exc) from exc
+
+    def _unreachable(self, exc: httpx.TransportError) -> "FarmUnreachable":
+        return FarmUnreachable(f"cannot reach the farm at {self.url} ({type(exc).__name__}: {exc or 'no answer'})")
 
     def submit(self, scene: str | Path, spec: dict) -> dict:
         name, data = scene_upload(scene)
@@ -180,6 +183,8 @@ class FarmClient:
                                 return
             except (httpx.ReadTimeout, httpx.RemoteProtocolError):
                 time.sleep(0.5)
+            except httpx.TransportError as exc:
+                raise self._unreachable(exc) from exc
 
     def wait(self, job_id: str, on_progress: Callable[[dict], None] | None = None, check: bool = False) -> dict:
         """Follow a job until it ends; returns the final job (with ``check``, :class:`JobFailed`
@@ -209,7 +214,10 @@ class FarmClient:
             if frame.get("spp_map"):
                 files.append((frame["spp_map"], f"{stem}.spp.png"))
             for url, name in files:
-                response = self.http.get(url)
+                try:
+                    response = self.http.get(url)
+                except httpx.TransportError as exc:
+                    raise self._unreachable(exc) from exc
                 if name.endswith(".regions.npz") and response.status_code == 404:
                     continue  # a frame written before the regions had a file of their own
                 path = out_dir / name
