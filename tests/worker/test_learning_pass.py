@@ -87,3 +87,22 @@ def test_a_world_delta_adds_exactly_what_the_records_did():
     for name in WorldGuide.STATE_FIELDS:
         np.testing.assert_array_equal(getattr(again, name), getattr(dense, name))
     assert again.records == dense.records == 15000
+
+
+def test_a_wavefront_reading_a_guide_already_wrapped_gives_the_bits_of_a_fresh_tracer():
+    """The tracer wraps a built guide's arrays once (wavefront._world_inputs) and gives each later
+    wavefront its own lanes: part 1 traced after part 0 (the guide's inputs kept, other lanes)
+    is part 1 traced by a tracer that never saw the guide."""
+    import numpy as np
+
+    spec = RenderSpec(spp=32, resolution=(48, 72), tile_size=16)
+    passes = []
+    for _ in range(2):
+        renderer = FrameRenderer(str(SCENES / "door-gap" / "scene.xml"), spec, {"frame": "5"})
+        learning = LearningPass(renderer, ("cache", 1), 32)
+        learning.merge([learning.trace_part(index) for index in range(len(learning.parts()))])
+        passes.append(learning)  # at iteration 1: a built guide and the roulette's region means
+    passes[0].trace_part(0)
+    after_another, fresh = passes[0].trace_part(1), passes[1].trace_part(1)
+    np.testing.assert_array_equal(after_another.sums.rgb, fresh.sums.rgb)
+    np.testing.assert_array_equal(after_another.lum_sum, fresh.lum_sum)

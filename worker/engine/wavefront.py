@@ -258,7 +258,8 @@ class WavefrontTracer:
 
         The guide's own arrays (3 x cells x bins values: 9 MB at 512 cells) are wrapped once per
         built guide and kept for the next wavefronts that read the same guide (the parts of a
-        learning iteration, the tiles of a frame): copying them cost about 10 ms a wavefront.
+        learning iteration, the tiles of a frame): copying them cost 5-9 ms a wavefront (a door-gap
+        320x180 learning pass of 24 wavefronts, one process: 1.28 -> 1.07 s).
         Only the lanes' arrays are new each time."""
         from worker.engine.integrators.world_guide_kernel import kernel_inputs
         alpha = np.ones(n, np.float32) if lane_alpha is None else lane_alpha
@@ -269,10 +270,10 @@ class WavefrontTracer:
         # (The arrays themselves are the key, held by the cache so that their ids stay theirs.)
         key = (world.prob, world.lights, world.directions, world.compare_lights, world.every_shadow_ray)
         cached = self._world_cache
-        if cached is None or len(cached[0]) != len(key) or any(a is not b for a, b in zip(cached[0], key)):
+        if cached is None or any(a is not b for a, b in zip(cached[0], key)):
             buffers: list = []
             inputs = kernel_inputs(world, alpha, pixel, buffers, _jit_float, _jit_uint, self._emitter_table)
-            self._world_cache = cached = (key, inputs, buffers)
+            self._world_cache = (key, inputs, buffers)
             return inputs
         inputs = dict(cached[1])
         inputs["lane_alpha"] = _jit_float(alpha, host_buffers)
