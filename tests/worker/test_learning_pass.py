@@ -106,3 +106,17 @@ def test_a_wavefront_reading_a_guide_already_wrapped_gives_the_bits_of_a_fresh_t
     after_another, fresh = passes[0].trace_part(1), passes[1].trace_part(1)
     np.testing.assert_array_equal(after_another.sums.rgb, fresh.sums.rgb)
     np.testing.assert_array_equal(after_another.lum_sum, fresh.lum_sum)
+
+
+def test_an_iterations_parts_are_added_in_part_order_whatever_order_they_arrive():
+    """Floating-point sums depend on their order: with this seed, adding door-gap's three parts
+    last to first would change bits of the guide (checked by adding them so). Merged in any
+    order, they give the in-order pass's bytes."""
+    spec = RenderSpec(spp=32, resolution=(48, 72))
+    renderer = FrameRenderer(str(SCENES / "door-gap" / "scene.xml"), spec, {"frame": "5"})
+    in_order = learn_frame_guide(renderer, ("o", 1), 32).to_bytes()
+    reversed_arrival = LearningPass(renderer, ("o", 1), 32)
+    while not reversed_arrival.done:
+        reversed_arrival.merge([reversed_arrival.trace_part(i) for i in reversed(range(len(reversed_arrival.parts())))])
+    assert finish_learning(reversed_arrival).to_bytes() == in_order
+    assert [p.index for p in reversed_arrival.pixels[0]] == [0, 1, 2]
