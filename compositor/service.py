@@ -116,7 +116,12 @@ class Compositor:
         if record is not None and jobs.status(job_id) == JobStatus.running:
             try:
                 self._write(record, frame)
-            except Exception as exc:  # noqa: BLE001 - any failure here fails the frame, with its text
+            except (redis.ConnectionError, redis.TimeoutError):
+                # Redis unreachable mid-frame (a partition, a restart): the frame is not at fault.
+                # Its entry stays pending on this compositor and is taken again once idle (step's
+                # XAUTOCLAIM); writing it again gives the same files.
+                raise
+            except Exception as exc:  # noqa: BLE001 - any other failure fails the frame, with its text
                 log.exception("compositing job %s frame %d failed", job_id, frame)
                 jobs.fail(job_id, f"frame {frame}: compositing failed: {exc}", frame)
         frames = len(record.frames) if record is not None else 1

@@ -97,3 +97,30 @@ def test_the_compositor_sweeps_the_scenes_of_ended_jobs_and_keeps_those_of_live_
         farm.queue.submit(task, token, "w1", fake_result(task.tile, value=1).to_bytes())
     assert compositor.step(block_ms=10) and farm.jobs.status(record.id) == JobStatus.done
     assert compositor.sweep_scenes() == [running.sha256]
+
+
+def test_a_compositor_that_loses_redis_mid_frame_leaves_the_frame_pending_and_writes_it_later(farm):
+    """Redis unreachable while the tiles are read (a partition, a restart) is not the frame's
+    fault: the job must not fail; the frame's entry stays pending and is composited once Redis
+    answers again. The tiles' client is pointed at a port where nothing listens (connection refused)."""
+    import redis
+
+    from tests.conftest import free_port
+
+    record = make_record(frames=(1,))
+    farm.jobs.create(record, farm.queue)
+    while (task := farm.queue.next_task("w1", block_ms=10)) is not None:
+        _, token = farm.queue.claim(task, "w1")
+        farm.queue.submit(task, token, "w1", fake_result(task.tile, value=3.0).to_bytes())
+    compositor = Compositor(farm, "c1")
+    compositor.idle_timeout_ms = 0  # take the pending entry again at once
+    [(_, [(message_id, fields)])] = farm.redis.xreadgroup(keys.COMPOSITOR_GROUP, "c1", {keys.FRAME_STREAM: ">"})
+    reachable, farm.redis_bin = farm.redis_bin, redis.Redis(port=free_port())
+    with pytest.raises(redis.ConnectionError):
+        compositor.composite(message_id, fields["job"], int(fields["frame"]))
+    assert farm.jobs.status(record.id) == JobStatus.running and farm.jobs.get(record.id).errors == []
+    farm.redis_bin = reachable
+    assert compositor.step(block_ms=10)  # the pending entry, taken again
+    assert farm.jobs.get(record.id).status == JobStatus.done
+    channels, _ = read_exr(frame_paths(job_dir(farm.settings.data_dir, record.id), 1).exr)
+    assert channels["RGB"][0, 0, 0] == 3.0
