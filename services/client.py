@@ -19,11 +19,15 @@ from __future__ import annotations
 import io
 import json
 import time
+import uuid
 import zipfile
 from pathlib import Path
 from typing import Callable, Iterator
 
 import httpx
+
+#: How long a submit is sent again while the exchange breaks or the farm answers 503 (FarmClient.submit).
+SUBMIT_RETRY_S = 60.0
 
 
 class FarmError(RuntimeError):
@@ -68,9 +72,15 @@ class FarmUnavailable(FarmAPIError):
 
 
 class FarmUnreachable(FarmError):
-    """Nothing answers at the farm's address (refused, timed out, dropped)."""
+    """Nothing answers at the farm's address (refused, timed out, dropped). ``transient``: the
+    exchange broke after it began or timed out (a cut link), so asking again may work; False where
+    the connection was refused (nothing listens there)."""
 
     exit_code = 3
+
+    def __init__(self, message: str, transient: bool = False):
+        super().__init__(message)
+        self.transient = transient
 
 
 class JobFailed(FarmError):
@@ -128,11 +138,28 @@ class FarmClient:
             raise self._unreachable(exc) from exc
 
     def _unreachable(self, exc: httpx.TransportError) -> "FarmUnreachable":
-        return FarmUnreachable(f"cannot reach the farm at {self.url} ({type(exc).__name__}: {exc or 'no answer'})")
+        return FarmUnreachable(f"cannot reach the farm at {self.url} ({type(exc).__name__}: {exc or 'no answer'})",
+                               transient=not isinstance(exc, httpx.ConnectError))
 
-    def submit(self, scene: str | Path, spec: dict) -> dict:
+    def submit(self, scene: str | Path, spec: dict, retry_s: float = SUBMIT_RETRY_S) -> dict:
+        """Upload the scene and queue the job; the job as the API answers it.
+
+        A submit whose exchange broke (a timeout, a cut link) or that the farm answered 503 is sent
+        again, with the same ``Idempotency-Key``, for up to ``retry_s`` seconds: where the first try
+        did create the job, the retry gets that job, never a second one. A farm that refuses the
+        connection (nothing listens) fails at once."""
         name, data = scene_upload(scene)
-        return self._request("POST", "/jobs", files={"scene": (name, data)}, data={"spec": json.dumps(spec)}).json()
+        headers = {"Idempotency-Key": uuid.uuid4().hex}
+        deadline, delay = time.monotonic() + retry_s, 1.0
+        while True:
+            try:
+                return self._request("POST", "/jobs", files={"scene": (name, data)},
+                                     data={"spec": json.dumps(spec)}, headers=headers).json()
+            except (FarmUnreachable, FarmUnavailable) as exc:
+                if getattr(exc, "transient", True) is False or time.monotonic() + delay > deadline:
+                    raise
+                time.sleep(delay)
+                delay = min(2 * delay, 10.0)
 
     def jobs(self, limit: int = 100, status: str | None = None) -> list[dict]:
         """The newest jobs first (GET /jobs), each with its first frames."""

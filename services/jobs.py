@@ -33,6 +33,9 @@ MAX_FRAMES = 10_000
 MAX_FRAME_NUMBER = 2**31 - 1
 #: Only the newest tile errors are kept per job (the first failure's text is kept in ``error``).
 MAX_ERRORS_KEPT = 50
+#: How long a submission's Idempotency-Key remembers the job it created (a client's retries
+#: come within minutes; a day covers a pipeline that retries after an outage).
+SUBMISSION_TTL_S = 24 * 3600
 
 
 class JobStatus(str, Enum):
@@ -263,22 +266,43 @@ class JobStore:
         self._cancel = client.register_script(_CANCEL)
         self._fail = client.register_script(_FAIL)
 
-    def create(self, record: JobRecord, queue) -> JobState:
-        """Store the job and queue one task per tile, in one MULTI/EXEC: all of it or none of it."""
+    def create(self, record: JobRecord, queue, submission_key: str | None = None) -> JobState:
+        """Store the job and queue one task per tile, in one MULTI/EXEC: all of it or none of it.
+
+        With ``submission_key`` (the client's ``Idempotency-Key``) the job is created at most once
+        per key: the key is written in the same MULTI, and a create that finds it (or loses the
+        race for it) returns the job the key made instead."""
         fields = {"record": record.model_dump_json(), "status": JobStatus.queued.value,
                   "tiles_done": 0, "frames_done": 0}
         for frame in record.frames:
             fields[f"frame:{frame}:status"] = FrameStatus.queued.value
             fields[f"frame:{frame}:tiles_done"] = 0
         with self.r.pipeline(transaction=True) as pipe:
+            if submission_key is not None:
+                pipe.watch(keys.submission(submission_key))
+                if (earlier := self.submitted(submission_key)) is not None:
+                    return earlier
+                pipe.multi()
+                pipe.set(keys.submission(submission_key), record.id, ex=SUBMISSION_TTL_S)
             pipe.hset(keys.job(record.id), mapping=fields)
             pipe.zadd(keys.JOB_INDEX, {record.id: record.created_at})
             for frame in record.frames:
                 tiles = record.tiles(frame)
                 for tile in tiles:
                     queue.add_task(pipe, record, frame, tile, len(tiles))
-            pipe.execute()
+            try:
+                pipe.execute()
+            except redis.WatchError:  # the same key's other request created its job meanwhile
+                return self.submitted(submission_key) or self.create(record, queue, submission_key)
         return self.get(record.id)
+
+    def submitted(self, submission_key: str) -> JobState | None:
+        """The job a submission with this key created, while it and the key are kept."""
+        job_id = self.r.get(keys.submission(submission_key))
+        try:
+            return self.get(job_id) if job_id is not None else None
+        except JobNotFound:
+            return None
 
     def get(self, job_id: str) -> JobState:
         fields = self.r.hgetall(keys.job(job_id))

@@ -36,6 +36,13 @@ def job(job_id: str) -> str:
     return f"{PREFIX}:job:{job_id}"
 
 
+def submission(key: str) -> str:
+    """String: the id of the job a submission with this ``Idempotency-Key`` created (a day's TTL),
+    written in the job's own MULTI: a client that retries a submit it lost the answer to gets the
+    job it made, never a second one."""
+    return f"{PREFIX}:submission:{key}"
+
+
 def job_errors(job_id: str) -> str:
     """List of JSON error records (tile failures, lost workers), newest last, capped."""
     return f"{PREFIX}:job:{job_id}:errors"

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from typing import Annotated, AsyncIterator
 
 import anyio
-from fastapi import APIRouter, Depends, File, Form, HTTPException, Query, Request, Response, UploadFile, status
+from fastapi import APIRouter, Depends, File, Form, Header, HTTPException, Query, Request, Response, UploadFile, status
 from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import ValidationError
 
@@ -68,10 +69,19 @@ def _check_tile_count(tiles: int) -> None:
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=JobPublic)
 def create_job(
     farm: FarmDep,
+    response: Response,
     scene: Annotated[UploadFile, File(description="the scene: a Mitsuba .xml, or a .zip of it with its files")],
     spec: Annotated[str, Form(description="JSON: a JobCreate, e.g. {\"frames\": \"1-24\", \"spp\": 64}")] = "{}",
+    idempotency_key: Annotated[str | None, Header(
+        alias="Idempotency-Key", min_length=8, max_length=128, pattern=r"^[A-Za-z0-9_.:-]+$",
+        description="a key of the client's (e.g. a UUID), the same for every retry of one submission: "
+                    "a retry whose first try did create the job gets that job (200), not a second one",
+        examples=["6f1c2a9e-3b7d-4c50-9a1e-0d2f6b8c4e71"])] = None,
 ) -> JobPublic:
-    """Store the scene, split every frame into tiles and queue one task per tile."""
+    """Store the scene, split every frame into tiles and queue one task per tile.
+
+    A client that lost the answer (a timeout, a cut link) retries with the same
+    ``Idempotency-Key``: the farm answers with the job the first try created, if it did (200)."""
     try:
         job_in = JobCreate.model_validate_json(spec)
     except ValidationError as exc:
@@ -86,6 +96,12 @@ def create_job(
 
     filename = scene.filename or "scene"
     data = _read_upload(scene)
+    if idempotency_key is not None and (earlier := farm.jobs.submitted(idempotency_key)) is not None:
+        if earlier.record.scene.sha256 != hashlib.sha256(data).hexdigest():
+            raise HTTPException(409, f"Idempotency-Key {idempotency_key} was used for job {earlier.record.id} "
+                                     "with another scene; use a new key for a new submission")
+        response.status_code = status.HTTP_200_OK
+        return JobPublic.from_state(earlier)
     try:
         info = inspect_upload(filename, data)
     except SceneError as exc:
@@ -131,7 +147,10 @@ def create_job(
     _check_tile_count(record.tiles_total)
 
     farm.scenes.put(record.scene, data, record.id)  # content-addressed: stored once, however many jobs use it
-    return JobPublic.from_state(farm.jobs.create(record, farm.queue))
+    state = farm.jobs.create(record, farm.queue, idempotency_key)
+    if state.record.id != record.id:  # the same key's other try created the job meanwhile
+        response.status_code = status.HTTP_200_OK
+    return JobPublic.from_state(state)
 
 
 FramesOffset = Annotated[int, Query(ge=0, description="index of the first frame to list")]
@@ -184,7 +203,10 @@ def resubmit_job(job: JobDep, farm: FarmDep) -> JobPublic:
         raise HTTPException(status.HTTP_410_GONE,
                             f"the scene of job {job.record.id} is no longer stored (a scene is kept while a job "
                             f"uses it and for {farm.scenes.grace_s:.0f} s after); submit it again with POST /jobs")
-    return JobPublic.from_state(farm.jobs.create(record, farm.queue))
+    state = farm.jobs.create(record, farm.queue, idempotency_key)
+    if state.record.id != record.id:  # the same key's other try created the job meanwhile
+        response.status_code = status.HTTP_200_OK
+    return JobPublic.from_state(state)
 
 
 def _frame_progress(job, frame: int):

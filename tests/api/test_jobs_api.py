@@ -66,6 +66,50 @@ def test_submit_queues_the_tiles_of_every_frame(api):
     assert 'pssfarm_jobs{status="queued"} 1.0' in metrics and 'pssfarm_tasks_waiting{lane="high"} 8.0' in metrics
 
 
+def test_a_retried_submit_with_its_idempotency_key_gets_the_job_it_made_not_a_second(api, redis_url):
+    import redis
+
+    key = {"Idempotency-Key": "retry-7f3a9c21"}
+    first = api.post("/jobs", files={"scene": ("scene.xml", DOOR_GAP.read_bytes())},
+                     data={"spec": json.dumps(SPEC)}, headers=key)
+    again = api.post("/jobs", files={"scene": ("scene.xml", DOOR_GAP.read_bytes())},
+                     data={"spec": json.dumps(SPEC)}, headers=key)
+    assert (first.status_code, again.status_code) == (201, 200), again.text
+    assert again.json()["id"] == first.json()["id"] and len(api.get("/jobs").json()) == 1
+    # The job's tiles were queued once.
+    r = redis.Redis.from_url(redis_url)
+    assert sum(r.xlen(k) for k in r.keys("pssfarm:tasks:*")) == first.json()["tiles_total"]
+    other_scene = api.post("/jobs", files={"scene": ("scene.xml", DOOR_GAP.read_bytes() + b"\n")},
+                           data={"spec": json.dumps(SPEC)}, headers=key)
+    assert other_scene.status_code == 409 and "another scene" in other_scene.json()["detail"]
+    bad = api.post("/jobs", files={"scene": ("scene.xml", DOOR_GAP.read_bytes())},
+                   data={"spec": json.dumps(SPEC)}, headers={"Idempotency-Key": "has spaces in it"})
+    assert bad.status_code == 422 and "Idempotency-Key" in bad.text
+    new = submit(api)  # no key: a new job each time
+    assert new.status_code == 201 and len(api.get("/jobs").json()) == 2
+
+
+def test_two_creates_racing_with_one_key_make_one_job(redis_url, make_settings):
+    """JobStore.create's WATCH: the loser of the race returns the winner's job."""
+    import threading
+
+    from services.farm import Farm
+    from tests.services.farm_helpers import make_record
+
+    farm = Farm.from_settings(make_settings(redis_url))
+    records = [make_record().model_copy(update={"id": f"job-{i}"}) for i in range(8)]
+    made: list[str] = []
+    threads = [threading.Thread(target=lambda rec=rec: made.append(farm.jobs.create(rec, farm.queue, "race-key-1").record.id))
+               for rec in records]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(set(made)) == 1 and len(made) == 8
+    assert [s.record.id for s in farm.jobs.list()] == made[:1]
+    farm.close()
+
+
 def test_film_size_comes_from_the_scene_and_its_params(api):
     job = submit(api, {"frames": [3], "spp": 4, "params": {"resx": "48", "resy": "27"}}).json()
     assert (job["frames"][0]["width"], job["frames"][0]["height"]) == (48, 27)
