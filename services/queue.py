@@ -96,6 +96,7 @@ class FailOutcome(str, Enum):
 class HeartbeatOutcome(str, Enum):
     ok = "ok"
     lost = "lost"          # another worker took the tile over: stop, its result would be stale
+    released = "released"  # this worker's own submit (or failure) released the tile a moment ago
     inactive = "inactive"  # the job ended: the result will be dropped
 
 
@@ -169,9 +170,10 @@ return {'ok', tostring(token)}
 # KEYS: tile state, stream, job
 # ARGV: worker, token, group, message id, now
 _HEARTBEAT = lua(_ACK + """
-if redis.call('HGET', KEYS[1], 'token') ~= ARGV[2] or redis.call('HGET', KEYS[1], 'owner') ~= ARGV[1] then
-  return 'lost'
-end
+if redis.call('HGET', KEYS[1], 'token') ~= ARGV[2] then return 'lost' end
+local owner = redis.call('HGET', KEYS[1], 'owner')
+if owner == '' then return 'released' end  -- our own submit or failure released it just now
+if owner ~= ARGV[1] then return 'lost' end
 if not active(redis.call('HGET', KEYS[3], 'status')) then return 'inactive' end
 -- Re-claiming the entry to ourselves resets its idle time, so reclaim leaves it alone.
 redis.call('XCLAIM', KEYS[2], ARGV[3], ARGV[1], 0, ARGV[4], 'JUSTID')

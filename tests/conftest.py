@@ -28,6 +28,9 @@ collect_ignore = [] if os.environ.get("PSSFARM_FAULTS") else ["faults"]
 # The compose stack builds images and starts containers (many minutes): `make compose-test`.
 if not os.environ.get("PSSFARM_COMPOSE_TEST"):
     collect_ignore.append("compose")
+# The farm across network namespaces, with partitions (minutes, root): `make multihost-test`.
+if not os.environ.get("PSSFARM_MULTIHOST"):
+    collect_ignore.append("multihost")
 
 
 def free_port() -> int:

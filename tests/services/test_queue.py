@@ -58,6 +58,9 @@ def test_late_result_with_a_stale_token_is_rejected(farm, make_settings, redis_u
     assert queue.heartbeat(task_a, token_a, "worker-a") == HeartbeatOutcome.lost
     assert queue.submit(task_a, token_a, "worker-a", fake_result(task_a.tile, 7.0).to_bytes()) == SubmitOutcome.stale
     assert queue.submit(task_b, token_b, "worker-b", fake_result(task_b.tile, 1.0).to_bytes()) == SubmitOutcome.accepted
+    # B's heartbeat racing its own accepted submit: released, not "taken over" (A is still lost).
+    assert queue.heartbeat(task_b, token_b, "worker-b") == HeartbeatOutcome.released
+    assert queue.heartbeat(task_a, token_a, "worker-a") == HeartbeatOutcome.lost
     stored = farm.redis_bin.hgetall(keys.tile_result(record.id, 1, 0))
     assert stored[b"worker"] == b"worker-b" and stored[b"token"] == token_b.encode()
 
