@@ -46,6 +46,9 @@ class Settings(BaseSettings):
         "submissions (POST /jobs) read at once (each may hold up to 256 MiB while it is checked); "
         "one more waits for a slot, unread, up to upload_wait_s, then gets 503 with Retry-After"))
     upload_wait_s: float = Field(5.0, ge=0, le=60, description="how long a submission waits for an upload slot")
+    min_free_disk_mb: float = Field(100.0, ge=0, description=(
+        "the API refuses new jobs (507) while the data folder has less free space than this: their "
+        "frames could not be written (a frame that meets a full disk waits, its tiles kept in Redis)"))
     api_status_cache_s: float = Field(0.25, ge=0, le=10, description=(
         "GET /jobs/{id} answers at most this old are shared by the polls of the same job and page "
         "(api/status_cache.py; a cancel shows at once); 0 computes every answer"))

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import time
+from pathlib import Path
 from typing import Annotated, AsyncIterator
 
 import anyio
@@ -59,6 +61,19 @@ def _read_upload(scene: UploadFile) -> bytes:
     return data
 
 
+def _check_free_disk(data_dir: Path, min_free_mb: float) -> None:
+    """507 while the data folder (where the compositor writes frames) has less than ``min_free_mb``
+    free: a job accepted now could not be written. (Its nearest existing parent, before the first job.)"""
+    folder = Path(data_dir).resolve()
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    free_mb = shutil.disk_usage(folder).free / 2**20
+    if free_mb < min_free_mb:
+        raise HTTPException(507, f"the farm's data folder {data_dir} has {free_mb:.0f} MiB free, less than "
+                                 f"PSSFARM_MIN_FREE_DISK_MB ({min_free_mb:g}): the frames of a new job could not be "
+                                 "written; free space there, then submit again")
+
+
 def _check_tile_count(tiles: int) -> None:
     """A job's tile count (from its spec: nothing built yet) within MAX_TILES_PER_JOB, else 422."""
     if tiles > MAX_TILES_PER_JOB:
@@ -94,6 +109,7 @@ def create_job(
     if spec_in.resolution is not None:  # refused before the upload is read or the scene loaded
         _check_tile_count(len(job_in.frames) * tile_count(*spec_in.resolution, spec_in.tile_size))
 
+    _check_free_disk(farm.settings.data_dir, farm.settings.min_free_disk_mb)
     filename = scene.filename or "scene"
     data = _read_upload(scene)
     if idempotency_key is not None and (earlier := farm.jobs.submitted(idempotency_key)) is not None:
@@ -198,15 +214,13 @@ def cancel_job(job: JobDep, farm: FarmDep, request: Request) -> JobPublic:
 def resubmit_job(job: JobDep, farm: FarmDep) -> JobPublic:
     """A new job with the same scene, spec, frames and seed (so the same pixels), from the
     stored scene: for a job that failed or was cancelled, or to render one again."""
+    _check_free_disk(farm.settings.data_dir, farm.settings.min_free_disk_mb)
     record = job.record.model_copy(update={"id": new_job_id(), "created_at": time.time()})
     if not farm.scenes.reuse(record.scene, record.id):
         raise HTTPException(status.HTTP_410_GONE,
                             f"the scene of job {job.record.id} is no longer stored (a scene is kept while a job "
                             f"uses it and for {farm.scenes.grace_s:.0f} s after); submit it again with POST /jobs")
-    state = farm.jobs.create(record, farm.queue, idempotency_key)
-    if state.record.id != record.id:  # the same key's other try created the job meanwhile
-        response.status_code = status.HTTP_200_OK
-    return JobPublic.from_state(state)
+    return JobPublic.from_state(farm.jobs.create(record, farm.queue))
 
 
 def _frame_progress(job, frame: int):
