@@ -17,6 +17,7 @@ from api.routes.health import REDIS_RETRY_AFTER_S
 from api.status_cache import StatusCache
 from api.upload_limits import UploadLimits
 from services.farm import Farm
+from services.outages import redis_outage
 from services.settings import Settings, get_settings
 
 
@@ -46,12 +47,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(redis.ConnectionError)
     @app.exception_handler(redis.TimeoutError)
+    @app.exception_handler(redis.exceptions.OutOfMemoryError)
     async def redis_unreachable(request: Request, exc: redis.RedisError) -> JSONResponse:
-        # Every route needs Redis: while it is down (restarting, say) a client should retry,
-        # not read a 500. Nothing was accepted: a submit is all-or-nothing in Redis.
+        # Every route needs Redis: while it is down (restarting, say) or full (at its maxmemory) a
+        # client should retry, not read a 500. Nothing was accepted: a submit is all-or-nothing in
+        # Redis (a scene stored without its job is swept as garbage).
         return JSONResponse(status_code=503, headers={"Retry-After": str(REDIS_RETRY_AFTER_S)},
-                            content={"detail": f"the farm's Redis is unreachable ({exc}); retry in "
-                                               f"{REDIS_RETRY_AFTER_S} s"})
+                            content={"detail": f"{redis_outage(exc)}; retry in {REDIS_RETRY_AFTER_S} s"})
     app.add_middleware(UploadLimits, max_concurrent=settings.max_concurrent_uploads,
                        wait_s=settings.upload_wait_s)
     app.include_router(health.router)

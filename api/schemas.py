@@ -121,6 +121,9 @@ class JobPublic(BaseModel):
     name: str | None
     status: JobStatus
     error: str | None = Field(None, description="why the job failed")
+    warning: str | None = Field(None, description="what holds the running job up now, e.g. a frame the farm's "
+                                "full disk cannot take (its tiles are kept; it is written once there is space)",
+                                examples=["frame 3 cannot be written: No space left on device in /data/jobs/..."])
     created_at: float
     started_at: float | None
     finished_at: float | None
@@ -168,7 +171,7 @@ class JobPublic(BaseModel):
             frames.append(FramePublic(frame=f.frame, status=f.status, width=width, height=height,
                                       tiles_done=f.tiles_done, tiles_total=f.tiles_total, **urls))
         return cls(
-            id=record.id, name=record.name, status=state.status, error=state.error,
+            id=record.id, name=record.name, status=state.status, error=state.error, warning=state.warning,
             created_at=record.created_at, started_at=state.started_at, finished_at=state.finished_at,
             tiles_done=state.tiles_done, tiles_total=state.tiles_total, frames_done=state.frames_done,
             progress=state.tiles_done / state.tiles_total if state.tiles_total else 0.0,

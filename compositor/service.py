@@ -24,10 +24,16 @@ from services import keys
 from compositor.assembly import assemble_frame, write_frame
 from services.farm import Farm, job_dir
 from services.jobs import JobRecord, JobStatus, lua
+from services.outages import REDIS_OUTAGES, disk_full, redis_outage
 from services.queue import ensure_group
 from services.tile_result import TileResult
 
 log = logging.getLogger("pssfarm.compositor")
+
+
+class FrameDeferred(RuntimeError):
+    """A frame that cannot be written now (its disk is full): its entry stays pending, its tiles in
+    Redis, and the job says why (``warning``) until it is written."""
 
 # KEYS: job, counters, frame stream; ARGV: frame, now, group, message id, frames in job
 _FRAME_DONE = lua("""
@@ -36,6 +42,7 @@ local fstatus = 'frame:' .. ARGV[1] .. ':status'
 local outcome = 'skipped'
 if status == '$job_running' and redis.call('HGET', KEYS[1], fstatus) == '$frame_compositing' then
   redis.call('HSET', KEYS[1], fstatus, '$frame_done')
+  redis.call('HDEL', KEYS[1], 'warning')  -- what held a frame up (a full disk) has passed
   redis.call('HINCRBY', KEYS[2], 'frames_done', 1)
   outcome = 'frame_done'
   if redis.call('HINCRBY', KEYS[1], 'frames_done', 1) >= tonumber(ARGV[5]) then
@@ -69,8 +76,11 @@ class Compositor:
                     self.sweep_scenes()
                     next_sweep = time.monotonic() + self.farm.settings.scene_gc_interval_s
                 self.step(block_ms)
-            except (redis.ConnectionError, redis.TimeoutError) as exc:
-                log.warning("Redis unreachable (%s); retrying in 2 s", exc)
+            except REDIS_OUTAGES as exc:
+                log.warning("%s; retrying in 2 s", redis_outage(exc))
+                stop.wait(2.0)
+            except FrameDeferred as exc:
+                log.warning("%s; trying again in %.0f s", exc, self.idle_timeout_ms / 1000)
                 stop.wait(2.0)
             except redis.ResponseError as exc:
                 if "NOGROUP" not in str(exc):
@@ -116,12 +126,18 @@ class Compositor:
         if record is not None and jobs.status(job_id) == JobStatus.running:
             try:
                 self._write(record, frame)
-            except (redis.ConnectionError, redis.TimeoutError):
-                # Redis unreachable mid-frame (a partition, a restart): the frame is not at fault.
-                # Its entry stays pending on this compositor and is taken again once idle (step's
-                # XAUTOCLAIM); writing it again gives the same files.
+            except REDIS_OUTAGES:
+                # Redis unreachable or full mid-frame (a partition, a restart): the frame is not at
+                # fault. Its entry stays pending on this compositor and is taken again once idle
+                # (step's XAUTOCLAIM); writing it again gives the same files.
                 raise
             except Exception as exc:  # noqa: BLE001 - any other failure fails the frame, with its text
+                if disk_full(exc):  # the same: the tiles stay in Redis until there is space
+                    folder = job_dir(self.farm.settings.data_dir, job_id)
+                    message = (f"frame {frame} cannot be written to {folder}: its disk is full ({exc}); its tiles "
+                               "are kept and it is written once there is space")
+                    jobs.warn(job_id, message)
+                    raise FrameDeferred(f"job {job_id}: {message}") from exc
                 log.exception("compositing job %s frame %d failed", job_id, frame)
                 jobs.fail(job_id, f"frame {frame}: compositing failed: {exc}", frame)
         frames = len(record.frames) if record is not None else 1

@@ -81,7 +81,11 @@ def write_exr(path: str | Path, rgb: np.ndarray, variance: np.ndarray, spp: np.n
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.exr")
-    OpenEXR.File(header, channels).write(str(tmp))
+    try:
+        OpenEXR.File(header, channels).write(str(tmp))
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # (a full disk: what was written of it only takes space)
+        raise
     tmp.replace(path)  # readers never see a half-written file
 
 

@@ -228,6 +228,7 @@ class JobState(BaseModel):
     record: JobRecord
     status: JobStatus
     error: str | None = None
+    warning: str | None = None  # what holds the job up now (a frame its full disk cannot take)
     started_at: float | None = None
     finished_at: float | None = None
     tiles_done: int = 0
@@ -377,6 +378,11 @@ class JobStore:
         self.purge_tiles(self.record(job_id))
         return self.get(job_id)
 
+    def warn(self, job_id: str, message: str) -> None:
+        """Say what holds an active job up (the compositor's full disk): shown in its status as
+        ``warning`` until the next frame is written."""
+        self.r.hset(keys.job(job_id), "warning", message)
+
     def fail(self, job_id: str, message: str, frame: int | None = None) -> None:
         """Fail an active job (a no-op on a job that already ended)."""
         self._fail(keys=[keys.job(job_id)], args=[message, time.time(), "" if frame is None else frame])
@@ -420,6 +426,7 @@ class JobStore:
             record=record,
             status=JobStatus(fields["status"]),
             error=fields.get("error") or None,
+            warning=fields.get("warning") or None,
             started_at=float(fields["started_at"]) if fields.get("started_at") else None,
             finished_at=float(fields["finished_at"]) if fields.get("finished_at") else None,
             tiles_done=int(fields.get("tiles_done", 0)),

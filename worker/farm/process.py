@@ -38,6 +38,7 @@ from services import keys
 from services.farm import Farm
 from services.jobs import FrameStatus, JobRecord
 from services.logs import tile_fields
+from services.outages import REDIS_OUTAGES, redis_outage
 from services.queue import ClaimOutcome, HeartbeatOutcome, SubmitOutcome, Task
 from services.render_spec import reuse_key_frame
 from services.tile_result import TileResult
@@ -105,9 +106,10 @@ class FarmWorker:
                     task = self.queue.next_task(self.name, block_ms=1000)
                     if task is not None:
                         self._work(task)
-                except (redis.ConnectionError, redis.TimeoutError) as exc:
-                    # Redis restarting: the tile (if any) goes stale and is taken over; try again shortly.
-                    log.warning("Redis unreachable (%s); retrying in 2 s", exc)
+                except REDIS_OUTAGES as exc:
+                    # Redis restarting, cut off or full: the tile (if any) goes stale and is taken
+                    # over; try again shortly.
+                    log.warning("%s; retrying in 2 s", redis_outage(exc))
                     self.stop.wait(2.0)
                 except redis.ResponseError as exc:
                     if "NOGROUP" not in str(exc):
@@ -173,7 +175,7 @@ class FarmWorker:
                 self._current = None
 
     def _submit(self, task: Task, token: str, data: bytes, seconds: float):
-        """Submit a rendered tile, retrying while Redis is unreachable (restarting): the result
+        """Submit a rendered tile, retrying while Redis is unreachable (restarting) or full: the result
         is not lost with the connection. The fencing token keeps a late submit safe: if the
         tile was taken over meanwhile, it is refused as stale. Gives up after SUBMIT_RETRY_S."""
         deadline = time.monotonic() + SUBMIT_RETRY_S
@@ -181,11 +183,11 @@ class FarmWorker:
         while True:
             try:
                 return self.queue.submit(task, token, self.name, data, seconds)
-            except (redis.ConnectionError, redis.TimeoutError) as exc:
+            except REDIS_OUTAGES as exc:
                 if time.monotonic() + delay > deadline:
                     raise
-                log.warning("submitting tile %d of job %s: Redis unreachable (%s); retrying in %.1f s",
-                            task.tile.index, task.job_id, exc, delay)
+                log.warning("submitting tile %d of job %s: %s; retrying in %.1f s",
+                            task.tile.index, task.job_id, redis_outage(exc), delay)
                 time.sleep(delay)
                 delay = min(delay * 2, 5.0)
 

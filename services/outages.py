@@ -1,0 +1,35 @@
+"""Outages that pass: Redis unreachable or full, a full disk.
+
+Work that meets one is kept and done again once it has passed, never failed: a worker waits and
+submits its tile later, the compositor leaves the frame's entry pending (its tiles stay in Redis)
+and writes it later, the API answers 503 (Redis) or 507 (its data folder) and stores nothing.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+
+import redis
+
+#: Redis unreachable (restarting, partitioned) or at its ``maxmemory`` (``noeviction``: writes refused).
+REDIS_OUTAGES = (redis.ConnectionError, redis.TimeoutError, redis.exceptions.OutOfMemoryError)
+
+
+def redis_outage(exc: BaseException) -> str:
+    """What the outage is, for a log line or an HTTP answer."""
+    if isinstance(exc, redis.exceptions.OutOfMemoryError):
+        return "the farm's Redis is full (its maxmemory is reached: it refuses writes)"
+    return f"the farm's Redis is unreachable ({exc})"
+
+
+#: The errors of a write that found no space.
+FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def disk_full(exc: BaseException) -> bool:
+    """A write that failed for want of space (or of quota): an OSError with that errno, or
+    OpenEXR's RuntimeError, which carries only the C library's text ("... No space left on device.")."""
+    if isinstance(exc, OSError) and exc.errno is not None:
+        return exc.errno in FULL
+    return any(os.strerror(code) in str(exc) for code in FULL)
