@@ -73,6 +73,7 @@ class Compositor:
         while not stop.is_set():
             try:
                 if time.monotonic() >= next_sweep:
+                    self.sweep_jobs()
                     self.sweep_scenes()
                     next_sweep = time.monotonic() + self.farm.settings.scene_gc_interval_s
                 self.step(block_ms)
@@ -87,6 +88,14 @@ class Compositor:
                     raise
                 log.warning("frame stream missing (%s); creating it again", exc)
                 ensure_group(self.farm.redis, keys.FRAME_STREAM, keys.COMPOSITOR_GROUP)
+
+    def sweep_jobs(self) -> list[str]:
+        """Forget the jobs that ended more than ``job_retention_s`` ago (JobStore.collect_ended)."""
+        retention_s = self.farm.settings.job_retention_s
+        forgotten = self.farm.jobs.collect_ended(retention_s) if retention_s > 0 else []
+        if forgotten:
+            log.info("forgot %d job(s) that ended over %.0f s ago (their files stay)", len(forgotten), retention_s)
+        return forgotten
 
     def sweep_scenes(self) -> list[str]:
         """Delete the stored scenes no live job uses (SceneStore.collect_garbage)."""

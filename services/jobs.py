@@ -405,6 +405,30 @@ class JobStore:
                     pipe.delete(keys.tile_state(record.id, frame, index), keys.tile_result(record.id, frame, index))
             pipe.execute()
 
+    def collect_ended(self, retention_s: float, now: float | None = None) -> list[str]:
+        """Forget the jobs that ended (done, failed, cancelled) more than ``retention_s`` ago: every
+        Redis key of theirs, their place in the index and in their scene's job set. Their files
+        stay in the data folder (``<data_dir>/jobs/<id>/``). Returns the ids forgotten.
+
+        Only jobs created before the cut-off can have ended before it, so the index is read by
+        creation time up to it; a job still queued or running there is left alone, however old."""
+        cutoff = (time.time() if now is None else now) - retention_s
+        forgotten = []
+        for job_id in self.r.zrangebyscore(keys.JOB_INDEX, "-inf", cutoff):
+            status, finished_at, record = self.r.hmget(keys.job(job_id), "status", "finished_at", "record")
+            if status is not None and (JobStatus(status).active or float(finished_at or 0) > cutoff):
+                continue
+            with self.r.pipeline(transaction=False) as pipe:
+                pipe.delete(keys.job(job_id))
+                for key in self.r.scan_iter(match=f"{keys.job(job_id)}:*", count=1000):
+                    pipe.delete(key)
+                pipe.zrem(keys.JOB_INDEX, job_id)
+                if record is not None:
+                    pipe.srem(keys.scene_jobs(JobRecord.model_validate_json(record).scene.sha256), job_id)
+                pipe.execute()
+            forgotten.append(job_id)
+        return forgotten
+
     def purge_reused_guides(self, record: JobRecord) -> None:
         """Delete the world guides that frames reused (their key frames', kept by
         :meth:`purge_tiles`): called once the job's last frame is composited."""

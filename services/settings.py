@@ -56,7 +56,11 @@ class Settings(BaseSettings):
                                                               "held under this many bytes")
     scene_grace_s: float = Field(3600.0, ge=0, description="scenes no queued or running job uses are deleted "
                                                            "from Redis this long after their last submission")
-    scene_gc_interval_s: float = Field(300.0, gt=0, description="how often the compositor sweeps unused scenes")
+    scene_gc_interval_s: float = Field(300.0, gt=0, description="how often the compositor sweeps unused scenes "
+                                                                  "and forgets ended jobs")
+    job_retention_s: float = Field(7 * 86400.0, ge=0, description=(
+        "a job that ended this long ago is forgotten: its Redis keys are deleted (its files stay in the data "
+        "folder); 0 keeps every job"))
     log_format: Literal["text", "json"] = Field("text", description=(
         "the farm processes' log lines: text, or one JSON object per line (`time`, `level`, `logger`, "
         "`message`, and `job`, `frame`, `tile` on a tile's lines; services/logs.py)"))

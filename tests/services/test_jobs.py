@@ -67,3 +67,32 @@ def test_a_key_frames_guide_outlives_its_frame_until_the_job_ends(farm):
     farm.redis.set(keys.frame_guide(plain.id, 1), "guide")
     farm.jobs.purge_tiles(plain, [1])
     assert not farm.redis.exists(keys.frame_guide(plain.id, 1))
+
+
+def test_jobs_that_ended_before_the_retention_are_forgotten_and_the_others_kept(farm):
+    import time
+
+    from services import keys
+    from tests.services.farm_helpers import fake_result
+
+    now = time.time()
+    old_done, old_running, new_cancelled = (make_record() for _ in range(3))
+    for record in (old_done, old_running, new_cancelled):
+        farm.jobs.create(record, farm.queue)
+        farm.redis.sadd(keys.scene_jobs(record.scene.sha256), record.id)
+    task = farm.queue.next_task("w1", block_ms=10)  # a tile of old_done: state and result keys
+    _, token = farm.queue.claim(task, "w1")
+    farm.queue.submit(task, token, "w1", fake_result(task.tile, 1.0).to_bytes())
+    farm.redis.hset(keys.job(old_done.id), mapping={"status": "done", "finished_at": now - 7200})
+    farm.redis.hset(keys.job(old_running.id), "status", "running")
+    farm.jobs.cancel(new_cancelled.id)
+    farm.redis.zadd(keys.JOB_INDEX, {old_done.id: now - 9000, old_running.id: now - 9000})
+
+    assert farm.jobs.collect_ended(3600, now=now) == [old_done.id]
+    assert not list(farm.redis.scan_iter(match=f"*{old_done.id}*"))  # every key of it, the index's entry
+    assert not farm.redis.sismember(keys.scene_jobs(old_done.scene.sha256), old_done.id)
+    with pytest.raises(JobNotFound):
+        farm.jobs.get(old_done.id)
+    assert {s.record.id for s in farm.jobs.list()} == {old_running.id, new_cancelled.id}
+    assert farm.jobs.collect_ended(3600, now=now) == []
+    assert farm.jobs.collect_ended(0, now=now + 1) == [new_cancelled.id]  # ended: kept no longer
