@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 # Dr.Jit's LLVM back end needs LLVM >= 19 (see MITSUBA_NOTES): point it at Debian's libllvm19.
 export DRJIT_LIBLLVM_PATH ?= $(firstword $(wildcard /usr/lib/x86_64-linux-gnu/libLLVM.so.19.1 /usr/lib/*/libLLVM.so.19*))
 
-.PHONY: setup system-deps test faults compose-test demo clean
+.PHONY: setup system-deps test faults compose-test multihost-test partitions soak demo clean
 
 setup: system-deps $(STAMP)
 
@@ -44,6 +44,22 @@ compose-test: setup
 	if [ $$rc -eq 2 ]; then echo "compose-test skipped: Docker cannot run on this machine (above)"; exit 0; fi; \
 	[ $$rc -eq 0 ] || exit $$rc; \
 	PSSFARM_COMPOSE_TEST=1 $(PY) -m pytest -q -s -p no:cacheprovider tests/compose
+
+# The farm across hosts on one machine (tests/multihost): Redis, the API, the compositor and two
+# workers each in a network namespace of its own, joined by a switch of the test's own; a worker,
+# the compositor and the API cut off mid-work, workers on slow lossy links. Needs root (skipped,
+# saying why, where namespaces cannot be made). About 7 minutes.
+multihost-test: setup
+	PSSFARM_MULTIHOST=1 $(PY) -m pytest -q -s -rs -p no:cacheprovider tests/multihost/test_partitions.py
+
+# Random partitions (PSSFARM_PARTITION_TRIALS, default 20, of 10-90 s each) on the same lab: tens of minutes.
+partitions: setup
+	PSSFARM_MULTIHOST=1 $(PY) -m pytest -q -s -rs -p no:cacheprovider tests/multihost/test_partition_trials.py
+
+# The soak on the same lab: random jobs, cancels, resubmits, kills and partitions for
+# PSSFARM_SOAK_S seconds (default 3600), then every frame, memory and Redis's keys checked.
+soak: setup
+	PSSFARM_MULTIHOST=1 $(PY) -m pytest -q -s -rs -p no:cacheprovider tests/multihost/test_soak.py
 
 # A local farm (`pssfarm up`) renders scenes/door-gap over HTTP; frames and stats land in out/.
 demo: setup

@@ -4,6 +4,7 @@
 #   redis-server  the queue, for `pssfarm up`, the demo and the tests
 #   openssl       the certificates of the Redis-over-TLS test (tests/services/test_redis_tls.py)
 #   chromium      the browser the web monitor's test drives (tests/monitor/, through Playwright)
+#   iproute2      `ip netns` and veth for the multi-host lab (make multihost-test)
 # As root it installs them with apt-get; otherwise it stops with a line naming what to install.
 set -euo pipefail
 
@@ -12,6 +13,7 @@ missing=()
 command -v redis-server >/dev/null 2>&1 || missing+=(redis-server)
 command -v openssl >/dev/null 2>&1 || missing+=(openssl)
 command -v chromium >/dev/null 2>&1 || missing+=(chromium)
+command -v ip >/dev/null 2>&1 || missing+=(iproute2)
 
 source "$(dirname "$0")/apt-install-missing.sh"
 install_missing 1 pssfarm "${missing[@]}"

@@ -32,13 +32,15 @@ class LabFarm:
     """Redis, the API, a compositor and ``workers`` workers, each on a host of the lab."""
 
     def __init__(self, folder: Path, workers: int = 2, idle_timeout_s: float = 3.0,
-                 worker_link: list[str] | None = None, lab_index: int = 0):
+                 worker_link: list[str] | None = None, lab_index: int = 0, env: dict[str, str] | None = None):
         self.folder = Path(folder)
         self.workers = [f"w{i + 1}" for i in range(workers)]
         self.lab = NetLab(["redis", "api", "comp", *self.workers], lab_index)
         self.token = secrets.token_hex(16)
         self.idle_timeout_s = idle_timeout_s
         self.processes: dict[str, subprocess.Popen] = {}
+        self._started: dict[str, tuple[str, list[str], dict[str, str]]] = {}
+        self.env = dict(env or {})  # PSSFARM_* settings for every process of the farm
         #: Options of the lossy proxy (tests.multihost.lossy_proxy) between each worker and Redis,
         #: run on the worker's host; None: the workers talk to Redis directly.
         self.worker_link = worker_link
@@ -65,8 +67,12 @@ class LabFarm:
     # ---------------------------------------------------------------- start ---
     def start(self) -> "LabFarm":
         self.lab.up()
+        (self.folder / "redis").mkdir(exist_ok=True)
+        # AOF on, as `pssfarm up` and the compose stack run it: a Redis killed and started again
+        # comes back with what it had answered.
         self._spawn("redis", "redis", ["redis-server", "--bind", self.lab.addresses["redis"], "--port",
-                                       str(REDIS_PORT), "--save", "", "--appendonly", "no", "--protected-mode", "no"])
+                                       str(REDIS_PORT), "--save", "", "--appendonly", "yes",
+                                       "--dir", str(self.folder / "redis"), "--protected-mode", "no"])
         self._wait(lambda: self.redis().ping(), "redis-server")
         self._spawn("api", "api", self._pssfarm("api"), PSSFARM_API_HOST=self.lab.addresses["api"],
                     PSSFARM_API_PORT=str(API_PORT), PSSFARM_API_TOKEN=self.token)
@@ -96,8 +102,19 @@ class LabFarm:
 
     def _spawn(self, host: str, name: str, argv: list[str], **env: str) -> None:
         values = {"PSSFARM_REDIS_URL": self.redis_url, "PSSFARM_DATA_DIR": str(self.folder / "data"),
-                  "PSSFARM_TASK_IDLE_TIMEOUT_S": str(self.idle_timeout_s), **env}
-        self.processes[name] = self.lab.spawn(host, argv, self.folder / f"{name}.log", child_env(**values))
+                  "PSSFARM_TASK_IDLE_TIMEOUT_S": str(self.idle_timeout_s), **self.env, **env}
+        self._started[name] = (host, argv, child_env(**values))
+        self.processes[name] = self.lab.spawn(host, argv, self.folder / f"{name}.log", self._started[name][2])
+
+    def kill(self, name: str) -> None:
+        """``kill -9`` of one of the farm's processes (``redis``, ``api``, ``compositor``, ``w1`` ...)."""
+        self.processes[name].kill()
+        self.processes[name].wait()
+
+    def restart(self, name: str) -> None:
+        """Start a killed process again, as its supervisor would (the same host, command, settings)."""
+        host, argv, env = self._started[name]
+        self.processes[name] = self.lab.spawn(host, argv, self.folder / f"{name}.log", env)
 
     def _wait(self, ready, what: str, timeout_s: float = 60.0) -> None:
         """Until ``ready()`` returns something true (an exception counts as not yet)."""

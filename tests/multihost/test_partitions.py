@@ -10,18 +10,15 @@ from __future__ import annotations
 
 import os
 import random
-import tempfile
 import threading
 import time
 import zipfile
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from services import keys
-from services.client import FarmClient, FarmError
-from services.imageio import read_exr
+from services.client import FarmClient
+from tests.multihost.farm_checks import counter, ended, frames_of, rendering, wait_for
 from tests.multihost.lab_farm import LabFarm
 from tests.multihost.netlab import unavailable
 
@@ -31,52 +28,6 @@ pytestmark = pytest.mark.skipif(WHY_NOT is not None, reason=f"multihost tests sk
 DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
 SPEC = {"frames": "1-2", "spp": 128, "resolution": [128, 72], "tile_size": 32, "seed": "multihost"}
 PARTITION_S = float(os.environ.get("PSSFARM_PARTITION_S", "12"))
-
-
-# ------------------------------------------------------------------ helpers ---
-def wait_for(predicate, timeout_s: float, what: str):
-    """``predicate()``'s first true value; an exception (the API cut off) counts as not yet."""
-    deadline, why = time.monotonic() + timeout_s, ""
-    while time.monotonic() < deadline:
-        try:
-            if value := predicate():
-                return value
-        except FarmError as exc:
-            why = f" (last: {exc})"
-        time.sleep(0.1)
-    raise AssertionError(f"{what}: not within {timeout_s:.0f} s{why}")
-
-
-def ended(client: FarmClient, job_id: str, timeout_s: float = 180) -> dict:
-    job = wait_for(lambda: (j := client.job(job_id))["status"] not in ("queued", "running") and j,
-                   timeout_s, f"job {job_id} ending")
-    assert job["status"] == "done", job
-    assert job["tiles_done"] == job["tiles_total"], job  # a tile counted twice would show here
-    return job
-
-
-def frames_of(client: FarmClient, job: dict) -> list[bytes]:
-    """The job's frames' RGB bytes, downloaded as a user would."""
-    pixels = []
-    with tempfile.TemporaryDirectory() as folder:
-        for frame in job["frames"]:
-            response = client.http.get(f"/jobs/{job['id']}/frames/{frame['frame']}.exr")
-            assert response.status_code == 200, response.text
-            path = Path(folder) / f"{frame['frame']}.exr"
-            path.write_bytes(response.content)
-            channels, _ = read_exr(path)
-            pixels.append(np.ascontiguousarray(channels["RGB"]).tobytes())
-    return pixels
-
-
-def rendering(client: FarmClient, worker: str) -> dict | None:
-    """The worker's published state while it renders a tile, else None."""
-    state = next((w for w in client.workers() if w["name"] == worker), None)
-    return state if state is not None and state.get("tile") is not None else None
-
-
-def counter(farm: LabFarm, name: str) -> int:
-    return int(farm.redis().hget(keys.COUNTERS, name) or 0)
 
 
 # ----------------------------------------------------------------- fixtures ---
