@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
 
 from services.imageio import COMPRESSIONS
 from services.jobs import FrameStatus, JobState, JobStatus, Priority, TileError, TileProgress, parse_frames
@@ -52,6 +52,11 @@ class JobCreate(RenderSpec):
     seed: str | None = Field(None, max_length=200,
                              description="pixels are a function of (scene, spec, seed, frame); default: the job id")
     name: str | None = Field(None, max_length=200)
+    after: list[Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,64}$")]] = Field(
+        default_factory=list, max_length=100,
+        description="ids of jobs this one runs after: it waits, queued, until they are all done, and fails "
+                    "(naming it) if one of them fails or is cancelled",
+        examples=[["6f1c2a9e3b7d4c50"]])
 
     @field_validator("frames", mode="after")
     @classmethod
@@ -121,6 +126,9 @@ class JobPublic(BaseModel):
     name: str | None
     status: JobStatus
     error: str | None = Field(None, description="why the job failed")
+    after: list[str] = Field(default_factory=list, description="the jobs it runs after")
+    waiting_on: list[str] = Field(default_factory=list, description="those of them not done yet: while any "
+                                  "is, the job stays queued and none of its tiles is rendered")
     warning: str | None = Field(None, description="what holds the running job up now, e.g. a frame the farm's "
                                 "full disk cannot take (its tiles are kept; it is written once there is space)",
                                 examples=["frame 3 cannot be written: No space left on device in /data/jobs/..."])
@@ -172,6 +180,7 @@ class JobPublic(BaseModel):
                                       tiles_done=f.tiles_done, tiles_total=f.tiles_total, **urls))
         return cls(
             id=record.id, name=record.name, status=state.status, error=state.error, warning=state.warning,
+            after=record.after, waiting_on=state.waiting_on,
             created_at=record.created_at, started_at=state.started_at, finished_at=state.finished_at,
             tiles_done=state.tiles_done, tiles_total=state.tiles_total, frames_done=state.frames_done,
             progress=state.tiles_done / state.tiles_total if state.tiles_total else 0.0,

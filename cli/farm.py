@@ -155,6 +155,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
            half: o.Half = False, compression: o.Compression = None, aov: o.Aov = None, aov_spp: o.AovSpp = None,
            denoise: o.Denoise = False,
            priority: Annotated[Optional[str], typer.Option(help="high, normal or low")] = None,
+           after: Annotated[Optional[list[str]], typer.Option(
+               help="a job this one runs after (repeat for several): it waits until they are done")] = None,
            spec_json: Annotated[Optional[str], typer.Option("--spec", help="more spec fields as JSON")] = None,
            wait: Annotated[bool, typer.Option(help="follow the job with a progress bar")] = False,
            out: Annotated[Optional[Path], typer.Option(help="download the frames here (implies --wait)")] = None,
@@ -175,7 +177,7 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
                "tile_size": tile_size, "integrator": integrator, "priority": priority, "seed": seed,
                "noise_threshold": noise_threshold, "min_spp": min_spp, "time_limit_s": time_limit,
                "compression": compression, "aovs": aov or None, "aov_spp": aov_spp,
-               "half": half or None, "denoise": denoise or None}
+               "half": half or None, "denoise": denoise or None, "after": after or None}
     spec.update({k: v for k, v in options.items() if v is not None})
     guiding_fields = o.guiding_fields(guiding, preset, reuse, guide)
     if guiding_fields:
@@ -184,7 +186,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
         spec.setdefault("params", {}).update(parse_params(param))
     with farm_client(api_url, token) as client:
         job = client.submit(scene, spec)
-        typer.echo(f"job {job['id']}: {job['tiles_total']} tiles in {job['frames_total']} frames")
+        waits = f"; waits for {', '.join(job['waiting_on'])}" if job.get("waiting_on") else ""
+        typer.echo(f"job {job['id']}: {job['tiles_total']} tiles in {job['frames_total']} frames{waits}")
         if wait or out:
             job = follow(client, job)
             if out:

@@ -120,6 +120,11 @@ def status(job_id: JobArgument, all_frames: Annotated[bool, typer.Option("--fram
     console.print(f"  progress   {job['tiles_done']}/{job['tiles_total']} tiles ({100 * job['progress']:.0f}%), "
                   f"{job['frames_done']}/{job['frames_total']} frames done ({by_status})")
     console.print(f"  age        {age(now - job['created_at'])}" + (f", rendering for {age(ran)}" if ran is not None else ""))
+    if job.get("after"):
+        waiting = f": waiting for {', '.join(job['waiting_on'])}" if job.get("waiting_on") else ""
+        console.print(f"  after      {', '.join(job['after'])}{waiting}")
+    if job.get("warning"):
+        console.print(f"  warning    [yellow]{job['warning']}[/]")
     if job.get("error"):
         console.print(f"  error      [red]{job['error']}[/]")
     table = Table(box=None, pad_edge=False)

@@ -111,8 +111,13 @@ class Compositor:
         return deleted
 
     def step(self, block_ms: int = 1000) -> bool:
-        """Composite at most one frame; False when none was waiting."""
+        """Composite at most one frame; False when none was waiting. (First, go on with the jobs
+        that wait on others, if any: JobStore.release_waiting.)"""
         r = self.farm.redis
+        if r.scard(keys.WAITING_JOBS):
+            for job_id, outcome in self.farm.jobs.release_waiting(self.farm.queue).items():
+                log.info("job %s: the jobs it runs after %s", job_id,
+                         "are done: its tiles are queued" if outcome == "queued" else "did not all finish: failed")
         self._cursor, entries, *_ = r.xautoclaim(keys.FRAME_STREAM, keys.COMPOSITOR_GROUP, self.name,
                                                  self.idle_timeout_ms, start_id=self._cursor, count=1)
         entries = [e for e in entries if e and e[1]]

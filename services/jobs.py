@@ -15,6 +15,7 @@ times (or its scene does not load); ``cancelled`` on request.
 
 from __future__ import annotations
 
+import json
 import re
 import time
 import uuid
@@ -164,6 +165,7 @@ class JobRecord(BaseModel):
     seed: str                                          # seed_key = (seed, frame); the job id unless given
     scene: SceneRef
     scene_report: dict | None = None                   # what loading the scene at submit told (scene_probe)
+    after: list[str] = Field(default_factory=list)     # ids of the jobs it runs after (JobStore.release_waiting)
 
     def frame_params(self, frame: int) -> dict[str, str]:
         """Scene ``<default>`` values for one frame: params, the frame's overrides, then ``frame``."""
@@ -229,6 +231,7 @@ class JobState(BaseModel):
     status: JobStatus
     error: str | None = None
     warning: str | None = None  # what holds the job up now (a frame its full disk cannot take)
+    waiting_on: list[str] = Field(default_factory=list)  # the jobs of ``after`` not done yet, while it waits
     started_at: float | None = None
     finished_at: float | None = None
     tiles_done: int = 0
@@ -278,6 +281,9 @@ class JobStore:
         for frame in record.frames:
             fields[f"frame:{frame}:status"] = FrameStatus.queued.value
             fields[f"frame:{frame}:tiles_done"] = 0
+        waiting_on = self._not_done(record.after)
+        if waiting_on:  # its tiles are queued by release_waiting once those are done
+            fields["waiting_on"] = json.dumps(waiting_on)
         with self.r.pipeline(transaction=True) as pipe:
             if submission_key is not None:
                 pipe.watch(keys.submission(submission_key))
@@ -287,15 +293,86 @@ class JobStore:
                 pipe.set(keys.submission(submission_key), record.id, ex=SUBMISSION_TTL_S)
             pipe.hset(keys.job(record.id), mapping=fields)
             pipe.zadd(keys.JOB_INDEX, {record.id: record.created_at})
-            for frame in record.frames:
-                tiles = record.tiles(frame)
-                for tile in tiles:
-                    queue.add_task(pipe, record, frame, tile, len(tiles))
+            if waiting_on:
+                pipe.sadd(keys.WAITING_JOBS, record.id)
+            else:
+                self._queue_tiles(pipe, record, queue)
             try:
                 pipe.execute()
             except redis.WatchError:  # the same key's other request created its job meanwhile
                 return self.submitted(submission_key) or self.create(record, queue, submission_key)
         return self.get(record.id)
+
+    @staticmethod
+    def _queue_tiles(pipe, record: JobRecord, queue) -> None:
+        for frame in record.frames:
+            tiles = record.tiles(frame)
+            for tile in tiles:
+                queue.add_task(pipe, record, frame, tile, len(tiles))
+
+    def _not_done(self, job_ids: list[str]) -> list[str]:
+        """Those of ``job_ids`` that are not done (missing ones included)."""
+        if not job_ids:
+            return []
+        with self.r.pipeline(transaction=False) as pipe:
+            for job_id in job_ids:
+                pipe.hget(keys.job(job_id), "status")
+            statuses = pipe.execute()
+        return [j for j, status in zip(job_ids, statuses) if status != JobStatus.done.value]
+
+    def check_after(self, job_ids: list[str]) -> None:
+        """Refuse (ValueError, naming it) a dependency that does not exist or ended without being done."""
+        for job_id in job_ids:
+            status = self.r.hget(keys.job(job_id), "status")
+            if status is None:
+                raise ValueError(f"after: no job {job_id!r} on this farm")
+            if status in (JobStatus.failed.value, JobStatus.cancelled.value):
+                raise ValueError(f"after: job {job_id} is {status}: a job after it would never render; "
+                                 f"resubmit it (POST /jobs/{job_id}/resubmit) and name the new job")
+
+    def release_waiting(self, queue) -> dict[str, str]:
+        """Go on with the jobs that wait on others (``after``): one whose jobs are all done has its
+        tiles queued; one whose job failed, was cancelled or is gone fails, naming it. Any process
+        may call it any time (the compositor does, every step): a job is released in a MULTI
+        watched on its hash, so by one caller only. Returns {job id: "queued" | "failed"}."""
+        outcomes: dict[str, str] = {}
+        for job_id in self.r.smembers(keys.WAITING_JOBS):
+            with self.r.pipeline(transaction=True) as pipe:
+                pipe.watch(keys.job(job_id))
+                status, record_json, waiting = pipe.hmget(keys.job(job_id), "status", "record", "waiting_on")
+                if status != JobStatus.queued.value or not waiting:
+                    pipe.multi()
+                    pipe.srem(keys.WAITING_JOBS, job_id)  # cancelled meanwhile, or already released
+                    pipe.execute()
+                    continue
+                record = JobRecord.model_validate_json(record_json)
+                statuses = {j: self.r.hget(keys.job(j), "status") for j in record.after}
+                ended = [j for j, st in statuses.items() if st is None or st in (JobStatus.failed.value,
+                                                                                  JobStatus.cancelled.value)]
+                not_done = [j for j, st in statuses.items() if st != JobStatus.done.value]
+                if not ended and not_done:
+                    if not_done != json.loads(waiting):
+                        pipe.multi()
+                        pipe.hset(keys.job(job_id), "waiting_on", json.dumps(not_done))
+                        pipe.execute()
+                    continue
+                pipe.multi()
+                pipe.srem(keys.WAITING_JOBS, job_id)
+                pipe.hdel(keys.job(job_id), "waiting_on")
+                if ended:
+                    what = statuses[ended[0]] or "gone"
+                    pipe.hset(keys.job(job_id), mapping={
+                        "status": JobStatus.failed.value, "finished_at": time.time(),
+                        "error": f"job {ended[0]}, which it runs after, is {what}: this job will not render"})
+                    outcomes[job_id] = "failed"
+                else:
+                    self._queue_tiles(pipe, record, queue)
+                    outcomes[job_id] = "queued"
+                try:
+                    pipe.execute()
+                except redis.WatchError:  # another caller released it, or it was cancelled meanwhile
+                    outcomes.pop(job_id, None)
+        return outcomes
 
     def submitted(self, submission_key: str) -> JobState | None:
         """The job a submission with this key created, while it and the key are kept."""
@@ -451,6 +528,7 @@ class JobStore:
             status=JobStatus(fields["status"]),
             error=fields.get("error") or None,
             warning=fields.get("warning") or None,
+            waiting_on=json.loads(fields["waiting_on"]) if fields.get("waiting_on") else [],
             started_at=float(fields["started_at"]) if fields.get("started_at") else None,
             finished_at=float(fields["finished_at"]) if fields.get("finished_at") else None,
             tiles_done=int(fields.get("tiles_done", 0)),

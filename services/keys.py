@@ -23,6 +23,8 @@ COMPOSITOR_GROUP = "compositors"
 # ------------------------------------------------------------------ jobs ---
 #: Sorted set of job ids, scored by creation time.
 JOB_INDEX = PREFIX + ":jobs"
+#: Set of the ids of queued jobs that wait on others (``after``): their tiles are not queued yet.
+WAITING_JOBS = PREFIX + ":jobs:waiting"
 
 
 def task_stream(lane: str) -> str:

@@ -105,6 +105,10 @@ def create_job(
                                      "such as {\"frames\": \"1-2\", \"spp\": 16}") from None
         raise HTTPException(422, _validation_message(exc)) from None
 
+    try:
+        farm.jobs.check_after(job_in.after)
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
     spec_in = job_in.render_spec()
     if spec_in.resolution is not None:  # refused before the upload is read or the scene loaded
         _check_tile_count(len(job_in.frames) * tile_count(*spec_in.resolution, spec_in.tile_size))
@@ -136,7 +140,7 @@ def create_job(
         id=job_id, name=job_in.name, created_at=time.time(), frames=job_in.frames,
         spec=job_in.render_spec(), sizes={}, params=job_in.params, per_frame=job_in.per_frame,
         half=job_in.half, compression=job_in.compression, priority=job_in.priority, seed=job_in.seed or job_id,
-        scene=scene_ref(filename, data, info),
+        scene=scene_ref(filename, data, info), after=job_in.after,
     )
     # Every file each frame's scene would read must be in the upload (services.scene_paths).
     param_sets = [record.frame_params(f) for f in record.frames]

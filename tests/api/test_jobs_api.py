@@ -449,3 +449,47 @@ def test_a_frame_written_before_the_region_columns_still_has_its_maps(redis_url,
         with FarmClient(server.url, "test-token") as client:
             written = client.download(client.job(job["id"]), tmp_path / "out")
         assert sorted(p.name for p in written) == ["frame_0001.exr", "frame_0001.preview.png", "frame_0001.stats.json"]
+
+
+def test_a_job_after_others_waits_unqueued_until_they_are_done_and_fails_if_one_is_cancelled(
+        api, redis_url, make_settings):
+    import redis as redis_py
+
+    from compositor.service import Compositor
+    from services.farm import Farm
+    from tests.services.farm_helpers import fake_result
+
+    farm = Farm.from_settings(make_settings(redis_url))
+    r = redis_py.Redis.from_url(redis_url)
+    queued = lambda: sum(r.xlen(k) for k in r.keys("pssfarm:tasks:*"))  # noqa: E731
+    first = submit(api).json()
+    second = submit(api, {**SPEC, "after": [first["id"]]}).json()
+    assert second["status"] == "queued" and second["after"] == second["waiting_on"] == [first["id"]]
+    assert queued() == first["tiles_total"]  # none of the second's tiles yet
+    while (task := farm.queue.next_task("w1", block_ms=10)) is not None:
+        _, token = farm.queue.claim(task, "w1")
+        farm.queue.submit(task, token, "w1", fake_result(task.tile, 1.0).to_bytes())
+    compositor = Compositor(farm, "c1")
+    while compositor.step(block_ms=10):
+        pass
+    assert api.get(f"/jobs/{first['id']}").json()["status"] == "done"
+    second = api.get(f"/jobs/{second['id']}").json()
+    assert second["waiting_on"] == [] and second["status"] == "queued" and queued() == second["tiles_total"]
+
+    doomed = submit(api).json()
+    third = submit(api, {**SPEC, "after": [second["id"], doomed["id"]]}).json()
+    assert third["waiting_on"] == [second["id"], doomed["id"]]
+    assert api.post(f"/jobs/{doomed['id']}/cancel").status_code == 200
+    compositor.step(block_ms=10)
+    third = api.get(f"/jobs/{third['id']}").json()
+    assert third["status"] == "failed" and f"job {doomed['id']}, which it runs after, is cancelled" in third["error"]
+    assert r.scard("pssfarm:jobs:waiting") == 0
+
+    # What is refused, and why.
+    unknown = submit(api, {**SPEC, "after": ["nosuchjob123"]})
+    assert unknown.status_code == 422 and "no job 'nosuchjob123'" in unknown.json()["detail"]
+    after_cancelled = submit(api, {**SPEC, "after": [doomed["id"]]})
+    assert after_cancelled.status_code == 422 and "resubmit it" in after_cancelled.json()["detail"]
+    spaces = submit(api, {**SPEC, "after": ["has space"]})
+    assert spaces.status_code == 422 and "after" in spaces.text
+    farm.close()

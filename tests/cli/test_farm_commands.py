@@ -164,3 +164,24 @@ def test_every_command_says_how_it_is_used_in_its_help():
     for command in commands:
         result = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "200"})
         assert result.exit_code == 0 and "Example: " in result.output and "pssfarm " in result.output, command
+
+
+def test_a_job_submitted_after_another_waits_for_it_and_renders_once_it_is_done(farm_up):
+    """`--after`: the second job stays queued, none of its tiles rendered, until the first is done."""
+    first = run(farm_up, "submit", DOOR, "--spp", "8", "--resolution", "64x36", "--tile-size", "16")
+    first_id = first.stdout.split()[1].rstrip(":")
+    second = run(farm_up, "submit", DOOR, "--spp", "4", "--resolution", "32x18", "--tile-size", "16",
+                 "--after", first_id)
+    assert second.returncode == 0 and f"waits for {first_id}" in second.stdout, second.stderr
+    second_id = second.stdout.split()[1].rstrip(":")
+    shown = run(farm_up, "status", second_id)
+    assert f"after      {first_id}" in shown.stdout, shown.stdout
+    assert run(farm_up, "watch", second_id).returncode == 0
+    from services.client import FarmClient
+
+    with FarmClient(farm_up.url, farm_up.token) as client:
+        done_first, done_second = client.job(first_id), client.job(second_id)
+    assert done_first["status"] == done_second["status"] == "done"
+    assert done_second["started_at"] >= done_first["finished_at"] and done_second["waiting_on"] == []
+    refused = run(farm_up, "submit", DOOR, "--after", "nosuchjob123")
+    assert refused.returncode == 2 and "no job 'nosuchjob123'" in refused.stderr

@@ -125,15 +125,23 @@ def test_the_monitor_follows_a_job_to_its_preview_and_cancels_another(farm, brow
     page.wait_for_url(re.compile(rf"#/jobs/(?!{long_id})[0-9a-f]+$"), timeout=30_000)
     again_id = page.url.rsplit("/", 1)[1]
     playwright_api.expect(page.locator("#job-title")).to_have_text("to cancel")
+    # A job after it waits, and says so; cancelling what it waits for fails it, naming that job.
+    waiting_id = submit_from_page(page, {**SMALL_JOB, "after": [again_id], "name": "waits"})
+    playwright_api.expect(page.locator("#job-waiting")).to_have_text(f"waiting for job {again_id} to be done")
+    page.goto(page.url.split("#")[0] + f"#/jobs/{again_id}")
+    playwright_api.expect(page.locator("#job-title")).to_have_text("to cancel")
     page.click("#job-cancel")
     playwright_api.expect(page.locator("#job-status")).to_have_text("cancelled", timeout=30_000)
+    page.goto(page.url.split("#")[0] + f"#/jobs/{waiting_id}")
+    playwright_api.expect(page.locator("#job-status")).to_have_text("failed", timeout=30_000)
+    playwright_api.expect(page.locator("#job-error")).to_contain_text(f"job {again_id}, which it runs after")
 
-    # The overview lists the three jobs, newest first, with their statuses.
+    # The overview lists the four jobs, newest first, with their statuses.
     page.click("a.brand")
     rows = page.locator("#jobs tbody tr")
-    playwright_api.expect(rows).to_have_count(3)
-    assert [rows.nth(i).get_attribute("data-job") for i in range(3)] == [again_id, long_id, job_id]
-    playwright_api.expect(rows.nth(2).locator(".status")).to_have_text("done")
+    playwright_api.expect(rows).to_have_count(4)
+    assert [rows.nth(i).get_attribute("data-job") for i in range(4)] == [waiting_id, again_id, long_id, job_id]
+    playwright_api.expect(rows.nth(3).locator(".status")).to_have_text("done")
     with httpx.Client(base_url=farm.url, headers={"Authorization": f"Bearer {farm.token}"}) as api:
         assert api.get(f"/jobs/{again_id}").json()["seed"] == api.get(f"/jobs/{long_id}").json()["seed"]
 
