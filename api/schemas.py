@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from typing import Annotated, Literal
+from urllib.parse import urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
 
@@ -23,6 +24,26 @@ ParamValue = str | int | float | bool
 def _stringify(values: dict[str, ParamValue]) -> dict[str, str]:
     # Mitsuba's <default> values are strings; JSON numbers are accepted for convenience.
     return {k: (str(v).lower() if isinstance(v, bool) else str(v)) for k, v in values.items()}
+
+
+class NotifySpec(BaseModel):
+    """Where and when the farm POSTs a signed JSON body about the job (services/notify.py)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"url": "https://pipeline.example.com/hooks/render", "events": ["done", "failed"]}]})
+
+    url: str = Field(max_length=2000, description="an http:// or https:// URL")
+    events: list[Literal["done", "failed", "cancelled", "frame_done"]] = Field(
+        default_factory=lambda: ["done", "failed", "cancelled"], min_length=1,
+        description="which to send: the job done, failed or cancelled, and (optionally) each frame done")
+
+    @field_validator("url")
+    @classmethod
+    def _http_url(cls, value: str) -> str:
+        parts = urlsplit(value)
+        if parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError(f"{value!r} is not an http(s) URL; give e.g. https://pipeline.example.com/hooks/render")
+        return value
 
 
 class JobCreate(RenderSpec):
@@ -57,6 +78,8 @@ class JobCreate(RenderSpec):
         description="ids of jobs this one runs after: it waits, queued, until they are all done, and fails "
                     "(naming it) if one of them fails or is cancelled",
         examples=[["6f1c2a9e3b7d4c50"]])
+    notify: NotifySpec | None = Field(None, description="a signed POST to this URL when the job ends (and per "
+                                      "frame if asked); needs the farm's PSSFARM_NOTIFY_SECRET")
 
     @field_validator("frames", mode="after")
     @classmethod
@@ -127,6 +150,10 @@ class JobPublic(BaseModel):
     status: JobStatus
     error: str | None = Field(None, description="why the job failed")
     after: list[str] = Field(default_factory=list, description="the jobs it runs after")
+    notify: NotifySpec | None = None
+    notifications: list[dict] = Field(default_factory=list, description=(
+        "each notification delivery: event, frame, url, status (pending, delivered, failed), attempts, "
+        "last_error, delivered_at, id (the X-Pssfarm-Delivery header)"))
     waiting_on: list[str] = Field(default_factory=list, description="those of them not done yet: while any "
                                   "is, the job stays queued and none of its tiles is rendered")
     warning: str | None = Field(None, description="what holds the running job up now, e.g. a frame the farm's "
@@ -180,7 +207,8 @@ class JobPublic(BaseModel):
                                       tiles_done=f.tiles_done, tiles_total=f.tiles_total, **urls))
         return cls(
             id=record.id, name=record.name, status=state.status, error=state.error, warning=state.warning,
-            after=record.after, waiting_on=state.waiting_on,
+            after=record.after, waiting_on=state.waiting_on, notify=record.notify,
+            notifications=state.notifications,
             created_at=record.created_at, started_at=state.started_at, finished_at=state.finished_at,
             tiles_done=state.tiles_done, tiles_total=state.tiles_total, frames_done=state.frames_done,
             progress=state.tiles_done / state.tiles_total if state.tiles_total else 0.0,

@@ -135,6 +135,7 @@ def up(workers: Annotated[int, typer.Option(help="worker processes")] = 1,
         stack.start()
         typer.echo(f"pssfarm is up\n  API:   {stack.url}  (docs: {stack.url}/docs)\n"
                    f"  monitor: {stack.url}/  (asks for the token once)\n  token: {stack.token}\n"
+                   f"  notify secret: {stack.notify_secret}  (verifies the jobs' notifications)\n"
                    f"  redis: {stack.redis.url if stack.redis else redact_url(settings.redis_url)}\n"
                    f"  export PSSFARM_API_TOKEN={stack.token}\nCtrl-C stops everything.", err=False)
         sys.stdout.flush()
@@ -157,6 +158,10 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
            priority: Annotated[Optional[str], typer.Option(help="high, normal or low")] = None,
            after: Annotated[Optional[list[str]], typer.Option(
                help="a job this one runs after (repeat for several): it waits until they are done")] = None,
+           notify: Annotated[Optional[str], typer.Option(
+               help="POST a signed JSON body to this http(s) URL when the job ends")] = None,
+           notify_events: Annotated[Optional[str], typer.Option(
+               help="which events to notify, comma-separated: done, failed, cancelled, frame_done")] = None,
            spec_json: Annotated[Optional[str], typer.Option("--spec", help="more spec fields as JSON")] = None,
            wait: Annotated[bool, typer.Option(help="follow the job with a progress bar")] = False,
            out: Annotated[Optional[Path], typer.Option(help="download the frames here (implies --wait)")] = None,
@@ -184,6 +189,10 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
         spec["guiding"] = {**spec.get("guiding", {}), **guiding_fields}
     if param:
         spec.setdefault("params", {}).update(parse_params(param))
+    if notify or notify_events:
+        if not notify:
+            fail("--notify-events needs --notify URL")
+        spec["notify"] = {"url": notify, **({"events": notify_events.split(",")} if notify_events else {})}
     with farm_client(api_url, token) as client:
         job = client.submit(scene, spec)
         waits = f"; waits for {', '.join(job['waiting_on'])}" if job.get("waiting_on") else ""

@@ -24,6 +24,7 @@ from services import keys
 from compositor.assembly import assemble_frame, write_frame
 from services.farm import Farm, job_dir
 from services.jobs import JobRecord, JobStatus, lua
+from services.notify import Notifier
 from services.outages import REDIS_OUTAGES, disk_full, redis_outage
 from services.queue import ensure_group
 from services.tile_result import TileResult
@@ -69,6 +70,10 @@ class Compositor:
 
     def run(self, stop: threading.Event, block_ms: int = 1000) -> None:
         log.info("compositor %s waiting for frames", self.name)
+        settings = self.farm.settings
+        if settings.notify_secret:  # the jobs' notifications, sent from a thread of their own
+            notifier = Notifier(self.farm.jobs, settings.notify_secret, settings.notify_retry_s, self.name)
+            threading.Thread(target=notifier.run, args=(stop,), name="notifier", daemon=True).start()
         next_sweep = time.monotonic()
         while not stop.is_set():
             try:

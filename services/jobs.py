@@ -166,6 +166,7 @@ class JobRecord(BaseModel):
     scene: SceneRef
     scene_report: dict | None = None                   # what loading the scene at submit told (scene_probe)
     after: list[str] = Field(default_factory=list)     # ids of the jobs it runs after (JobStore.release_waiting)
+    notify: dict | None = None                         # {"url", "events"}: services.notify
 
     def frame_params(self, frame: int) -> dict[str, str]:
         """Scene ``<default>`` values for one frame: params, the frame's overrides, then ``frame``."""
@@ -232,6 +233,7 @@ class JobState(BaseModel):
     error: str | None = None
     warning: str | None = None  # what holds the job up now (a frame its full disk cannot take)
     waiting_on: list[str] = Field(default_factory=list)  # the jobs of ``after`` not done yet, while it waits
+    notifications: list[dict] = Field(default_factory=list)  # its notify deliveries and their outcomes
     started_at: float | None = None
     finished_at: float | None = None
     tiles_done: int = 0
@@ -293,6 +295,8 @@ class JobStore:
                 pipe.set(keys.submission(submission_key), record.id, ex=SUBMISSION_TTL_S)
             pipe.hset(keys.job(record.id), mapping=fields)
             pipe.zadd(keys.JOB_INDEX, {record.id: record.created_at})
+            if record.notify:
+                pipe.sadd(keys.NOTIFY_JOBS, record.id)
             if waiting_on:
                 pipe.sadd(keys.WAITING_JOBS, record.id)
             else:
@@ -387,7 +391,16 @@ class JobStore:
         if not fields:
             raise JobNotFound(job_id)
         errors = [TileError.model_validate_json(e) for e in self.r.lrange(keys.job_errors(job_id), 0, -1)]
-        return self._state(fields, errors)
+        state = self._state(fields, errors)
+        if state.record.notify:
+            state.notifications = self.notifications(job_id)
+        return state
+
+    def notifications(self, job_id: str) -> list[dict]:
+        """The job's notify deliveries as its status shows them, oldest first (services.notify)."""
+        rows = [json.loads(raw) for raw in self.r.hgetall(keys.job_notifications(job_id)).values()]
+        shown = ("event", "frame", "url", "status", "attempts", "last_error", "delivered_at", "id")
+        return [{k: row.get(k) for k in shown} for row in sorted(rows, key=lambda r: (r["created_at"], r["event"]))]
 
     def record(self, job_id: str) -> JobRecord:
         data = self.r.hget(keys.job(job_id), "record")

@@ -25,6 +25,8 @@ COMPOSITOR_GROUP = "compositors"
 JOB_INDEX = PREFIX + ":jobs"
 #: Set of the ids of queued jobs that wait on others (``after``): their tiles are not queued yet.
 WAITING_JOBS = PREFIX + ":jobs:waiting"
+#: Set of the ids of jobs with ``notify`` whose events are not all settled (services.notify).
+NOTIFY_JOBS = PREFIX + ":jobs:notify"
 
 
 def task_stream(lane: str) -> str:
@@ -36,6 +38,12 @@ def job(job_id: str) -> str:
     ``started_at``, ``finished_at``, ``tiles_done``, ``frames_done``, and per frame N
     ``frame:N:status`` and ``frame:N:tiles_done``."""
     return f"{PREFIX}:job:{job_id}"
+
+
+def job_notifications(job_id: str) -> str:
+    """Hash: the job's notification deliveries, one field per event (``done``, ``frame_done:3``),
+    each JSON: url, status (pending, delivered, failed), attempts, last_error, the lease (services.notify)."""
+    return f"{PREFIX}:job:{job_id}:notify"
 
 
 def submission(key: str) -> str:

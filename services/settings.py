@@ -58,6 +58,10 @@ class Settings(BaseSettings):
                                                            "from Redis this long after their last submission")
     scene_gc_interval_s: float = Field(300.0, gt=0, description="how often the compositor sweeps unused scenes "
                                                                   "and forgets ended jobs")
+    notify_secret: str | None = Field(None, description=(
+        "the key the compositors sign job notifications with (HMAC-SHA256, services/notify.py); a job may "
+        "ask for notify only where it is set; `pssfarm up` makes one and prints it"))
+    notify_retry_s: float = Field(300.0, gt=0, description="how long a notification that fails is tried again")
     job_retention_s: float = Field(7 * 86400.0, ge=0, description=(
         "a job that ended this long ago is forgotten: its Redis keys are deleted (its files stay in the data "
         "folder); 0 keeps every job"))

@@ -116,6 +116,7 @@ class Stack:
     worker_threads: int = 0
     redis: EmbeddedRedis | None = None
     token: str = ""
+    notify_secret: str = ""  # what the compositor signs notifications with (services.notify)
     url: str = ""
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
     #: (args, env) each process was started with, to start it again the same way
@@ -130,8 +131,10 @@ class Stack:
             self.redis.start()
             redis_url = self.redis.url
         self.token = settings.api_token or secrets.token_urlsafe(24)
+        self.notify_secret = settings.notify_secret or secrets.token_urlsafe(32)
         self.url = f"http://{settings.api_host}:{settings.api_port}"
         env = {**os.environ, "PSSFARM_REDIS_URL": redis_url, "PSSFARM_API_TOKEN": self.token,
+               "PSSFARM_NOTIFY_SECRET": self.notify_secret,
                "PSSFARM_DATA_DIR": str(Path(settings.data_dir).resolve()),
                "PSSFARM_API_HOST": settings.api_host, "PSSFARM_API_PORT": str(settings.api_port)}
         self._spawn("api", ["api"], env)

@@ -130,6 +130,7 @@ class UpProcess:
     token: str
     redis_url: str
     log: Path  # its stderr: every farm process's log and up's own supervision lines
+    notify_secret: str = ""  # what its compositor signs job notifications with
 
     def stop(self, timeout_s: float = 90) -> int | None:
         """Ctrl-C, as a user stops it; its exit code (None: it did not stop in time and was killed)."""
@@ -162,7 +163,8 @@ def start_up(folder: Path, workers: int, **env: str) -> UpProcess:
     time.sleep(0.2)  # (the rest of the banner)
     banner = {key.strip(): value.strip() for key, _, value in
               (line.partition(":") for line in out.read_text().splitlines()) if value}
-    return UpProcess(process, f"http://127.0.0.1:{port}", banner["token"], banner["redis"], log)
+    return UpProcess(process, f"http://127.0.0.1:{port}", banner["token"], banner["redis"], log,
+                     banner.get("notify secret", "").split()[0] if banner.get("notify secret") else "")
 
 
 class ApiServer:

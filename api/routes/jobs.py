@@ -109,6 +109,9 @@ def create_job(
         farm.jobs.check_after(job_in.after)
     except ValueError as exc:
         raise HTTPException(422, str(exc)) from None
+    if job_in.notify is not None and not farm.settings.notify_secret:
+        raise HTTPException(422, "notify: this farm signs no notifications: set PSSFARM_NOTIFY_SECRET on its API "
+                                 "and compositors (`pssfarm up` makes one), or submit without notify")
     spec_in = job_in.render_spec()
     if spec_in.resolution is not None:  # refused before the upload is read or the scene loaded
         _check_tile_count(len(job_in.frames) * tile_count(*spec_in.resolution, spec_in.tile_size))
@@ -141,6 +144,7 @@ def create_job(
         spec=job_in.render_spec(), sizes={}, params=job_in.params, per_frame=job_in.per_frame,
         half=job_in.half, compression=job_in.compression, priority=job_in.priority, seed=job_in.seed or job_id,
         scene=scene_ref(filename, data, info), after=job_in.after,
+        notify=job_in.notify.model_dump() if job_in.notify else None,
     )
     # Every file each frame's scene would read must be in the upload (services.scene_paths).
     param_sets = [record.frame_params(f) for f in record.frames]

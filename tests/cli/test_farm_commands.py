@@ -185,3 +185,30 @@ def test_a_job_submitted_after_another_waits_for_it_and_renders_once_it_is_done(
     assert done_second["started_at"] >= done_first["finished_at"] and done_second["waiting_on"] == []
     refused = run(farm_up, "submit", DOOR, "--after", "nosuchjob123")
     assert refused.returncode == 2 and "no job 'nosuchjob123'" in refused.stderr
+
+
+def test_a_job_with_notify_posts_signed_events_to_a_receiver_that_fails_twice_first(farm_up):
+    from services.client import FarmClient
+    from tests.services.test_notify import Receiver
+
+    hook = Receiver(fail_first=2)
+    try:
+        submitted = run(farm_up, "submit", DOOR, "--frames", "1-2", "--spp", "4", "--resolution", "32x18",
+                        "--tile-size", "16", "--notify", hook.url, "--notify-events", "done,frame_done", "--wait")
+        assert submitted.returncode == 0, submitted.stderr
+        job_id = submitted.stdout.split()[1].rstrip(":")
+        with FarmClient(farm_up.url, farm_up.token) as client:
+            deadline = time.monotonic() + 60
+            while not (shown := client.job(job_id)["notifications"]) or any(n["status"] == "pending" for n in shown):
+                assert time.monotonic() < deadline, shown
+                time.sleep(0.2)
+        assert sorted((n["event"], n["frame"], n["status"]) for n in shown) == [
+            ("done", None, "delivered"), ("frame_done", 1, "delivered"), ("frame_done", 2, "delivered")]
+        assert sum(n["attempts"] for n in shown) == 5  # the receiver refused the first two POSTs
+        bodies = hook.verified(farm_up.notify_secret)
+        assert len(bodies) == len(hook.requests) == 5 and {b["job"] for b in bodies} == {job_id}
+        assert not hook.verified("not-the-farms-secret")
+        refused = run(farm_up, "submit", DOOR, "--notify", "ftp://example.com/hook")
+        assert refused.returncode == 2 and "is not an http(s) URL" in refused.stderr, refused.stderr
+    finally:
+        hook.close()
