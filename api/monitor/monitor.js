@@ -232,6 +232,25 @@ async function refreshTiles() {
   const counts = {};
   for (const t of data.tiles) counts[t.status] = (counts[t.status] || 0) + 1;
   $("tiles-counts").textContent = `(${TILE_STATES.filter((s) => counts[s]).map((s) => `${counts[s]} ${s}`).join(", ")})`;
+  await refreshLivePreview(data, counts.done || 0);
+}
+
+// While the frame renders, its preview is the tiles done so far (GET .../preview), fetched again
+// whenever a tile is added; the frame's own preview replaces it once it is written.
+async function refreshLivePreview(data, done) {
+  const { jobId, frame } = page;
+  const shown = `${jobId}:${frame}:${done}`;
+  if (data.status === "done" || done === 0 || page.livePreview === shown) return;
+  page.livePreview = shown;
+  const src = await blobUrl(`/jobs/${jobId}/frames/${frame}/preview`);
+  if (!stillShowing(jobId, frame) || page.shownFrameDone === frame) { URL.revokeObjectURL(src); return; }
+  const preview = $("preview");
+  if (preview.src.startsWith("blob:")) URL.revokeObjectURL(preview.src);
+  preview.src = src;
+  preview.dataset.liveTiles = done;
+  $("exr-link").hidden = true;  // (no EXR before the frame is written)
+  $("preview-box").hidden = false;
+  $("preview-missing").hidden = true;
 }
 
 // Refetch the tiles at most once at a time, however fast the events come; an event that comes
@@ -255,8 +274,9 @@ async function refreshFrameFiles() {
   const frame = frameOf(page.frame);
   const done = frame && frame.status === "done";
   if (page.shownFrameDone === page.frame && done) return;
-  $("preview-box").hidden = !done;
-  $("preview-missing").hidden = done;
+  const live = !done && (page.livePreview || "").startsWith(`${jobId}:${page.frame}:`);
+  $("preview-box").hidden = !done && !live;
+  $("preview-missing").hidden = done || live;
   $("maps-box").hidden = !done;
   $("maps-missing").hidden = done;
   if (!done) return;
@@ -266,6 +286,8 @@ async function refreshFrameFiles() {
   if (!stillShowing(jobId, frame.frame)) { URL.revokeObjectURL(src); return; }
   if (preview.src.startsWith("blob:")) URL.revokeObjectURL(preview.src);
   preview.src = src;
+  delete preview.dataset.liveTiles;
+  $("exr-link").hidden = false;
   const link = $("exr-link");
   link.onclick = async (event) => {  // fetched with the token, saved under the frame's own name
     event.preventDefault();

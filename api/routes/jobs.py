@@ -6,6 +6,7 @@ import hashlib
 import json
 import shutil
 import time
+from collections import OrderedDict
 from pathlib import Path
 from typing import Annotated, AsyncIterator
 
@@ -21,6 +22,7 @@ from compositor.assembly import frame_paths
 from services.farm import Farm, job_dir
 from services.guiding_tree import PLACE
 from compositor.frame_maps import frame_maps
+from compositor.live_preview import live_preview
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
 from services.render_spec import cropped_film_message, tile_count
 from services.scene_probe import ProbeError, param_set_key, probe_upload
@@ -177,6 +179,10 @@ def create_job(
     return JobPublic.from_state(state)
 
 
+#: Live previews made lately, by (job, frame, tiles done): the monitor's viewers of one frame share them.
+LIVE_PREVIEWS_KEPT = 16
+_LIVE_PREVIEWS: OrderedDict = OrderedDict()
+
 FramesOffset = Annotated[int, Query(ge=0, description="index of the first frame to list")]
 FramesLimit = Annotated[int, Query(ge=0, le=MAX_FRAMES_PAGE, description="frames to list at most")]
 
@@ -256,6 +262,24 @@ def frame_exr(job: JobDep, farm: FarmDep, frame: int):
     denoised layer, with the job's settings in the header."""
     path = _frame_file(job, farm, frame, "exr")
     return FileResponse(path, media_type="image/x-exr", filename=path.name)
+
+
+@router.get("/{job_id}/frames/{frame}/preview", responses={200: {"content": {"image/png": {}}}})
+def frame_live_preview(job: JobDep, farm: FarmDep, frame: int) -> Response:
+    """The frame as it stands while it renders: the tiles done so far, the rest a grey checkerboard
+    (``X-Pssfarm-Tiles-Shown`` counts them); once the frame is written, its preview. Answers are
+    shared while no tile is added (at most one picture made per frame and tile count)."""
+    progress = _frame_progress(job, frame)
+    if progress.status == FrameStatus.done:
+        return FileResponse(_frame_file(job, farm, frame, "preview"), media_type="image/png")
+    key = (job.record.id, frame, progress.tiles_done)
+    if (cached := _LIVE_PREVIEWS.get(key)) is None:
+        cached = _LIVE_PREVIEWS[key] = live_preview(farm.redis_bin, job.record, frame)
+        while len(_LIVE_PREVIEWS) > LIVE_PREVIEWS_KEPT:
+            _LIVE_PREVIEWS.popitem(last=False)
+    png, shown = cached
+    return Response(png, media_type="image/png", headers={"X-Pssfarm-Tiles-Shown": str(shown),
+                                                          "Cache-Control": "no-store"})
 
 
 @router.get("/{job_id}/frames/{frame}/preview.png", response_class=FileResponse,

@@ -9,6 +9,7 @@ import zipfile
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 
 from tests.conftest import ApiServer, start_redis
@@ -492,4 +493,39 @@ def test_a_job_after_others_waits_unqueued_until_they_are_done_and_fails_if_one_
     assert after_cancelled.status_code == 422 and "resubmit it" in after_cancelled.json()["detail"]
     spaces = submit(api, {**SPEC, "after": ["has space"]})
     assert spaces.status_code == 422 and "after" in spaces.text
+    farm.close()
+
+
+def test_the_live_preview_shows_the_tiles_done_so_far_and_then_the_frames_own_preview(api, redis_url, make_settings):
+    from PIL import Image
+
+    from compositor.service import Compositor
+    from services.farm import Farm
+    from tests.services.farm_helpers import fake_result, make_record
+
+    farm = Farm.from_settings(make_settings(redis_url))
+    record = make_record(size=(32, 32), tile_size=16)  # four tiles of 16 x 16
+    farm.jobs.create(record, farm.queue)
+    tasks = []
+    while (task := farm.queue.next_task("w1", block_ms=10)) is not None:
+        tasks.append((task, farm.queue.claim(task, "w1")[1]))
+    values = {0: 3.0, 3: -2.25}  # (fake_result adds the tile's index: 3.0 and 0.75)
+    for task, token in tasks:
+        if task.tile.index in values:
+            farm.queue.submit(task, token, "w1", fake_result(task.tile, values[task.tile.index]).to_bytes())
+    response = api.get(f"/jobs/{record.id}/frames/1/preview")
+    assert response.status_code == 200 and response.headers["X-Pssfarm-Tiles-Shown"] == "2"
+    pixels = np.asarray(Image.open(io.BytesIO(response.content)))
+    assert pixels.shape == (32, 32, 3)
+    assert (pixels[:16, :16] == 255).all()  # tile 0, the brightest: white
+    assert (pixels[16:, 16:] == 137).all()  # tile 3, a quarter of it: sRGB 137
+    assert set(np.unique(pixels[:16, 16:])) == {40, 64} and set(np.unique(pixels[16:, :16])) == {40, 64}
+    assert pixels[0, 16, 0] != pixels[0, 24, 0]  # a checkerboard of 8-px squares
+    for task, token in tasks:
+        if task.tile.index not in values:
+            farm.queue.submit(task, token, "w1", fake_result(task.tile, 0.5).to_bytes())
+    assert Compositor(farm, "c1").step(block_ms=10)
+    final = api.get(f"/jobs/{record.id}/frames/1/preview")
+    assert final.status_code == 200 and final.content == api.get(f"/jobs/{record.id}/frames/1/preview.png").content
+    assert api.get(f"/jobs/{record.id}/frames/7/preview").status_code == 404
     farm.close()

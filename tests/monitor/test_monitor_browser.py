@@ -118,6 +118,10 @@ def test_the_monitor_follows_a_job_to_its_preview_and_cancels_another(farm, brow
     # A long job: cancelled from its page, then resubmitted as a new job, cancelled too.
     long_id = submit_from_page(page, LONG_JOB)
     playwright_api.expect(page.locator("#frames button")).to_have_count(3)
+    # Its preview fills in tile by tile while it renders (GET .../frames/1/preview).
+    playwright_api.expect(page.locator("#preview")).to_have_attribute("data-live-tiles", re.compile(r"^[1-9]"),
+                                                                      timeout=120_000)
+    assert page.locator("#preview-box").is_visible()
     page.click("#job-cancel")
     playwright_api.expect(page.locator("#job-status")).to_have_text("cancelled", timeout=30_000)
     assert page.locator("#job-cancel").is_disabled()
