@@ -78,6 +78,10 @@ class JobCreate(RenderSpec):
         description="ids of jobs this one runs after: it waits, queued, until they are all done, and fails "
                     "(naming it) if one of them fails or is cancelled",
         examples=[["6f1c2a9e3b7d4c50"]])
+    requires: list[Annotated[str, StringConstraints(pattern=r"^[a-z0-9][a-z0-9_-]{0,31}$")]] = Field(
+        default_factory=list, max_length=16,
+        description="worker tags its tiles need: only workers with all of them take them (pssfarm worker "
+                    "--tags; a cuda_ad_rgb worker is gpu by itself)", examples=[["gpu"]])
     notify: NotifySpec | None = Field(None, description="a signed POST to this URL when the job ends (and per "
                                       "frame if asked); needs the farm's PSSFARM_NOTIFY_SECRET")
 
@@ -150,6 +154,11 @@ class JobPublic(BaseModel):
     status: JobStatus
     error: str | None = Field(None, description="why the job failed")
     after: list[str] = Field(default_factory=list, description="the jobs it runs after")
+    requires: list[str] = Field(default_factory=list, description="the worker tags its tiles need")
+    waiting_for_worker: str | None = Field(None, description="set while the job is active and no live worker "
+                                           "has the tags it requires", examples=["waiting for a worker tagged gpu"])
+    blocklist: list[str] = Field(default_factory=list, description="workers that stopped taking its tiles "
+                                 "after failing them worker_blocklist_after times in a row")
     notify: NotifySpec | None = None
     notifications: list[dict] = Field(default_factory=list, description=(
         "each notification delivery: event, frame, url, status (pending, delivered, failed), attempts, "
@@ -208,6 +217,7 @@ class JobPublic(BaseModel):
         return cls(
             id=record.id, name=record.name, status=state.status, error=state.error, warning=state.warning,
             after=record.after, waiting_on=state.waiting_on, notify=record.notify,
+            requires=record.requires, blocklist=state.blocklist,
             notifications=state.notifications,
             created_at=record.created_at, started_at=state.started_at, finished_at=state.finished_at,
             tiles_done=state.tiles_done, tiles_total=state.tiles_total, frames_done=state.frames_done,
@@ -237,5 +247,6 @@ class WorkerPublic(BaseModel):
     frame: int | None = None
     tile: int | None = None
     tile_started_at: float | None = None
+    tags: list[str] = Field(default_factory=list, description="its tags (pssfarm worker --tags)")
     samples_done: int = Field(0, description="samples of the tiles it rendered that were accepted")
     render_seconds: float = Field(0.0, description="seconds those tiles took")

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from pydantic import ValidationError
 
 from cli import options as o
 from cli.connection import ApiOption, TokenOption, fail
@@ -63,6 +64,8 @@ def api(host: Annotated[Optional[str], typer.Option(help="bind address [PSSFARM_
 def worker(threads: Annotated[Optional[int], typer.Option(help="Dr.Jit threads, 0 = all cores "
                                                                  "[PSSFARM_WORKER_THREADS]")] = None,
            name: Annotated[Optional[str], typer.Option(help="consumer name (default: host-pid-random)")] = None,
+           tags: Annotated[Optional[str], typer.Option(help="its tags, comma-separated, e.g. gpu,highmem: it also "
+                                                             "takes jobs that require them [PSSFARM_WORKER_TAGS]")] = None,
            cache_size: Annotated[int, typer.Option(help="loaded scenes kept")] = 4,
            grace: Annotated[float, typer.Option(help="seconds a stop waits for the current tile "
                                                      "before handing it back")] = 30.0) -> None:
@@ -70,7 +73,11 @@ def worker(threads: Annotated[Optional[int], typer.Option(help="Dr.Jit threads, 
 
     Example: PSSFARM_REDIS_URL=redis://127.0.0.1:6379/0 pssfarm worker --threads 4
     """
-    settings = get_settings(**({"worker_threads": threads} if threads is not None else {}))
+    try:
+        settings = get_settings(**({"worker_threads": threads} if threads is not None else {}),
+                                **({"worker_tags": tags} if tags is not None else {}))
+    except ValidationError as exc:  # a bad tag, say: pydantic's message, without its preamble
+        fail(exc.errors()[0]["msg"].removeprefix("Value error, "))
     # Before Mitsuba is imported: on Linux a thread's nice value is its own, and Dr.Jit's
     # rendering threads inherit it only from the thread that creates them.
     if settings.worker_nice:
@@ -158,6 +165,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
            priority: Annotated[Optional[str], typer.Option(help="high, normal or low")] = None,
            after: Annotated[Optional[list[str]], typer.Option(
                help="a job this one runs after (repeat for several): it waits until they are done")] = None,
+           requires: Annotated[Optional[str], typer.Option(
+               help="worker tags its tiles need, comma-separated (e.g. gpu): only such workers take them")] = None,
            notify: Annotated[Optional[str], typer.Option(
                help="POST a signed JSON body to this http(s) URL when the job ends")] = None,
            notify_events: Annotated[Optional[str], typer.Option(
@@ -182,7 +191,8 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
                "tile_size": tile_size, "integrator": integrator, "priority": priority, "seed": seed,
                "noise_threshold": noise_threshold, "min_spp": min_spp, "time_limit_s": time_limit,
                "compression": compression, "aovs": aov or None, "aov_spp": aov_spp,
-               "half": half or None, "denoise": denoise or None, "after": after or None}
+               "half": half or None, "denoise": denoise or None, "after": after or None,
+               "requires": requires.split(",") if requires else None}
     spec.update({k: v for k, v in options.items() if v is not None})
     guiding_fields = o.guiding_fields(guiding, preset, reuse, guide)
     if guiding_fields:

@@ -123,6 +123,11 @@ def status(job_id: JobArgument, all_frames: Annotated[bool, typer.Option("--fram
     if job.get("after"):
         waiting = f": waiting for {', '.join(job['waiting_on'])}" if job.get("waiting_on") else ""
         console.print(f"  after      {', '.join(job['after'])}{waiting}")
+    if job.get("requires"):
+        console.print(f"  requires   workers tagged {', '.join(job['requires'])}"
+                      + (f" [yellow]({job['waiting_for_worker']})[/]" if job.get("waiting_for_worker") else ""))
+    if job.get("blocklist"):
+        console.print(f"  blocklist  {', '.join(job['blocklist'])} (their tiles of it kept failing)")
     if job.get("warning"):
         console.print(f"  warning    [yellow]{job['warning']}[/]")
     if job.get("error"):

@@ -54,7 +54,7 @@ class Farm:
                 "PSSFARM_REDIS_URL is not set: point it at a Redis server (e.g. redis://127.0.0.1:6379/0), "
                 "or run `pssfarm up`, which starts one")
         text, binary = connect(settings.redis_url), connect(settings.redis_url, binary=True)
-        queue = TaskQueue(text, settings.task_idle_timeout_s, settings.max_attempts)
+        queue = TaskQueue(text, settings.task_idle_timeout_s, settings.max_attempts, tags=settings.tag_set())
         return cls(settings, text, binary, JobStore(text), queue,
                    SceneStore(binary, scene_cache_dir(settings.data_dir), cache_bytes=settings.scene_cache_bytes,
                               grace_s=settings.scene_grace_s))

@@ -167,6 +167,7 @@ class JobRecord(BaseModel):
     scene_report: dict | None = None                   # what loading the scene at submit told (scene_probe)
     after: list[str] = Field(default_factory=list)     # ids of the jobs it runs after (JobStore.release_waiting)
     notify: dict | None = None                         # {"url", "events"}: services.notify
+    requires: list[str] = Field(default_factory=list)  # worker tags its tiles need (keys.pool_of)
 
     def frame_params(self, frame: int) -> dict[str, str]:
         """Scene ``<default>`` values for one frame: params, the frame's overrides, then ``frame``."""
@@ -234,6 +235,7 @@ class JobState(BaseModel):
     warning: str | None = None  # what holds the job up now (a frame its full disk cannot take)
     waiting_on: list[str] = Field(default_factory=list)  # the jobs of ``after`` not done yet, while it waits
     notifications: list[dict] = Field(default_factory=list)  # its notify deliveries and their outcomes
+    blocklist: list[str] = Field(default_factory=list)  # workers that stopped taking its tiles (they kept failing)
     started_at: float | None = None
     finished_at: float | None = None
     tiles_done: int = 0
@@ -284,6 +286,8 @@ class JobStore:
             fields[f"frame:{frame}:status"] = FrameStatus.queued.value
             fields[f"frame:{frame}:tiles_done"] = 0
         waiting_on = self._not_done(record.after)
+        if record.requires:
+            queue.ensure_groups(keys.pool_of(record.requires))
         if waiting_on:  # its tiles are queued by release_waiting once those are done
             fields["waiting_on"] = json.dumps(waiting_on)
         with self.r.pipeline(transaction=True) as pipe:
@@ -309,6 +313,7 @@ class JobStore:
 
     @staticmethod
     def _queue_tiles(pipe, record: JobRecord, queue) -> None:
+        """Add the job's tasks to ``pipe`` (its pool's streams must exist: queue.ensure_groups)."""
         for frame in record.frames:
             tiles = record.tiles(frame)
             for tile in tiles:
@@ -341,7 +346,7 @@ class JobStore:
         watched on its hash, so by one caller only. Returns {job id: "queued" | "failed"}."""
         outcomes: dict[str, str] = {}
         for job_id in self.r.smembers(keys.WAITING_JOBS):
-            with self.r.pipeline(transaction=True) as pipe:
+            with self.r.pipeline(transaction=True) as pipe:  # noqa: SIM117
                 pipe.watch(keys.job(job_id))
                 status, record_json, waiting = pipe.hmget(keys.job(job_id), "status", "record", "waiting_on")
                 if status != JobStatus.queued.value or not waiting:
@@ -370,6 +375,8 @@ class JobStore:
                         "error": f"job {ended[0]}, which it runs after, is {what}: this job will not render"})
                     outcomes[job_id] = "failed"
                 else:
+                    if record.requires:  # (a plain call, not in the MULTI: idempotent)
+                        queue.ensure_groups(keys.pool_of(record.requires))
                     self._queue_tiles(pipe, record, queue)
                     outcomes[job_id] = "queued"
                 try:
@@ -392,6 +399,7 @@ class JobStore:
             raise JobNotFound(job_id)
         errors = [TileError.model_validate_json(e) for e in self.r.lrange(keys.job_errors(job_id), 0, -1)]
         state = self._state(fields, errors)
+        state.blocklist = sorted(self.r.smembers(keys.job_blocklist(job_id)))
         if state.record.notify:
             state.notifications = self.notifications(job_id)
         return state

@@ -29,8 +29,19 @@ WAITING_JOBS = PREFIX + ":jobs:waiting"
 NOTIFY_JOBS = PREFIX + ":jobs:notify"
 
 
-def task_stream(lane: str) -> str:
-    return TASK_STREAM.format(lane=lane)
+#: Set of the worker pools jobs have asked for: each a sorted, "+"-joined tag list ("gpu+highmem").
+POOLS = PREFIX + ":pools"
+
+
+def pool_of(tags) -> str:
+    """The pool of workers that have all of ``tags``: the tags sorted and "+"-joined ("" for none)."""
+    return "+".join(sorted(set(tags)))
+
+
+def task_stream(lane: str, pool: str = "") -> str:
+    """A lane's tasks for the workers of ``pool`` (the tags a job requires, pool_of);
+    "": any worker's, the lane's own stream."""
+    return TASK_STREAM.format(lane=lane) + (f":{pool}" if pool else "")
 
 
 def job(job_id: str) -> str:
@@ -38,6 +49,12 @@ def job(job_id: str) -> str:
     ``started_at``, ``finished_at``, ``tiles_done``, ``frames_done``, and per frame N
     ``frame:N:status`` and ``frame:N:tiles_done``."""
     return f"{PREFIX}:job:{job_id}"
+
+
+def job_blocklist(job_id: str) -> str:
+    """Set: names of the workers that stopped taking the job's tiles after failing them
+    ``worker_blocklist_after`` times in a row."""
+    return f"{PREFIX}:job:{job_id}:blocklist"
 
 
 def job_notifications(job_id: str) -> str:

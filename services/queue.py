@@ -40,6 +40,8 @@ from services.render_spec import Tile
 #: lane per tile (a third of its time per tile at 10 workers; BENCHMARKS.md, the queue at scale)
 #: and adds at most this much to a takeover.
 RECLAIM_SHARE_OF_TIMEOUT = 0.25
+#: A tagged worker reads the farm's list of pools (keys.POOLS) at most this often.
+POOLS_REFRESH_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -55,10 +57,11 @@ class Task:
     frame_height: int
     tiles_in_frame: int
     reclaimed: bool = False  # taken over from a worker that went silent
+    pool: str = ""           # the tags its job requires (pool_of), "" for any worker
 
     @property
     def stream(self) -> str:
-        return keys.task_stream(self.lane)
+        return keys.task_stream(self.lane, self.pool)
 
     def fields(self) -> dict[str, str | int]:
         t = self.tile
@@ -67,10 +70,20 @@ class Task:
                 "n": self.tiles_in_frame}
 
     @classmethod
-    def from_entry(cls, lane: str, message_id: str, fields: dict[str, str], reclaimed: bool = False) -> "Task":
+    def from_entry(cls, stream: str, message_id: str, fields: dict[str, str], reclaimed: bool = False) -> "Task":
+        """The task of an entry of ``stream`` (``pssfarm:tasks:<lane>[:<pool>]``)."""
+        lane, _, pool = stream[len(keys.TASK_STREAM.format(lane="")):].partition(":")
         tile = Tile(int(fields["tile"]), int(fields["x0"]), int(fields["y0"]), int(fields["w"]), int(fields["h"]))
         return cls(lane, message_id, fields["job"], int(fields["frame"]), tile,
-                   int(fields["fw"]), int(fields["fh"]), int(fields["n"]), reclaimed)
+                   int(fields["fw"]), int(fields["fh"]), int(fields["n"]), reclaimed, pool)
+
+
+def pools_for(worker_tags, pools) -> list[str]:
+    """The pools a worker with ``worker_tags`` serves, those that need the most of its tags first
+    (a GPU worker takes GPU work before work any worker could do), then "" (any worker's)."""
+    have = set(worker_tags)
+    served = [p for p in pools if p and set(p.split("+")) <= have]
+    return sorted(served, key=lambda p: (-len(p.split("+")), p)) + [""]
 
 
 class ClaimOutcome(str, Enum):
@@ -288,30 +301,30 @@ return 1
 """)
 
 
-# KEYS: the lanes' streams, highest first.  ARGV: group, consumer
-# A new entry from the highest lane that has one (XREADGROUP without BLOCK inside a script), or
-# false: {lane number, id, flat field list}.
+# KEYS: the streams the worker reads (lanes highest first, its pools before the lane's own).  ARGV: group, consumer
+# A new entry from the first stream that has one (XREADGROUP without BLOCK inside a script), or
+# false: {stream number, id, flat field list}.
 _NEXT = lua("""
-for lane, stream in ipairs(KEYS) do
+for n, stream in ipairs(KEYS) do
   local reply = redis.call('XREADGROUP', 'GROUP', ARGV[1], ARGV[2], 'COUNT', 1, 'STREAMS', stream, '>')
   if reply then
     local entry = reply[1][2][1]
-    return {lane, entry[1], entry[2]}
+    return {n, entry[1], entry[2]}
   end
 end
 return false
 """)
 
-# KEYS: the lanes' streams, highest first.  ARGV: group, consumer, idle timeout (ms)
+# KEYS: as next's.  ARGV: group, consumer, idle timeout (ms)
 # The first entry idle past the timeout (its worker went silent), taken over with XCLAIM, whose
 # min-idle check makes two workers racing for it safe; XPENDING's IDLE filter scans the whole
 # pending list in Redis (no cursor to keep). Same reply as next.
 _RECLAIM = lua("""
-for lane, stream in ipairs(KEYS) do
+for n, stream in ipairs(KEYS) do
   local stale = redis.call('XPENDING', stream, ARGV[1], 'IDLE', ARGV[3], '-', '+', 10)
   for _, pending in ipairs(stale) do
     local claimed = redis.call('XCLAIM', stream, ARGV[1], ARGV[2], ARGV[3], pending[1])
-    if claimed[1] and claimed[1][2] then return {lane, claimed[1][1], claimed[1][2]} end
+    if claimed[1] and claimed[1][2] then return {n, claimed[1][1], claimed[1][2]} end
   end
 end
 return false
@@ -329,13 +342,16 @@ class TaskQueue:
     Heartbeats should come at least every ``idle_timeout_s / 3``.
     """
 
-    def __init__(self, client: redis.Redis, idle_timeout_s: float = 60.0, max_attempts: int = 3):
+    def __init__(self, client: redis.Redis, idle_timeout_s: float = 60.0, max_attempts: int = 3,
+                 tags: frozenset[str] = frozenset()):
         self.r = client
         self.idle_timeout_ms = max(1, int(idle_timeout_s * 1000))
         self.max_attempts = max_attempts
         self.reclaim_every_s = RECLAIM_SHARE_OF_TIMEOUT * idle_timeout_s
         self._reclaim_due = 0.0  # monotonic time of the next look for stale tasks
+        self.tags = frozenset(tags)  # this worker's (pools_for): it reads the streams of the pools it serves
         self._streams = [keys.task_stream(lane) for lane in LANES]
+        self._pools_due = 0.0 if self.tags else float("inf")  # an untagged worker serves the lanes alone
         self._next = client.register_script(_NEXT)
         self._reclaim = client.register_script(_RECLAIM)
         self._claim = client.register_script(_CLAIM)
@@ -347,16 +363,30 @@ class TaskQueue:
         self._abandon = client.register_script(_ABANDON)
 
     # ------------------------------------------------------------ set-up ---
-    def ensure_groups(self) -> None:
-        """Create the streams and the workers' consumer group once (idempotent)."""
+    def ensure_groups(self, pool: str = "") -> None:
+        """Create the streams of ``pool`` (and register it) and the workers' consumer group once
+        (idempotent)."""
+        if pool:
+            self.r.sadd(keys.POOLS, pool)
         for lane in LANES:
-            ensure_group(self.r, keys.task_stream(lane), keys.WORKER_GROUP)
+            ensure_group(self.r, keys.task_stream(lane, pool), keys.WORKER_GROUP)
+
+    def _refresh_streams(self) -> None:
+        """The streams this worker reads, lane by lane: its pools' (the farm's list, read at most
+        every POOLS_REFRESH_S), then the lane's own."""
+        now = time.monotonic()
+        if now < self._pools_due:
+            return
+        self._pools_due = now + POOLS_REFRESH_S
+        pools = pools_for(self.tags, self.r.smembers(keys.POOLS))
+        self._streams = [keys.task_stream(lane, pool) for lane in LANES for pool in pools]
 
     @staticmethod
     def add_task(pipe, record: JobRecord, frame: int, tile: Tile, tiles_in_frame: int) -> None:
         """Queue one tile (on a pipeline: the job store adds all of a job's tasks in one transaction)."""
         width, height = record.sizes[frame]
-        task = Task(record.priority.value, "", record.id, frame, tile, width, height, tiles_in_frame)
+        task = Task(record.priority.value, "", record.id, frame, tile, width, height, tiles_in_frame,
+                    pool=keys.pool_of(record.requires))
         pipe.xadd(task.stream, task.fields())
 
     # ----------------------------------------------------------- taking ---
@@ -367,6 +397,7 @@ class TaskQueue:
         The returned task is delivered (pending on ``consumer``) but not yet claimed:
         call :meth:`claim` before rendering it.
         """
+        self._refresh_streams()
         now = time.monotonic()
         if now >= self._reclaim_due:
             self._reclaim_due = now + self.reclaim_every_s
@@ -381,21 +412,18 @@ class TaskQueue:
                                   count=1, block=block_ms)
         return self._first(reply) if reply else None
 
-    @staticmethod
-    def _from_script(reply, reclaimed: bool = False) -> Task:
-        """A task from the next / reclaim scripts' reply: lane number (from 1), id, flat fields."""
-        lane, message_id, flat = reply
-        return Task.from_entry(LANES[int(lane) - 1], message_id, dict(zip(flat[::2], flat[1::2])), reclaimed)
+    def _from_script(self, reply, reclaimed: bool = False) -> Task:
+        """A task from the next / reclaim scripts' reply: stream number (from 1), id, flat fields."""
+        stream, message_id, flat = reply
+        return Task.from_entry(self._streams[int(stream) - 1], message_id, dict(zip(flat[::2], flat[1::2])), reclaimed)
 
     def _first(self, reply) -> Task:
         """The first delivered entry. A read over several streams can deliver one entry per stream:
         the extra ones are given straight back (requeued) instead of waiting for their idle timeout."""
-        tasks = [Task.from_entry(stream.rsplit(":", 1)[1], message_id, fields)
-                 for stream, entries in reply for message_id, fields in entries]
-        tasks.sort(key=lambda t: LANES.index(t.lane))
+        tasks = [Task.from_entry(stream, message_id, fields) for stream, entries in reply for message_id, fields in entries]
+        tasks.sort(key=lambda t: self._streams.index(t.stream))
         for extra in tasks[1:]:
-            self._release(keys=[extra.stream],
-                          args=[keys.WORKER_GROUP, extra.message_id, *_pairs(extra.fields())])
+            self.give_back(extra)
         return tasks[0]
 
     def claim(self, task: Task, consumer: str) -> tuple[ClaimOutcome, str]:
@@ -443,6 +471,10 @@ class TaskQueue:
                   task.message_id, error, self.max_attempts, "1" if permanent else "0",
                   *_pairs(task.fields())])
         return FailOutcome(outcome)
+
+    def give_back(self, task: Task) -> None:
+        """Return a delivered, unclaimed task to its stream as it was (for the other workers)."""
+        self._release(keys=[task.stream], args=[keys.WORKER_GROUP, task.message_id, *_pairs(task.fields())])
 
     def hand_back(self, task: Task, token: str, consumer: str) -> bool:
         """Give a claimed tile back to the queue at once (a worker stopping mid-tile). Not a failure."""

@@ -6,6 +6,8 @@ Nothing is read at import time: call :func:`get_settings` where a process starts
 
 from __future__ import annotations
 
+import re
+
 from pathlib import Path
 from typing import Literal
 
@@ -13,6 +15,10 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 Variant = Literal["llvm_ad_rgb", "cuda_ad_rgb", "scalar_rgb"]
+
+
+#: What a worker tag (and a job's ``requires``) may be.
+TAG = re.compile(r"[a-z0-9][a-z0-9_-]{0,31}")
 
 
 class Settings(BaseSettings):
@@ -34,6 +40,12 @@ class Settings(BaseSettings):
                                                      "cores)")
     # (Rendering is batch work: on a machine it shares with the API, Redis and the compositor,
     # those must answer promptly; RELIABILITY.md, the API's p99 under load.)
+    worker_tags: str = Field("", description=(
+        "the worker's tags, comma-separated (e.g. `gpu,highmem`): it also takes the tiles of jobs that "
+        "require them (a `cuda_ad_rgb` worker is `gpu` by itself)"))
+    worker_blocklist_after: int = Field(3, ge=0, description=(
+        "a worker whose tiles of one job fail this many times in a row stops taking that job's tiles "
+        "(shown in the job's blocklist); 0 never"))
     worker_nice: int = Field(10, ge=0, le=19, description="how far a worker lowers its CPU priority (nice) when "
                                                           "it starts; 0 leaves it")
     worker_learn_ahead: bool = Field(True, description=(
@@ -68,6 +80,21 @@ class Settings(BaseSettings):
     log_format: Literal["text", "json"] = Field("text", description=(
         "the farm processes' log lines: text, or one JSON object per line (`time`, `level`, `logger`, "
         "`message`, and `job`, `frame`, `tile` on a tile's lines; services/logs.py)"))
+
+    @field_validator("worker_tags")
+    @classmethod
+    def _tags(cls, value: str) -> str:
+        tags = [t.strip() for t in value.split(",") if t.strip()]
+        bad = [t for t in tags if not TAG.fullmatch(t)]
+        if bad:
+            raise ValueError(f"worker tags {bad} are not tags: use lower-case letters, digits, - and _, "
+                             "comma-separated without spaces, e.g. gpu,highmem")
+        return ",".join(tags)
+
+    def tag_set(self) -> frozenset[str]:
+        """The worker's tags: ``worker_tags``, and ``gpu`` on a CUDA variant."""
+        tags = {t for t in self.worker_tags.split(",") if t}
+        return frozenset(tags | ({"gpu"} if self.variant.startswith("cuda") else set()))
 
     @field_validator("redis_url")
     @classmethod

@@ -188,7 +188,9 @@ function renderJob(job) {
   $("job-error").textContent = job.error || "";
   // What holds it up: the jobs it waits for (after), a frame its full disk cannot take.
   const waits = (job.waiting_on || []).length ? `waiting for job ${job.waiting_on.join(", ")} to be done` : "";
-  $("job-waiting").textContent = [waits, job.warning || ""].filter(Boolean).join(" · ");
+  const blocked = (job.blocklist || []).length ? `workers that keep failing its tiles: ${job.blocklist.join(", ")}` : "";
+  $("job-waiting").textContent = [waits, job.waiting_for_worker || "", job.warning || "", blocked]
+    .filter(Boolean).join(" · ");
   // The newest failed tile attempts (GET /jobs/{id} keeps the last 50): the last five, newest first.
   $("job-tile-errors").replaceChildren(...(job.errors || []).slice(-5).reverse().map((e) => element("li", {},
     `frame ${e.frame} tile ${e.tile}, attempt ${e.attempt} on ${e.worker}, ${age(now() - e.time)} ago: ${e.error}`)));

@@ -12,6 +12,7 @@ from typing import Annotated, AsyncIterator
 
 import anyio
 from fastapi import APIRouter, Depends, File, Form, Header, HTTPException, Query, Request, Response, UploadFile, status
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import ValidationError
 
@@ -19,7 +20,7 @@ from api.deps import FarmDep, JobDep, get_job, require_token
 from api.schemas import (DEFAULT_FRAMES_PAGE, LIST_FRAMES_PAGE, MAX_FRAMES_PAGE, FrameTilesPublic, JobCreate,
                          JobPublic)
 from compositor.assembly import frame_paths
-from services.farm import Farm, job_dir
+from services.farm import Farm, job_dir, live_workers
 from services.guiding_tree import PLACE
 from compositor.frame_maps import frame_maps
 from compositor.live_preview import live_preview
@@ -145,7 +146,7 @@ def create_job(
         id=job_id, name=job_in.name, created_at=time.time(), frames=job_in.frames,
         spec=job_in.render_spec(), sizes={}, params=job_in.params, per_frame=job_in.per_frame,
         half=job_in.half, compression=job_in.compression, priority=job_in.priority, seed=job_in.seed or job_id,
-        scene=scene_ref(filename, data, info), after=job_in.after,
+        scene=scene_ref(filename, data, info), after=job_in.after, requires=sorted(set(job_in.requires)),
         notify=job_in.notify.model_dump() if job_in.notify else None,
     )
     # Every file each frame's scene would read must be in the upload (services.scene_paths).
@@ -206,11 +207,21 @@ async def read_job(job_id: str, farm: FarmDep, request: Request, frames_offset: 
         job = await get_job(job_id, farm)
         if frames_offset > len(job.frames):
             raise HTTPException(422, f"frames_offset {frames_offset} is past the job's {len(job.frames)} frames")
-        return JobPublic.from_state(job, frames_offset, frames_limit).model_dump_json().encode()
+        public = JobPublic.from_state(job, frames_offset, frames_limit)
+        if job.record.requires and job.status.active:
+            public.waiting_for_worker = await run_in_threadpool(_waiting_for_worker, farm, job.record.requires)
+        return public.model_dump_json().encode()
 
     # (api/status_cache.py: 200 polls of one job at once were 200 Redis reads and encodings)
     body = await request.app.state.status_cache.get((job_id, frames_offset, frames_limit), answer)
     return Response(body, media_type="application/json")
+
+
+def _waiting_for_worker(farm: Farm, requires: list[str]) -> str | None:
+    """What a job that requires tags waits for while no live worker has them all, else None."""
+    if any(set(requires) <= set(w.get("tags", [])) for w in live_workers(farm.redis)):
+        return None
+    return f"waiting for a worker tagged {', '.join(requires)}"
 
 
 @router.post("/{job_id}/cancel", response_model=JobPublic)

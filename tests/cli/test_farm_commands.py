@@ -212,3 +212,39 @@ def test_a_job_with_notify_posts_signed_events_to_a_receiver_that_fails_twice_fi
         assert refused.returncode == 2 and "is not an http(s) URL" in refused.stderr, refused.stderr
     finally:
         hook.close()
+
+
+def test_a_job_that_requires_gpu_waits_saying_so_until_a_gpu_worker_joins(farm_up, tmp_path):
+    """The farm's one worker is untagged: the job waits ("waiting for a worker tagged gpu") with no
+    tile taken; a `pssfarm worker --tags gpu` joining the farm's Redis renders it."""
+    from services.client import FarmClient
+
+    submitted = run(farm_up, "submit", DOOR, "--spp", "4", "--resolution", "32x18", "--tile-size", "16",
+                    "--requires", "gpu")
+    assert submitted.returncode == 0, submitted.stderr
+    job_id = submitted.stdout.split()[1].rstrip(":")
+    with FarmClient(farm_up.url, farm_up.token) as client:
+        time.sleep(3)  # the untagged worker is idle meanwhile
+        job = client.job(job_id)
+        assert job["status"] == "queued" and job["tiles_done"] == 0 and job["requires"] == ["gpu"]
+        assert job["waiting_for_worker"] == "waiting for a worker tagged gpu"
+        assert "workers tagged gpu (waiting for a worker tagged gpu)" in run(farm_up, "status", job_id).stdout
+        gpu_worker = subprocess.Popen(pssfarm("worker", "--threads", "1", "--tags", "gpu", "--name", "gpu-1"),
+                                      env=child_env(PSSFARM_REDIS_URL=farm_up.redis_url,
+                                                    PSSFARM_DATA_DIR=str(tmp_path / "gpu-data")),
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 120
+            while (job := client.job(job_id))["status"] != "done":
+                assert time.monotonic() < deadline, job
+                time.sleep(0.3)
+            assert job["waiting_for_worker"] is None
+            assert {w["name"]: w["tags"] for w in client.workers()}.get("gpu-1") == ["gpu"]
+        finally:
+            gpu_worker.terminate()
+            gpu_worker.wait(30)
+    bad = run(farm_up, "submit", DOOR, "--requires", "g pu")
+    assert bad.returncode == 2 and "requires" in bad.stderr, bad.stderr
+    bad_worker = subprocess.run(pssfarm("worker", "--tags", "GPU fast"), env=child_env(PSSFARM_REDIS_URL=farm_up.redis_url),
+                                capture_output=True, text=True, timeout=60)
+    assert bad_worker.returncode == 2 and "are not tags" in bad_worker.stderr, bad_worker.stderr

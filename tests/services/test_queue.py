@@ -208,3 +208,27 @@ def test_a_stale_task_behind_many_live_ones_is_found_in_one_look(farm):
     time.sleep(queue.reclaim_every_s)
     task_c = queue.next_task("worker-b", block_ms=10)
     assert task_c is not None and task_c.reclaimed and task_c.message_id == silent[1].message_id
+
+
+def test_a_job_that_requires_tags_goes_to_the_workers_that_have_them_first_and_only(farm):
+    from services.queue import pools_for
+
+    plain, gpu, gpu_highmem = make_record(), make_record(), make_record()
+    gpu = gpu.model_copy(update={"requires": ["gpu"]})
+    gpu_highmem = gpu_highmem.model_copy(update={"requires": ["highmem", "gpu"]})
+    for record in (plain, gpu, gpu_highmem):
+        farm.jobs.create(record, farm.queue)
+    assert pools_for({"gpu"}, {"gpu", "gpu+highmem"}) == ["gpu", ""]
+    assert pools_for({"gpu", "highmem"}, {"gpu", "gpu+highmem"}) == ["gpu+highmem", "gpu", ""]
+
+    def taken(tags, consumer):
+        queue = TaskQueue(farm.redis, tags=frozenset(tags))
+        jobs = []
+        while (task := queue.next_task(consumer, block_ms=10)) is not None:
+            jobs.append(task.job_id)
+        return jobs
+
+    tiles = plain.tile_count(1)
+    assert taken(set(), "untagged") == [plain.id] * tiles  # neither tagged job's tiles
+    assert taken({"gpu"}, "gpu-only") == [gpu.id] * tiles  # the gpu job's; not the one that needs highmem too
+    assert taken({"gpu", "highmem", "ssd"}, "big") == [gpu_highmem.id] * tiles

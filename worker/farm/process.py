@@ -48,6 +48,8 @@ log = logging.getLogger("pssfarm.worker")
 
 #: The tile's job status is read from Redis at most this often while it renders.
 STATUS_CHECK_S = 0.05
+#: How long a worker waits after giving back a tile of a job it blocklisted.
+BLOCKLISTED_PAUSE_S = 0.5
 #: How long a rendered tile's submit is retried while Redis is unreachable.
 SUBMIT_RETRY_S = 120.0
 
@@ -86,6 +88,10 @@ class FarmWorker:
         self._render_seconds = 0.0  # ... and the seconds they took: the heartbeat's samples per second
         self._started_at = time.time()
         self._stop_signals = 0
+        # Jobs whose tiles failed here again and again (worker_blocklist_after in a row): this
+        # worker leaves their tiles to the others (a broken GPU, a driver the scene trips).
+        self._failures_in_a_row: dict[str, int] = {}
+        self._blocklisted: set[str] = set()
         from worker.farm.shared_frame_guide import SharedFrameGuides
         # The learning lock outlives a few missed heartbeats, as a tile's claim does.
         self.frame_guides = SharedFrameGuides(farm.redis_bin, self.name, lock_ttl_s=farm.settings.task_idle_timeout_s)
@@ -131,6 +137,10 @@ class FarmWorker:
         from worker.engine.tile_runner import SceneError
         from worker.engine.wavefront import WavefrontInterrupted
 
+        if task.job_id in self._blocklisted:
+            self.queue.give_back(task)
+            self.stop.wait(BLOCKLISTED_PAUSE_S)  # (else it would read the entry it gave back at once)
+            return
         outcome, value = self.queue.claim(task, self.name)
         if outcome != ClaimOutcome.ok:
             log.info("job %s frame %d tile %d: %s (%s)", task.job_id, task.frame, task.tile.index,
@@ -161,10 +171,12 @@ class FarmWorker:
                               extra=tile_fields(task))
                 outcome = self.queue.fail(task, token, self.name, _describe(exc))
                 log.info("tile %d: %s", task.tile.index, outcome.value, extra=tile_fields(task))
+                self._count_failure(task.job_id)
                 return
             seconds = float(result.timings.get("total_s", time.perf_counter() - started))
             outcome = self._submit(task, token, result.to_bytes(), seconds)
             if outcome == SubmitOutcome.accepted:
+                self._failures_in_a_row.pop(task.job_id, None)
                 self._tiles_done += 1
                 self._samples_done += int(result.timings.get("samples", 0))
                 self._render_seconds += seconds
@@ -173,6 +185,16 @@ class FarmWorker:
         finally:
             with self._lock:
                 self._current = None
+
+    def _count_failure(self, job_id: str) -> None:
+        """One more failed tile of ``job_id`` in a row here; at worker_blocklist_after, stop taking its tiles."""
+        limit = self.farm.settings.worker_blocklist_after
+        self._failures_in_a_row[job_id] = count = self._failures_in_a_row.get(job_id, 0) + 1
+        if limit and count >= limit and job_id not in self._blocklisted:
+            self._blocklisted.add(job_id)
+            self.farm.redis.sadd(keys.job_blocklist(job_id), self.name)
+            log.warning("job %s: %d of its tiles failed here in a row; this worker takes no more of them",
+                        job_id, count)
 
     def _submit(self, task: Task, token: str, data: bytes, seconds: float):
         """Submit a rendered tile, retrying while Redis is unreachable (restarting) or full: the result
@@ -389,6 +411,7 @@ class FarmWorker:
             current, since = self._current, self._current_since
         state = {"name": self.name, "host": socket.gethostname(), "pid": os.getpid(), "status": status,
                  "variant": self.farm.settings.variant, "threads": self.threads, "cores": os.cpu_count() or 1,
+                 "tags": sorted(self.queue.tags),
                  "tiles_done": self._tiles_done, "samples_done": self._samples_done,
                  "render_seconds": self._render_seconds, "started_at": self._started_at, "last_seen": time.time()}
         if current is not None:
