@@ -59,12 +59,17 @@ class FarmCollector:
         waiting = GaugeMetricFamily("pssfarm_tasks_waiting", "Tile tasks not yet delivered", labels=["lane"])
         pending = GaugeMetricFamily("pssfarm_tasks_pending", "Tile tasks delivered, not yet acknowledged",
                                     labels=["lane"])
+        pools = ["", *sorted(r.smembers(keys.POOLS))]  # a lane's own stream and its pools' (worker tags)
         for lane in LANES:
-            groups = {g["name"]: g for g in r.xinfo_groups(keys.task_stream(lane))} if r.exists(
-                keys.task_stream(lane)) else {}
-            group = groups.get(keys.WORKER_GROUP, {})
-            waiting.add_metric([lane], float(group.get("lag") or 0))
-            pending.add_metric([lane], float(group.get("pending") or 0))
+            lag = held = 0.0
+            for pool in pools:
+                stream = keys.task_stream(lane, pool)
+                groups = {g["name"]: g for g in r.xinfo_groups(stream)} if r.exists(stream) else {}
+                group = groups.get(keys.WORKER_GROUP, {})
+                lag += float(group.get("lag") or 0)
+                held += float(group.get("pending") or 0)
+            waiting.add_metric([lane], lag)
+            pending.add_metric([lane], held)
         yield waiting
         yield pending
 
