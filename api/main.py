@@ -12,7 +12,7 @@ import redis
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
-from api.routes import health, jobs, metrics, monitor, workers
+from api.routes import health, jobs, metrics, monitor, users, workers
 from api.routes.health import REDIS_RETRY_AFTER_S
 from api.status_cache import StatusCache
 from api.upload_limits import UploadLimits
@@ -59,6 +59,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(jobs.router)
     app.include_router(workers.router)
+    app.include_router(users.router)
     app.include_router(metrics.router)
     app.include_router(monitor.router)
     app.mount("/monitor", monitor.static_files, name="monitor")

@@ -154,6 +154,7 @@ class JobPublic(BaseModel):
     status: JobStatus
     error: str | None = Field(None, description="why the job failed")
     after: list[str] = Field(default_factory=list, description="the jobs it runs after")
+    owner: str = Field("admin", description="the user who submitted it (admin: the farm's own token)")
     requires: list[str] = Field(default_factory=list, description="the worker tags its tiles need")
     waiting_for_worker: str | None = Field(None, description="set while the job is active and no live worker "
                                            "has the tags it requires", examples=["waiting for a worker tagged gpu"])
@@ -217,7 +218,7 @@ class JobPublic(BaseModel):
         return cls(
             id=record.id, name=record.name, status=state.status, error=state.error, warning=state.warning,
             after=record.after, waiting_on=state.waiting_on, notify=record.notify,
-            requires=record.requires, blocklist=state.blocklist,
+            requires=record.requires, blocklist=state.blocklist, owner=record.owner,
             notifications=state.notifications,
             created_at=record.created_at, started_at=state.started_at, finished_at=state.finished_at,
             tiles_done=state.tiles_done, tiles_total=state.tiles_total, frames_done=state.frames_done,

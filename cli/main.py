@@ -3,7 +3,7 @@
 Each group of commands lives in its own module and registers itself here:
 ``cli.render`` (local rendering), ``cli.bench``
 (benchmarks), ``cli.farm`` (API, worker, compositor, the local
-stack, job submission) and ``cli.jobs`` (jobs, status, cancel, fetch, workers, watch). Heavy imports (Mitsuba) happen
+stack, job submission), ``cli.jobs`` (jobs, status, cancel, fetch, workers, watch) and ``cli.users``. Heavy imports (Mitsuba) happen
 inside the commands, so ``pssfarm --help`` is instant and reads no configuration.
 """
 
@@ -36,6 +36,8 @@ def _register() -> None:
     farm.register(app)
     from cli import jobs
     jobs.register(app)
+    from cli import users
+    users.register(app)
 
 
 _register()

@@ -166,6 +166,19 @@ class FarmClient:
         params = {"limit": limit, **({"status": status} if status else {})}
         return self._request("GET", "/jobs", params=params).json()
 
+    def add_user(self, name: str, role: str = "submit", max_running_jobs: int | None = None) -> dict:
+        """Make a user (admin token only); the answer holds its token, shown this once."""
+        return self._request("POST", "/users", json={"name": name, "role": role,
+                                                      "max_running_jobs": max_running_jobs}).json()
+
+    def users(self) -> list[dict]:
+        """Every user (admin token only), never a token."""
+        return self._request("GET", "/users").json()
+
+    def revoke_user(self, name: str) -> dict:
+        """Delete a user and its token (admin token only)."""
+        return self._request("DELETE", f"/users/{name}").json()
+
     def workers(self) -> list[dict]:
         """The live workers (GET /workers)."""
         return self._request("GET", "/workers").json()

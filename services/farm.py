@@ -17,6 +17,7 @@ from services.jobs import JobStore
 from services.queue import TaskQueue
 from services.scene_store import SceneStore
 from services.settings import Settings
+from services.users import UserStore
 
 
 class NoRedisConfigured(RuntimeError):
@@ -46,6 +47,7 @@ class Farm:
     jobs: JobStore
     queue: TaskQueue
     scenes: SceneStore
+    users: UserStore
 
     @classmethod
     def from_settings(cls, settings: Settings) -> "Farm":
@@ -57,7 +59,7 @@ class Farm:
         queue = TaskQueue(text, settings.task_idle_timeout_s, settings.max_attempts, tags=settings.tag_set())
         return cls(settings, text, binary, JobStore(text), queue,
                    SceneStore(binary, scene_cache_dir(settings.data_dir), cache_bytes=settings.scene_cache_bytes,
-                              grace_s=settings.scene_grace_s))
+                              grace_s=settings.scene_grace_s), UserStore(text))
 
     def close(self) -> None:
         self.redis.close()

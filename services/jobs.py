@@ -168,6 +168,7 @@ class JobRecord(BaseModel):
     after: list[str] = Field(default_factory=list)     # ids of the jobs it runs after (JobStore.release_waiting)
     notify: dict | None = None                         # {"url", "events"}: services.notify
     requires: list[str] = Field(default_factory=list)  # worker tags its tiles need (keys.pool_of)
+    owner: str = "admin"                               # the user who submitted it (services.users)
 
     def frame_params(self, frame: int) -> dict[str, str]:
         """Scene ``<default>`` values for one frame: params, the frame's overrides, then ``frame``."""
@@ -299,6 +300,7 @@ class JobStore:
                 pipe.set(keys.submission(submission_key), record.id, ex=SUBMISSION_TTL_S)
             pipe.hset(keys.job(record.id), mapping=fields)
             pipe.zadd(keys.JOB_INDEX, {record.id: record.created_at})
+            pipe.sadd(keys.user_jobs(record.owner), record.id)
             if record.notify:
                 pipe.sadd(keys.NOTIFY_JOBS, record.id)
             if waiting_on:
@@ -385,6 +387,14 @@ class JobStore:
                     outcomes.pop(job_id, None)
         return outcomes
 
+    def active_count(self, owner: str) -> int:
+        """How many of the user's jobs are queued or running."""
+        with self.r.pipeline(transaction=False) as pipe:
+            for job_id in self.r.smembers(keys.user_jobs(owner)):
+                pipe.hget(keys.job(job_id), "status")
+            statuses = pipe.execute()
+        return sum(1 for s in statuses if s in (JobStatus.queued.value, JobStatus.running.value))
+
     def submitted(self, submission_key: str) -> JobState | None:
         """The job a submission with this key created, while it and the key are kept."""
         job_id = self.r.get(keys.submission(submission_key))
@@ -422,9 +432,16 @@ class JobStore:
             raise JobNotFound(job_id)
         return JobStatus(value)
 
-    def list(self, limit: int = 100, status: JobStatus | None = None) -> list[JobState]:
-        """Newest first. With ``status``, only jobs in that status (among the newest 10 x limit)."""
-        ids = self.r.zrevrange(keys.JOB_INDEX, 0, (limit if status is None else 10 * limit) - 1)
+    def list(self, limit: int = 100, status: JobStatus | None = None, owner: str | None = None) -> list[JobState]:
+        """Newest first. With ``status``, only jobs in that status (among the newest 10 x limit);
+        with ``owner``, only the jobs that user submitted."""
+        if owner is not None:  # the user's own jobs, newest first by the index's scores
+            mine = sorted(self.r.smembers(keys.user_jobs(owner)))
+            scores = self.r.zmscore(keys.JOB_INDEX, mine) if mine else []
+            ids = [j for _, j in sorted(((s, j) for j, s in zip(mine, scores) if s is not None), reverse=True)]
+            ids = ids[:limit if status is None else 10 * limit]
+        else:
+            ids = self.r.zrevrange(keys.JOB_INDEX, 0, (limit if status is None else 10 * limit) - 1)
         with self.r.pipeline(transaction=False) as pipe:
             for job_id in ids:
                 pipe.hgetall(keys.job(job_id))
@@ -522,7 +539,9 @@ class JobStore:
                     pipe.delete(key)
                 pipe.zrem(keys.JOB_INDEX, job_id)
                 if record is not None:
-                    pipe.srem(keys.scene_jobs(JobRecord.model_validate_json(record).scene.sha256), job_id)
+                    parsed = JobRecord.model_validate_json(record)
+                    pipe.srem(keys.scene_jobs(parsed.scene.sha256), job_id)
+                    pipe.srem(keys.user_jobs(parsed.owner), job_id)
                 pipe.execute()
             forgotten.append(job_id)
         return forgotten

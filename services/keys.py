@@ -51,6 +51,21 @@ def job(job_id: str) -> str:
     return f"{PREFIX}:job:{job_id}"
 
 
+# ----------------------------------------------------------------- users ---
+#: Hash: user name -> JSON (role, token_sha256, created_at, max_running_jobs): services.users.
+USERS = PREFIX + ":users"
+
+
+def user_token(token_sha256: str) -> str:
+    """String: the name of the user whose token hashes to this (deleted when it is revoked)."""
+    return f"{PREFIX}:token:{token_sha256}"
+
+
+def user_jobs(name: str) -> str:
+    """Set: the ids of the jobs the user submitted (its max_running_jobs counts the active ones)."""
+    return f"{PREFIX}:user:{name}:jobs"
+
+
 def job_blocklist(job_id: str) -> str:
     """Set: names of the workers that stopped taking the job's tiles after failing them
     ``worker_blocklist_after`` times in a row."""

@@ -120,6 +120,7 @@ function renderJobs(jobs) {
   const body = $("jobs").tBodies[0];
   body.replaceChildren(...jobs.map((job) => element("tr", { dataset: { job: job.id } },
     element("td", {}, element("a", { href: `#/jobs/${job.id}` }, job.name || job.id)),
+    element("td", { class: "owner" }, job.owner || "admin"),
     element("td", {}, statusChip(job.status)),
     element("td", {}, `${job.frames_done} / ${job.frames_total}`),
     element("td", {}, element("div", { class: "bar", title: `${job.tiles_done} / ${job.tiles_total} tiles` },
@@ -183,7 +184,7 @@ function renderJob(job) {
   const chip = $("job-status");
   chip.textContent = job.status;
   chip.className = `status ${job.status}`;
-  $("job-summary").textContent = `${job.id} · ${job.scene.name} · ${job.frames_done}/${job.frames_total} frames · ` +
+  $("job-summary").textContent = `${job.id} · by ${job.owner || "admin"} · ${job.scene.name} · ${job.frames_done}/${job.frames_total} frames · ` +
     `${job.tiles_done}/${job.tiles_total} tiles · spp ${job.spec.spp} · submitted ${age(now() - job.created_at)} ago`;
   $("job-error").textContent = job.error || "";
   // What holds it up: the jobs it waits for (after), a frame its full disk cannot take.

@@ -16,7 +16,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import ValidationError
 
-from api.deps import FarmDep, JobDep, get_job, require_token
+from api.deps import FarmDep, JobDep, UserDep, get_job, require_token
 from api.schemas import (DEFAULT_FRAMES_PAGE, LIST_FRAMES_PAGE, MAX_FRAMES_PAGE, FrameTilesPublic, JobCreate,
                          JobPublic)
 from compositor.assembly import frame_paths
@@ -27,6 +27,7 @@ from compositor.live_preview import live_preview
 from services.jobs import FrameStatus, JobNotActive, JobRecord, JobStatus, new_job_id
 from services.render_spec import cropped_film_message, tile_count
 from services.scene_probe import ProbeError, param_set_key, probe_upload
+from services.users import Role
 from services.scene_store import MAX_UPLOAD_BYTES, SceneError, check_scene_files, inspect_upload, scene_ref
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Depends(require_token)])
@@ -87,6 +88,7 @@ def _check_tile_count(tiles: int) -> None:
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=JobPublic)
 def create_job(
     farm: FarmDep,
+    user: UserDep,
     response: Response,
     scene: Annotated[UploadFile, File(description="the scene: a Mitsuba .xml, or a .zip of it with its files")],
     spec: Annotated[str, Form(description="JSON: a JobCreate, e.g. {\"frames\": \"1-24\", \"spp\": 64}")] = "{}",
@@ -108,6 +110,9 @@ def create_job(
                                      "such as {\"frames\": \"1-2\", \"spp\": 16}") from None
         raise HTTPException(422, _validation_message(exc)) from None
 
+    if user.max_running_jobs is not None and farm.jobs.active_count(user.name) >= user.max_running_jobs:
+        raise HTTPException(429, f"user {user.name} has {user.max_running_jobs} jobs queued or running, its most "
+                                 "at once: submit again when one has ended (or ask an admin for more)")
     try:
         farm.jobs.check_after(job_in.after)
     except ValueError as exc:
@@ -147,6 +152,7 @@ def create_job(
         spec=job_in.render_spec(), sizes={}, params=job_in.params, per_frame=job_in.per_frame,
         half=job_in.half, compression=job_in.compression, priority=job_in.priority, seed=job_in.seed or job_id,
         scene=scene_ref(filename, data, info), after=job_in.after, requires=sorted(set(job_in.requires)),
+        owner=user.name,
         notify=job_in.notify.model_dump() if job_in.notify else None,
     )
     # Every file each frame's scene would read must be in the upload (services.scene_paths).
@@ -189,22 +195,24 @@ FramesLimit = Annotated[int, Query(ge=0, le=MAX_FRAMES_PAGE, description="frames
 
 
 @router.get("", response_model=list[JobPublic])
-def list_jobs(farm: FarmDep, status_: Annotated[JobStatus | None, Query(alias="status")] = None,
+def list_jobs(farm: FarmDep, user: UserDep, status_: Annotated[JobStatus | None, Query(alias="status")] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100,
               frames_limit: FramesLimit = LIST_FRAMES_PAGE) -> list[JobPublic]:
     """The newest jobs first, each with its first ``frames_limit`` frames (the counts of all in
-    ``frames_total`` and ``frames_by_status``) and without its tile errors: see GET /jobs/{id}."""
-    return [JobPublic.from_state(s, 0, frames_limit) for s in farm.jobs.list(limit, status_)]
+    ``frames_total`` and ``frames_by_status``) and without its tile errors: see GET /jobs/{id}.
+    A ``submit`` user's list holds its own jobs only."""
+    owner = user.name if user.role == Role.submit else None
+    return [JobPublic.from_state(s, 0, frames_limit) for s in farm.jobs.list(limit, status_, owner)]
 
 
 @router.get("/{job_id}", response_model=JobPublic)
-async def read_job(job_id: str, farm: FarmDep, request: Request, frames_offset: FramesOffset = 0,
+async def read_job(job_id: str, farm: FarmDep, user: UserDep, request: Request, frames_offset: FramesOffset = 0,
                    frames_limit: FramesLimit = DEFAULT_FRAMES_PAGE) -> Response:
     """The job, with one page of its frames: ``frames_next_offset`` is the next page's offset.
     (At most a quarter of a second old: polls that arrive together share one answer.)"""
 
     async def answer() -> bytes:
-        job = await get_job(job_id, farm)
+        job = await get_job(job_id, farm, user)
         if frames_offset > len(job.frames):
             raise HTTPException(422, f"frames_offset {frames_offset} is past the job's {len(job.frames)} frames")
         public = JobPublic.from_state(job, frames_offset, frames_limit)
@@ -213,7 +221,9 @@ async def read_job(job_id: str, farm: FarmDep, request: Request, frames_offset: 
         return public.model_dump_json().encode()
 
     # (api/status_cache.py: 200 polls of one job at once were 200 Redis reads and encodings)
-    body = await request.app.state.status_cache.get((job_id, frames_offset, frames_limit), answer)
+    # (A submit user's answers are its own: another's job is 404 for it, never a shared answer.)
+    viewer = user.name if user.role == Role.submit else "*"
+    body = await request.app.state.status_cache.get((job_id, frames_offset, frames_limit, viewer), answer)
     return Response(body, media_type="application/json")
 
 

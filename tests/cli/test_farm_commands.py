@@ -4,6 +4,7 @@ failed or was cancelled, 2 usage, 3 farm unreachable), each a real child process
 
 from __future__ import annotations
 
+import json
 import subprocess
 import time
 
@@ -248,3 +249,25 @@ def test_a_job_that_requires_gpu_waits_saying_so_until_a_gpu_worker_joins(farm_u
     bad_worker = subprocess.run(pssfarm("worker", "--tags", "GPU fast"), env=child_env(PSSFARM_REDIS_URL=farm_up.redis_url),
                                 capture_output=True, text=True, timeout=60)
     assert bad_worker.returncode == 2 and "are not tags" in bad_worker.stderr, bad_worker.stderr
+
+
+def test_users_are_added_listed_and_revoked_and_a_submit_user_sees_its_own_jobs_only(farm_up):
+    added = run(farm_up, "users", "add", "dora", "--role", "submit", "--max-running-jobs", "2")
+    assert added.returncode == 0 and "user dora (submit): token " in added.stdout, added.stderr
+    token = added.stdout.split("token ")[1].split()[0]
+    listed = run(farm_up, "users", "list")
+    assert listed.returncode == 0 and "dora" in listed.stdout and "at most 2 jobs at once" in listed.stdout
+    assert token not in listed.stdout
+    submitted = run(farm_up, "submit", DOOR, "--spp", "4", "--resolution", "32x18", "--tile-size", "16", token=token)
+    assert submitted.returncode == 0, submitted.stderr
+    mine = submitted.stdout.split()[1].rstrip(":")
+    jobs_seen = run(farm_up, "jobs", "--json", token=token)
+    assert [j["id"] for j in json.loads(jobs_seen.stdout)] == [mine]
+    assert len(json.loads(run(farm_up, "jobs", "--json").stdout)) > 1  # the admin sees them all
+    not_admin = run(farm_up, "users", "list", token=token)
+    assert not_admin.returncode == 2 and "only an admin manages users" in not_admin.stderr
+    assert run(farm_up, "users", "revoke", "dora").returncode == 0
+    revoked = run(farm_up, "jobs", token=token)
+    assert revoked.returncode == 2 and "revoked" in revoked.stderr
+    bad = run(farm_up, "users", "add", "Dora Bad")
+    assert bad.returncode == 2 and "name" in bad.stderr

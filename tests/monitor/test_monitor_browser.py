@@ -149,10 +149,26 @@ def test_the_monitor_follows_a_job_to_its_preview_and_cancels_another(farm, brow
     with httpx.Client(base_url=farm.url, headers={"Authorization": f"Bearer {farm.token}"}) as api:
         assert api.get(f"/jobs/{again_id}").json()["seed"] == api.get(f"/jobs/{long_id}").json()["seed"]
 
+    playwright_api.expect(rows.nth(0).locator(".owner")).to_have_text("admin")
+
     # Forgetting the token asks for it again.
     page.click("#sign-out")
     playwright_api.expect(page.locator("#login")).to_be_visible()
     assert page.evaluate("sessionStorage.getItem('pssfarm-token')") is None
+
+    # A user of the submit role sees only its own jobs, with its name on them.
+    with httpx.Client(base_url=farm.url, headers={"Authorization": f"Bearer {farm.token}"}) as api:
+        alice = api.post("/users", json={"name": "alice", "role": "submit"}).json()["token"]
+    page.fill("#token", alice)
+    page.click("#login-form button")
+    playwright_api.expect(page.locator("#overview")).to_be_visible()
+    playwright_api.expect(page.locator("#jobs-empty")).to_be_visible()  # the admin's four are not hers
+    hers = submit_from_page(page, {**SMALL_JOB, "name": "alice's"})
+    page.click("a.brand")
+    playwright_api.expect(rows).to_have_count(1)
+    assert rows.nth(0).get_attribute("data-job") == hers
+    playwright_api.expect(rows.nth(0).locator(".owner")).to_have_text("alice")
+    page.click("#sign-out")
     assert problems == []
     # Only the two refusals the test asked for: the wrong token and the bad spec.
     assert refused == [(401, "GET", "/jobs?limit=1"), (422, "POST", "/jobs")]

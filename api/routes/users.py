@@ -1,0 +1,61 @@
+"""``/users``: the farm's users and their tokens (admin only; services/users.py)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from api.deps import FarmDep, require_admin
+from services.users import Role
+
+router = APIRouter(prefix="/users", tags=["users"], dependencies=[Depends(require_admin)])
+
+
+class UserCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"name": "alice", "role": "submit", "max_running_jobs": 4}]})
+
+    name: str = Field(pattern=r"^[a-z0-9][a-z0-9._-]{0,63}$", description="lower-case letters, digits, . _ -")
+    role: Literal["admin", "submit", "view"] = Field(description="admin: everything; submit: its own jobs; "
+                                                                 "view: reads everything, changes nothing")
+    max_running_jobs: Annotated[int | None, Field(ge=1, description="at most this many of its jobs queued or "
+                                                                    "running at once (429 beyond)")] = None
+
+
+class UserPublic(BaseModel):
+    name: str
+    role: str
+    created_at: float
+    max_running_jobs: int | None = None
+
+
+class UserCreated(UserPublic):
+    token: str = Field(description="its bearer token: shown this once (the farm keeps only its SHA-256)")
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=UserCreated)
+def create_user(user: UserCreate, farm: FarmDep) -> UserCreated:
+    """Make a user with a role; answers with its token, once."""
+    try:
+        token = farm.users.add(user.name, Role(user.role), user.max_running_jobs)
+    except ValueError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    made = next(u for u in farm.users.list() if u["name"] == user.name)
+    return UserCreated(**made, token=token)
+
+
+@router.get("", response_model=list[UserPublic])
+def list_users(farm: FarmDep) -> list[UserPublic]:
+    """Every user (never a token)."""
+    return [UserPublic(**u) for u in farm.users.list()]
+
+
+@router.delete("/{name}", response_model=UserPublic)
+def revoke_user(name: str, farm: FarmDep) -> UserPublic:
+    """Delete the user and its token: the token is refused from the next request on. Its jobs stay."""
+    found = next((u for u in farm.users.list() if u["name"] == name), None)
+    if found is None or not farm.users.revoke(name):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no user {name!r} (GET /users lists them)")
+    return UserPublic(**found)
