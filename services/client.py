@@ -7,7 +7,9 @@ and what a pipeline imports::
         done = farm.wait(job["id"], check=True)   # JobFailed if it failed or was cancelled
         farm.download(done, "out/")
 
-Every error is a :class:`FarmError` whose ``exit_code`` is the command line's for the same case
+Answers are the API's JSON as typed dicts (:class:`Job`, :class:`Frame`, :class:`Worker`: the keys
+and their types for an editor and a type checker). Every error is a :class:`FarmError` whose
+``exit_code`` is the command line's for the same case
 (``cli.connection``): 1 a job that failed or was cancelled (:class:`JobFailed`), 2 a request the
 farm refused (:class:`BadRequest`, :class:`Unauthorized`, :class:`NotFound`: the API's message
 says what), 3 a farm that cannot serve (:class:`FarmUnreachable`: nothing answers;
@@ -22,7 +24,7 @@ import time
 import uuid
 import zipfile
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterator, TypedDict
 
 import httpx
 
@@ -94,6 +96,84 @@ class JobFailed(FarmError):
         self.job = job
 
 
+# ------------------------------------------------------------ what comes back ---
+# The API's answers as typed dicts: the JSON as it arrives (``job["status"]``), with the keys
+# and types spelled out for an editor and a type checker. They mirror api/schemas.py's JobPublic,
+# FramePublic and WorkerPublic, which tests/services/test_client.py holds them to.
+
+
+class Frame(TypedDict):
+    frame: int
+    status: str                 # queued, rendering, compositing, done, failed
+    width: int
+    height: int
+    tiles_done: int
+    tiles_total: int
+    exr: str | None             # relative URLs of its files, once it is done
+    preview: str | None
+    stats: str | None
+    regions: str | None
+    denoised_preview: str | None
+    spp_map: str | None
+
+
+class Job(TypedDict):
+    id: str
+    name: str | None
+    status: str                 # queued, running, done, failed, cancelled
+    error: str | None
+    warning: str | None         # what holds it up (a frame its full disk cannot take)
+    owner: str
+    after: list[str]
+    waiting_on: list[str]
+    requires: list[str]
+    waiting_for_worker: str | None
+    blocklist: list[str]
+    notify: dict | None
+    notifications: list[dict]
+    created_at: float
+    started_at: float | None
+    finished_at: float | None
+    tiles_done: int
+    tiles_total: int
+    frames_done: int
+    progress: float
+    frames: list[Frame]         # one page of them: frames_next_offset says where the next starts
+    frames_total: int
+    frames_offset: int
+    frames_next_offset: int | None
+    frames_by_status: dict[str, int]
+    errors: list[dict]
+    spec: dict
+    params: dict[str, str]
+    per_frame: dict[str, dict[str, str]]
+    half: bool | None
+    compression: str
+    priority: str
+    seed: str
+    scene: dict
+
+
+class Worker(TypedDict):
+    name: str
+    host: str
+    pid: int
+    status: str                 # idle, rendering, stopping
+    variant: str
+    threads: int
+    cores: int | None
+    tags: list[str]
+    tiles_done: int
+    samples_done: int
+    render_seconds: float
+    started_at: float
+    last_seen: float
+    job: str | None
+    frame: int | None
+    tile: int | None
+    tile_started_at: float | None
+
+
 def scene_upload(path: str | Path) -> tuple[str, bytes]:
     """(file name, bytes) to upload: a .xml or .zip as is; a folder zipped (relative paths)."""
     path = Path(path)
@@ -141,7 +221,7 @@ class FarmClient:
         return FarmUnreachable(f"cannot reach the farm at {self.url} ({type(exc).__name__}: {exc or 'no answer'})",
                                transient=not isinstance(exc, httpx.ConnectError))
 
-    def submit(self, scene: str | Path, spec: dict, retry_s: float = SUBMIT_RETRY_S) -> dict:
+    def submit(self, scene: str | Path, spec: dict, retry_s: float = SUBMIT_RETRY_S) -> Job:
         """Upload the scene and queue the job; the job as the API answers it.
 
         A submit whose exchange broke (a timeout, a cut link) or that the farm answered 503 is sent
@@ -161,7 +241,7 @@ class FarmClient:
                 time.sleep(delay)
                 delay = min(2 * delay, 10.0)
 
-    def jobs(self, limit: int = 100, status: str | None = None) -> list[dict]:
+    def jobs(self, limit: int = 100, status: str | None = None) -> list[Job]:
         """The newest jobs first (GET /jobs), each with its first frames."""
         params = {"limit": limit, **({"status": status} if status else {})}
         return self._request("GET", "/jobs", params=params).json()
@@ -179,17 +259,17 @@ class FarmClient:
         """Delete a user and its token (admin token only)."""
         return self._request("DELETE", f"/users/{name}").json()
 
-    def workers(self) -> list[dict]:
+    def workers(self) -> list[Worker]:
         """The live workers (GET /workers)."""
         return self._request("GET", "/workers").json()
 
-    def job(self, job_id: str, frames_limit: int | None = None) -> dict:
+    def job(self, job_id: str, frames_limit: int | None = None) -> Job:
         """The job with the first page of its frames (``frames_limit`` of them, else the API's
         page; ``frames_total`` counts them all)."""
         params = {} if frames_limit is None else {"frames_limit": frames_limit}
         return self._request("GET", f"/jobs/{job_id}", params=params).json()
 
-    def frames(self, job_id: str) -> Iterator[dict]:
+    def frames(self, job_id: str) -> Iterator[Frame]:
         """Every frame of the job, page by page (GET /jobs/{id}?frames_offset=...)."""
         offset: int | None = 0
         while offset is not None:
@@ -197,10 +277,10 @@ class FarmClient:
             yield from page["frames"]
             offset = page["frames_next_offset"]
 
-    def cancel(self, job_id: str) -> dict:
+    def cancel(self, job_id: str) -> Job:
         return self._request("POST", f"/jobs/{job_id}/cancel").json()
 
-    def resubmit(self, job_id: str) -> dict:
+    def resubmit(self, job_id: str) -> Job:
         """A new job of the same stored scene, spec and seed (POST /jobs/{id}/resubmit)."""
         return self._request("POST", f"/jobs/{job_id}/resubmit").json()
 
@@ -226,7 +306,7 @@ class FarmClient:
             except httpx.TransportError as exc:
                 raise self._unreachable(exc) from exc
 
-    def wait(self, job_id: str, on_progress: Callable[[dict], None] | None = None, check: bool = False) -> dict:
+    def wait(self, job_id: str, on_progress: Callable[[dict], None] | None = None, check: bool = False) -> Job:
         """Follow a job until it ends; returns the final job (with ``check``, :class:`JobFailed`
         unless it is done)."""
         for payload in self.events(job_id):
@@ -237,7 +317,7 @@ class FarmClient:
             raise JobFailed(job)
         return job
 
-    def download(self, job: dict, out_dir: str | Path) -> list[Path]:
+    def download(self, job: Job, out_dir: str | Path) -> list[Path]:
         """Write every done frame's EXR, preview, stats, regions (and denoised preview) into ``out_dir``;
         returns the paths."""
         out_dir = Path(out_dir)

@@ -50,3 +50,12 @@ def test_waiting_with_check_raises_job_failed_for_a_cancelled_job(api):
             farm.wait(job["id"], check=True)
     assert failed.value.exit_code == EXIT_JOB_FAILED and failed.value.job["status"] == "cancelled"
     assert str(failed.value).startswith(f"job {job['id']} cancelled")
+
+
+def test_the_clients_typed_answers_have_the_keys_the_api_sends():
+    from api.schemas import FramePublic, JobPublic, WorkerPublic
+    from services.client import Frame, Job, Worker
+
+    for typed, model in ((Job, JobPublic), (Frame, FramePublic), (Worker, WorkerPublic)):
+        assert set(typed.__annotations__) == set(model.model_fields), (typed.__name__, set(typed.__annotations__)
+                                                                       ^ set(model.model_fields))
