@@ -31,7 +31,10 @@ def add(name: Annotated[str, typer.Argument(help="lower-case letters, digits, . 
 @users_app.command("list")
 def list_users(as_json: Annotated[bool, typer.Option("--json", help="as JSON")] = False,
                api: ApiOption = None, token: TokenOption = None) -> None:
-    """Every user and its role (never a token)."""
+    """Every user and its role (never a token).
+
+    Example: pssfarm users list
+    """
     with farm_client(api, token) as client:
         listed = client.users()
     if as_json:
@@ -46,7 +49,10 @@ def list_users(as_json: Annotated[bool, typer.Option("--json", help="as JSON")] 
 
 @users_app.command("revoke")
 def revoke(name: str, api: ApiOption = None, token: TokenOption = None) -> None:
-    """Delete a user and its token: refused from the next request on. Its jobs stay."""
+    """Delete a user and its token: refused from the next request on. Its jobs stay.
+
+    Example: pssfarm users revoke alice
+    """
     with farm_client(api, token) as client:
         client.revoke_user(name)
     typer.echo(f"user {name} revoked")

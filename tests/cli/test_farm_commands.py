@@ -160,7 +160,7 @@ def test_every_command_says_how_it_is_used_in_its_help():
 
     runner = CliRunner()
     commands = [[c.name or c.callback.__name__] for c in app.registered_commands]
-    commands += [["bench", c.name] for group in app.registered_groups for c in group.typer_instance.registered_commands]
+    commands += [[group.name, c.name] for group in app.registered_groups for c in group.typer_instance.registered_commands]
     assert len(commands) >= 15
     for command in commands:
         result = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "200"})

@@ -23,7 +23,9 @@ DOOR_GAP = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 SMALL_JOB = {"frames": "1", "spp": 16, "resolution": [96, 54], "tile_size": 16, "name": "from the monitor"}
 SMALL_JOB_TILES = 6 * 4
-LONG_JOB = {"frames": "1-3", "spp": 4096, "resolution": [160, 90], "tile_size": 32, "name": "to cancel"}
+# (The farm preset: no learning pass before its first tile, whose preview the test waits for.)
+LONG_JOB = {"frames": "1-3", "spp": 4096, "resolution": [160, 90], "tile_size": 32, "name": "to cancel",
+            "guiding": {"preset": "farm"}}
 
 playwright_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Python is not installed: "
                                      "pip install playwright (make setup does)")
@@ -120,7 +122,7 @@ def test_the_monitor_follows_a_job_to_its_preview_and_cancels_another(farm, brow
     playwright_api.expect(page.locator("#frames button")).to_have_count(3)
     # Its preview fills in tile by tile while it renders (GET .../frames/1/preview).
     playwright_api.expect(page.locator("#preview")).to_have_attribute("data-live-tiles", re.compile(r"^[1-9]"),
-                                                                      timeout=120_000)
+                                                                      timeout=60_000)
     assert page.locator("#preview-box").is_visible()
     page.click("#job-cancel")
     playwright_api.expect(page.locator("#job-status")).to_have_text("cancelled", timeout=30_000)
