@@ -83,7 +83,7 @@ def test_the_compositor_cut_off_mid_frame_writes_the_frame_once_healed(lab, undi
         lab.lab.heal("comp")
         done = ended(client, job["id"])
         assert frames_of(client, done) == undisturbed and not done["errors"], done["errors"]
-    assert "Redis unreachable" in lab.log("compositor")
+    assert "Redis is unreachable" in lab.log("compositor")
 
 
 def big_upload(folder: Path) -> Path:
