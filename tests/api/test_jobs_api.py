@@ -318,7 +318,9 @@ def test_a_job_of_ten_thousand_frames_lists_its_frames_a_page_at_a_time(api):
         lines = events.iter_lines()
         assert next(lines) == "event: progress"
         first = json.loads(next(lines).removeprefix("data: "))
-        with httpx.Client(base_url=api.base_url, headers=TOKEN) as other:
+        # (A generous timeout: under make test's coverage tracing the stream's 10,000-frame events
+        # share the API's process with the cancel, which took over httpx's default 5 s once.)
+        with httpx.Client(base_url=api.base_url, headers=TOKEN, timeout=30) as other:
             assert other.post(f"/jobs/{job['id']}/cancel").status_code == 200
         rest = [line for line in lines if line]
     assert len(first["frames"]) == 10_000 and first["frames_total"] == 10_000
