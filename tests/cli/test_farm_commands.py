@@ -169,7 +169,8 @@ def test_every_command_says_how_it_is_used_in_its_help():
 
 def test_a_job_submitted_after_another_waits_for_it_and_renders_once_it_is_done(farm_up):
     """`--after`: the second job stays queued, none of its tiles rendered, until the first is done."""
-    first = run(farm_up, "submit", DOOR, "--spp", "8", "--resolution", "64x36", "--tile-size", "16")
+    # (A first job of tens of seconds: the second is submitted while it still renders.)
+    first = run(farm_up, "submit", DOOR, "--spp", "512", "--resolution", "96x54", "--tile-size", "16")
     first_id = first.stdout.split()[1].rstrip(":")
     second = run(farm_up, "submit", DOOR, "--spp", "4", "--resolution", "32x18", "--tile-size", "16",
                  "--after", first_id)

@@ -560,5 +560,7 @@ def test_a_stopping_worker_hands_its_tile_back(farm):
     stopping = next(w for w in farm.workers if w.pid == rendering["pid"])
     stopping.send_signal(signal.SIGTERM)
     assert stopping.wait(10) == 0
-    job = finish(farm, job, timeout_s=60)
+    # (120 s: the remaining worker traces the whole learning pass alone; under make test's load it
+    # took 21.8 s of a 60-s limit once, and the tile after it the rest.)
+    job = finish(farm, job, timeout_s=120)
     assert job["status"] == "done" and job["errors"] == [], (job, farm.log_tail())
