@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_vali
 from services.imageio import COMPRESSIONS
 from services.jobs import FrameStatus, JobState, JobStatus, Priority, TileError, TileProgress, parse_frames
 from services.render_spec import RenderSpec
+from services.settings import TAG
 
 #: Frames per page of a job's frames (GET /jobs/{id}?frames_offset=&frames_limit=) unless asked
 #: otherwise, and the most one page may hold.
@@ -78,7 +79,7 @@ class JobCreate(RenderSpec):
         description="ids of jobs this one runs after: it waits, queued, until they are all done, and fails "
                     "(naming it) if one of them fails or is cancelled",
         examples=[["6f1c2a9e3b7d4c50"]])
-    requires: list[Annotated[str, StringConstraints(pattern=r"^[a-z0-9][a-z0-9_-]{0,31}$")]] = Field(
+    requires: list[Annotated[str, StringConstraints(pattern=f"^{TAG.pattern}$")]] = Field(
         default_factory=list, max_length=16,
         description="worker tags its tiles need: only workers with all of them take them (pssfarm worker "
                     "--tags; a cuda_ad_rgb worker is gpu by itself)", examples=[["gpu"]])

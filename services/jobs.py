@@ -51,6 +51,10 @@ class JobStatus(str, Enum):
         return self in (JobStatus.queued, JobStatus.running)
 
 
+#: The statuses of a job that ended without being done: a job ``after`` it can never render.
+UNDONE_ENDS = (JobStatus.failed.value, JobStatus.cancelled.value)
+
+
 class FrameStatus(str, Enum):
     queued = "queued"
     rendering = "rendering"      # at least one tile claimed
@@ -286,9 +290,7 @@ class JobStore:
         for frame in record.frames:
             fields[f"frame:{frame}:status"] = FrameStatus.queued.value
             fields[f"frame:{frame}:tiles_done"] = 0
-        waiting_on = self._not_done(record.after)
-        if record.requires:
-            queue.ensure_groups(keys.pool_of(record.requires))
+        waiting_on = [j for j, status in self._statuses(record.after).items() if status != JobStatus.done.value]
         if waiting_on:  # its tiles are queued by release_waiting once those are done
             fields["waiting_on"] = json.dumps(waiting_on)
         with self.r.pipeline(transaction=True) as pipe:
@@ -315,29 +317,30 @@ class JobStore:
 
     @staticmethod
     def _queue_tiles(pipe, record: JobRecord, queue) -> None:
-        """Add the job's tasks to ``pipe`` (its pool's streams must exist: queue.ensure_groups)."""
+        """Add the job's tasks to ``pipe``; its pool's streams are made first, at once (idempotent:
+        a plain call on the queue's client, not in the pipe's MULTI)."""
+        if record.requires:
+            queue.ensure_groups(keys.pool_of(record.requires))
         for frame in record.frames:
             tiles = record.tiles(frame)
             for tile in tiles:
                 queue.add_task(pipe, record, frame, tile, len(tiles))
 
-    def _not_done(self, job_ids: list[str]) -> list[str]:
-        """Those of ``job_ids`` that are not done (missing ones included)."""
+    def _statuses(self, job_ids: list[str]) -> dict[str, str | None]:
+        """Each job's status (None: no such job), in one round trip."""
         if not job_ids:
-            return []
+            return {}
         with self.r.pipeline(transaction=False) as pipe:
             for job_id in job_ids:
                 pipe.hget(keys.job(job_id), "status")
-            statuses = pipe.execute()
-        return [j for j, status in zip(job_ids, statuses) if status != JobStatus.done.value]
+            return dict(zip(job_ids, pipe.execute()))
 
     def check_after(self, job_ids: list[str]) -> None:
         """Refuse (ValueError, naming it) a dependency that does not exist or ended without being done."""
-        for job_id in job_ids:
-            status = self.r.hget(keys.job(job_id), "status")
+        for job_id, status in self._statuses(job_ids).items():
             if status is None:
                 raise ValueError(f"after: no job {job_id!r} on this farm")
-            if status in (JobStatus.failed.value, JobStatus.cancelled.value):
+            if status in UNDONE_ENDS:
                 raise ValueError(f"after: job {job_id} is {status}: a job after it would never render; "
                                  f"resubmit it (POST /jobs/{job_id}/resubmit) and name the new job")
 
@@ -357,9 +360,8 @@ class JobStore:
                     pipe.execute()
                     continue
                 record = JobRecord.model_validate_json(record_json)
-                statuses = {j: self.r.hget(keys.job(j), "status") for j in record.after}
-                ended = [j for j, st in statuses.items() if st is None or st in (JobStatus.failed.value,
-                                                                                  JobStatus.cancelled.value)]
+                statuses = self._statuses(record.after)
+                ended = [j for j, st in statuses.items() if st is None or st in UNDONE_ENDS]
                 not_done = [j for j, st in statuses.items() if st != JobStatus.done.value]
                 if not ended and not_done:
                     if not_done != json.loads(waiting):
@@ -372,13 +374,10 @@ class JobStore:
                 pipe.hdel(keys.job(job_id), "waiting_on")
                 if ended:
                     what = statuses[ended[0]] or "gone"
-                    pipe.hset(keys.job(job_id), mapping={
-                        "status": JobStatus.failed.value, "finished_at": time.time(),
-                        "error": f"job {ended[0]}, which it runs after, is {what}: this job will not render"})
+                    self._fail(keys=[keys.job(job_id)], client=pipe, args=[
+                        f"job {ended[0]}, which it runs after, is {what}: this job will not render", time.time(), ""])
                     outcomes[job_id] = "failed"
                 else:
-                    if record.requires:  # (a plain call, not in the MULTI: idempotent)
-                        queue.ensure_groups(keys.pool_of(record.requires))
                     self._queue_tiles(pipe, record, queue)
                     outcomes[job_id] = "queued"
                 try:
@@ -393,7 +392,7 @@ class JobStore:
             for job_id in self.r.smembers(keys.user_jobs(owner)):
                 pipe.hget(keys.job(job_id), "status")
             statuses = pipe.execute()
-        return sum(1 for s in statuses if s in (JobStatus.queued.value, JobStatus.running.value))
+        return sum(1 for s in statuses if s is not None and JobStatus(s).active)
 
     def submitted(self, submission_key: str) -> JobState | None:
         """The job a submission with this key created, while it and the key are kept."""

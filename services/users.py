@@ -73,12 +73,12 @@ class UserStore:
 
     def list(self) -> list[dict]:
         """Every user (no token, no hash), by name."""
-        rows = []
-        for name, raw in sorted(self.r.hgetall(keys.USERS).items()):
-            record = json.loads(raw)
-            rows.append({"name": name, "role": record["role"], "created_at": record["created_at"],
-                         "max_running_jobs": record.get("max_running_jobs")})
-        return rows
+        return [_shown(name, raw) for name, raw in sorted(self.r.hgetall(keys.USERS).items())]
+
+    def get(self, name: str) -> dict | None:
+        """One user as :meth:`list` shows it, or None."""
+        raw = self.r.hget(keys.USERS, name)
+        return _shown(name, raw) if raw is not None else None
 
     def revoke(self, name: str) -> bool:
         """Delete the user and its token; False if there was no such user."""
@@ -99,3 +99,10 @@ class UserStore:
             return None
         record = json.loads(raw)
         return User(name, Role(record["role"]), record.get("max_running_jobs"))
+
+
+def _shown(name: str, raw: str) -> dict:
+    """A user's stored JSON as it may be shown: no token, no hash."""
+    record = json.loads(raw)
+    return {"name": name, "role": record["role"], "created_at": record["created_at"],
+            "max_running_jobs": record.get("max_running_jobs")}

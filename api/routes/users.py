@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, HTTPException, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from api.deps import FarmDep, require_admin
-from services.users import Role
+from services.users import NAME, Role
 
 router = APIRouter(prefix="/users", tags=["users"], dependencies=[Depends(require_admin)])
 
@@ -17,7 +17,7 @@ class UserCreate(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"name": "alice", "role": "submit", "max_running_jobs": 4}]})
 
-    name: str = Field(pattern=r"^[a-z0-9][a-z0-9._-]{0,63}$", description="lower-case letters, digits, . _ -")
+    name: str = Field(pattern=f"^{NAME.pattern}$", description="lower-case letters, digits, . _ -")
     role: Literal["admin", "submit", "view"] = Field(description="admin: everything; submit: its own jobs; "
                                                                  "view: reads everything, changes nothing")
     max_running_jobs: Annotated[int | None, Field(ge=1, description="at most this many of its jobs queued or "
@@ -42,8 +42,7 @@ def create_user(user: UserCreate, farm: FarmDep) -> UserCreated:
         token = farm.users.add(user.name, Role(user.role), user.max_running_jobs)
     except ValueError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
-    made = next(u for u in farm.users.list() if u["name"] == user.name)
-    return UserCreated(**made, token=token)
+    return UserCreated(**farm.users.get(user.name), token=token)
 
 
 @router.get("", response_model=list[UserPublic])
@@ -55,7 +54,7 @@ def list_users(farm: FarmDep) -> list[UserPublic]:
 @router.delete("/{name}", response_model=UserPublic)
 def revoke_user(name: str, farm: FarmDep) -> UserPublic:
     """Delete the user and its token: the token is refused from the next request on. Its jobs stay."""
-    found = next((u for u in farm.users.list() if u["name"] == name), None)
+    found = farm.users.get(name)
     if found is None or not farm.users.revoke(name):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no user {name!r} (GET /users lists them)")
     return UserPublic(**found)
