@@ -167,6 +167,11 @@ class JobPublic(BaseModel):
         "last_error, delivered_at, id (the X-Pssfarm-Delivery header)"))
     waiting_on: list[str] = Field(default_factory=list, description="those of them not done yet: while any "
                                   "is, the job stays queued and none of its tiles is rendered")
+    held: str | None = Field(None, description="set while the job is held for its owner's cap "
+                             "(max_running_jobs): it stays queued, none of its tiles queued, and starts when one "
+                             "of the owner's rendering jobs ends, the owner's oldest held job first", examples=[
+                                 "held: user alice has 2 jobs rendering, its most at once (max_running_jobs); "
+                                 "it starts when one of them ends"])
     warning: str | None = Field(None, description="what holds the running job up now, e.g. a frame the farm's "
                                 "full disk cannot take (its tiles are kept; it is written once there is space)",
                                 examples=["frame 3 cannot be written: No space left on device in /data/jobs/..."])
@@ -218,7 +223,7 @@ class JobPublic(BaseModel):
                                       tiles_done=f.tiles_done, tiles_total=f.tiles_total, **urls))
         return cls(
             id=record.id, name=record.name, status=state.status, error=state.error, warning=state.warning,
-            after=record.after, waiting_on=state.waiting_on, notify=record.notify,
+            after=record.after, waiting_on=state.waiting_on, held=state.held, notify=record.notify,
             requires=record.requires, blocklist=state.blocklist, owner=record.owner,
             notifications=state.notifications,
             created_at=record.created_at, started_at=state.started_at, finished_at=state.finished_at,

@@ -206,6 +206,7 @@ def submit(scene: Annotated[Path, typer.Argument(help="scene .xml, .zip, or a fo
     with farm_client(api_url, token) as client:
         job = client.submit(scene, spec)
         waits = f"; waits for {', '.join(job['waiting_on'])}" if job.get("waiting_on") else ""
+        waits += f"; {job['held']}" if job.get("held") else ""
         typer.echo(f"job {job['id']}: {job['tiles_total']} tiles in {job['frames_total']} frames{waits}")
         if wait or out:
             job = follow(client, job)

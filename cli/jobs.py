@@ -123,6 +123,8 @@ def status(job_id: JobArgument, all_frames: Annotated[bool, typer.Option("--fram
     if job.get("after"):
         waiting = f": waiting for {', '.join(job['waiting_on'])}" if job.get("waiting_on") else ""
         console.print(f"  after      {', '.join(job['after'])}{waiting}")
+    if job.get("held"):
+        console.print(f"  held       [yellow]{job['held']}[/]")
     if job.get("requires"):
         console.print(f"  requires   workers tagged {', '.join(job['requires'])}"
                       + (f" [yellow]({job['waiting_for_worker']})[/]" if job.get("waiting_for_worker") else ""))

@@ -16,7 +16,7 @@ users_app = typer.Typer(help="The farm's users: per-user tokens with a role (adm
 @users_app.command("add")
 def add(name: Annotated[str, typer.Argument(help="lower-case letters, digits, . _ -")],
         role: Annotated[str, typer.Option(help="admin, submit (its own jobs) or view (reads everything)")] = "submit",
-        max_running_jobs: Annotated[Optional[int], typer.Option(help="at most this many of its jobs at once")] = None,
+        max_running_jobs: Annotated[Optional[int], typer.Option(help="at most this many of its jobs rendering at once; more are held until one ends")] = None,
         api: ApiOption = None, token: TokenOption = None) -> None:
     """Make a user; prints its token, once (the farm keeps only its hash).
 
@@ -41,7 +41,7 @@ def list_users(as_json: Annotated[bool, typer.Option("--json", help="as JSON")] 
         typer.echo(json.dumps(listed, indent=2))
         return
     for user in listed or []:
-        cap = f", at most {user['max_running_jobs']} jobs at once" if user.get("max_running_jobs") else ""
+        cap = f", at most {user['max_running_jobs']} jobs rendering at once" if user.get("max_running_jobs") else ""
         typer.echo(f"{user['name']:20s} {user['role']}{cap}")
     if not listed:
         typer.echo("no users (the admin token is the farm's own; add one with `pssfarm users add NAME`)")

@@ -126,6 +126,7 @@ class Job(TypedDict):
     owner: str
     after: list[str]
     waiting_on: list[str]
+    held: str | None            # why it waits for its owner's cap (max_running_jobs)
     requires: list[str]
     waiting_for_worker: str | None
     blocklist: list[str]

@@ -239,6 +239,7 @@ class JobState(BaseModel):
     error: str | None = None
     warning: str | None = None  # what holds the job up now (a frame its full disk cannot take)
     waiting_on: list[str] = Field(default_factory=list)  # the jobs of ``after`` not done yet, while it waits
+    held: str | None = None  # why it waits for its owner's cap (max_running_jobs), while it does
     notifications: list[dict] = Field(default_factory=list)  # its notify deliveries and their outcomes
     blocklist: list[str] = Field(default_factory=list)  # workers that stopped taking its tiles (they kept failing)
     started_at: float | None = None
@@ -271,6 +272,22 @@ return '$job_failed'
 """)
 
 
+def held_message(owner: str, cap: int) -> str:
+    """What a job held for its owner's cap shows (``held``)."""
+    return (f"held: user {owner} has {cap} job{'s' if cap != 1 else ''} rendering, its most at once "
+            "(max_running_jobs); it starts when one of them ends")
+
+
+def _executed(pipe, outcome: str | None) -> str | None:
+    """Run the MULTI in ``pipe``: ``outcome`` if it went through, None if a watched key changed
+    (another caller released the job, it was cancelled, or another of its owner's jobs took the place)."""
+    try:
+        pipe.execute()
+    except redis.WatchError:
+        return None
+    return outcome
+
+
 class JobStore:
     """Jobs in Redis (a text client: ``decode_responses=True``)."""
 
@@ -279,12 +296,18 @@ class JobStore:
         self._cancel = client.register_script(_CANCEL)
         self._fail = client.register_script(_FAIL)
 
-    def create(self, record: JobRecord, queue, submission_key: str | None = None) -> JobState:
+    def create(self, record: JobRecord, queue, submission_key: str | None = None,
+               max_running_jobs: int | None = None) -> JobState:
         """Store the job and queue one task per tile, in one MULTI/EXEC: all of it or none of it.
 
         With ``submission_key`` (the client's ``Idempotency-Key``) the job is created at most once
         per key: the key is written in the same MULTI, and a create that finds it (or loses the
-        race for it) returns the job the key made instead."""
+        race for it) returns the job the key made instead.
+
+        With ``max_running_jobs`` (its owner's cap) a job that would be one too many is stored but
+        *held*: queued, its tiles not, until one of the owner's rendering jobs ends
+        (:meth:`release_waiting`). So one user's pile of jobs cannot fill a lane's stream ahead of
+        another user's job: at most that many of theirs have tiles queued at any time."""
         fields = {"record": record.model_dump_json(), "status": JobStatus.queued.value,
                   "tiles_done": 0, "frames_done": 0}
         for frame in record.frames:
@@ -298,21 +321,35 @@ class JobStore:
                 pipe.watch(keys.submission(submission_key))
                 if (earlier := self.submitted(submission_key)) is not None:
                     return earlier
-                pipe.multi()
+            held = False
+            if max_running_jobs is not None:
+                if not waiting_on:
+                    pipe.watch(keys.user_admissions(record.owner))
+                    held = self.rendering_count(record.owner) >= max_running_jobs
+                if waiting_on or held:  # release_waiting checks the cap it was submitted under
+                    fields["held_cap"] = max_running_jobs
+                if held:
+                    fields["held"] = held_message(record.owner, max_running_jobs)
+            pipe.multi()
+            if submission_key is not None:
                 pipe.set(keys.submission(submission_key), record.id, ex=SUBMISSION_TTL_S)
             pipe.hset(keys.job(record.id), mapping=fields)
             pipe.zadd(keys.JOB_INDEX, {record.id: record.created_at})
             pipe.sadd(keys.user_jobs(record.owner), record.id)
             if record.notify:
                 pipe.sadd(keys.NOTIFY_JOBS, record.id)
-            if waiting_on:
+            if waiting_on or held:
                 pipe.sadd(keys.WAITING_JOBS, record.id)
             else:
+                if max_running_jobs is not None:
+                    pipe.incr(keys.user_admissions(record.owner))
                 self._queue_tiles(pipe, record, queue)
             try:
                 pipe.execute()
-            except redis.WatchError:  # the same key's other request created its job meanwhile
-                return self.submitted(submission_key) or self.create(record, queue, submission_key)
+            except redis.WatchError:  # the same key's other request, or another admission of the owner's
+                if submission_key is not None and (earlier := self.submitted(submission_key)) is not None:
+                    return earlier
+                return self.create(record, queue, submission_key, max_running_jobs)
         return self.get(record.id)
 
     @staticmethod
@@ -345,54 +382,75 @@ class JobStore:
                                  f"resubmit it (POST /jobs/{job_id}/resubmit) and name the new job")
 
     def release_waiting(self, queue) -> dict[str, str]:
-        """Go on with the jobs that wait on others (``after``): one whose jobs are all done has its
-        tiles queued; one whose job failed, was cancelled or is gone fails, naming it. Any process
-        may call it any time (the compositor does, every step): a job is released in a MULTI
-        watched on its hash, so by one caller only. Returns {job id: "queued" | "failed"}."""
+        """Go on with the jobs that wait: on others (``after``) or for their owner's cap (held).
+        One whose jobs are all done and whose owner has a free place has its tiles queued; one
+        whose job failed, was cancelled or is gone fails, naming it. The oldest go first, so a
+        user's held jobs start in the order they were submitted. Any process may call it any time
+        (the compositor does, every step): a job is released in a MULTI watched on its hash (and
+        on its owner's admissions), so by one caller only and never past the cap.
+        Returns {job id: "queued" | "failed"}."""
         outcomes: dict[str, str] = {}
-        for job_id in self.r.smembers(keys.WAITING_JOBS):
-            with self.r.pipeline(transaction=True) as pipe:  # noqa: SIM117
-                pipe.watch(keys.job(job_id))
-                status, record_json, waiting = pipe.hmget(keys.job(job_id), "status", "record", "waiting_on")
-                if status != JobStatus.queued.value or not waiting:
-                    pipe.multi()
-                    pipe.srem(keys.WAITING_JOBS, job_id)  # cancelled meanwhile, or already released
-                    pipe.execute()
-                    continue
-                record = JobRecord.model_validate_json(record_json)
+        waiting = list(self.r.smembers(keys.WAITING_JOBS))
+        created = self.r.zmscore(keys.JOB_INDEX, waiting) if waiting else []
+        for _, job_id in sorted(zip((c or 0.0 for c in created), waiting)):
+            if (outcome := self._release(job_id, queue)) is not None:
+                outcomes[job_id] = outcome
+        return outcomes
+
+    def _release(self, job_id: str, queue) -> str | None:
+        """release_waiting for one job: "queued", "failed" or None (it waits on, or was not waiting)."""
+        with self.r.pipeline(transaction=True) as pipe:
+            pipe.watch(keys.job(job_id))
+            status, record_json, waiting, cap = pipe.hmget(keys.job(job_id), "status", "record", "waiting_on",
+                                                            "held_cap")
+            if status != JobStatus.queued.value or not (waiting or cap):
+                pipe.multi()
+                pipe.srem(keys.WAITING_JOBS, job_id)  # cancelled meanwhile, or already released
+                return _executed(pipe, None)
+            record = JobRecord.model_validate_json(record_json)
+            if waiting:
                 statuses = self._statuses(record.after)
-                ended = [j for j, st in statuses.items() if st is None or st in UNDONE_ENDS]
+                if ended := [j for j, st in statuses.items() if st is None or st in UNDONE_ENDS]:
+                    pipe.multi()
+                    pipe.srem(keys.WAITING_JOBS, job_id)
+                    pipe.hdel(keys.job(job_id), "waiting_on", "held", "held_cap")
+                    self._fail(keys=[keys.job(job_id)], client=pipe, args=[
+                        f"job {ended[0]}, which it runs after, is {statuses[ended[0]] or 'gone'}: "
+                        "this job will not render", time.time(), ""])
+                    return _executed(pipe, "failed")
                 not_done = [j for j, st in statuses.items() if st != JobStatus.done.value]
-                if not ended and not_done:
+                if not_done:
                     if not_done != json.loads(waiting):
                         pipe.multi()
                         pipe.hset(keys.job(job_id), "waiting_on", json.dumps(not_done))
-                        pipe.execute()
-                    continue
-                pipe.multi()
-                pipe.srem(keys.WAITING_JOBS, job_id)
-                pipe.hdel(keys.job(job_id), "waiting_on")
-                if ended:
-                    what = statuses[ended[0]] or "gone"
-                    self._fail(keys=[keys.job(job_id)], client=pipe, args=[
-                        f"job {ended[0]}, which it runs after, is {what}: this job will not render", time.time(), ""])
-                    outcomes[job_id] = "failed"
-                else:
-                    self._queue_tiles(pipe, record, queue)
-                    outcomes[job_id] = "queued"
-                try:
-                    pipe.execute()
-                except redis.WatchError:  # another caller released it, or it was cancelled meanwhile
-                    outcomes.pop(job_id, None)
-        return outcomes
+                        _executed(pipe, None)
+                    return None
+            if cap:
+                pipe.watch(keys.user_admissions(record.owner))
+                if self.rendering_count(record.owner) >= int(cap):
+                    if waiting:  # its jobs are done: now only the cap holds it
+                        pipe.multi()
+                        pipe.hdel(keys.job(job_id), "waiting_on")
+                        pipe.hset(keys.job(job_id), "held", held_message(record.owner, int(cap)))
+                        _executed(pipe, None)
+                    return None
+            pipe.multi()
+            pipe.srem(keys.WAITING_JOBS, job_id)
+            pipe.hdel(keys.job(job_id), "waiting_on", "held", "held_cap")
+            if cap:
+                pipe.incr(keys.user_admissions(record.owner))
+            self._queue_tiles(pipe, record, queue)
+            return _executed(pipe, "queued")
 
-    def active_count(self, owner: str) -> int:
-        """How many of the user's jobs are queued or running."""
+    def rendering_count(self, owner: str) -> int:
+        """How many of the user's jobs are active with their tiles queued: neither waiting on
+        others nor held for its cap (those render nothing, so they take no place of the cap)."""
         with self.r.pipeline(transaction=False) as pipe:
             for job_id in self.r.smembers(keys.user_jobs(owner)):
-                pipe.hget(keys.job(job_id), "status")
-            statuses = pipe.execute()
-        return sum(1 for s in statuses if s is not None and JobStatus(s).active)
+                pipe.hmget(keys.job(job_id), "status", "waiting_on", "held_cap")
+            jobs = pipe.execute()
+        return sum(1 for status, waiting, cap in jobs
+                   if status is not None and JobStatus(status).active and not waiting and not cap)
 
     def submitted(self, submission_key: str) -> JobState | None:
         """The job a submission with this key created, while it and the key are kept."""
@@ -568,6 +626,7 @@ class JobStore:
             error=fields.get("error") or None,
             warning=fields.get("warning") or None,
             waiting_on=json.loads(fields["waiting_on"]) if fields.get("waiting_on") else [],
+            held=fields.get("held") or None,
             started_at=float(fields["started_at"]) if fields.get("started_at") else None,
             finished_at=float(fields["finished_at"]) if fields.get("finished_at") else None,
             tiles_done=int(fields.get("tiles_done", 0)),

@@ -23,7 +23,8 @@ COMPOSITOR_GROUP = "compositors"
 # ------------------------------------------------------------------ jobs ---
 #: Sorted set of job ids, scored by creation time.
 JOB_INDEX = PREFIX + ":jobs"
-#: Set of the ids of queued jobs that wait on others (``after``): their tiles are not queued yet.
+#: Set of the ids of queued jobs that wait on others (``after``) or for their owner's cap (``held``):
+#: their tiles are not queued yet (JobStore.release_waiting).
 WAITING_JOBS = PREFIX + ":jobs:waiting"
 #: Set of the ids of jobs with ``notify`` whose events are not all settled (services.notify).
 NOTIFY_JOBS = PREFIX + ":jobs:notify"
@@ -64,6 +65,13 @@ def user_token(token_sha256: str) -> str:
 def user_jobs(name: str) -> str:
     """Set: the ids of the jobs the user submitted (its max_running_jobs counts the active ones)."""
     return f"{PREFIX}:user:{name}:jobs"
+
+
+def user_admissions(name: str) -> str:
+    """Counter: how many of the user's capped jobs have had their tiles queued. Only its change
+    matters: a create or release that admits a job WATCHes it, so two of them cannot both take
+    the user's last free place (JobStore.create, JobStore.release_waiting)."""
+    return f"{PREFIX}:user:{name}:admissions"
 
 
 def job_blocklist(job_id: str) -> str:

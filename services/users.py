@@ -37,7 +37,7 @@ class Role(str, Enum):
 class User:
     name: str
     role: Role
-    max_running_jobs: int | None = None  # at most this many of its jobs queued or running at once
+    max_running_jobs: int | None = None  # at most this many of its jobs rendering at once (more are held)
 
     def sees(self, owner: str) -> bool:
         """Whether the user may see (and, with the role for it, act on) a job of ``owner``."""

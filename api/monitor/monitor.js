@@ -187,10 +187,10 @@ function renderJob(job) {
   $("job-summary").textContent = `${job.id} · by ${job.owner || "admin"} · ${job.scene.name} · ${job.frames_done}/${job.frames_total} frames · ` +
     `${job.tiles_done}/${job.tiles_total} tiles · spp ${job.spec.spp} · submitted ${age(now() - job.created_at)} ago`;
   $("job-error").textContent = job.error || "";
-  // What holds it up: the jobs it waits for (after), a frame its full disk cannot take.
+  // What holds it up: the jobs it waits for (after), its owner's cap (held), a frame its full disk cannot take.
   const waits = (job.waiting_on || []).length ? `waiting for job ${job.waiting_on.join(", ")} to be done` : "";
   const blocked = (job.blocklist || []).length ? `workers that keep failing its tiles: ${job.blocklist.join(", ")}` : "";
-  $("job-waiting").textContent = [waits, job.waiting_for_worker || "", job.warning || "", blocked]
+  $("job-waiting").textContent = [waits, job.held || "", job.waiting_for_worker || "", job.warning || "", blocked]
     .filter(Boolean).join(" · ");
   // The newest failed tile attempts (GET /jobs/{id} keeps the last 50): the last five, newest first.
   $("job-tile-errors").replaceChildren(...(job.errors || []).slice(-5).reverse().map((e) => element("li", {},

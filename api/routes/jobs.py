@@ -110,9 +110,6 @@ def create_job(
                                      "such as {\"frames\": \"1-2\", \"spp\": 16}") from None
         raise HTTPException(422, _validation_message(exc)) from None
 
-    if user.max_running_jobs is not None and farm.jobs.active_count(user.name) >= user.max_running_jobs:
-        raise HTTPException(429, f"user {user.name} has {user.max_running_jobs} jobs queued or running, its most "
-                                 "at once: submit again when one has ended (or ask an admin for more)")
     try:
         farm.jobs.check_after(job_in.after)
     except ValueError as exc:
@@ -180,7 +177,7 @@ def create_job(
     _check_tile_count(record.tiles_total)
 
     farm.scenes.put(record.scene, data, record.id)  # content-addressed: stored once, however many jobs use it
-    state = farm.jobs.create(record, farm.queue, idempotency_key)
+    state = farm.jobs.create(record, farm.queue, idempotency_key, user.max_running_jobs)  # held past the cap
     if state.record.id != record.id:  # the same key's other try created the job meanwhile
         response.status_code = status.HTTP_200_OK
     return JobPublic.from_state(state)
@@ -255,7 +252,8 @@ def resubmit_job(job: JobDep, farm: FarmDep) -> JobPublic:
         raise HTTPException(status.HTTP_410_GONE,
                             f"the scene of job {job.record.id} is no longer stored (a scene is kept while a job "
                             f"uses it and for {farm.scenes.grace_s:.0f} s after); submit it again with POST /jobs")
-    return JobPublic.from_state(farm.jobs.create(record, farm.queue))
+    owner = farm.users.get(record.owner) or {}  # the job's owner's cap holds it, whoever resubmits it
+    return JobPublic.from_state(farm.jobs.create(record, farm.queue, max_running_jobs=owner.get("max_running_jobs")))
 
 
 def _frame_progress(job, frame: int):

@@ -20,8 +20,9 @@ class UserCreate(BaseModel):
     name: str = Field(pattern=f"^{NAME.pattern}$", description="lower-case letters, digits, . _ -")
     role: Literal["admin", "submit", "view"] = Field(description="admin: everything; submit: its own jobs; "
                                                                  "view: reads everything, changes nothing")
-    max_running_jobs: Annotated[int | None, Field(ge=1, description="at most this many of its jobs queued or "
-                                                                    "running at once (429 beyond)")] = None
+    max_running_jobs: Annotated[int | None, Field(ge=1, description="at most this many of its jobs rendering "
+                                  "at once: one more is accepted and held (queued, none of its tiles queued) until one "
+                                  "ends, so one user cannot fill a lane ahead of the others")] = None
 
 
 class UserPublic(BaseModel):

@@ -1,6 +1,6 @@
 """Users and roles over HTTP (services/users.py, api/routes/users.py): per-user tokens, stored
 hashed; admin / submit / view; a submit user sees and acts on its own jobs only; a revoked token
-is refused; a user's cap on jobs at once."""
+is refused; a user's cap on jobs at once holds the ones past it."""
 
 from __future__ import annotations
 
@@ -45,15 +45,19 @@ def test_each_role_sees_and_does_what_it_may_and_a_revoked_token_is_refused(api,
 
     job = submit(api, alice).json()
     assert job["owner"] == "alice"
+    # One past her cap: accepted and held, none of its tiles queued (so bob's jobs are not behind it).
     capped = submit(api, alice)
-    assert capped.status_code == 429 and "1 jobs queued or running, its most" in capped.json()["detail"]
+    assert capped.status_code == 201 and capped.json()["status"] == "queued"
+    assert capped.json()["held"].startswith("held: user alice has 1 job rendering, its most at once")
+    assert redis.Redis.from_url(redis_url).xlen("pssfarm:tasks:normal") == job["tiles_total"]
+    assert api.post(f"/jobs/{capped.json()['id']}/cancel", headers=alice).json()["status"] == "cancelled"
     # bob, another submitter: alice's job does not exist for him.
     assert api.get("/jobs", headers=bob).json() == []
     assert api.get(f"/jobs/{job['id']}", headers=bob).status_code == 404
     assert api.post(f"/jobs/{job['id']}/cancel", headers=bob).status_code == 404
     assert api.get(f"/jobs/{job['id']}/frames/1/tiles", headers=bob).status_code == 404
     # carol, a viewer: sees every job, changes nothing.
-    assert [j["id"] for j in api.get("/jobs", headers=carol).json()] == [job["id"]]
+    assert job["id"] in [j["id"] for j in api.get("/jobs", headers=carol).json()]
     refused = api.post(f"/jobs/{job['id']}/cancel", headers=carol)
     assert refused.status_code == 403 and "role view" in refused.json()["detail"]
     assert submit(api, carol).status_code == 403

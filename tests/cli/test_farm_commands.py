@@ -167,6 +167,31 @@ def test_every_command_says_how_it_is_used_in_its_help():
         assert result.exit_code == 0 and "Example: " in result.output and "pssfarm " in result.output, command
 
 
+def test_a_users_job_past_its_cap_is_held_so_another_users_later_job_renders_first(farm_up):
+    """Fair share in one lane: gil (at most 1 job rendering) submits two, then hana one. Gil's
+    second is held (the CLI says so), hana's renders as soon as gil's first is done, and gil's
+    second starts once his first has ended, then renders to the end."""
+    from services.client import FarmClient
+
+    small = {"spp": 4, "resolution": [32, 18], "tile_size": 16}
+    with FarmClient(farm_up.url, farm_up.token) as admin:
+        gil_token, hana_token = (admin.add_user(name, "submit", cap)["token"] for name, cap in (("gil", 1), ("hana", None)))
+    with FarmClient(farm_up.url, gil_token) as gil, FarmClient(farm_up.url, hana_token) as hana:
+        first = gil.submit(DOOR, {"spp": 64, "resolution": [96, 54], "tile_size": 16})
+        second = gil.submit(DOOR, small)
+        theirs = hana.submit(DOOR, small)
+        assert second["held"].startswith("held: user gil has 1 job rendering") and theirs["held"] is None
+        shown = run(farm_up, "status", second["id"], token=gil_token)
+        assert "held       held: user gil has 1 job rendering" in shown.stdout, shown.stdout
+        deadline = time.monotonic() + 180
+        while (done := gil.job(second["id"]))["status"] != "done":
+            assert time.monotonic() < deadline and done["status"] in ("queued", "running"), done
+            time.sleep(0.3)
+        first, theirs = gil.job(first["id"]), hana.job(theirs["id"])
+    assert first["status"] == theirs["status"] == "done" and done["held"] is None
+    assert theirs["started_at"] < done["started_at"] and done["started_at"] >= first["finished_at"]
+
+
 def test_a_job_submitted_after_another_waits_for_it_and_renders_once_it_is_done(farm_up):
     """`--after`: the second job stays queued, none of its tiles rendered, until the first is done."""
     # (A first job of tens of seconds: the second is submitted while it still renders.)
@@ -257,7 +282,7 @@ def test_users_are_added_listed_and_revoked_and_a_submit_user_sees_its_own_jobs_
     assert added.returncode == 0 and "user dora (submit): token " in added.stdout, added.stderr
     token = added.stdout.split("token ")[1].split()[0]
     listed = run(farm_up, "users", "list")
-    assert listed.returncode == 0 and "dora" in listed.stdout and "at most 2 jobs at once" in listed.stdout
+    assert listed.returncode == 0 and "dora" in listed.stdout and "at most 2 jobs rendering at once" in listed.stdout
     assert token not in listed.stdout
     submitted = run(farm_up, "submit", DOOR, "--spp", "4", "--resolution", "32x18", "--tile-size", "16", token=token)
     assert submitted.returncode == 0, submitted.stderr

@@ -96,3 +96,134 @@ def test_jobs_that_ended_before_the_retention_are_forgotten_and_the_others_kept(
     assert {s.record.id for s in farm.jobs.list()} == {old_running.id, new_cancelled.id}
     assert farm.jobs.collect_ended(3600, now=now) == []
     assert farm.jobs.collect_ended(0, now=now + 1) == [new_cancelled.id]  # ended: kept no longer
+
+
+def _stream_jobs(farm) -> list[str]:
+    """The job of each task in the normal lane's stream, in queue order."""
+    from services import keys
+
+    return [fields["job"] for _, fields in farm.redis.xrange(keys.task_stream("normal", ""))]
+
+
+def _owned(owner: str, **kwargs):
+    record = make_record(**kwargs)
+    record.owner = owner
+    return record
+
+
+def test_a_users_jobs_past_its_cap_are_held_and_start_oldest_first_as_its_own_end(farm):
+    # Fair share in one lane: alice (cap 1) submits three jobs, then bob one. Only alice's first
+    # has tiles queued; bob's come right after them, not after all of alice's. As alice's jobs
+    # end, her held ones start in the order she submitted them.
+    first, second, third = (_owned("alice") for _ in range(3))
+    for record in (first, second, third):
+        farm.jobs.create(record, farm.queue, max_running_jobs=1)
+    bobs = _owned("bob")
+    farm.jobs.create(bobs, farm.queue)
+    assert _stream_jobs(farm) == [first.id] * 4 + [bobs.id] * 4  # four tiles a job
+    held = farm.jobs.get(third.id)
+    assert held.status == JobStatus.queued and held.held.startswith("held: user alice has 1 job rendering")
+    assert farm.jobs.get(first.id).held is None and farm.jobs.rendering_count("alice") == 1
+    assert farm.jobs.release_waiting(farm.queue) == {}  # her first still renders
+
+    farm.jobs.cancel(first.id)
+    assert farm.jobs.release_waiting(farm.queue) == {second.id: "queued"}
+    assert _stream_jobs(farm)[-4:] == [second.id] * 4 and farm.jobs.get(second.id).held is None
+    assert farm.jobs.get(third.id).held is not None
+    farm.redis.hset(f"pssfarm:job:{second.id}", "status", "done")
+    assert farm.jobs.release_waiting(farm.queue) == {third.id: "queued"}
+    assert farm.jobs.release_waiting(farm.queue) == {}
+
+
+def test_racing_releases_never_start_more_of_a_users_jobs_than_its_cap(farm):
+    # Seven of a user's jobs under a cap of 2, then both rendering ones end; six callers release
+    # at once (compositors, say): exactly two start, her oldest two held. Twenty rounds, as the
+    # race's window is narrow (without the watch on her admissions, some round starts three).
+    import threading
+
+    from services.farm import Farm
+
+    callers = [Farm.from_settings(farm.settings) for _ in range(6)]
+    for round_ in range(20):
+        owner = f"carol{round_}"
+        records = [_owned(owner) for _ in range(7)]
+        for record in records:
+            farm.jobs.create(record, farm.queue, max_running_jobs=2)
+        for record in records[:2]:
+            farm.jobs.cancel(record.id)
+        barrier, outcomes, errors = threading.Barrier(len(callers)), [], []
+
+        def release(caller):
+            barrier.wait()
+            try:
+                outcomes.append(caller.jobs.release_waiting(caller.queue))
+            except Exception as exc:  # noqa: BLE001 - the test fails on any
+                errors.append(exc)
+
+        threads = [threading.Thread(target=release, args=(caller,)) for caller in callers]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        assert not errors, f"round {round_}: {errors[0]!r}"
+        started = {job for outcome in outcomes for job in outcome}
+        assert started == {records[2].id, records[3].id}, f"round {round_}"
+        assert farm.jobs.rendering_count(owner) == 2
+        assert [farm.jobs.get(r.id).held is not None for r in records[4:]] == [True] * 3
+        for record in records[2:]:
+            farm.jobs.cancel(record.id)
+    for caller in callers:
+        caller.close()
+
+
+def test_a_job_after_another_is_held_for_its_cap_once_that_one_is_done(farm):
+    dave_rendering, dependency = _owned("dave"), _owned("erin")
+    farm.jobs.create(dave_rendering, farm.queue, max_running_jobs=1)
+    farm.jobs.create(dependency, farm.queue)
+    follower = _owned("dave")
+    follower.after = [dependency.id]
+    farm.jobs.create(follower, farm.queue, max_running_jobs=1)
+    waiting = farm.jobs.get(follower.id)
+    assert waiting.waiting_on == [dependency.id] and waiting.held is None  # its jobs first, then the cap
+    farm.redis.hset(f"pssfarm:job:{dependency.id}", "status", "done")
+    assert farm.jobs.release_waiting(farm.queue) == {}
+    held = farm.jobs.get(follower.id)
+    assert held.waiting_on == [] and held.held.startswith("held: user dave")
+    farm.jobs.cancel(dave_rendering.id)
+    assert farm.jobs.release_waiting(farm.queue) == {follower.id: "queued"}
+    assert farm.jobs.get(follower.id).held is None
+
+
+def test_an_admission_between_a_release_reading_the_count_and_acting_on_it_wins(farm):
+    # The race above, made to happen: right after the release has counted frank's rendering jobs
+    # (0 of his 1), another submit of his is admitted. The release must then not start his held
+    # job too: it watches his admissions, so its MULTI fails and the job stays held.
+    from services.jobs import JobStore
+
+    class CountThenAdmit(JobStore):
+        """A job store whose every count is followed, before it is acted on, by ``admit``."""
+
+        admit = None
+
+        def rendering_count(self, owner):
+            count = super().rendering_count(owner)
+            if self.admit is not None:
+                admit, self.admit = self.admit, None
+                admit()
+            return count
+
+    rendering, held, late = (_owned("frank") for _ in range(3))
+    for record in (rendering, held):
+        farm.jobs.create(record, farm.queue, max_running_jobs=1)
+    farm.jobs.cancel(rendering.id)
+    store = CountThenAdmit(farm.redis)
+    store.admit = lambda: farm.jobs.create(late, farm.queue, max_running_jobs=1)
+    assert store.release_waiting(farm.queue) == {}
+    assert farm.jobs.get(late.id).held is None and farm.jobs.get(held.id).held is not None
+    assert farm.jobs.rendering_count("frank") == 1
+    # The same for a submit: one admitted in between makes the second wait.
+    farm.jobs.cancel(late.id)
+    store.admit = lambda: farm.jobs.release_waiting(farm.queue)  # admits the held one
+    newest = _owned("frank")
+    assert store.create(newest, farm.queue, max_running_jobs=1).held is not None
+    assert farm.jobs.rendering_count("frank") == 1
