@@ -14,6 +14,7 @@ from fastapi.responses import JSONResponse
 
 from api.routes import health, jobs, metrics, monitor, users, workers
 from api.routes.health import REDIS_RETRY_AFTER_S
+from api.schemas import JobCreate
 from api.status_cache import StatusCache
 from api.upload_limits import UploadLimits
 from services.farm import Farm
@@ -63,4 +64,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(metrics.router)
     app.include_router(monitor.router)
     app.mount("/monitor", monitor.static_files, name="monitor")
+    _document_job_spec(app)
     return app
+
+
+def _document_job_spec(app: FastAPI) -> None:
+    """Put JobCreate (the JSON in ``POST /jobs``'s ``spec`` form field) among the OpenAPI page's
+    schemas: FastAPI sees only a string there, so its fields, descriptions and examples would be
+    missing from the docs otherwise."""
+    make_openapi = app.openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = make_openapi()
+            job_create = JobCreate.model_json_schema(ref_template="#/components/schemas/{model}")
+            for name, definition in job_create.pop("$defs", {}).items():
+                schema["components"]["schemas"].setdefault(name, definition)
+            schema["components"]["schemas"]["JobCreate"] = job_create
+        return app.openapi_schema
+
+    app.openapi = openapi

@@ -33,10 +33,12 @@ class NotifySpec(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"url": "https://pipeline.example.com/hooks/render", "events": ["done", "failed"]}]})
 
-    url: str = Field(max_length=2000, description="an http:// or https:// URL")
+    url: str = Field(max_length=2000, description="an http:// or https:// URL",
+                     examples=["https://pipeline.example.com/hooks/render"])
     events: list[Literal["done", "failed", "cancelled", "frame_done"]] = Field(
         default_factory=lambda: ["done", "failed", "cancelled"], min_length=1,
-        description="which to send: the job done, failed or cancelled, and (optionally) each frame done")
+        description="which to send: the job done, failed or cancelled, and (optionally) each frame done",
+        examples=[["done", "failed", "frame_done"]])
 
     @field_validator("url")
     @classmethod
@@ -154,19 +156,29 @@ class JobPublic(BaseModel):
     name: str | None
     status: JobStatus
     error: str | None = Field(None, description="why the job failed")
-    after: list[str] = Field(default_factory=list, description="the jobs it runs after")
-    owner: str = Field("admin", description="the user who submitted it (admin: the farm's own token)")
-    requires: list[str] = Field(default_factory=list, description="the worker tags its tiles need")
+    after: list[str] = Field(default_factory=list, description="the jobs it runs after",
+                             examples=[["6f1c2a9e3b7d4c50"]])
+    owner: str = Field("admin", description="the user who submitted it (admin: the farm's own token)",
+                       examples=["alice"])
+    requires: list[str] = Field(default_factory=list, description="the worker tags its tiles need",
+                                examples=[["gpu"]])
     waiting_for_worker: str | None = Field(None, description="set while the job is active and no live worker "
                                            "has the tags it requires", examples=["waiting for a worker tagged gpu"])
     blocklist: list[str] = Field(default_factory=list, description="workers that stopped taking its tiles "
-                                 "after failing them worker_blocklist_after times in a row")
-    notify: NotifySpec | None = None
+                                 "after failing them worker_blocklist_after times in a row",
+                                 examples=[["render-07"]])
+    notify: NotifySpec | None = Field(None, description="where the farm POSTs the job's events (as submitted)",
+                                      examples=[{"url": "https://pipeline.example.com/hooks/render",
+                                                 "events": ["done", "failed"]}])
     notifications: list[dict] = Field(default_factory=list, description=(
         "each notification delivery: event, frame, url, status (pending, delivered, failed), attempts, "
-        "last_error, delivered_at, id (the X-Pssfarm-Delivery header)"))
+        "last_error, delivered_at, id (the X-Pssfarm-Delivery header)"), examples=[[
+            {"event": "done", "frame": None, "url": "https://pipeline.example.com/hooks/render",
+             "status": "delivered", "attempts": 3, "last_error": None, "delivered_at": 1798110000.5,
+             "id": "0c9d6b0e2f4a4e1b"}]])
     waiting_on: list[str] = Field(default_factory=list, description="those of them not done yet: while any "
-                                  "is, the job stays queued and none of its tiles is rendered")
+                                  "is, the job stays queued and none of its tiles is rendered",
+                                  examples=[["6f1c2a9e3b7d4c50"]])
     held: str | None = Field(None, description="set while the job is held for its owner's cap "
                              "(max_running_jobs): it stays queued, none of its tiles queued, and starts when one "
                              "of the owner's rendering jobs ends, the owner's oldest held job first", examples=[
@@ -254,6 +266,7 @@ class WorkerPublic(BaseModel):
     frame: int | None = None
     tile: int | None = None
     tile_started_at: float | None = None
-    tags: list[str] = Field(default_factory=list, description="its tags (pssfarm worker --tags)")
+    tags: list[str] = Field(default_factory=list, description="its tags (pssfarm worker --tags)",
+                            examples=[["gpu", "highmem"]])
     samples_done: int = Field(0, description="samples of the tiles it rendered that were accepted")
     render_seconds: float = Field(0.0, description="seconds those tiles took")

@@ -91,7 +91,11 @@ def create_job(
     user: UserDep,
     response: Response,
     scene: Annotated[UploadFile, File(description="the scene: a Mitsuba .xml, or a .zip of it with its files")],
-    spec: Annotated[str, Form(description="JSON: a JobCreate, e.g. {\"frames\": \"1-24\", \"spp\": 64}")] = "{}",
+    spec: Annotated[str, Form(
+        description="JSON: a JobCreate (its schema: components/schemas/JobCreate), e.g. "
+                    "{\"frames\": \"1-24\", \"spp\": 64}",
+        json_schema_extra={"contentMediaType": "application/json",
+                           "contentSchema": {"$ref": "#/components/schemas/JobCreate"}})] = "{}",
     idempotency_key: Annotated[str | None, Header(
         alias="Idempotency-Key", min_length=8, max_length=128, pattern=r"^[A-Za-z0-9_.:-]+$",
         description="a key of the client's (e.g. a UUID), the same for every retry of one submission: "

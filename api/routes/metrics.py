@@ -89,6 +89,8 @@ class FarmCollector:
 
 @router.get("/metrics", response_class=Response)
 def metrics(farm: FarmDep, request: Request) -> Response:
+    """The farm's metrics in Prometheus' text format (jobs by status, tasks waiting per lane, tiles
+    done, failed and taken over, tile render times, workers): scrape it with the bearer token."""
     registry = getattr(request.app.state, "metrics_registry", None)
     if registry is None:
         registry = request.app.state.metrics_registry = CollectorRegistry(auto_describe=False)

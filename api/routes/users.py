@@ -17,23 +17,34 @@ class UserCreate(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"name": "alice", "role": "submit", "max_running_jobs": 4}]})
 
-    name: str = Field(pattern=f"^{NAME.pattern}$", description="lower-case letters, digits, . _ -")
+    name: str = Field(pattern=f"^{NAME.pattern}$", description="lower-case letters, digits, . _ -",
+                      examples=["alice"])
     role: Literal["admin", "submit", "view"] = Field(description="admin: everything; submit: its own jobs; "
-                                                                 "view: reads everything, changes nothing")
+                                                                 "view: reads everything, changes nothing",
+                                                     examples=["submit"])
     max_running_jobs: Annotated[int | None, Field(ge=1, description="at most this many of its jobs rendering "
                                   "at once: one more is accepted and held (queued, none of its tiles queued) until one "
-                                  "ends, so one user cannot fill a lane ahead of the others")] = None
+                                  "ends, so one user cannot fill a lane ahead of the others", examples=[4])] = None
 
 
 class UserPublic(BaseModel):
-    name: str
-    role: str
-    created_at: float
-    max_running_jobs: int | None = None
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"name": "alice", "role": "submit", "created_at": 1798110000.0, "max_running_jobs": 4}]})
+
+    name: str = Field(description="the user's name", examples=["alice"])
+    role: str = Field(description="admin, submit or view", examples=["submit"])
+    created_at: float = Field(description="when it was made (Unix time)", examples=[1798110000.0])
+    max_running_jobs: int | None = Field(None, description="its cap on jobs rendering at once (none: no cap)",
+                                         examples=[4])
 
 
 class UserCreated(UserPublic):
-    token: str = Field(description="its bearer token: shown this once (the farm keeps only its SHA-256)")
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"name": "alice", "role": "submit", "created_at": 1798110000.0, "max_running_jobs": 4,
+         "token": "Zk3v9QmR2xT8bLwN5cYpH1sJ7dFgA0eU4iOqKzXtW6E"}]})
+
+    token: str = Field(description="its bearer token: shown this once (the farm keeps only its SHA-256)",
+                       examples=["Zk3v9QmR2xT8bLwN5cYpH1sJ7dFgA0eU4iOqKzXtW6E"])
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=UserCreated)
