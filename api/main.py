@@ -6,6 +6,7 @@ every route but ``/healthz``, the monitor's page and the docs themselves needs t
 
 from __future__ import annotations
 
+import logging
 from contextlib import asynccontextmanager
 
 import redis
@@ -18,8 +19,11 @@ from api.schemas import JobCreate
 from api.status_cache import StatusCache
 from api.upload_limits import UploadLimits
 from services.farm import Farm
-from services.outages import redis_outage
+from services.outages import redis_outage, unless_redis_full
 from services.settings import Settings, get_settings
+
+
+log = logging.getLogger("pssfarm.api")
 
 
 class MissingToken(RuntimeError):
@@ -37,7 +41,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         # (app.state.farm, the one every route uses, not this function's: a test may replace it.)
-        app.state.farm.queue.ensure_groups()  # fails early, with Redis's error, when Redis is unreachable
+        # Fails early, with Redis's error, when Redis is unreachable; starts when it is only full.
+        unless_redis_full(app.state.farm.queue.ensure_groups, log)
         yield
         app.state.farm.close()
 

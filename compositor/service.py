@@ -25,7 +25,7 @@ from compositor.assembly import assemble_frame, write_frame
 from services.farm import Farm, job_dir
 from services.jobs import JobRecord, JobStatus, lua
 from services.notify import Notifier
-from services.outages import REDIS_OUTAGES, disk_full, redis_outage
+from services.outages import REDIS_OUTAGES, disk_full, redis_outage, unless_redis_full
 from services.queue import ensure_group
 from services.tile_result import TileResult
 
@@ -66,7 +66,7 @@ class Compositor:
         self._done = farm.redis.register_script(_FRAME_DONE)
         self._cursor = "0-0"
         self.idle_timeout_ms = int(farm.settings.task_idle_timeout_s * 1000)
-        ensure_group(farm.redis, keys.FRAME_STREAM, keys.COMPOSITOR_GROUP)
+        unless_redis_full(lambda: ensure_group(farm.redis, keys.FRAME_STREAM, keys.COMPOSITOR_GROUP), log)
 
     def run(self, stop: threading.Event, block_ms: int = 1000) -> None:
         log.info("compositor %s waiting for frames", self.name)
@@ -92,7 +92,8 @@ class Compositor:
                 if "NOGROUP" not in str(exc):
                     raise
                 log.warning("frame stream missing (%s); creating it again", exc)
-                ensure_group(self.farm.redis, keys.FRAME_STREAM, keys.COMPOSITOR_GROUP)
+                unless_redis_full(lambda: ensure_group(self.farm.redis, keys.FRAME_STREAM, keys.COMPOSITOR_GROUP), log)
+                stop.wait(0.5)
 
     def sweep_jobs(self) -> list[str]:
         """Forget the jobs that ended more than ``job_retention_s`` ago (JobStore.collect_ended)."""

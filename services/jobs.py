@@ -355,9 +355,9 @@ class JobStore:
     @staticmethod
     def _queue_tiles(pipe, record: JobRecord, queue) -> None:
         """Add the job's tasks to ``pipe``; its pool's streams are made first, at once (idempotent:
-        a plain call on the queue's client, not in the pipe's MULTI)."""
-        if record.requires:
-            queue.ensure_groups(keys.pool_of(record.requires))
+        a plain call on the queue's client, not in the pipe's MULTI; the lanes' own streams too,
+        which a farm started against a full Redis may not have made yet)."""
+        queue.ensure_groups(keys.pool_of(record.requires))
         for frame in record.frames:
             tiles = record.tiles(frame)
             for tile in tiles:

@@ -8,7 +8,9 @@ and writes it later, the API answers 503 (Redis) or 507 (its data folder) and st
 from __future__ import annotations
 
 import errno
+import logging
 import os
+from typing import Callable
 
 import redis
 
@@ -21,6 +23,17 @@ def redis_outage(exc: BaseException) -> str:
     if isinstance(exc, redis.exceptions.OutOfMemoryError):
         return "the farm's Redis is full (its maxmemory is reached: it refuses writes)"
     return f"the farm's Redis is unreachable ({exc})"
+
+
+def unless_redis_full(make_streams: Callable[[], object], log: logging.Logger) -> None:
+    """Make a process's streams as it starts (``make_streams``); with Redis full and them not
+    made yet, say so and start all the same rather than not at all. They are made once there is
+    room: by the first submit (JobStore.create makes its job's streams) or by a worker or
+    compositor that meets NOGROUP."""
+    try:
+        make_streams()
+    except redis.exceptions.OutOfMemoryError as exc:
+        log.warning("%s; its streams are made once there is room", redis_outage(exc))
 
 
 #: The errors of a write that found no space.

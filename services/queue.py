@@ -366,7 +366,7 @@ class TaskQueue:
     def ensure_groups(self, pool: str = "") -> None:
         """Create the streams of ``pool`` (and register it) and the workers' consumer group once
         (idempotent)."""
-        if pool:
+        if pool and not self.r.sismember(keys.POOLS, pool):  # (a read first: Redis may be full)
             self.r.sadd(keys.POOLS, pool)
         for lane in LANES:
             ensure_group(self.r, keys.task_stream(lane, pool), keys.WORKER_GROUP)
@@ -498,6 +498,15 @@ class TaskQueue:
 
 
 def ensure_group(client: redis.Redis, stream: str, group: str) -> None:
+    """Make ``group`` on ``stream`` (and the stream) unless it is there. Looked up first with
+    XINFO GROUPS, a read: a Redis at its maxmemory refuses XGROUP CREATE even for a group that
+    exists, and every process of the farm calls this as it starts."""
+    try:
+        if any(g["name"] in (group, group.encode()) for g in client.xinfo_groups(stream)):
+            return
+    except redis.ResponseError as exc:  # no such stream yet
+        if "no such key" not in str(exc).lower():
+            raise
     try:
         client.xgroup_create(stream, group, id="0", mkstream=True)
     except redis.ResponseError as exc:

@@ -163,3 +163,41 @@ def test_a_frame_a_full_disk_cannot_take_waits_with_its_tiles_and_is_written_onc
         assert not farm.redis_bin.exists(keys.tile_result(record.id, 1, 0))
     finally:
         farm.close()
+
+
+def test_the_api_a_compositor_and_a_worker_start_against_a_full_redis_and_go_on_once_there_is_room(
+        capped_redis, make_settings):
+    # A Redis at its maxmemory refuses XGROUP CREATE even for a group that exists (a "denyoom"
+    # command is refused before it runs), and every process of the farm makes its groups as it
+    # starts: restarted against a full Redis, each used to die at start.
+    settings = make_settings(capped_redis)
+    farm = Farm.from_settings(settings)
+    auth = {"Authorization": f"Bearer {settings.api_token}"}
+    try:
+        farm.queue.ensure_groups()
+        Compositor(farm)  # a farm that ran before: its streams and groups exist
+        record = make_record(size=(16, 16))
+        farm.jobs.create(record, farm.queue)
+        junk_keys = fill(farm.redis_bin)
+        with ApiServer(settings) as api:
+            assert httpx.get(f"{api.url}/jobs/{record.id}", headers=auth).json()["tiles_total"] == 1
+            assert submit(api.url, settings.api_token).status_code == 503
+        Compositor(farm)
+        farm.queue.ensure_groups()  # what a worker does as it starts
+        farm.redis_bin.delete(*[f"junk:{i}" for i in range(junk_keys)])
+        assert take(farm.queue, "w1")[0].job_id == record.id  # the job accepted before is all there
+
+        # A Redis full before the farm ever made its streams (another tenant filled it): the
+        # processes start all the same (they say why in their logs), and the first submit once
+        # there is room makes the streams its tiles go into.
+        farm.redis.delete(*(keys.task_stream(lane, "") for lane in ("high", "normal", "low")), keys.FRAME_STREAM)
+        junk_keys = fill(farm.redis_bin)
+        with ApiServer(settings) as api:
+            Compositor(farm)
+            assert submit(api.url, settings.api_token).status_code == 503
+            farm.redis_bin.delete(*[f"junk:{i}" for i in range(junk_keys)])
+            made = submit(api.url, settings.api_token)
+            assert made.status_code == 201, made.text
+        assert take(farm.queue, "w2")[0].job_id == made.json()["id"]
+    finally:
+        farm.close()

@@ -38,7 +38,7 @@ from services import keys
 from services.farm import Farm
 from services.jobs import FrameStatus, JobRecord
 from services.logs import tile_fields
-from services.outages import REDIS_OUTAGES, redis_outage
+from services.outages import REDIS_OUTAGES, redis_outage, unless_redis_full
 from services.queue import ClaimOutcome, HeartbeatOutcome, SubmitOutcome, Task
 from services.render_spec import reuse_key_frame
 from services.tile_result import TileResult
@@ -102,7 +102,7 @@ class FarmWorker:
 
         settings = self.farm.settings
         init_mitsuba(settings.variant, self.threads)  # fails here, with what to install, not mid-job
-        self.queue.ensure_groups()
+        unless_redis_full(self.queue.ensure_groups, log)
         beat = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
         beat.start()
         log.info("worker %s ready (%s, %s threads)", self.name, settings.variant, self.threads or "all")
@@ -122,7 +122,8 @@ class FarmWorker:
                         raise
                     # The streams were deleted (Redis flushed or restarted without its data): recreate them.
                     log.warning("task streams missing (%s); creating them again", exc)
-                    self.queue.ensure_groups()
+                    unless_redis_full(self.queue.ensure_groups, log)
+                    self.stop.wait(0.5)
         finally:
             self._beat_stop.set()
             beat.join(timeout=10)
