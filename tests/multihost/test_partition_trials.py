@@ -25,11 +25,15 @@ WHY_NOT = unavailable()
 pytestmark = pytest.mark.skipif(WHY_NOT is not None, reason=f"partition trials skipped: {WHY_NOT}")
 
 VICTIMS = ["w1", "w2", "comp", "api", "redis"]
+TRIALS = int(os.environ.get("PSSFARM_PARTITION_TRIALS", "20"))
+LONGEST_CUT_S = float(os.environ.get("PSSFARM_PARTITION_MAX_S", "90"))
 
 
+# (pyproject's 600 s per test would end 20 trials of up to 90 s each halfway: a trial is its cut
+# plus at most 300 s for its job to end, and the lab's start and the undisturbed run come first.)
+@pytest.mark.timeout(TRIALS * (LONGEST_CUT_S + 300) + 600)
 def test_random_partitions_leave_every_frame_done_with_identical_pixels(tmp_path):
-    trials = int(os.environ.get("PSSFARM_PARTITION_TRIALS", "20"))
-    longest_cut = float(os.environ.get("PSSFARM_PARTITION_MAX_S", "90"))
+    trials, longest_cut = TRIALS, LONGEST_CUT_S
     rng = random.Random(int(os.environ.get("PSSFARM_PARTITION_SEED", "0")))
     farm = LabFarm(tmp_path, workers=2).start()
     try:

@@ -135,8 +135,12 @@ def grew(samples: list[dict], role: str) -> tuple[float, float]:
     return first, last
 
 
+SOAK_S = float(os.environ.get("PSSFARM_SOAK_S", "3600"))
+
+
+@pytest.mark.timeout(SOAK_S + 1800)  # (not pyproject's 600 s: the soak's length, then its jobs' ends and checks)
 def test_the_farm_soaks_without_losing_a_frame_or_growing(tmp_path):
-    length_s = float(os.environ.get("PSSFARM_SOAK_S", "3600"))
+    length_s = SOAK_S
     rng = random.Random(int(os.environ.get("PSSFARM_SOAK_SEED", "0")))
     farm = LabFarm(tmp_path, workers=2, env={"PSSFARM_JOB_RETENTION_S": str(RETENTION_S),
                                              "PSSFARM_SCENE_GC_INTERVAL_S": "20"}).start()
