@@ -142,8 +142,9 @@ SOAK_S = float(os.environ.get("PSSFARM_SOAK_S", "3600"))
 def test_the_farm_soaks_without_losing_a_frame_or_growing(tmp_path):
     length_s = SOAK_S
     rng = random.Random(int(os.environ.get("PSSFARM_SOAK_SEED", "0")))
-    farm = LabFarm(tmp_path, workers=2, env={"PSSFARM_JOB_RETENTION_S": str(RETENTION_S),
-                                             "PSSFARM_SCENE_GC_INTERVAL_S": "20"}).start()
+    # Lab 1 (10.251.78.0/24): its own namespaces, so `make partitions` (lab 0) may run beside it.
+    farm = LabFarm(tmp_path, workers=2, lab_index=1, env={"PSSFARM_JOB_RETENTION_S": str(RETENTION_S),
+                                                          "PSSFARM_SCENE_GC_INTERVAL_S": "20"}).start()
     soak = Soak(farm, rng)
     try:
         for kind in KINDS:  # the undisturbed renders, one kind at a time
