@@ -90,3 +90,68 @@ def test_a_collecting_wavefront_never_replays_a_render_recording_of_its_size():
     for mine, theirs in zip(got.world_records[:2], want.world_records[:2]):
         assert mine.tobytes() == theirs.tobytes()
     assert got.rgb.tobytes() == want.rgb.tobytes()
+
+
+ORTHOGRAPHIC = """<scene version="3.0.0">
+    <sensor type="orthographic">
+        <float name="near_clip" value="0.5"/><float name="far_clip" value="50"/>
+        <transform name="to_world"><lookat origin="1, 2, 5" target="0, 0, 0" up="0, 1, 0"/>
+            <scale value="1.5"/></transform>
+        <film type="hdrfilm"><integer name="width" value="32"/><integer name="height" value="16"/>
+            <rfilter type="box"/>CROP</film>
+    </sensor>
+    <shape type="sphere"><float name="radius" value="0.8"/><bsdf type="diffuse"/></shape>
+    <shape type="rectangle"><transform name="to_world"><scale value="4"/><translate z="-1"/></transform>
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.2, 0.5, 0.3"/></bsdf></shape>
+    <emitter type="constant"/>
+</scene>
+"""
+CROP = """<integer name="crop_offset_x" value="5"/><integer name="crop_offset_y" value="3"/>
+          <integer name="crop_width" value="20"/><integer name="crop_height" value="10"/>"""
+
+
+@pytest.mark.parametrize("crop", ["", CROP], ids=["full film", "crop window"])
+def test_an_orthographic_cameras_rays_are_made_as_its_own_sample_ray_makes_them(crop):
+    import mitsuba as mi
+    import numpy as np
+
+    from worker.engine.camera_rays import camera_ray
+
+    FrameRenderer(CORNELL, SPEC)  # (sets the variant)
+    sensor = mi.load_string(ORTHOGRAPHIC.replace("CROP", crop)).sensors()[0]
+    rng = np.random.default_rng(7)
+    film_pos = mi.Point2f(rng.random(4096), rng.random(4096))
+    time = mi.Float(0.25)
+    own, own_weight = sensor.sample_ray(time, 0.0, film_pos, mi.Point2f(0.5))
+    made, made_weight = camera_ray(sensor, time, film_pos, mi.Point2f(0.5))
+    np.testing.assert_allclose(np.array(made.o), np.array(own.o), atol=1e-5)
+    np.testing.assert_allclose(np.array(made.d), np.array(own.d), atol=1e-6)
+    np.testing.assert_allclose(np.array(made.maxt), np.array(own.maxt), rtol=1e-6)
+    np.testing.assert_array_equal(np.array(made.time), np.array(own.time))
+    np.testing.assert_array_equal(np.array(made_weight), np.array(own_weight))
+
+
+def test_an_orthographic_scene_records_and_renders_what_mitsuba_renders(tmp_path, caplog):
+    # Mitsuba 3.9's orthographic camera reads a transform its traverse does not list: recorded
+    # through its own sample_ray, every tile fell back to the unfrozen trace (RELIABILITY.md).
+    import mitsuba as mi
+    import numpy as np
+
+    from services.render_spec import split_tiles
+
+    scene = tmp_path / "orthographic.xml"
+    scene.write_text(ORTHOGRAPHIC.replace("CROP", ""))
+    spec = RenderSpec(spp=64, tile_size=16, guiding=GuidingSpec(preset="farm"))
+    renderer = FrameRenderer(scene, spec)
+    image = np.zeros((16, 32, 3))
+    for tile in split_tiles(32, 16, 16):
+        with caplog.at_level(logging.WARNING, logger="pssfarm.worker"):
+            result = renderer.render_tile(tile, ("ortho", 0))
+        assert result.timings["kernel_unrecorded"] is False
+        image[tile.y0:tile.y0 + tile.height, tile.x0:tile.x0 + tile.width] = result.rgb
+    assert "frozen recording failed" not in caplog.text
+    reference = np.array(mi.render(mi.load_file(str(scene)), spp=1024, integrator=mi.load_dict({"type": "path"})))[..., :3]
+    # The sphere, the ground and the sky where Mitsuba has them: the mean of each row and of each
+    # column within 5% (64 spp against 1024; a mirrored or shifted camera is off by far more).
+    np.testing.assert_allclose(image.mean(axis=(1, 2)), reference.mean(axis=(1, 2)), rtol=0.05)
+    np.testing.assert_allclose(image.mean(axis=(0, 2)), reference.mean(axis=(0, 2)), rtol=0.05)

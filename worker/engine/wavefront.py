@@ -26,6 +26,7 @@ import mitsuba as mi
 import numpy as np
 
 from worker.engine import live_scenes
+from worker.engine.camera_rays import camera_ray
 
 
 @dataclass
@@ -105,7 +106,7 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
     time_sample = mi.Float(sensor.shutter_open())
     if sensor.shutter_open_time() > 0:
         time_sample += sampler.next_1d() * sensor.shutter_open_time()
-    ray, ray_weight = sensor.sample_ray(time_sample, 0.0, film_pos, aperture)
+    ray, ray_weight = camera_ray(sensor, time_sample, film_pos, aperture)  # (recordable for every sensor)
 
     # ----------------- The integrator -----------------
     if hasattr(integrator, "sample_guided"):
