@@ -110,20 +110,29 @@ CROP = """<integer name="crop_offset_x" value="5"/><integer name="crop_offset_y"
           <integer name="crop_width" value="20"/><integer name="crop_height" value="10"/>"""
 
 
+THIN_LENS = ORTHOGRAPHIC.replace('<sensor type="orthographic">', """<sensor type="thinlens">
+        <float name="aperture_radius" value="0.2"/><float name="focus_distance" value="4"/>
+        <float name="fov" value="35"/><string name="fov_axis" value="FOV_AXIS"/>""").replace(
+    '<scale value="1.5"/>', "")  # (a thin lens allows no scale in its to_world)
+
+
+@pytest.mark.parametrize("camera", [ORTHOGRAPHIC] + [THIN_LENS.replace("FOV_AXIS", a) for a in ("x", "y", "smaller")],
+                         ids=["orthographic", "thinlens fov x", "thinlens fov y", "thinlens fov smaller"])
 @pytest.mark.parametrize("crop", ["", CROP], ids=["full film", "crop window"])
-def test_an_orthographic_cameras_rays_are_made_as_its_own_sample_ray_makes_them(crop):
+def test_the_rays_the_farm_makes_for_a_camera_are_its_own_sample_rays(camera, crop):
     import mitsuba as mi
     import numpy as np
 
-    from worker.engine.camera_rays import camera_ray
+    from worker.engine.camera_rays import camera_inputs, camera_ray
 
     FrameRenderer(CORNELL, SPEC)  # (sets the variant)
-    sensor = mi.load_string(ORTHOGRAPHIC.replace("CROP", crop)).sensors()[0]
+    sensor = mi.load_string(camera.replace("CROP", crop)).sensors()[0]
     rng = np.random.default_rng(7)
     film_pos = mi.Point2f(rng.random(4096), rng.random(4096))
+    aperture = mi.Point2f(rng.random(4096), rng.random(4096))
     time = mi.Float(0.25)
-    own, own_weight = sensor.sample_ray(time, 0.0, film_pos, mi.Point2f(0.5))
-    made, made_weight = camera_ray(sensor, time, film_pos, mi.Point2f(0.5))
+    own, own_weight = sensor.sample_ray(time, 0.0, film_pos, aperture)
+    made, made_weight = camera_ray(sensor, time, film_pos, aperture, camera_inputs(sensor))
     np.testing.assert_allclose(np.array(made.o), np.array(own.o), atol=1e-5)
     np.testing.assert_allclose(np.array(made.d), np.array(own.d), atol=1e-6)
     np.testing.assert_allclose(np.array(made.maxt), np.array(own.maxt), rtol=1e-6)
@@ -131,16 +140,18 @@ def test_an_orthographic_cameras_rays_are_made_as_its_own_sample_ray_makes_them(
     np.testing.assert_array_equal(np.array(made_weight), np.array(own_weight))
 
 
-def test_an_orthographic_scene_records_and_renders_what_mitsuba_renders(tmp_path, caplog):
-    # Mitsuba 3.9's orthographic camera reads a transform its traverse does not list: recorded
-    # through its own sample_ray, every tile fell back to the unfrozen trace (RELIABILITY.md).
+@pytest.mark.parametrize("camera", [ORTHOGRAPHIC, THIN_LENS.replace("FOV_AXIS", "x")], ids=["orthographic", "thinlens"])
+def test_a_scene_seen_by_an_orthographic_or_thin_lens_camera_records_and_renders_what_mitsuba_renders(
+        camera, tmp_path, caplog):
+    # Mitsuba 3.9's orthographic and thin-lens cameras read a transform their traverse does not
+    # list: recorded through their own sample_ray, every tile fell back to the unfrozen trace.
     import mitsuba as mi
     import numpy as np
 
     from services.render_spec import split_tiles
 
-    scene = tmp_path / "orthographic.xml"
-    scene.write_text(ORTHOGRAPHIC.replace("CROP", ""))
+    scene = tmp_path / "camera.xml"
+    scene.write_text(camera.replace("CROP", ""))
     spec = RenderSpec(spp=64, tile_size=16, guiding=GuidingSpec(preset="farm"))
     renderer = FrameRenderer(scene, spec)
     image = np.zeros((16, 32, 3))
@@ -155,3 +166,32 @@ def test_an_orthographic_scene_records_and_renders_what_mitsuba_renders(tmp_path
     # column within 5% (64 spp against 1024; a mirrored or shifted camera is off by far more).
     np.testing.assert_allclose(image.mean(axis=(1, 2)), reference.mean(axis=(1, 2)), rtol=0.05)
     np.testing.assert_allclose(image.mean(axis=(0, 2)), reference.mean(axis=(0, 2)), rtol=0.05)
+
+
+@pytest.mark.parametrize("shape", ["rectangle", "cube"], ids=["rectangle", "mesh"])
+def test_a_scene_lit_by_a_textured_area_light_records_with_the_unfrozen_bits(shape, tmp_path, caplog):
+    # Mitsuba builds a textured emitter's sampling distribution on its first sampling call: made
+    # inside the recording, it made every tile fall back (worker/engine/lazy_emitters.py).
+    import mitsuba as mi
+    import numpy as np
+
+    FrameRenderer(CORNELL, SPEC)  # (sets the variant)
+    texture = np.random.default_rng(3).random((16, 16, 3)).astype(np.float32) * 4
+    mi.Bitmap(texture).write(str(tmp_path / "lamp.exr"))
+    scene = tmp_path / "lamp.xml"
+    scene.write_text(f"""<scene version="3.0.0">
+        <sensor type="perspective"><transform name="to_world"><lookat origin="1, 2, 5" target="0, 0, 0" up="0, 1, 0"/>
+            </transform><film type="hdrfilm"><integer name="width" value="32"/><integer name="height" value="32"/></film>
+        </sensor>
+        <shape type="{shape}"><transform name="to_world"><scale value="0.5"/><translate y="1.5"/></transform>
+            <emitter type="area"><texture type="bitmap" name="radiance"><string name="filename" value="lamp.exr"/>
+            </texture></emitter></shape>
+        <shape type="sphere"><float name="radius" value="0.6"/><bsdf type="roughplastic"/></shape>
+        <shape type="rectangle"><transform name="to_world"><scale value="4"/><rotate x="1" angle="-90"/>
+            <translate y="-0.6"/></transform><bsdf type="diffuse"/></shape>
+    </scene>""")
+    recorded = render_recorded(FrameRenderer(scene, SPEC), caplog)
+    assert recorded["samples"] > 0
+    frozen = FrameRenderer(scene, SPEC).render_tile(TILE, ("lamp", 0))
+    unfrozen = FrameRenderer(scene, SPEC, freeze=False).render_tile(TILE, ("lamp", 0))
+    assert frozen.rgb.tobytes() == unfrozen.rgb.tobytes() and frozen.rgb.mean() > 0

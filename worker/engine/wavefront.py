@@ -26,7 +26,8 @@ import mitsuba as mi
 import numpy as np
 
 from worker.engine import live_scenes
-from worker.engine.camera_rays import camera_ray
+from worker.engine.camera_rays import camera_inputs, camera_ray
+from worker.engine.lazy_emitters import build_emitter_sampling
 
 
 @dataclass
@@ -84,13 +85,16 @@ def _jit_uint(values: np.ndarray, keep_alive: list) -> mi.UInt32:
 
 
 def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0, y0, inv_width, inv_height,
-                guided_u, guided_w, world=None, collect_world: bool = False, other_scenes_objects: tuple = ()):
+                guided_u, guided_w, world=None, collect_world: bool = False, other_scenes_objects: tuple = (),
+                camera=None):
     """The traced part of a wavefront: camera rays, then the integrator; returns its outputs.
 
     Everything that changes from tile to tile is a Dr.Jit value (opaque), except ``n``,
     the wavefront size, which the sampler needs as a Python int. ``other_scenes_objects`` is
     not used here: it is an input so that a frozen recording reaches every BSDF the traced
     virtual calls dispatch over, also other loaded scenes' unreferenced ones (``worker.engine.live_scenes``).
+    ``camera``: what the camera's ray needs that the recording cannot reach through the sensor
+    (``worker.engine.camera_rays.camera_inputs``).
     """
     sampler.seed(seed, n)
 
@@ -106,7 +110,7 @@ def _trace_body(scene, sensor, integrator, sampler, n: int, seed, spp, width, x0
     time_sample = mi.Float(sensor.shutter_open())
     if sensor.shutter_open_time() > 0:
         time_sample += sampler.next_1d() * sensor.shutter_open_time()
-    ray, ray_weight = camera_ray(sensor, time_sample, film_pos, aperture)  # (recordable for every sensor)
+    ray, ray_weight = camera_ray(sensor, time_sample, film_pos, aperture, camera)  # (recordable for every sensor)
 
     # ----------------- The integrator -----------------
     if hasattr(integrator, "sample_guided"):
@@ -189,6 +193,8 @@ class WavefrontTracer:
         # would only fill worker logs: it is off (a benchmark's ladders of spp x seeds passed
         # 64 recordings and printed it once per re-recording).
         self._body = _FrozenPerMode() if freeze else _trace_body
+        if freeze:  # (what an emitter builds on first use must exist before a recording)
+            build_emitter_sampling(scene)
         # The Dr.Jit message of a recording that failed (then every wavefront is traced anew): the
         # frame's stats say so (``kernel_unrecorded``); None while recording works or is off.
         self.recording_failure: str | None = None
@@ -226,7 +232,8 @@ class WavefrontTracer:
         args = (self.scene, self.sensor, self.integrator, self.sampler, n, _opaque_u32(seed), _opaque_u32(spp),
                 _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),
                 dr.opaque(mi.Float, 1.0 / self.frame_size[0]), dr.opaque(mi.Float, 1.0 / self.frame_size[1]),
-                u_arrays, w_array, world_inputs, collect_world, live_scenes.unreferenced_besides(self.scene))
+                u_arrays, w_array, world_inputs, collect_world, live_scenes.unreferenced_besides(self.scene),
+                camera_inputs(self.sensor))
         outputs = self._launch(args)
         dr.eval(*outputs)
         # Component by component: np.array() of a whole Color3f launches a packing kernel
