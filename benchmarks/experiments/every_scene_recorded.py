@@ -22,7 +22,7 @@ from pathlib import Path
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from worker.engine.tile_runner import FrameRenderer
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "scenes"
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "scenes"
 
 
 def frame(renderer: FrameRenderer, repeat: int) -> tuple[float, int, bool]:

@@ -30,7 +30,7 @@ from services.render_spec import GuidingSpec, RenderSpec
 from worker.engine.accumulate import LUMINANCE
 from worker.engine.tile_runner import FrameRenderer
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "scenes"
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "scenes"
 
 
 def measure(scene: Path, width: int, height: int, spp: int, repeats: int) -> dict:

@@ -195,3 +195,36 @@ def test_a_scene_lit_by_a_textured_area_light_records_with_the_unfrozen_bits(sha
     frozen = FrameRenderer(scene, SPEC).render_tile(TILE, ("lamp", 0))
     unfrozen = FrameRenderer(scene, SPEC, freeze=False).render_tile(TILE, ("lamp", 0))
     assert frozen.rgb.tobytes() == unfrozen.rgb.tobytes() and frozen.rgb.mean() > 0
+
+
+def test_a_recording_that_fails_on_lazily_built_state_records_at_its_second_try(tmp_path, caplog, monkeypatch):
+    # Without lazy_emitters' warm-up the textured lamp's first recording fails; that wavefront is
+    # traced unfrozen (which builds the lamp's distribution), and the next one records.
+    import mitsuba as mi
+    import numpy as np
+
+    from worker.engine import wavefront
+
+    FrameRenderer(CORNELL, SPEC)  # (sets the variant)
+    mi.Bitmap(np.random.default_rng(4).random((16, 16, 3)).astype(np.float32)).write(str(tmp_path / "lamp.exr"))
+    scene = tmp_path / "lamp.xml"
+    scene.write_text("""<scene version="3.0.0">
+        <sensor type="perspective"><transform name="to_world"><lookat origin="0, 1, 5" target="0, 0, 0" up="0, 1, 0"/>
+            </transform><film type="hdrfilm"><integer name="width" value="32"/><integer name="height" value="32"/></film>
+        </sensor>
+        <shape type="cube"><transform name="to_world"><scale value="0.4"/><translate y="1.5"/></transform>
+            <emitter type="area"><texture type="bitmap" name="radiance"><string name="filename" value="lamp.exr"/>
+            </texture></emitter></shape>
+        <shape type="sphere"><float name="radius" value="0.6"/><bsdf type="diffuse"/></shape>
+    </scene>""")
+    expected = FrameRenderer(scene, SPEC, freeze=False).render_tile(TILE, ("lazy", 0))
+    monkeypatch.setattr(wavefront, "build_emitter_sampling", lambda scene: 0)
+    renderer = FrameRenderer(scene, SPEC)
+    with caplog.at_level(logging.INFO, logger="pssfarm.worker"):
+        first = renderer.render_tile(TILE, ("lazy", 0))
+    assert "frozen recording failed" in caplog.text and "recorded at the second try" in caplog.text
+    assert renderer.tracer.recording_failure is None and renderer.tracer._body is not wavefront._trace_body
+    assert first.rgb.tobytes() == expected.rgb.tobytes()
+    caplog.clear()
+    second = render_recorded(renderer, caplog)  # every later wavefront replays its recording
+    assert second["kernel_unrecorded"] is False

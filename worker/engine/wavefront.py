@@ -198,6 +198,8 @@ class WavefrontTracer:
         # The Dr.Jit message of a recording that failed (then every wavefront is traced anew): the
         # frame's stats say so (``kernel_unrecorded``); None while recording works or is off.
         self.recording_failure: str | None = None
+        self._retry_recording = False  # a recording failed: record the next wavefront once more
+        self._retried = False          # ... which happens once per tracer
         self._emitter_table = None  # the light guide's view of the scene's emitters, read on first use
         self._world_cache = None  # (the guide's arrays, their kernel inputs, the buffers behind them)
         # A callable asked before every wavefront launch (FrameRenderer.interruptible): True
@@ -297,21 +299,44 @@ class WavefrontTracer:
         collector_was_on = gc.isenabled()
         gc.disable()
         try:
+            if self._retry_recording:
+                return self._record_again(args)
             return self._body(*args)
         except RuntimeError as exc:
             if self._body is _trace_body:
                 raise
             # Dr.Jit could not record this scene's kernel (e.g. "record(): Variable ... was created
-            # before recording was started"): trace it unfrozen from now on. Same bits, about 10 ms
-            # more per wavefront; the tile is not lost.
+            # before recording was started"): this wavefront is traced unfrozen (same bits; the
+            # tile is not lost), and the next one is recorded once more: what Mitsuba builds
+            # lazily on first use (worker/engine/lazy_emitters.py) is built by this unfrozen trace,
+            # and a recording that failed for that reason alone works the second time. A second
+            # failure is for good: unfrozen from then on, 8-190 ms of tracing more per wavefront
+            # (benchmarks/experiments/fallback_cost.py).
             # (Dr.Jit's own message is the cause: "error encountered while recording" says no more.)
             self.recording_failure = str(exc.__cause__ or exc)
-            log.warning("frozen recording failed (%s); tracing this scene without dr.freeze", self.recording_failure)
-            self._body = _trace_body
+            retry = not self._retried  # (once per tracer: a mode that never records must not cost a try each time)
+            log.warning("frozen recording failed (%s); tracing %s without dr.freeze", self.recording_failure,
+                        "this wavefront, and recording the next one once more," if retry else "this scene")
+            self._body, self._retry_recording, self._retried = _trace_body, retry, True
             return self._body(*args)
         finally:
             if collector_was_on:
                 gc.enable()
+
+    def _record_again(self, args: tuple):
+        """The one retry of a failed recording (see _launch): recorded, or unfrozen for good."""
+        self._retry_recording = False
+        body = _FrozenPerMode()
+        try:
+            outputs = body(*args)
+        except RuntimeError as exc:
+            self.recording_failure = str(exc.__cause__ or exc)
+            log.warning("frozen recording failed again (%s); tracing this scene without dr.freeze",
+                        self.recording_failure)
+            return _trace_body(*args)
+        log.info("the kernel recorded at the second try (after one unfrozen trace)")
+        self._body, self.recording_failure = body, None
+        return outputs
 
 
 def _world_records(outputs, directions: bool, n: int) -> tuple:
