@@ -392,13 +392,16 @@ class JobStore:
         outcomes: dict[str, str] = {}
         waiting = list(self.r.smembers(keys.WAITING_JOBS))
         created = self.r.zmscore(keys.JOB_INDEX, waiting) if waiting else []
+        full: set[tuple[str, int]] = set()  # (owner, cap) found full in this pass: its later jobs wait too
         for _, job_id in sorted(zip((c or 0.0 for c in created), waiting)):
-            if (outcome := self._release(job_id, queue)) is not None:
+            if (outcome := self._release(job_id, queue, full)) is not None:
                 outcomes[job_id] = outcome
         return outcomes
 
-    def _release(self, job_id: str, queue) -> str | None:
-        """release_waiting for one job: "queued", "failed" or None (it waits on, or was not waiting)."""
+    def _release(self, job_id: str, queue, full: set) -> str | None:
+        """release_waiting for one job: "queued", "failed" or None (it waits on, or was not waiting).
+        ``full``: the (owner, cap) pairs this pass found full, added to here; a held job of one is
+        not counted again (a user's thousand held jobs would cost a thousand counts of its jobs)."""
         with self.r.pipeline(transaction=True) as pipe:
             pipe.watch(keys.job(job_id))
             status, record_json, waiting, cap = pipe.hmget(keys.job(job_id), "status", "record", "waiting_on",
@@ -427,7 +430,8 @@ class JobStore:
                     return None
             if cap:
                 pipe.watch(keys.user_admissions(record.owner))
-                if self.rendering_count(record.owner) >= int(cap):
+                if (record.owner, int(cap)) in full or self.rendering_count(record.owner) >= int(cap):
+                    full.add((record.owner, int(cap)))
                     if waiting:  # its jobs are done: now only the cap holds it
                         pipe.multi()
                         pipe.hdel(keys.job(job_id), "waiting_on")

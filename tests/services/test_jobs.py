@@ -227,3 +227,18 @@ def test_an_admission_between_a_release_reading_the_count_and_acting_on_it_wins(
     newest = _owned("frank")
     assert store.create(newest, farm.queue, max_running_jobs=1).held is not None
     assert farm.jobs.rendering_count("frank") == 1
+
+
+def test_a_users_many_held_jobs_are_counted_once_per_pass_not_once_each(farm):
+    # The compositor releases every step: a user's 200 held jobs must not each count the user's
+    # 201 jobs (40,000 reads a step); one count per (user, cap) and pass.
+    def hmget_calls() -> int:
+        return int(farm.redis.info("commandstats").get("cmdstat_hmget", {}).get("calls", 0))
+
+    records = [_owned("ivan") for _ in range(201)]
+    for record in records:
+        farm.jobs.create(record, farm.queue, max_running_jobs=1)
+    before = hmget_calls()
+    assert farm.jobs.release_waiting(farm.queue) == {}
+    reads = hmget_calls() - before
+    assert reads <= 3 * len(records), reads  # each held job's own read, and one count of ivan's jobs
