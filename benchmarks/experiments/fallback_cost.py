@@ -2,8 +2,9 @@
 anew in Python, its kernel found in Dr.Jit's cache) against the recorded one (``dr.freeze``
 replays), per sample, for Mitsuba's ``path`` and the default preset, on the same frames.
 
-Each (method, freeze) renders the frame ``--repeats`` + 1 times, all four alternating frame by
-frame; the first (recording, compiling) is dropped, the median of the rest is the time. The
+Each method's renderer (one at a time: one copy of the scene in the process) renders, per repeat,
+an untimed recorded frame, a timed recorded one and a timed unfrozen one; the medians over the
+repeats are the times. The
 issue's target (#29): the fallback within 1.3x of the recorded kernel's time per sample.
 
     .venv/bin/python -m benchmarks.experiments.fallback_cost [--res 160x120] [--spp 64] [--scenes a,b]
@@ -12,6 +13,7 @@ issue's target (#29): the fallback within 1.3x of the recorded kernel's time per
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import statistics
 import time
@@ -61,6 +63,24 @@ def many_shapes_scene(count: int, folder: Path) -> Path:
     return path
 
 
+def _set_frozen(renderer: FrameRenderer, freeze: bool, bodies: dict | None = None) -> dict:
+    """Switch every tracer of ``renderer`` to its recorded body (``bodies``: what an earlier call
+    returned) or to the unfrozen trace; returns the bodies it replaced."""
+    from worker.engine.wavefront import _FrozenPerMode, _trace_body
+
+    renderer._freeze = freeze  # (a tracer made during the frame, e.g. Mitsuba's path for a region)
+    tracers = [t for t in (renderer.tracer, renderer._path_tracer) if t is not None]
+    replaced = {id(t): t._body for t in tracers}
+    for tracer in tracers:
+        if not freeze:
+            tracer._body = _trace_body
+        elif id(tracer) in (bodies or {}):
+            tracer._body = bodies[id(tracer)]
+        elif tracer._body is _trace_body:  # made unfrozen during an unfrozen frame
+            tracer._body = _FrozenPerMode()
+    return replaced
+
+
 def frame_seconds(renderer: FrameRenderer, repeat: int) -> tuple[float, int, bool]:
     """(seconds for the whole frame: learning pass and tiles, samples traced, every tile recorded)."""
     from services.render_spec import split_tiles
@@ -91,29 +111,35 @@ def main() -> None:
     for name in args.scenes.split(","):
         scene = (many_shapes_scene(int(name.split("-")[1]), Path(tempfile.mkdtemp()))
                  if name.startswith("generated-") else SHARED / name / "scene.xml")
-        renderers = {}
         for method, integrator, guiding in (("path", "path", GuidingSpec(enabled=False)),
                                             ("default", "pss_guided", GuidingSpec())):
+            # One renderer (one copy of the scene in the process) whose tracers switch between the
+            # recorded and the unfrozen body frame by frame: an unfrozen trace dispatches its
+            # virtual calls over every loaded scene's objects, so a second copy alive would double
+            # its cost (as a farm worker's cache of renderers does).
             spec = RenderSpec(spp=args.spp, resolution=(width, height), tile_size=args.tile_size,
                               integrator=integrator, guiding=guiding)
-            for freeze in (True, False):
-                renderers[(method, freeze)] = FrameRenderer(scene, spec, freeze=freeze)
-        seconds = {key: [] for key in renderers}
-        per_sample = {}
-        for repeat in range(args.repeats + 1):
-            for key, renderer in renderers.items():
-                spent, samples, recorded = frame_seconds(renderer, repeat)
-                assert recorded or not key[1], (name, key, "a recording failed")
-                if repeat:
-                    seconds[key].append(spent / samples)
-        for method in ("path", "default"):
-            frozen, unfrozen = (statistics.median(seconds[(method, f)]) for f in (True, False))
-            per_sample[method] = unfrozen / frozen
+            renderer = FrameRenderer(scene, spec)
+            seconds = {True: [], False: []}
+            # Per repeat: a recorded frame that is not timed (after an unfrozen frame the recording
+            # is made anew: the unfrozen trace changes the sampler's state that it was keyed on),
+            # a timed recorded frame, a timed unfrozen one.
+            for repeat in range(args.repeats):
+                for freeze, timed in ((True, False), (True, True), (False, True)):
+                    frozen_bodies = _set_frozen(renderer, freeze)
+                    spent, samples, recorded = frame_seconds(renderer, repeat)
+                    _set_frozen(renderer, True, frozen_bodies)
+                    assert recorded or not freeze, (name, method, "a recording failed")
+                    if timed:
+                        seconds[freeze].append(spent / samples)
+            frozen, unfrozen = (statistics.median(seconds[f]) for f in (True, False))
             rows.append({"scene": name, "method": method, "recorded_s_per_sample": frozen,
                          "unfrozen_s_per_sample": unfrozen, "ratio": unfrozen / frozen,
-                         "unfrozen_runs": seconds[(method, False)], "recorded_runs": seconds[(method, True)]})
+                         "unfrozen_runs": seconds[False], "recorded_runs": seconds[True]})
             print(f"{name:14s} {method:8s} {frozen * 1e6:10.3f} {unfrozen * 1e6:10.3f} {unfrozen / frozen:6.2f}  "
                   "(microseconds per sample)", flush=True)
+            del renderer
+            gc.collect()
     if args.out:
         Path(args.out).write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1))
 
