@@ -69,7 +69,9 @@ def test_a_worker_cut_off_mid_tile_is_taken_over_its_late_result_refused_and_it_
     log = lab.log("w1")
     # What w1 did with the tile it held: its late submit refused, or the render stopped once it
     # could see the tile was taken over.
-    assert f"{job['id']} frame" in log and ("stale" in log or "taken over" in log), log[-3000:]
+    # ("job X frame 1 tile 4: stale in ..." or "tile 1 of job X was taken over ...: stopping it")
+    said = [line for line in log.splitlines() if job["id"] in line and ("stale" in line or "taken over" in line)]
+    assert said, log[-3000:]
 
 
 def test_the_compositor_cut_off_mid_frame_writes_the_frame_once_healed(lab, undisturbed):
