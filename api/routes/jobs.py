@@ -104,6 +104,8 @@ def create_job(
 ) -> JobPublic:
     """Store the scene, split every frame into tiles and queue one task per tile.
 
+    A job that runs ``after`` others, or one past its user's ``max_running_jobs``, is stored with
+    its tiles not queued yet (``waiting_on``, ``held``): they are queued once it may render.
     A client that lost the answer (a timeout, a cut link) retries with the same
     ``Idempotency-Key``: the farm answers with the job the first try created, if it did (200)."""
     try:
