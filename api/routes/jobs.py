@@ -85,6 +85,17 @@ def _check_tile_count(tiles: int) -> None:
                                  "use a larger tile_size or split the frames into several jobs")
 
 
+def _parse_spec(spec: str) -> JobCreate:
+    """The ``spec`` form field as a JobCreate, or a 422 saying what is wrong with it."""
+    try:
+        return JobCreate.model_validate_json(spec)
+    except ValidationError as exc:
+        if any(e["type"] == "json_invalid" for e in exc.errors()):
+            raise HTTPException(422, f"spec is not valid JSON: {exc.errors()[0]['msg']}; send a JSON object "
+                                     "such as {\"frames\": \"1-2\", \"spp\": 16}") from None
+        raise HTTPException(422, _validation_message(exc)) from None
+
+
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=JobPublic)
 def create_job(
     farm: FarmDep,
@@ -108,14 +119,7 @@ def create_job(
     its tiles not queued yet (``waiting_on``, ``held``): they are queued once it may render.
     A client that lost the answer (a timeout, a cut link) retries with the same
     ``Idempotency-Key``: the farm answers with the job the first try created, if it did (200)."""
-    try:
-        job_in = JobCreate.model_validate_json(spec)
-    except ValidationError as exc:
-        if any(e["type"] == "json_invalid" for e in exc.errors()):
-            raise HTTPException(422, f"spec is not valid JSON: {exc.errors()[0]['msg']}; send a JSON object "
-                                     "such as {\"frames\": \"1-2\", \"spp\": 16}") from None
-        raise HTTPException(422, _validation_message(exc)) from None
-
+    job_in = _parse_spec(spec)
     try:
         farm.jobs.check_after(job_in.after)
     except ValueError as exc:

@@ -16,10 +16,10 @@ import argparse
 import gc
 import json
 import statistics
-import time
 from pathlib import Path
 
 from services.render_spec import GuidingSpec, RenderSpec
+from benchmarks.experiments.every_scene_recorded import frame
 from worker.engine.tile_runner import FrameRenderer
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "scenes"
@@ -81,18 +81,6 @@ def _set_frozen(renderer: FrameRenderer, freeze: bool, bodies: dict | None = Non
     return replaced
 
 
-def frame_seconds(renderer: FrameRenderer, repeat: int) -> tuple[float, int, bool]:
-    """(seconds for the whole frame: learning pass and tiles, samples traced, every tile recorded)."""
-    from services.render_spec import split_tiles
-
-    start, samples, recorded = time.perf_counter(), 0, True
-    for tile in split_tiles(renderer.width, renderer.height, renderer.spec.tile_size):
-        result = renderer.render_tile(tile, ("fallback-cost", repeat))
-        samples += result.timings["samples"]
-        recorded &= not result.timings["kernel_unrecorded"]
-    return time.perf_counter() - start, samples, recorded
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--res", default="160x120")
@@ -127,7 +115,7 @@ def main() -> None:
             for repeat in range(args.repeats):
                 for freeze, timed in ((True, False), (True, True), (False, True)):
                     frozen_bodies = _set_frozen(renderer, freeze)
-                    spent, samples, recorded = frame_seconds(renderer, repeat)
+                    spent, samples, recorded = frame(renderer, repeat)  # (every_scene_recorded's: the whole frame, learning and tiles)
                     _set_frozen(renderer, True, frozen_bodies)
                     assert recorded or not freeze, (name, method, "a recording failed")
                     if timed:

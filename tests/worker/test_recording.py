@@ -168,17 +168,15 @@ def test_a_scene_seen_by_an_orthographic_or_thin_lens_camera_records_and_renders
     np.testing.assert_allclose(image.mean(axis=(0, 2)), reference.mean(axis=(0, 2)), rtol=0.05)
 
 
-@pytest.mark.parametrize("shape", ["rectangle", "cube"], ids=["rectangle", "mesh"])
-def test_a_scene_lit_by_a_textured_area_light_records_with_the_unfrozen_bits(shape, tmp_path, caplog):
-    # Mitsuba builds a textured emitter's sampling distribution on its first sampling call: made
-    # inside the recording, it made every tile fall back (worker/engine/lazy_emitters.py).
+def lamp_scene(folder, shape: str = "cube"):
+    """A scene lit only by an area light of ``shape`` whose radiance is a texture (a noise EXR)."""
     import mitsuba as mi
     import numpy as np
 
     FrameRenderer(CORNELL, SPEC)  # (sets the variant)
     texture = np.random.default_rng(3).random((16, 16, 3)).astype(np.float32) * 4
-    mi.Bitmap(texture).write(str(tmp_path / "lamp.exr"))
-    scene = tmp_path / "lamp.xml"
+    mi.Bitmap(texture).write(str(folder / "lamp.exr"))
+    scene = folder / "lamp.xml"
     scene.write_text(f"""<scene version="3.0.0">
         <sensor type="perspective"><transform name="to_world"><lookat origin="1, 2, 5" target="0, 0, 0" up="0, 1, 0"/>
             </transform><film type="hdrfilm"><integer name="width" value="32"/><integer name="height" value="32"/></film>
@@ -190,6 +188,14 @@ def test_a_scene_lit_by_a_textured_area_light_records_with_the_unfrozen_bits(sha
         <shape type="rectangle"><transform name="to_world"><scale value="4"/><rotate x="1" angle="-90"/>
             <translate y="-0.6"/></transform><bsdf type="diffuse"/></shape>
     </scene>""")
+    return scene
+
+
+@pytest.mark.parametrize("shape", ["rectangle", "cube"], ids=["rectangle", "mesh"])
+def test_a_scene_lit_by_a_textured_area_light_records_with_the_unfrozen_bits(shape, tmp_path, caplog):
+    # Mitsuba builds a textured emitter's sampling distribution on its first sampling call: made
+    # inside the recording, it made every tile fall back (worker/engine/lazy_emitters.py).
+    scene = lamp_scene(tmp_path, shape)
     recorded = render_recorded(FrameRenderer(scene, SPEC), caplog)
     assert recorded["samples"] > 0
     frozen = FrameRenderer(scene, SPEC).render_tile(TILE, ("lamp", 0))
@@ -200,23 +206,9 @@ def test_a_scene_lit_by_a_textured_area_light_records_with_the_unfrozen_bits(sha
 def test_a_recording_that_fails_on_lazily_built_state_records_at_its_second_try(tmp_path, caplog, monkeypatch):
     # Without lazy_emitters' warm-up the textured lamp's first recording fails; that wavefront is
     # traced unfrozen (which builds the lamp's distribution), and the next one records.
-    import mitsuba as mi
-    import numpy as np
-
     from worker.engine import wavefront
 
-    FrameRenderer(CORNELL, SPEC)  # (sets the variant)
-    mi.Bitmap(np.random.default_rng(4).random((16, 16, 3)).astype(np.float32)).write(str(tmp_path / "lamp.exr"))
-    scene = tmp_path / "lamp.xml"
-    scene.write_text("""<scene version="3.0.0">
-        <sensor type="perspective"><transform name="to_world"><lookat origin="0, 1, 5" target="0, 0, 0" up="0, 1, 0"/>
-            </transform><film type="hdrfilm"><integer name="width" value="32"/><integer name="height" value="32"/></film>
-        </sensor>
-        <shape type="cube"><transform name="to_world"><scale value="0.4"/><translate y="1.5"/></transform>
-            <emitter type="area"><texture type="bitmap" name="radiance"><string name="filename" value="lamp.exr"/>
-            </texture></emitter></shape>
-        <shape type="sphere"><float name="radius" value="0.6"/><bsdf type="diffuse"/></shape>
-    </scene>""")
+    scene = lamp_scene(tmp_path)
     expected = FrameRenderer(scene, SPEC, freeze=False).render_tile(TILE, ("lazy", 0))
     monkeypatch.setattr(wavefront, "build_emitter_sampling", lambda scene: 0)
     renderer = FrameRenderer(scene, SPEC)
