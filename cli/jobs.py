@@ -37,6 +37,12 @@ def _coloured(status: str) -> str:
     return f"[{STATUS_COLOURS.get(status, 'white')}]{status}[/]"
 
 
+def _listed_status(job: dict) -> str:
+    """A job's status in `pssfarm jobs`, with why a queued job's tiles are not queued yet."""
+    why = "held" if job.get("held") else "after" if job.get("waiting_on") else ""
+    return _coloured(job["status"]) + (f" ({why})" if why else "")
+
+
 def age(seconds: float) -> str:
     """A duration as people read it: 42s, 7m03s, 5h12m, 3d04h."""
     seconds = max(0, int(seconds))
@@ -83,7 +89,7 @@ def jobs(status: Annotated[Optional[str], typer.Option(help="only jobs in this s
         table.add_column(column, justify="right" if column in ("FRAMES", "TILES", "AGE") else "left")
     now = time.time()
     for job in listed:
-        table.add_row(job["id"], job.get("name") or job["scene"]["name"], _coloured(job["status"]),
+        table.add_row(job["id"], job.get("name") or job["scene"]["name"], _listed_status(job),
                       f"{job['frames_done']}/{job['frames_total']}",
                       f"{job['tiles_done']}/{job['tiles_total']} ({100 * job['progress']:.0f}%)",
                       age(now - job["created_at"]))

@@ -177,12 +177,15 @@ def test_a_users_job_past_its_cap_is_held_so_another_users_later_job_renders_fir
     with FarmClient(farm_up.url, farm_up.token) as admin:
         gil_token, hana_token = (admin.add_user(name, "submit", cap)["token"] for name, cap in (("gil", 1), ("hana", None)))
     with FarmClient(farm_up.url, gil_token) as gil, FarmClient(farm_up.url, hana_token) as hana:
-        first = gil.submit(DOOR, {"spp": 64, "resolution": [96, 54], "tile_size": 16})
+        # (a first job of some seconds: the second is still held while the CLI looks)
+        first = gil.submit(DOOR, {"spp": 128, "resolution": [96, 54], "tile_size": 16})
         second = gil.submit(DOOR, small)
         theirs = hana.submit(DOOR, small)
         assert second["held"].startswith("held: user gil has 1 job rendering") and theirs["held"] is None
         shown = run(farm_up, "status", second["id"], token=gil_token)
         assert "held       held: user gil has 1 job rendering" in shown.stdout, shown.stdout
+        listed = run(farm_up, "jobs", token=gil_token).stdout.splitlines()
+        assert "queued (held)" in next(line for line in listed if second["id"] in line), listed
         deadline = time.monotonic() + 180
         while (done := gil.job(second["id"]))["status"] != "done":
             assert time.monotonic() < deadline and done["status"] in ("queued", "running"), done
