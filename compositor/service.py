@@ -66,7 +66,11 @@ class Compositor:
         self._done = farm.redis.register_script(_FRAME_DONE)
         self._cursor = "0-0"
         self.idle_timeout_ms = int(farm.settings.task_idle_timeout_s * 1000)
-        unless_redis_full(lambda: ensure_group(farm.redis, keys.FRAME_STREAM, keys.COMPOSITOR_GROUP), log)
+        self._make_frame_stream()
+
+    def _make_frame_stream(self) -> None:
+        """The finished frames' stream and the compositors' group on it (not while Redis is full)."""
+        unless_redis_full(lambda: ensure_group(self.farm.redis, keys.FRAME_STREAM, keys.COMPOSITOR_GROUP), log)
 
     def run(self, stop: threading.Event, block_ms: int = 1000) -> None:
         log.info("compositor %s waiting for frames", self.name)
@@ -92,7 +96,7 @@ class Compositor:
                 if "NOGROUP" not in str(exc):
                     raise
                 log.warning("frame stream missing (%s); creating it again", exc)
-                unless_redis_full(lambda: ensure_group(self.farm.redis, keys.FRAME_STREAM, keys.COMPOSITOR_GROUP), log)
+                self._make_frame_stream()
                 stop.wait(0.5)
 
     def sweep_jobs(self) -> list[str]:

@@ -404,8 +404,9 @@ class JobStore:
         not counted again (a user's thousand held jobs would cost a thousand counts of its jobs)."""
         with self.r.pipeline(transaction=True) as pipe:
             pipe.watch(keys.job(job_id))
-            status, record_json, waiting, cap = pipe.hmget(keys.job(job_id), "status", "record", "waiting_on",
-                                                            "held_cap")
+            status, record_json, waiting, held_cap = pipe.hmget(keys.job(job_id), "status", "record", "waiting_on",
+                                                                 "held_cap")
+            cap = int(held_cap) if held_cap else None
             if status != JobStatus.queued.value or not (waiting or cap):
                 pipe.multi()
                 pipe.srem(keys.WAITING_JOBS, job_id)  # cancelled meanwhile, or already released
@@ -430,12 +431,12 @@ class JobStore:
                     return None
             if cap:
                 pipe.watch(keys.user_admissions(record.owner))
-                if (record.owner, int(cap)) in full or self.rendering_count(record.owner) >= int(cap):
-                    full.add((record.owner, int(cap)))
+                if (record.owner, cap) in full or self.rendering_count(record.owner) >= cap:
+                    full.add((record.owner, cap))
                     if waiting:  # its jobs are done: now only the cap holds it
                         pipe.multi()
                         pipe.hdel(keys.job(job_id), "waiting_on")
-                        pipe.hset(keys.job(job_id), "held", held_message(record.owner, int(cap)))
+                        pipe.hset(keys.job(job_id), "held", held_message(record.owner, cap))
                         _executed(pipe, None)
                     return None
             pipe.multi()

@@ -198,8 +198,10 @@ class WavefrontTracer:
         # The Dr.Jit message of a recording that failed (then every wavefront is traced anew): the
         # frame's stats say so (``kernel_unrecorded``); None while recording works or is off.
         self.recording_failure: str | None = None
-        self._retry_recording = False  # a recording failed: record the next wavefront once more
-        self._retried = False          # ... which happens once per tracer
+        # Recordings that failed: after the first the next wavefront is recorded once more
+        # (_launch); after a second there is no other try.
+        self._failed_recordings = 0
+        self._camera = camera_inputs(sensor)  # (what a thin lens's ray reads: the same every wavefront)
         self._emitter_table = None  # the light guide's view of the scene's emitters, read on first use
         self._world_cache = None  # (the guide's arrays, their kernel inputs, the buffers behind them)
         # A callable asked before every wavefront launch (FrameRenderer.interruptible): True
@@ -235,7 +237,7 @@ class WavefrontTracer:
                 _opaque_u32(width), _opaque_u32(x0), _opaque_u32(y0),
                 dr.opaque(mi.Float, 1.0 / self.frame_size[0]), dr.opaque(mi.Float, 1.0 / self.frame_size[1]),
                 u_arrays, w_array, world_inputs, collect_world, live_scenes.unreferenced_besides(self.scene),
-                camera_inputs(self.sensor))
+                self._camera)
         outputs = self._launch(args)
         dr.eval(*outputs)
         # Component by component: np.array() of a whole Color3f launches a packing kernel
@@ -299,7 +301,7 @@ class WavefrontTracer:
         collector_was_on = gc.isenabled()
         gc.disable()
         try:
-            if self._retry_recording:
+            if self._body is _trace_body and self._failed_recordings == 1:
                 return self._record_again(args)
             return self._body(*args)
         except RuntimeError as exc:
@@ -314,10 +316,11 @@ class WavefrontTracer:
             # (benchmarks/experiments/fallback_cost.py).
             # (Dr.Jit's own message is the cause: "error encountered while recording" says no more.)
             self.recording_failure = str(exc.__cause__ or exc)
-            retry = not self._retried  # (once per tracer: a mode that never records must not cost a try each time)
+            self._failed_recordings += 1  # (one retry per tracer: a mode that never records must not cost a try each time)
             log.warning("frozen recording failed (%s); tracing %s without dr.freeze", self.recording_failure,
-                        "this wavefront, and recording the next one once more," if retry else "this scene")
-            self._body, self._retry_recording, self._retried = _trace_body, retry, True
+                        "this wavefront, and recording the next one once more," if self._failed_recordings == 1
+                        else "this scene")
+            self._body = _trace_body
             return self._body(*args)
         finally:
             if collector_was_on:
@@ -325,11 +328,11 @@ class WavefrontTracer:
 
     def _record_again(self, args: tuple):
         """The one retry of a failed recording (see _launch): recorded, or unfrozen for good."""
-        self._retry_recording = False
         body = _FrozenPerMode()
         try:
             outputs = body(*args)
         except RuntimeError as exc:
+            self._failed_recordings += 1
             self.recording_failure = str(exc.__cause__ or exc)
             log.warning("frozen recording failed again (%s); tracing this scene without dr.freeze",
                         self.recording_failure)
