@@ -93,7 +93,8 @@ def main() -> None:
     args = parser.parse_args()
     width, height = (int(v) for v in args.res.split("x"))
     rows = []
-    print(f"{'scene':14s} {'method':8s} {'recorded s':>10s} {'unfrozen s':>10s} {'ratio':>6s}", flush=True)
+    print(f"{'scene':14s} {'method':8s} {'recorded':>10s} {'unfrozen':>10s} {'ratio':>6s} {'more a frame':>13s}",
+          flush=True)
     import tempfile
 
     for name in args.scenes.split(","):
@@ -124,8 +125,11 @@ def main() -> None:
             rows.append({"scene": name, "method": method, "recorded_s_per_sample": frozen,
                          "unfrozen_s_per_sample": unfrozen, "ratio": unfrozen / frozen,
                          "unfrozen_runs": seconds[False], "recorded_runs": seconds[True]})
-            print(f"{name:14s} {method:8s} {frozen * 1e6:10.3f} {unfrozen * 1e6:10.3f} {unfrozen / frozen:6.2f}  "
-                  "(microseconds per sample)", flush=True)
+            # (a frame of few samples, e.g. --res 8x8 --spp 4 --tile-size 8, makes "more a frame" the
+            # cost of tracing its wavefronts anew: one for `path`)
+            more_ms = (unfrozen - frozen) * samples * 1e3
+            print(f"{name:14s} {method:8s} {frozen * 1e6:10.3f} {unfrozen * 1e6:10.3f} {unfrozen / frozen:6.2f} "
+                  f"{more_ms:10.1f} ms  (microseconds per sample, then the unfrozen frame's extra time)", flush=True)
             del renderer
             gc.collect()
     if args.out:
