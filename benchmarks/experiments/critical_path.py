@@ -9,11 +9,12 @@ frame's time on N workers as its critical path::
     T(N) = F + S + sum over learning iterations i of ceil(P / N) p_i + ceil(K / N) r c(N)
 
 - F: what no worker shares (the submit, the queue, the compositor): T(1) - L(1) - R(1), with L(1)
-  the learning pass and R(1) the tiles' summed render time on one worker;
-- S: the learning pass's serial share (each iteration's merge and build, its last step):
-  L(1) - the parts' summed time;
+  the learning pass until its guide is merged (``guide_ready_s``: the learning image is finished
+  in a thread beside the tiles, off the path; older logs: the pass's end) and R(1) the tiles'
+  summed render time on one worker;
+- S: the learning pass's serial share (each iteration's merge and build): L(1) - the parts' summed time;
 - p_i: one part of iteration i, the parts' summed time split by the iteration's samples (a part's
-  cost is its samples), P parts an iteration (``learning_pass.part_rows``), an iteration waits
+  cost is its samples), P parts an iteration (``learning_pass.part_rows``, counted in the log), an iteration waits
   for its slowest worker;
 - r: one tile (R(1) / K, K tiles), c(N) how much slower a tile renders when N workers share the
   machine (measured at 2 on this 2-core VM: the tiles' summed time on two workers over one's; 1
@@ -30,7 +31,7 @@ import math
 import sys
 from pathlib import Path
 
-from worker.engine.learning_pass import learn_spp, measured_schedule, part_rows
+from worker.engine.learning_pass import learn_spp, measured_schedule
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -42,7 +43,8 @@ def best(entry: dict) -> tuple[float, dict]:
 
 def model(one: dict, parts: int, schedule: list[int]):
     t1, tasks = best(one)
-    learning, parts_s, tiles_s, tiles = tasks["learning_s"], tasks["parts_s"], tasks["tiles_s"], tasks["tiles"]
+    learning = tasks.get("guide_ready_s") or tasks["learning_s"]
+    parts_s, tiles_s, tiles = tasks["parts_s"], tasks["tiles_s"], tasks["tiles"]
     fixed, serial = t1 - learning - tiles_s, learning - parts_s
     per_part = [parts_s * spp / sum(schedule) / parts for spp in schedule]
     tile = tiles_s / tiles
@@ -57,14 +59,14 @@ def model(one: dict, parts: int, schedule: list[int]):
 def main() -> None:
     path = Path(sys.argv[1]) if len(sys.argv) > 1 else REPO / "benchmarks/results/learning-scaling/learning_scaling.json"
     doc = json.loads(path.read_text())
-    width, height = doc["job"]["resolution"]
     schedule = measured_schedule(learn_spp(doc["job"]["spp"], 0.25))  # the default's world_learn_fraction
-    parts = len(part_rows(height))
     out = {}
     for code in sorted({name.split("/")[0] for name in doc["results"]}):
         one, two = doc["results"].get(f"{code}/default/1"), doc["results"].get(f"{code}/default/2")
         if one is None or two is None or not best(one)[1]["parts"]:
             continue
+        # (Each code's own parts an iteration, from its log: older code cut fewer.)
+        parts = best(one)[1]["parts"] // len(schedule)
         predict, terms = model(one, parts, schedule)
         t1, t2 = best(one)[0], best(two)[0]
         slowdown = best(two)[1]["tiles_s"] / best(one)[1]["tiles_s"]

@@ -8,7 +8,8 @@ and number of one-thread workers (1, 2), a fresh ``pssfarm up`` renders a warm-u
 ``--rounds`` times the same door-gap frame (320x180, 64 spp, frame 5, each round its own seed),
 timed from the HTTP submit to the job's ``finished_at`` (same machine, same clock), a fresh farm each round; the best round is
 reported. Every configuration runs once a round, so a slow spell of the machine lands on all. The
-workers' logs give the learning pass's task times (``traced part ... in S s``, the finish) and
+workers' logs give the learning pass's task times (``traced part ... in S s``, the guide merged,
+the finish) and
 the tiles' (``accepted in S s``), for the critical-path model in BENCHMARKS.md.
 """
 
@@ -70,8 +71,12 @@ def task_times(log_text: str, job: str) -> dict:
                                           log_text)]
     learnt = [float(v) for v in re.findall(rf"job {job} frame \d+: learnt the frame's world guide.*? in ([\d.]+) s",
                                            log_text)]
+    # (Where the learning image is finished beside the tiles, the guide is ready when merged.)
+    ready = [float(v) for v in re.findall(rf"job {job} frame \d+: merged the frame's world guide in ([\d.]+) s",
+                                          log_text)]
     tiles = [float(v) for v in re.findall(rf"job {job} frame \d+ tile \d+: accepted in ([\d.]+) s", log_text)]
     return {"parts_s": sum(parts), "parts": len(parts), "learning_s": learnt[0] if learnt else None,
+            "guide_ready_s": min(ready) if ready else (learnt[0] if learnt else None),
             "tiles_s": sum(tiles), "tiles": len(tiles)}
 
 

@@ -95,9 +95,13 @@ def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redi
         t.start()
     for t in threads:
         t.join(120)
+    # A worker that merged every iteration renders from its own guide at once, and its learning
+    # image comes from the one that finishes it (or it loaded the finished guide: it came late).
+    for guide in got.values():
+        guide.image()
     beating.set()
     heart.join()
-    assert first.learnt + second.learnt == 1 and first.loaded + second.loaded == 1
+    assert first.learnt + second.learnt == 1 and first.loaded + second.loaded <= 1
     np.testing.assert_array_equal(got["worker-a"].world.arrays.prob, got["worker-b"].world.arrays.prob)
     assert client.get(keys.frame_guide("job1", 5)) is not None
     assert client.get(keys.frame_guide_lock("job1", 5)) is None  # released
@@ -110,6 +114,7 @@ def test_workers_learn_a_frame_guide_once_and_take_over_a_dead_workers_lock(redi
     client.set(keys.frame_guide_lock("job1", 6), "dead-worker", px=600)
     learnt_before, start = second.learnt, time.monotonic()
     guide = second.get("job1", 6, renderers["worker-b"], ("seed", 6))
+    guide.image()  # (the learning image, finished beside the tiles)
     assert time.monotonic() - start >= 0.5  # it waited for the dead worker's lock
     assert second.learnt == learnt_before + 1
     assert guide.world.learnt_cells > 0 and client.get(keys.frame_guide("job1", 6)) is not None

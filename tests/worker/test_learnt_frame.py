@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import io
+import threading
 import zlib
 
 import numpy as np
+import pytest
 
 from tests.worker.guiding.test_world_guide import random_guide
 from worker.engine.accumulate import LearntImage
@@ -64,3 +66,25 @@ def test_an_older_workers_blob_still_loads():
     assert loaded.zero_ratio == 0.7 and loaded.pays
     np.testing.assert_array_equal(loaded.world.arrays.prob, guide.arrays.prob)
     assert LearntFrame.layout_in(older) == LearntFrame.layout_in(frame.to_bytes()) == guide.layout
+
+
+def test_a_pending_learning_image_waits_for_its_fetch_and_fetches_again_after_a_failure():
+    from worker.engine.learnt_frame import PendingImage
+
+    image = LearntImage(np.ones((6, 3)), np.zeros(6), count=2)
+    release, calls = threading.Event(), []
+
+    def fetch():
+        calls.append(1)
+        release.wait(10)
+        if len(calls) <= 2:
+            raise ConnectionError("redis is away")
+        return image
+
+    frame = LearntFrame(object(), pending_image=PendingImage(fetch))
+    assert frame.pending_image._thread.is_alive()  # (the fetch runs beside the caller)
+    release.set()
+    with pytest.raises(ConnectionError):  # the thread's fetch failed, and so does the first retry ...
+        frame.image()
+    assert frame.image() is image and len(calls) == 3  # ... the next retry gets it
+    assert frame.image() is image and len(calls) == 3 and frame.pending_image is None

@@ -7,6 +7,7 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
 import redis
 
 from worker.farm.shared_frame_guide import SharedFrameGuides
@@ -106,7 +107,43 @@ def test_a_frame_learnt_in_parts_is_the_one_process_guide_and_its_parts_are_drop
                          meanwhile=lambda: other_work.append(survivor.parts_traced))
     assert other_work == [0]  # before it traced anything, once
     assert time.monotonic() - started >= 0.3  # it waited for the dead worker's lock
+    guide.image()  # (the learning image is finished beside the tiles: wait for it)
     assert survivor.parts_traced == 2 * 4 and survivor.learnt == 1  # 2 parts x [1, 1, 2, 4] spp iterations
     alone = learn_frame_guide(FrameRenderer(str(scene), spec, {"frame": "5"}), ("seed", 5), 32)
     assert guide.to_bytes() == alone.to_bytes() == client.get(keys.frame_guide("job", 5))
     assert not client.exists(keys.frame_learning("job", 5))
+
+
+def test_a_learner_renders_from_its_own_merged_guide_while_another_finishes_the_learning_image(redis_url):
+    """A worker that merged every iteration holds the frame's guide: ``get`` returns it at once,
+    while the frame guide's lock is another worker's (the one finishing the learning image), and
+    the image comes when that worker stores the frame's blob, the bits of a one-process pass. If
+    the finisher dies instead, this worker's thread takes the finish over once its lock expires."""
+    from pathlib import Path
+
+    from services import keys
+    from services.render_spec import RenderSpec
+    from worker.engine.frame_guide import learn_frame_guide
+    from worker.engine.tile_runner import FrameRenderer
+
+    scene = Path(__file__).resolve().parents[2] / "scenes" / "door-gap" / "scene.xml"
+    spec = RenderSpec(spp=32, resolution=(32, 40), tile_size=16)
+    alone = learn_frame_guide(FrameRenderer(str(scene), spec, {"frame": "5"}), ("seed", 5), 32)
+    client = redis.Redis.from_url(redis_url)
+    for job, finisher_lives in (("lives", True), ("dies", False)):
+        client.set(keys.frame_guide_lock(job, 5), b"the-finisher", px=60_000 if finisher_lives else 1500)
+        worker = SharedFrameGuides(client, "worker", lock_ttl_s=5.0, poll_s=0.02)
+        guide = worker.get(job, 5, FrameRenderer(str(scene), spec, {"frame": "5"}), ("seed", 5))
+        assert guide.pending_image is not None and worker.learnt == 0  # its tiles may start now
+        np.testing.assert_array_equal(guide.world.arrays.prob, alone.world.arrays.prob)  # the same guide
+        if finisher_lives:
+            time.sleep(0.2)
+            assert guide.pending_image._thread.is_alive()  # (its image waits for the finisher's blob)
+            client.set(keys.frame_guide(job, 5), alone.to_bytes())
+        started = time.monotonic()
+        image = guide.image()
+        np.testing.assert_array_equal(image.mean, alone.learning_image.mean)
+        assert guide.to_bytes() == alone.to_bytes() == client.get(keys.frame_guide(job, 5))
+        assert worker.learnt == (0 if finisher_lives else 1)
+        if not finisher_lives:
+            assert time.monotonic() - started >= 0.5  # it waited for the dead finisher's lock

@@ -90,13 +90,20 @@ def finish_learning(learning: LearningPass):
     the image (:func:`image_share`)."""
     frame, guiding = learning.frame, learning.guiding
     traced = learning.learning_samples()
-    if frame.pays and frame.directions and guiding.world_auto and guiding.world_min_efficiency > 0:
+    if finish_traces(learning):
         _measure_directions(learning.renderer, frame, learning.seed_key,
                             learn_spp(learning.total, guiding.world_measure_fraction),
                             learning.lum_sum, learning.samples_so_far, traced)
     if guiding.learning_in_image:
         frame.learning_image = LearntImage.pooled(*image_share(frame, traced, guiding.directional_learning_weight))
     return frame
+
+
+def finish_traces(learning: LearningPass) -> bool:
+    """Whether :func:`finish_learning` traces (the directions' measuring pass, which changes the
+    guide) rather than only making the learning image from the samples already traced."""
+    frame, guiding = learning.frame, learning.guiding
+    return bool(frame.pays and frame.directions and guiding.world_auto and guiding.world_min_efficiency > 0)
 
 
 def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_frame):
@@ -123,7 +130,7 @@ def refresh_frame_guide(renderer, seed_key: tuple, spp: int, key_frame):
     # The guide-driven roulette compares a path with its region's mean: the key frame's, where
     # its learning image covers a frame of this size (else Mitsuba's rule alone).
     lane_pixel = None
-    learnt = key_frame.learning_image
+    learnt = key_frame.image()
     if learnt is not None and len(learnt.mean) == width * height:
 
         pixel_region, num_regions = pixel_regions(width, height, guiding.region_size)

@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import io
 import math
+import threading
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -32,6 +33,9 @@ class LearntFrame:
     direction_cost: float | None = None  # ... and their cost per sample, both against path
     reused: bool = False                 # seeded from its key frame's guide (GuidingSpec.reuse)
     learning_image: LearntImage | None = None  # the learning samples that reach the image
+    # ... while another thread or worker still finishes them (a farm's learner, PendingImage):
+    # read the image through image(), which waits for it.
+    pending_image: "PendingImage | None" = field(default=None, repr=False, compare=False)
 
     DECISIONS = ("zero_ratio", "light_gain", "direction_gain", "direction_cost")
 
@@ -44,6 +48,12 @@ class LearntFrame:
     def layout(self):
         return self.world.layout
 
+    def image(self) -> LearntImage | None:
+        """The learning samples that reach the image, waited for if they are still pending."""
+        if self.pending_image is not None:
+            self.learning_image, self.pending_image = self.pending_image.result(), None
+        return self.learning_image
+
     def to_bytes(self) -> bytes:
         """The guide's state, the decisions and the learning image in one blob: an ``.npz``, zlib'd
         at level 1 (the frame's workers wait for it: 0.075 s against ``savez_compressed``'s 0.14 s
@@ -52,7 +62,7 @@ class LearntFrame:
         decisions = {name: np.float64(math.nan if getattr(self, name) is None else getattr(self, name))
                      for name in self.DECISIONS}
         np.savez(buffer, **self.world.state_arrays(), pays=np.bool_(self.pays),
-                 reused=np.bool_(self.reused), **decisions, **_image_arrays(self.learning_image))
+                 reused=np.bool_(self.reused), **decisions, **_image_arrays(self.image()))
         return zlib.compress(buffer.getvalue(), 1)
 
     @staticmethod
@@ -79,12 +89,44 @@ class LearntFrame:
             return cls(guide, pays=bool(blob["pays"]), reused=bool(blob["reused"]) if "reused" in blob else False,
                        learning_image=_image_of(blob), **decisions)
 
+    @staticmethod
+    def image_in(data: bytes) -> LearntImage | None:
+        """The learning image of a :meth:`to_bytes` blob, without loading its guide."""
+        with _load(data) as blob:
+            return _image_of(blob)
+
     def seed(self, guide) -> LearntFrame:
         """Another frame's start from this key frame (GuidingSpec.reuse): ``guide`` (empty, on
         this one's layout) takes this guide's records, the decisions are this frame's, and its
         learning image stays None (this frame's pixels are not the other's)."""
         return LearntFrame(guide.seed_from(self.world), pays=self.pays, reused=True,
                            **{name: getattr(self, name) for name in self.DECISIONS})
+
+
+class PendingImage:
+    """A frame's learning image that a thread of its own gets (``fetch()``: finishes it, or
+    waits for the worker that does, worker/farm/shared_frame_guide.py) while the tiles render
+    from the guide, which they need first; :meth:`result` waits for it. Where the fetch failed (a
+    Redis outage, say), each :meth:`result` fetches again in the caller's thread and raises what
+    that raises: the tile fails and is retried, as on any error, and its retry fetches anew."""
+
+    def __init__(self, fetch):
+        self._fetch, self._image, self._error = fetch, None, None
+        self._thread = threading.Thread(target=self._run, name="learning-image", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self._image = self._fetch()
+        except BaseException as exc:  # (re-raised in the thread that needs the image)
+            self._error = exc
+
+    def result(self) -> LearntImage | None:
+        self._thread.join()
+        if self._error is not None:
+            self._image = self._fetch()
+            self._error = None
+        return self._image
 
 
 def _load(data: bytes):

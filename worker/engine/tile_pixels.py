@@ -41,7 +41,7 @@ def combine_tile_pixels(renderer, tile, plan, pixel_sums: list[PixelSums], regio
     """Combine the iterations' ``pixel_sums`` of ``tile`` as ``plan`` says (module docstring)."""
     image_mode = plan.guiding.combine if plan.guided else "all"
     image_sums = pixel_sums
-    learnt = plan.frame.learning_image if plan.frame is not None else None
+    learnt = plan.frame.image() if plan.frame is not None else None
     if learnt is not None and image_mode == "all":
         frame_pixels = (np.arange(tile.y0, tile.y0 + tile.height)[:, None] * renderer.width
                         + np.arange(tile.x0, tile.x0 + tile.width)).ravel()

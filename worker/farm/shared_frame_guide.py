@@ -13,9 +13,14 @@ learn it **together**, once:
    over when the lock expires), traces it and stores its result in the frame's learning hash
    (``keys.frame_learning``); when every part of the iteration is in, each worker merges them in
    part order (the same bits whoever traced what) and goes on to the next iteration. A worker that
-   arrives late replays the iterations already in, from the hash. The pass's last step, the
-   learning image from every part's samples, is one worker's: the one that wins ``SET NX`` on
-   ``keys.frame_guide_lock`` stores the guide, the others wait for it and read it.
+   arrives late replays the iterations already in, from the hash. Once the last iteration is
+   merged, every worker that merged it holds the frame's guide and renders its tiles from it at
+   once. The pass's last step, the learning image from every part's samples (a tile needs it only
+   when it combines its pixels), is one worker's, in a thread beside its tiles: the one that wins
+   ``SET NX`` on ``keys.frame_guide_lock`` stores the frame's blob (guide and image), the others'
+   threads read the image from it (``_finish_beside_tiles``). A pass whose finish traces (the
+   directions' measuring pass, ``world_min_efficiency``) is finished by that one worker first,
+   and the others wait for its guide and read it.
 
 Nothing here decides a pixel: a missing or evicted guide is learnt again, identically, and a part
 traced twice (a lock that expired under a slow worker) gives the same bytes.
@@ -36,6 +41,7 @@ machine, so it is made once and then only read.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 import zlib
@@ -98,6 +104,7 @@ class SharedFrameGuides:
     def _learn_together(self, job_id: str, frame: int, renderer, seed_key: tuple, spp, meanwhile, wait: bool):
         """The frame's guide, learnt part by part with whichever workers join (module docstring);
         with ``wait`` False, None where this worker would have to wait for another."""
+        from worker.engine.frame_guide import finish_traces
         from worker.engine.learning_pass import LearningPass
 
         guide_key = keys.frame_guide(job_id, frame)
@@ -134,21 +141,16 @@ class SharedFrameGuides:
                     time.sleep(PART_POLL_S)
             learning.merge([got[index] for index in range(len(got))])
 
-        def finish() -> bytes:
-            from worker.engine.frame_guide import finish_learning
-
-            self._read_pixels(job_id, frame, learning, parts_by_iteration)
-            made.append(renderer.keep_frame_guide(seed_key, finish_learning(learning), spp))
-            blob = made[0].to_bytes()
-            self.learnt += 1
-            log.info("job %s frame %d: learnt the frame's world guide (%d of its parts traced here) in %.2f s "
-                     "(%d cells, %d kB; zero-radiance ratio %s: %s)", job_id, frame, traced,
-                     time.perf_counter() - started, made[0].world.learnt_cells, len(blob) // 1024,
-                     "?" if made[0].zero_ratio is None else f"{made[0].zero_ratio:.2f}",
-                     "used" if made[0].pays else "not needed")
-            return blob
-
+        if wait and not finish_traces(learning):
+            return self._finish_beside_tiles(job_id, frame, renderer, seed_key, spp, learning, parts_by_iteration,
+                                             started, traced)
         made: list = []
+
+        def finish() -> bytes:
+            made.append(renderer.keep_frame_guide(
+                seed_key, self._finish(job_id, frame, learning, parts_by_iteration, started, traced), spp))
+            return made[0].to_bytes()
+
         blob = self._once(guide_key, keys.frame_guide_lock(job_id, frame), finish, wait=wait, poll_s=PART_POLL_S)
         if made:
             # The guide is in: its parts are not needed (a learner still replaying them reads the guide).
@@ -157,6 +159,53 @@ class SharedFrameGuides:
         if blob is None:
             return None
         return self._load(renderer, seed_key, blob, spp)
+
+    def _finish(self, job_id: str, frame: int, learning, parts_by_iteration: dict, started: float, traced: int):
+        """The merged pass's LearntFrame with its learning image, from every part's samples."""
+        from worker.engine.frame_guide import finish_learning
+
+        self._read_pixels(job_id, frame, learning, parts_by_iteration)
+        learnt = finish_learning(learning)
+        self.learnt += 1
+        log.info("job %s frame %d: learnt the frame's world guide (%d of its parts traced here) in %.2f s "
+                 "(%d cells; zero-radiance ratio %s: %s)", job_id, frame, traced, time.perf_counter() - started,
+                 learnt.world.learnt_cells, "?" if learnt.zero_ratio is None else f"{learnt.zero_ratio:.2f}",
+                 "used" if learnt.pays else "not needed")
+        return learnt
+
+    def _finish_beside_tiles(self, job_id: str, frame: int, renderer, seed_key: tuple, spp, learning,
+                             parts_by_iteration: dict, started: float, traced: int):
+        """The frame's LearntFrame for a worker that merged every iteration of its pass: it holds the
+        guide and the decisions as ``finish_learning`` leaves them (it traces nothing more here:
+        ``finish_traces``), so its tiles render from them at once. What is left is the learning
+        image, which a tile needs only when it combines its pixels: one worker makes it from every
+        part's samples and stores the frame's blob (``_once``: the one that takes the lock; another
+        takes over if it dies), in a thread beside its tiles, and the others' threads read the
+        image from that blob (``PendingImage``). Off the frame's critical path: at 320x180 the
+        finish and the blob take about 0.05 s, and loading another's guide 0.06 s more."""
+        from worker.engine.learnt_frame import LearntFrame, PendingImage
+
+        guide_key, lock_key = keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame)
+
+        def fetch():
+            made = []
+
+            def make() -> bytes:
+                made.append(self._finish(job_id, frame, learning, parts_by_iteration, started, traced))
+                return made[0].to_bytes()
+
+            blob = self._once(guide_key, lock_key, make, poll_s=PART_POLL_S)
+            if made:
+                self.r.delete(keys.frame_learning(job_id, frame))
+                return made[0].learning_image
+            return LearntFrame.image_in(blob)
+
+        log.info("job %s frame %d: merged the frame's world guide in %.2f s (its learning image follows)",
+                 job_id, frame, time.perf_counter() - started)
+        # (A copy: the thread's finish sets the image on the pass's own LearntFrame; the guide,
+        # built and no longer changed, is shared.)
+        own = dataclasses.replace(learning.frame, learning_image=None, pending_image=PendingImage(fetch))
+        return renderer.keep_frame_guide(seed_key, own, spp)
 
     def _load(self, renderer, seed_key: tuple, blob: bytes, spp):
         """Another worker's guide (its bytes), kept in ``renderer``."""

@@ -177,3 +177,22 @@ def test_a_guide_is_rebuilt_from_its_state():
     other = WorldGuide(GridLayout.for_box([0, 0, 0], [1, 1, 1], 27), capacity=27 * ORIENTATIONS, resolution=8)
     with pytest.raises(ValueError, match="another scene or spec"):
         other.load_state(guide.state_arrays())
+
+
+@pytest.mark.parametrize("records", [50, 400_000])  # few against the bins (sparse sums), and many (dense)
+def test_records_add_the_bits_a_dense_bincount_adds(records):
+    """WorldGuide.add sums a wavefront's records per bin over the bins they touch where they are
+    few: the same bits as np.bincount over every bin (what a farm's learning parts rely on)."""
+    from worker.engine.guiding.world_guide import _add_per_bin
+
+    rng = np.random.default_rng(7)
+    size = 786_432
+    index = rng.integers(0, size, records) if records > 100 else rng.integers(1000, 1100, records)
+    value = rng.exponential(size=records) * rng.integers(0, 2, records)
+    start = rng.exponential(size=size)
+    sparse, counts = start.copy(), np.zeros(size, dtype=np.int64)
+    _add_per_bin(sparse, index, value)
+    _add_per_bin(counts, index)
+    dense = start + np.bincount(index, weights=value, minlength=size)
+    np.testing.assert_array_equal(sparse, dense)  # bit for bit
+    np.testing.assert_array_equal(counts, np.bincount(index, minlength=size))
