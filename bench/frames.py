@@ -32,7 +32,7 @@ import numpy as np
 from services.render_spec import GuidingSpec, RenderSpec, split_tiles
 from services.tile_result import FRAME_DECISION_KEYS
 
-STANDARD_METHODS = ("path", "bsdf_only", "unguided", "guided", "unguided_nonee1", "guided_nonee1", "farm", "relay")
+STANDARD_METHODS = ("path", "path_again", "bsdf_only", "unguided", "guided", "unguided_nonee1", "guided_nonee1", "farm", "relay")
 THROUGHPUT_METHODS = ("path", "unguided", "guided", "relay")
 
 
@@ -56,9 +56,12 @@ def base_spec(resolution: tuple[int, int] | None, max_depth: int | None, tile_si
 
 def standard_method(name: str, base: RenderSpec) -> Method:
     """One of :data:`STANDARD_METHODS` on top of ``base``."""
-    if name == "path":
+    if name in ("path", "path_again"):
+        # path_again: the same integrator, its own ladders' seeds. Its ratio to path is the
+        # protocol's own noise (a null: 1 in expectation), measured in the same run.
         return Method(name, base.model_copy(update={"integrator": "path", "guiding": GuidingSpec(enabled=False)}),
-                      "Mitsuba's native path integrator")
+                      "Mitsuba's native path integrator" + (" again, its own seeds (the run's null)"
+                                                            if name == "path_again" else ""))
     table = {
         "unguided": (False, True, "pss_guided, uniform primary samples"),
         "guided": (True, True, "pss_guided, the paper's defaults"),

@@ -2,8 +2,9 @@
 
 There is no progressive renderer, so "equal time" is built from an spp ladder.
 Every method keeps its own loaded renderer, and the ladders advance together, rung
-by rung (method A's 8 spp, B's 8 spp, ..., A's 16 spp, ...), so that a slow spell
-of a shared machine hits every method's rung alike. For each method:
+by rung (method A's 8 spp, B's 8 spp, ..., A's 16 spp, ...; odd seeds B before A), so
+that a slow spell of a shared machine hits every method's rung alike. ``path_again`` is
+``path`` with its own seeds: its ratio to ``path`` is the run's null. For each method:
 
 1. a warm-up frame at 64 spp (or the first rung's, if more; own seed) compiles the
    kernels (guided and, for adaptive guiding, the path fallback) and JITs the
@@ -71,11 +72,12 @@ class Ladder:
     def step(self) -> None:
         """Render the next rung; mark the ladder done when the one after would not fit."""
         name, spp = self.method.name, self.spp
+        started_at = time.time()
         frame = render_frame(self.renderer, spp, seed_key(name, spp, self.seed), self.progress,
                              f"{name}: {spp} spp" + (f" (seed {self.seed})" if self.seed else ""))
         err = metrics.errors(frame.rgb, self.reference.rgb)
         self.rungs.append({
-            "spp": spp, "time_s": frame.wall_s, **err,
+            "spp": spp, "time_s": frame.wall_s, "started_at": started_at, **err,
             "zero_radiance_ratio": metrics.region_ratio(frame.results),
             "zero_path_ratio": metrics.region_ratio(frame.results, "zero_path_ratio"),
             "tree_s": frame.timings.get("tree_s", 0.0), "compile_s": frame.timings.get("compile_s", 0.0),
@@ -182,9 +184,12 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
             # (adaptive guiding's path fallback too) is compiled before the clock runs.
             ladder.warm_up(max(start_spp, WARMUP_SPP))
         # Rung by rung, every method in turn: a slow spell of a shared machine then lands on all
-        # methods' rungs of that size alike, instead of on one method's whole ladder.
+        # methods' rungs of that size alike, instead of on one method's whole ladder. Odd seeds
+        # take the methods in the reverse order, so that a machine slowing (or speeding up) within
+        # a rung does not always favour the same method.
+        order = ladders if seed % 2 == 0 else ladders[::-1]
         while not all(ladder.done for ladder in ladders):
-            for ladder in ladders:
+            for ladder in order:
                 if not ladder.done:
                     ladder.step()
         per_seed.append({ladder.method.name: ladder.entry() for ladder in ladders})
@@ -226,7 +231,8 @@ def run_quality(scene: str | Path, *, seconds: float, methods: list[Method], ref
                                "vs_path": ratios[k], "vs_path_trimmed": trimmed[k],
                                # (spp, relMSE) of each rung: the ladders' common rungs compare seeds
                                # at equal spp (how far a ladder climbs depends on the machine's speed)
-                               "rungs": [[r["spp"], r["relmse"]] for r in per_seed[k][name]["rungs"]]}
+                               "rungs": [[r["spp"], r["relmse"]] for r in per_seed[k][name]["rungs"]],
+                               "started_at": per_seed[k][name]["rungs"][0]["started_at"]}
                               for k in range(seeds)]
             entry["relmse_at_budget_median"] = float(np.median([per_seed[k][name]["relmse_at_budget"]
                                                                 for k in range(seeds)]))

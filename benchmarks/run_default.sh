@@ -5,7 +5,8 @@
 # path's error or more: cornell-box, mitsuba-cbox). About 60 minutes on 2 cores with the references (cached in
 # $PSSFARM_DATA_DIR afterwards). Results in benchmarks/results/default-vs-path/<scene>/;
 # `benchmarks/summarize.py --block default-vs-path` makes BENCHMARKS.md's table of them.
-# ONLY="name ..." runs a subset (default: all); VARIANT='NAME:JSON' adds a --variant method. Run it on a quiet machine: the ratios are
+# ONLY="name ..." runs a subset (default: all); VARIANT='NAME:JSON' adds a --variant method;
+# METHODS=path,relay,path_again adds the run's null (path with its own seeds). Run it on a quiet machine: the ratios are
 # measured in one run, rung by rung.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -32,6 +33,6 @@ for run in "${RUNS[@]}"; do
     set -- $run
     name=$1 scene=$2 res=$3 ref_spp=${4:-4096}
     if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then continue; fi
-    $P bench quality --scene "$scene" --seconds 20 --res "$res" --methods path,relay --seeds 3 \
+    $P bench quality --scene "$scene" --seconds 20 --res "$res" --methods "${METHODS:-path,relay}" --seeds 3 \
         --ref-spp "$ref_spp" --out "$OUT/$name" ${VARIANT:+--variant "$VARIANT"}
 done

@@ -224,6 +224,23 @@ def default_vs_path() -> str:
     return "\n".join(lines)
 
 
+def protocol_null() -> str:
+    """protocol-null/*/result.json (``METHODS=path,relay,path_again benchmarks/run_default.sh``): the
+    default's ratio to path beside path_again's, path with its own seeds: the run's null."""
+    lines = ["| scene | renders as | the default vs `path` (range) | `path_again` vs `path` (range): the null |",
+             "|---|---|---:|---:|"]
+    docs = [json.loads(path.read_text()) for path in sorted(RESULTS.glob("protocol-null/*/result.json"))]
+    for doc in docs:
+        relay, again = doc["methods"]["relay"], doc["methods"]["path_again"]
+        lines.append(f"| {Path(doc['scene']).parent.name} | {relay.get('renders_as') or 'n/a'} "
+                     f"| **{relay['vs_path_median']:.2f}** ({relay['vs_path_min']:.2f}-{relay['vs_path_max']:.2f}) "
+                     f"| {again['vs_path_median']:.2f} ({again['vs_path_min']:.2f}-{again['vs_path_max']:.2f}) |")
+    if docs:
+        lines += ["", f"{doc['seconds']:g} s a method, {len(docs[0]['methods']['relay']['seeds'])} seeds, "
+                      f"{docs[0]['reference']['spp']}-spp references, odd seeds in the reverse order."]
+    return "\n".join(lines)
+
+
 def queue_scale() -> str:
     """queue-scale/queue.json (pssfarm bench queue): per number of simulated workers, tiles per
     second, claim latency, Redis's and the clients' CPU per tile, the exactly-once check."""
@@ -261,13 +278,22 @@ def learning_scaling() -> str:
         farm, _ = best(f"farm/{workers}")
         speed = "" if workers == "1" else f" ({best('default/1')[0] / default:.2f}x)"
         farm_speed = "" if workers == "1" else f" ({best('farm/1')[0] / farm:.2f}x)"
-        lines.append(f"| {workers} | **{default:.2f} s**{speed} | {tasks['learning_s']:.2f} s | {farm:.2f} s{farm_speed} "
+        learning = tasks.get("guide_ready_s") or tasks["learning_s"]  # (until the guide is merged)
+        lines.append(f"| {workers} | **{default:.2f} s**{speed} | {learning:.2f} s | {farm:.2f} s{farm_speed} "
                      f"| {paths[code]['measured_vs_model'][workers]['model_s']:.2f} s |")
     t1 = best("default/1")[0]
     predicted = ", ".join(f"{n}: {t1 / s:.1f}x" for n, s in paths[code]["predicted_s"].items())
     w, h = doc["job"]["resolution"]
+    medians = {name: statistics.median(entry["seconds"]) for name, entry in doc["results"].items()}
+    others = [f"`{name.split('/')[0]}` {medians[name]:.2f} / {medians[name[:-1] + '2']:.2f} s "
+              f"({medians[name] / medians[name[:-1] + '2']:.2f}x)"
+              for name in doc["results"] if name.endswith("/default/1") and not name.startswith(code + "/")
+              and name[:-1] + "2" in medians]
     lines += ["", f"door-gap {w}x{h}, {doc['job']['spp']} spp, best of {len(results['default/1']['seconds'])} rounds, "
-                  f"{doc['cpus']} cores; the model's speed-up on N machines: {predicted}."]
+                  f"{doc['cpus']} cores; median round on one / two workers {medians[code + '/default/1']:.2f} / "
+                  f"{medians[code + '/default/2']:.2f} s ({medians[code + '/default/1'] / medians[code + '/default/2']:.2f}x)"
+                  + (f", in the same run {', '.join(others)}" if others else "")
+                  + f"; the model's speed-up on N machines: {predicted}."]
     return "\n".join(lines)
 
 
@@ -280,6 +306,7 @@ BLOCKS = {
     "vertex-cost": ("vertex_cost.json", vertex_cost),
     "farm-speed": ("farm-speed/farm_speed.json", farm_speed),
     "default-vs-path": ("default-vs-path/*/result.json", default_vs_path),
+    "protocol-null": ("protocol-null/*/result.json", protocol_null),
     "queue-scale": ("queue-scale/queue.json", queue_scale),
     "learning-scaling": ("learning-scaling/*.json", learning_scaling),
 }

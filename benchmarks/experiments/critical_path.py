@@ -13,9 +13,11 @@ frame's time on N workers as its critical path::
   in a thread beside the tiles, off the path; older logs: the pass's end) and R(1) the tiles'
   summed render time on one worker;
 - S: the learning pass's serial share (each iteration's merge and build): L(1) - the parts' summed time;
-- p_i: one part of iteration i, the parts' summed time split by the iteration's samples (a part's
-  cost is its samples), P parts an iteration (``learning_pass.part_rows``, counted in the log), an iteration waits
-  for its slowest worker;
+- p_i: one part of iteration i, P parts an iteration (``learning_pass.part_rows``, counted in the
+  log), an iteration waiting for its slowest worker: p_i = c0 + c1 s_i / P, with s_i the
+  iteration's samples, c0 a part's fixed cost (its wavefronts' launches, its bytes, its trip
+  through Redis) and c1 a sample's, fitted by least squares to every part's logged time (where
+  the log has them; else the parts' summed time split by samples, c0 = 0);
 - r: one tile (R(1) / K, K tiles), c(N) how much slower a tile renders when N workers share the
   machine (measured at 2 on this 2-core VM: the tiles' summed time on two workers over one's; 1
   on machines of their own).
@@ -30,6 +32,8 @@ import json
 import math
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from worker.engine.learning_pass import learn_spp, measured_schedule
 
@@ -46,14 +50,27 @@ def model(one: dict, parts: int, schedule: list[int]):
     learning = tasks.get("guide_ready_s") or tasks["learning_s"]
     parts_s, tiles_s, tiles = tasks["parts_s"], tasks["tiles_s"], tasks["tiles"]
     fixed, serial = t1 - learning - tiles_s, learning - parts_s
-    per_part = [parts_s * spp / sum(schedule) / parts for spp in schedule]
+    c0, c1 = part_cost(tasks, parts, schedule)
+    per_part = [c0 + c1 * spp / parts for spp in schedule]
     tile = tiles_s / tiles
 
     def predict(workers: int, slowdown: float = 1.0) -> float:
         return (fixed + serial + sum(math.ceil(parts / workers) * p for p in per_part)
                 + math.ceil(tiles / workers) * tile * slowdown)
 
-    return predict, {"F_s": fixed, "S_s": serial, "part_s_by_iteration": per_part, "tile_s": tile}
+    return predict, {"F_s": fixed, "S_s": serial, "part_fixed_s": c0, "part_s_by_iteration": per_part, "tile_s": tile}
+
+
+def part_cost(tasks: dict, parts: int, schedule: list[int]) -> tuple[float, float]:
+    """(c0, c1): a part's fixed time, and its time per spp of its iteration over the P parts, by least
+    squares over every logged part (module docstring); (0, summed time / spp) without them."""
+    times = tasks.get("part_times")
+    if not times:
+        return 0.0, tasks["parts_s"] / sum(schedule)
+    x = np.array([schedule[it] / parts for it, _, _ in times])
+    y = np.array([seconds for _, _, seconds in times])
+    c1, c0 = np.polyfit(x, y, 1)
+    return max(float(c0), 0.0), float(c1)
 
 
 def main() -> None:
@@ -74,7 +91,8 @@ def main() -> None:
         out[code] = {"terms": terms, "tile_slowdown_at_2": slowdown,
                      "measured_vs_model": {n: {"measured_s": m, "model_s": p} for n, (m, p) in rows.items()},
                      "predicted_s": {str(n): predict(n) for n in (4, 8, 16, 32)}}
-        print(f"{code}: F {terms['F_s']:.2f} s, S {terms['S_s']:.2f} s, parts {parts} an iteration of "
+        print(f"{code}: F {terms['F_s']:.2f} s, S {terms['S_s']:.2f} s, parts {parts} an iteration "
+              f"(fixed {terms['part_fixed_s'] * 1000:.1f} ms a part) of "
               f"{', '.join(f'{p:.3f}' for p in terms['part_s_by_iteration'])} s, {best(one)[1]['tiles']} tiles of "
               f"{terms['tile_s']:.3f} s, tiles {slowdown:.2f}x slower on two workers here")
         for n, (m, p) in rows.items():

@@ -67,15 +67,17 @@ def run_farm(code: Path, workers: int, guiding: dict, rounds: int, logs: Path) -
 
 def task_times(log_text: str, job: str) -> dict:
     """One job's task times from the farm's log: learning parts, the learning pass's end, tiles."""
-    parts = [float(v) for v in re.findall(rf"job {job} frame \d+: traced part \d+ of learning iteration \d+ in ([\d.]+) s",
-                                          log_text)]
+    part_times = [[int(it), int(index), float(v)] for index, it, v in re.findall(
+        rf"job {job} frame \d+: traced part (\d+) of learning iteration (\d+) in ([\d.]+) s", log_text)]
+    parts = [seconds for _, _, seconds in part_times]
     learnt = [float(v) for v in re.findall(rf"job {job} frame \d+: learnt the frame's world guide.*? in ([\d.]+) s",
                                            log_text)]
     # (Where the learning image is finished beside the tiles, the guide is ready when merged.)
     ready = [float(v) for v in re.findall(rf"job {job} frame \d+: merged the frame's world guide in ([\d.]+) s",
                                           log_text)]
     tiles = [float(v) for v in re.findall(rf"job {job} frame \d+ tile \d+: accepted in ([\d.]+) s", log_text)]
-    return {"parts_s": sum(parts), "parts": len(parts), "learning_s": learnt[0] if learnt else None,
+    return {"parts_s": sum(parts), "parts": len(parts), "part_times": part_times,
+            "learning_s": learnt[0] if learnt else None,
             "guide_ready_s": min(ready) if ready else (learnt[0] if learnt else None),
             "tiles_s": sum(tiles), "tiles": len(tiles)}
 

@@ -111,6 +111,21 @@ def test_quality_with_seeds_reports_median_and_range(data_dir, tmp_path):
     assert first["rungs"][0][0] == second["rungs"][0][0] and first["rungs"][0][1] != second["rungs"][0][1]
     assert finite(doc["reference"]["noise_relmse"]) and "relmse_minus_reference_noise" in relay
     assert "median of 2" in result.output
+    # Seed 0 climbs path's rung first, seed 1 the relay's (a machine that slows within a rung
+    # then favours neither).
+    for seed, first_up in ((0, "path"), (1, "relay")):
+        starts = {name: doc["methods"][name]["seeds"][seed]["started_at"] for name in ("path", "relay")}
+        assert min(starts, key=starts.get) == first_up, starts
+
+
+def test_path_again_is_path_with_its_own_seeds():
+    from bench.frames import base_spec, standard_method
+    from bench.quality import seed_key
+
+    base = base_spec((32, 32), None)
+    path, again = standard_method("path", base), standard_method("path_again", base)
+    assert again.spec == path.spec and again.spec.integrator == "path"
+    assert seed_key("path", 64, 1) != seed_key("path_again", 64, 1)
 
 
 def test_quality_writes_valid_pngs(quality_run):
