@@ -189,10 +189,10 @@ def test_records_add_the_bits_a_dense_bincount_adds(records):
     size = 786_432
     index = rng.integers(0, size, records) if records > 100 else rng.integers(1000, 1100, records)
     value = rng.exponential(size=records) * rng.integers(0, 2, records)
-    start = rng.exponential(size=size)
-    sparse, counts = start.copy(), np.zeros(size, dtype=np.int64)
+    start = rng.exponential(size=(size // 256, 256))  # (cells, bins), as the guide holds them
+    sparse, counts = start.copy(), np.zeros((size // 256, 256), dtype=np.int64)
     _add_per_bin(sparse, index, value)
     _add_per_bin(counts, index)
-    dense = start + np.bincount(index, weights=value, minlength=size)
+    dense = start + np.bincount(index, weights=value, minlength=size).reshape(start.shape)
     np.testing.assert_array_equal(sparse, dense)  # bit for bit
-    np.testing.assert_array_equal(counts, np.bincount(index, minlength=size))
+    np.testing.assert_array_equal(counts, np.bincount(index, minlength=size).reshape(start.shape))

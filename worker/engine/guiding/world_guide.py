@@ -290,8 +290,8 @@ class WorldGuide:
             # energy and would make the guide a handful of spikes: for learning only (the image
             # is not affected), records are clamped at a high quantile of the lit ones.
             value = np.minimum(value, np.quantile(value[lit], self.clamp_quantile))
-        _add_per_bin(self.energy.reshape(-1), index, value)
-        _add_per_bin(self.lit_bins.reshape(-1), index[value > 0])
+        _add_per_bin(self.energy, index, value)
+        _add_per_bin(self.lit_bins, index[value > 0])
 
     @property
     def lit_records(self) -> np.ndarray:
@@ -391,14 +391,15 @@ class WorldGuide:
 
 
 def _add_per_bin(total: np.ndarray, index: np.ndarray, value: np.ndarray | None = None) -> None:
-    """``total[i] += `` the sum of ``value`` (or the count) of the records at ``i``, for every i.
+    """``total.flat[i] += `` the sum of ``value`` (or the count) of the records at ``i``, for every i.
 
     Each bin's records are summed in their order from 0 and then added, as ``np.bincount`` over
     all of ``total`` would (the same bits), but where the records are few against the bins (a
     learning part's small wavefront: 4k records, 786k bins) only over the bins they touch: the
     dense pass over every bin was most of such a wavefront's host time."""
-    if len(index) * 8 >= len(total):
-        total += np.bincount(index, weights=value, minlength=len(total)).astype(total.dtype, copy=False)
+    if len(index) * 8 >= total.size:
+        sums = np.bincount(index, weights=value, minlength=total.size)
+        total += sums.astype(total.dtype, copy=False).reshape(total.shape)
         return
     bins, inverse = np.unique(index, return_inverse=True)
-    total[bins] += np.bincount(inverse, weights=value, minlength=len(bins)).astype(total.dtype, copy=False)
+    total.flat[bins] += np.bincount(inverse, weights=value, minlength=len(bins)).astype(total.dtype, copy=False)
