@@ -188,7 +188,18 @@ class WorldGuide:
         if light_prob is not None:
             from worker.engine.guiding.light_guide import LightGuide
             self.lights = LightGuide(layout.dims, ORIENTATIONS, capacity, light_prob, uniform_mix=light_mix)
-        self.arrays = self._empty_arrays()
+        self._arrays: GuideArrays | None = None  # made on first use (a learning part's guide only adds records)
+
+    @property
+    def arrays(self) -> GuideArrays:
+        """What the kernel reads: the last :meth:`build`'s tables (before any, every cell BSDF only)."""
+        if self._arrays is None:
+            self._arrays = self._empty_arrays()
+        return self._arrays
+
+    @arrays.setter
+    def arrays(self, value: GuideArrays) -> None:
+        self._arrays = value
 
     @property
     def lights_only(self) -> bool:
