@@ -10,24 +10,18 @@ import pytest
 
 from services.render_spec import RenderSpec
 from worker.engine.frame_guide import finish_learning, learn_frame_guide
-from worker.engine.learning_pass import (MIN_PART_PIXELS, PART_ROWS, PARTS_PER_ITERATION, LearningPart, LearningPass,
-                                         part_rows)
+from worker.engine.learning_pass import PART_ROWS, LearningPart, LearningPass, part_rows
 from worker.engine.tile_runner import FrameRenderer
 
 SCENES = Path(__file__).resolve().parents[2] / "scenes"
 
 
-def test_parts_cover_every_row_once_and_divide_a_frame_over_about_sixteen_workers():
-    for width, height in ((320, 1), (320, 31), (320, 32), (320, 33), (160, 90), (320, 180), (1920, 1080), (7, 5)):
-        rows = part_rows(width, height)
+def test_parts_cover_every_row_once():
+    for height in (1, 31, 32, 33, 90, 1080):
+        rows = part_rows(height)
         assert rows[0][0] == 0 and rows[-1][1] == height
         assert all(a[1] == b[0] for a, b in zip(rows, rows[1:]))
         assert all(0 < y1 - y0 <= PART_ROWS for y0, y1 in rows)
-        # Rows of at least MIN_PART_PIXELS (a part's wavefronts have a fixed cost), or the frame.
-        assert all((y1 - y0) * width >= MIN_PART_PIXELS for y0, y1 in rows[:-1])
-    # Where the frame is large enough, about PARTS_PER_ITERATION parts; never many more.
-    assert len(part_rows(320, 180)) == 15 and len(part_rows(160, 90)) == 5 and len(part_rows(1920, 1080)) == 34
-    assert len(part_rows(640, 360)) == PARTS_PER_ITERATION == 16
 
 
 @pytest.mark.parametrize("scene, params, renders_as", [

@@ -2,8 +2,8 @@
 
 The learning pass (worker/engine/frame_guide.py) traces the whole frame in a few doubling
 iterations, each drawn from the guide built from every iteration before it. Here each
-iteration is split into **parts**: blocks of whole rows of the frame (:func:`part_rows`), fixed
-by the frame's size alone, never by the number of workers. A part's result (:class:`LearningPart`)
+iteration is split into **parts**: blocks of ``PART_ROWS`` rows of the frame, fixed by the
+frame's height alone, never by the number of workers. A part's result (:class:`LearningPart`)
 is a pure function of the pass's state before the iteration and the part's rows (its seeds
 come from the pass's seed key and the part's place):
 
@@ -99,21 +99,17 @@ class LearningSamples:
             self.guided.merge(sums)
 
 
-#: A learning iteration is split into about this many parts of whole rows, so that its tracing
-#: divides over as many workers (an iteration waits for its slowest part: 15 parts at 320x180) ...
-PARTS_PER_ITERATION = 16
-#: ... of at least this many pixels (a part is its own wavefronts, each with a fixed cost of a
-#: few ms: 5 parts at 160x90, where 16 would be rows of 1440 pixels) ...
-MIN_PART_PIXELS = 3072
-#: ... and at most this many rows (34 parts at 1920x1080: a part's wavefronts stay large).
+#: Rows of the frame per part of a learning iteration: 6 parts of a 180-row frame, 34 of 1080.
+#: A part is its own wavefronts, and its bytes and trip through Redis: about 16 parts an
+#: iteration (12 rows at 320x180) took an animation on two workers 52.4 s against 44.4 s (parts of
+#: 32 rows), for a critical path at 16 workers modelled 10.4x against 8.9x (docs/findings.md, "The farm").
 PART_ROWS = 32
 
 
-def part_rows(width: int, height: int) -> list[tuple[int, int]]:
-    """The parts of every learning iteration of a ``width`` x ``height`` frame: (first row, end
-    row) each; fixed by the frame's size alone, never by the number of workers."""
-    rows = min(PART_ROWS, max(math.ceil(height / PARTS_PER_ITERATION), math.ceil(MIN_PART_PIXELS / width)))
-    return [(y0, min(y0 + rows, height)) for y0 in range(0, height, rows)]
+def part_rows(height: int) -> list[tuple[int, int]]:
+    """The parts of every learning iteration of a frame ``height`` rows high: (first row, end row);
+    fixed by the frame's height alone, never by the number of workers."""
+    return [(y0, min(y0 + PART_ROWS, height)) for y0 in range(0, height, PART_ROWS)]
 
 
 class WorldDelta:
@@ -267,7 +263,7 @@ class LearningPass:
     # ---------------------------------------------------------- tracing ---
     def parts(self) -> list[tuple[int, int]]:
         """The current iteration's parts: (first row, end row) each."""
-        return part_rows(self.width, self.height)
+        return part_rows(self.height)
 
     def _prepare_iteration(self) -> None:
         self._lane_pixel = None
