@@ -144,34 +144,39 @@ class SharedFrameGuides:
         if wait and not finish_traces(learning):
             return self._finish_beside_tiles(job_id, frame, renderer, seed_key, spp, learning, parts_by_iteration,
                                              started, traced)
-        made: list = []
-
-        def finish() -> bytes:
-            made.append(renderer.keep_frame_guide(
-                seed_key, self._finish(job_id, frame, learning, parts_by_iteration, started, traced), spp))
-            return made[0].to_bytes()
-
-        blob = self._once(guide_key, keys.frame_guide_lock(job_id, frame), finish, wait=wait, poll_s=PART_POLL_S)
-        if made:
-            # The guide is in: its parts are not needed (a learner still replaying them reads the guide).
-            self.r.delete(keys.frame_learning(job_id, frame))
-            return made[0]
+        made, blob = self._finish_once(job_id, frame, learning, parts_by_iteration, started, traced, wait)
+        if made is not None:
+            return renderer.keep_frame_guide(seed_key, made, spp)
         if blob is None:
             return None
         return self._load(renderer, seed_key, blob, spp)
 
-    def _finish(self, job_id: str, frame: int, learning, parts_by_iteration: dict, started: float, traced: int):
-        """The merged pass's LearntFrame with its learning image, from every part's samples."""
+    def _finish_once(self, job_id: str, frame: int, learning, parts_by_iteration: dict, started: float, traced: int,
+                     wait: bool = True):
+        """(the LearntFrame this worker finished, or None; the frame's blob, or None where ``wait``
+        is False and another worker finishes it): the merged pass finished by exactly one worker
+        (``_once`` on the frame guide's lock), from every part's samples, and its blob stored."""
         from worker.engine.frame_guide import finish_learning
 
-        self._read_pixels(job_id, frame, learning, parts_by_iteration)
-        learnt = finish_learning(learning)
-        self.learnt += 1
-        log.info("job %s frame %d: learnt the frame's world guide (%d of its parts traced here) in %.2f s "
-                 "(%d cells; zero-radiance ratio %s: %s)", job_id, frame, traced, time.perf_counter() - started,
-                 learnt.world.learnt_cells, "?" if learnt.zero_ratio is None else f"{learnt.zero_ratio:.2f}",
-                 "used" if learnt.pays else "not needed")
-        return learnt
+        made: list = []
+
+        def finish() -> bytes:
+            self._read_pixels(job_id, frame, learning, parts_by_iteration)
+            learnt = finish_learning(learning)
+            made.append(learnt)
+            self.learnt += 1
+            log.info("job %s frame %d: learnt the frame's world guide (%d of its parts traced here) in %.2f s "
+                     "(%d cells; zero-radiance ratio %s: %s)", job_id, frame, traced, time.perf_counter() - started,
+                     learnt.world.learnt_cells, "?" if learnt.zero_ratio is None else f"{learnt.zero_ratio:.2f}",
+                     "used" if learnt.pays else "not needed")
+            return learnt.to_bytes()
+
+        blob = self._once(keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame), finish, wait=wait,
+                          poll_s=PART_POLL_S)
+        if made:
+            # The guide is in: its parts are not needed (a learner still replaying them reads the guide).
+            self.r.delete(keys.frame_learning(job_id, frame))
+        return (made[0] if made else None), blob
 
     def _finish_beside_tiles(self, job_id: str, frame: int, renderer, seed_key: tuple, spp, learning,
                              parts_by_iteration: dict, started: float, traced: int):
@@ -185,20 +190,9 @@ class SharedFrameGuides:
         finish and the blob take about 0.05 s, and loading another's guide 0.06 s more."""
         from worker.engine.learnt_frame import LearntFrame, PendingImage
 
-        guide_key, lock_key = keys.frame_guide(job_id, frame), keys.frame_guide_lock(job_id, frame)
-
         def fetch():
-            made = []
-
-            def make() -> bytes:
-                made.append(self._finish(job_id, frame, learning, parts_by_iteration, started, traced))
-                return made[0].to_bytes()
-
-            blob = self._once(guide_key, lock_key, make, poll_s=PART_POLL_S)
-            if made:
-                self.r.delete(keys.frame_learning(job_id, frame))
-                return made[0].learning_image
-            return LearntFrame.image_in(blob)
+            made, blob = self._finish_once(job_id, frame, learning, parts_by_iteration, started, traced)
+            return made.learning_image if made is not None else LearntFrame.image_in(blob)
 
         log.info("job %s frame %d: merged the frame's world guide in %.2f s (its learning image follows)",
                  job_id, frame, time.perf_counter() - started)
