@@ -186,8 +186,8 @@ class SharedFrameGuides:
         image, which a tile needs only when it combines its pixels: one worker makes it from every
         part's samples and stores the frame's blob (``_once``: the one that takes the lock; another
         takes over if it dies), in a thread beside its tiles, and the others' threads read the
-        image from that blob (``PendingImage``). Off the frame's critical path: at 320x180 the
-        finish and the blob take about 0.05 s, and loading another's guide 0.06 s more."""
+        image from that blob (``PendingImage``). Off the frame's critical path: at 320x180 the blob
+        takes 0.05-0.07 s and loading it 0.06-0.12 s more (benchmarks/experiments/part_cost.py)."""
         from worker.engine.learnt_frame import LearntFrame, PendingImage
 
         def fetch():
